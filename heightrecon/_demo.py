@@ -1,0 +1,68 @@
+"""The main job on built-in data: make an 8-bit normal map the seed's way and invert it."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._discretization import seed_example
+from ._encoding import encode
+from ._forward import normals_from_height
+from ._metrics import error_modulo_null_space
+from ._reconstruct import reconstruct
+from .io import write_image
+from .surfaces import bricks
+
+
+def _to_uint16(h: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Heights → 16-bit codes with the offset and scale that map codes back: h = offset + scale·c."""
+    lo, hi = float(h.min()), float(h.max())
+    scale = (hi - lo) / 65535 if hi > lo else 1.0
+    return np.round((h - lo) / scale).astype(np.uint16), lo, scale
+
+
+def run_demo(out: Path, *, size: int = 256, methods=("telescoping",), overwrite: bool = False,
+             echo=print) -> dict:
+    """Procedural bricks → 8-bit normal map (seed's example settings) → heights; writes PNGs."""
+    out = Path(out)
+    disc = seed_example()
+    truth = bricks((size, size))
+    echo(f"heightrecon demo: procedural bricks {size}x{size}, {_describe(disc)}, 8-bit truncation")
+    codes = np.asarray(encode(normals_from_height(truth, disc), bits=8, rounding="truncate"))
+    paths = {"normal_map": out / "normal_map.png"}
+    planned = [paths["normal_map"]] + [out / f"height_{m}.png" for m in methods]
+    existing = [str(p) for p in planned if p.exists()]
+    if existing and not overwrite:
+        raise ValueError(f"{existing[0]}: file exists; pass --overwrite to replace the demo's outputs.")
+    write_image(paths["normal_map"], codes, overwrite=overwrite)
+    results = {}
+    for method in methods:
+        start = time.perf_counter()
+        result = reconstruct(codes, disc, method=method, rounding="truncate")
+        result.height.block_until_ready()
+        elapsed = time.perf_counter() - start
+        error = np.asarray(error_modulo_null_space(result.height, truth, disc))
+        rmse = float(np.sqrt(np.mean(error**2)))
+        worst = float(np.abs(error).max())
+        height16, offset, scale = _to_uint16(np.asarray(result.height))
+        path = out / f"height_{method}.png"
+        write_image(path, height16, overwrite=overwrite,
+                    attributes={"heightrecon:offset": str(offset), "heightrecon:scale": str(scale)})
+        paths[f"height_{method}"] = path
+        line = f"  {method:<12} RMSE {rmse:.3e}  max error {worst:.3e}  ({elapsed:.2f} s)"
+        if result.row_residuals is not None:
+            line += f"  max consistency residual {float(result.max_consistency_residual):.3e}"
+        echo(line)
+        results[method] = {"rmse": rmse, "max_error": worst, "seconds": elapsed}
+    echo("  (errors in height units, range 0..1, after removing the free constants)")
+    for name, path in paths.items():
+        echo(f"  wrote {path}")
+    return {"paths": paths, "results": results}
+
+
+def _describe(disc) -> str:
+    return (f"{disc.scheme} differences, {disc.boundary} boundary, scale {disc.scale[0]:g}, "
+            f"{'left' if disc.left_handed else 'right'}-handed, y {disc.y_axis}")

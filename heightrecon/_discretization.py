@@ -1,0 +1,192 @@
+"""The one description of how a normal map is made from a height field."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+Scheme = Literal["one-sided", "centred"]
+Boundary = Literal["wrap", "extrapolate", "duplicate", "free"]
+YAxis = Literal["down", "up"]
+
+_SCHEME_ALIASES = {
+    "one-sided": "one-sided",
+    "onesided": "one-sided",
+    "forward": "one-sided",
+    "centred": "centred",
+    "centered": "centred",
+    "central": "centred",
+}
+_BOUNDARY_ALIASES = {
+    "wrap": "wrap",
+    "wrap-around": "wrap",
+    "periodic": "wrap",
+    "extrapolate": "extrapolate",
+    "linear": "extrapolate",
+    "duplicate": "duplicate",
+    "free": "free",
+}
+_Y_AXES = ("down", "up")
+
+#: Fewest samples along an axis for which each scheme's differences are defined (Section 2.4):
+#: one-sided rules read ``h[n-2]`` (Eq 7), centred ones ``h[n-3]`` (Eq 9); a centred wrap-around on
+#: two samples would make every difference ``h[1] - h[1] = 0``.
+MIN_SAMPLES = {"one-sided": 2, "centred": 3}
+
+
+def _pair(value, name: str) -> tuple[float, float]:
+    if isinstance(value, (tuple, list)):
+        if len(value) != 2:
+            raise ValueError(f"{name} must be one number or a pair (x, y); got {value!r}.")
+        pair = (float(value[0]), float(value[1]))
+    else:
+        pair = (float(value), float(value))
+    for v in pair:
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(
+                f"{name} must be finite and positive; got {value!r}. "
+                f"Pass a positive number such as {name}=1.0."
+            )
+    return pair
+
+
+@dataclasses.dataclass(frozen=True)
+class Discretization:
+    """How a normal map was made from a height field (Sections 2.1–2.4).
+
+    Immutable and hashable, so it can be a static argument of `jax.jit`. The same object drives
+    the forward model (`normals_from_height`) and every inverse (`reconstruct`), so the two match by
+    construction.
+
+    **Arguments:**
+
+    - `scheme`: `"one-sided"` differences ``h[i+1] - h[i]`` (Eq 3–4) or `"centred"` differences
+      ``h[i+1] - h[i-1]`` (Eq 5–6). Aliases: `"forward"`, `"centered"`, `"central"`.
+    - `boundary`: how samples outside the grid are defined (Section 2.4):
+        - `"wrap"`: wrap-around, Eq 8 (one-sided) and Eq 11 (centred). Alias `"periodic"`.
+        - `"extrapolate"`: linear extrapolation ``h[c] = 2 h[c-1] - h[c-2]``, Eq 7 (one-sided) and
+          Eq 10 (centred, i.e. one-sided differences at the boundary). Alias `"linear"`.
+        - `"duplicate"`: duplicate the neighbouring derivative estimate, Eq 9. For one-sided
+          differences this *is* Eq 7, so it is stored as `"extrapolate"`.
+        - `"free"`: not in the seed. Only differences whose samples both exist are equations of
+          the inverse problem (the natural boundary of variational methods). The forward model fills
+          the missing boundary derivative by duplicating its neighbour (Eq 7 / Eq 9), so a map made
+          with any non-periodic rule can be inverted with `"free"`.
+    - `scale`: the scales ``(σx, σy)`` multiplying the raw differences in Eq 4 and Eq 6, one number
+      for both axes or a pair. The seed's brick example uses 4.
+    - `spacing`: alternatively the sample spacings ``(Δx, Δy)``; then ``σ = 1/Δ`` for one-sided and
+      ``σ = 1/(2Δ)`` for centred differences (Section 2.1–2.2). Give `scale` or `spacing`, not both.
+      Only `scale` is stored.
+    - `left_handed`: if `True`, use ``+σ`` in the first two normal components instead of ``-σ``
+      (Section 2.3): the normal map of ``-h`` in a right-handed frame.
+    - `y_axis`: `"down"` if the height field's y axis runs down the image rows (row 0 at the top,
+      as files are read), `"up"` if it runs up them. The seed's example takes y up the image: its
+      tool stored images bottom-up.
+
+    Arrays are indexed ``[row, column]``; the seed's ``h_{i,j}`` has ``i`` = column (x) and ``j`` = row
+    (y, counted in the direction of `y_axis`).
+    """
+
+    scheme: Scheme = "one-sided"
+    boundary: Boundary = "wrap"
+    scale: tuple[float, float] = (1.0, 1.0)
+    left_handed: bool = False
+    y_axis: YAxis = "down"
+
+    def __init__(
+        self,
+        scheme: str = "one-sided",
+        boundary: str = "wrap",
+        scale: float | tuple[float, float] | None = None,
+        *,
+        spacing: float | tuple[float, float] | None = None,
+        left_handed: bool = False,
+        y_axis: str = "down",
+    ):
+        if not isinstance(scheme, str) or scheme.lower() not in _SCHEME_ALIASES:
+            raise ValueError(
+                f"Unknown scheme {scheme!r}. Use scheme='one-sided' (Eq 3-4) or "
+                f"scheme='centred' (Eq 5-6)."
+            )
+        scheme = _SCHEME_ALIASES[scheme.lower()]
+        if not isinstance(boundary, str) or boundary.lower() not in _BOUNDARY_ALIASES:
+            raise ValueError(
+                f"Unknown boundary {boundary!r}. Use boundary='wrap' (Eq 8/11), 'extrapolate' "
+                f"(Eq 7/10), 'duplicate' (Eq 9) or 'free'."
+            )
+        boundary = _BOUNDARY_ALIASES[boundary.lower()]
+        if scheme == "one-sided" and boundary == "duplicate":
+            boundary = "extrapolate"  # Eq 7 is both rules for one-sided differences.
+        if scale is not None and spacing is not None:
+            raise ValueError("Give scale or spacing, not both: scale = 1/spacing (one-sided) "
+                             "or 1/(2*spacing) (centred).")
+        if spacing is not None:
+            dx, dy = _pair(spacing, "spacing")
+            factor = 1.0 if scheme == "one-sided" else 2.0
+            scale_pair = (1.0 / (factor * dx), 1.0 / (factor * dy))
+        else:
+            scale_pair = _pair(1.0 if scale is None else scale, "scale")
+        if not isinstance(left_handed, bool):
+            raise ValueError(f"left_handed must be True or False; got {left_handed!r}.")
+        if y_axis not in _Y_AXES:
+            raise ValueError(
+                f"Unknown y_axis {y_axis!r}. Use y_axis='down' (y grows with the row index) or "
+                f"y_axis='up' (y grows up the image, as in the seed's example)."
+            )
+        object.__setattr__(self, "scheme", scheme)
+        object.__setattr__(self, "boundary", boundary)
+        object.__setattr__(self, "scale", scale_pair)
+        object.__setattr__(self, "left_handed", left_handed)
+        object.__setattr__(self, "y_axis", y_axis)
+
+    @property
+    def spacing(self) -> tuple[float, float]:
+        """The sample spacings ``(Δx, Δy)`` implied by `scale` (Section 2.1–2.2)."""
+        factor = 1.0 if self.scheme == "one-sided" else 2.0
+        return (1.0 / (factor * self.scale[0]), 1.0 / (factor * self.scale[1]))
+
+    @property
+    def normal_sign(self) -> float:
+        """The sign of ``σ`` in the first two normal components: -1 (Eq 4, 6) or +1 (Section 2.3)."""
+        return 1.0 if self.left_handed else -1.0
+
+    @property
+    def periodic(self) -> bool:
+        return self.boundary == "wrap"
+
+    def replace(self, **changes) -> "Discretization":
+        """A copy with some fields changed, validated like a new one."""
+        fields = dict(
+            scheme=self.scheme,
+            boundary=self.boundary,
+            scale=self.scale,
+            left_handed=self.left_handed,
+            y_axis=self.y_axis,
+        )
+        fields.update(changes)
+        return Discretization(**fields)
+
+    def check_shape(self, shape: tuple[int, ...]) -> tuple[int, int]:
+        """Raise `ValueError` unless a height field of `shape` ``(H, W)`` fits this rule."""
+        if len(shape) != 2:
+            raise ValueError(f"A height field must be 2-D (H, W); got shape {tuple(shape)}.")
+        need = MIN_SAMPLES[self.scheme]
+        height, width = (int(s) for s in shape)
+        for name, n in (("width", width), ("height", height)):
+            if n < need:
+                raise ValueError(
+                    f"Image too small for {self.scheme} differences: {name} is {n} but the rule "
+                    f"needs at least {need} samples along each axis. Use a larger image"
+                    + (" or scheme='one-sided'." if self.scheme == "centred" else ".")
+                )
+        return height, width
+
+
+def seed_example() -> Discretization:
+    """The discretization of the seed's brick example (Section 2.5).
+
+    Centred differences (Eq 6), wrap-around (Eq 11), ``σx = σy = 4``, left-handed (Section 2.3) and
+    y up the image.
+    """
+    return Discretization("centred", "wrap", 4.0, left_handed=True, y_axis="up")

@@ -1,0 +1,118 @@
+"""Range compression (Eq 2) and storage in ``b``-bit colour, with the decoders that match.
+
+Two quantization rules are in use, and the rule is part of how a map was made:
+
+- ``"truncate"``: ``c = floor((2^b - 1)/2 · (n + 1))``, the seed's listing (Section 2.5). Value ``c``
+  stands for the interval ``[2c/(2^b-1) - 1, 2(c+1)/(2^b-1) - 1)``; decoding takes its centre
+  (the top code, reached only by ``n = 1``, decodes to 1). Decoding with Eq 2's ``2C - 1`` instead
+  biases every slope by half a step.
+- ``"round"``: ``c = round((2^b - 1) · (n + 1)/2)`` (glTF, Blender, Unity); decoded as
+  ``2c/(2^b - 1) - 1``.
+
+Both decoders are within half a quantization step ``1/(2^b - 1)`` of the encoded value. The default
+is the seed's ``"truncate"``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._validate import as_float_array, check_finite
+
+Rounding = Literal["truncate", "round"]
+_ROUNDINGS = ("truncate", "round")
+_STORAGE = {8: jnp.uint8, 16: jnp.uint16}
+
+
+def _check_rounding(rounding: str) -> None:
+    if rounding not in _ROUNDINGS:
+        raise ValueError(
+            f"Unknown rounding {rounding!r}. Use rounding='truncate' (the seed's listing) or "
+            "rounding='round' (glTF, Blender, Unity)."
+        )
+
+
+def _check_bits(bits) -> int:
+    if bits not in _STORAGE:
+        raise ValueError(f"bits must be 8 or 16; got {bits!r}.")
+    return bits
+
+
+def compress(normals) -> jax.Array:
+    """Range compression ``C = (N + 1) / 2`` into ``[0, 1]`` (Eq 2)."""
+    return (as_float_array(normals, "normals") + 1) / 2
+
+
+def decompress(colour) -> jax.Array:
+    """The inverse of Eq 2 for colour already in ``[0, 1]``: ``N = 2C - 1``."""
+    return 2 * as_float_array(colour, "colour") - 1
+
+
+def encode(normals, *, bits: int = 8, rounding: Rounding = "truncate") -> jax.Array:
+    """Store unit normals in ``[-1, 1]`` as unsigned `bits`-bit colour (Eq 2 plus quantization).
+
+    Returns `uint8` for ``bits=8`` and `uint16` for ``bits=16``. ``rounding="truncate"`` computes
+    ``(2^b - 1)/2 · (n + 1)`` and truncates, exactly as the seed's listing does in 8 bits.
+    """
+    _check_rounding(rounding)
+    top = 2 ** _check_bits(bits) - 1
+    n = as_float_array(normals, "normals")
+    check_finite(n, "normals")
+    if rounding == "truncate":
+        code = jnp.floor(jnp.asarray(top / 2, n.dtype) * (n + 1))
+    else:
+        code = jnp.round(jnp.asarray(top, n.dtype) * ((n + 1) / 2))
+    return jnp.clip(code, 0, top).astype(_STORAGE[bits])
+
+
+def decode(
+    codes, *, bits: int | None = None, rounding: Rounding = "truncate", renormalize: bool = False
+) -> jax.Array:
+    """Colour codes back to normals in ``[-1, 1]``, matching the encoder's `rounding` rule.
+
+    `codes` are integers; the bit depth comes from the dtype (`uint8` → 8, `uint16` → 16) or from
+    `bits`. Floating-point colour in ``[0, 1]`` is decoded with Eq 2 (``2C - 1``) and `rounding` is
+    ignored. With `renormalize` each vector is scaled to unit length.
+    """
+    if not hasattr(codes, "dtype"):
+        codes = np.asarray(codes)
+    kind = np.dtype(codes.dtype).kind
+    if kind in "iu":
+        _check_rounding(rounding)
+        if bits is None:
+            if np.dtype(codes.dtype) == np.uint8:
+                bits = 8
+            elif np.dtype(codes.dtype) == np.uint16:
+                bits = 16
+            else:
+                raise ValueError(
+                    f"Integer codes of dtype {np.dtype(codes.dtype)} have no known bit depth. "
+                    "Pass bits=8 or bits=16, or convert to uint8 / uint16."
+                )
+        top = 2 ** _check_bits(bits) - 1
+        c = jnp.asarray(codes).astype(jnp.result_type(float))
+        if np.size(codes) and (int(np.min(codes)) < 0 or int(np.max(codes)) > top):
+            raise ValueError(
+                f"Codes must lie in [0, {top}] for {bits}-bit colour; got "
+                f"[{int(np.min(codes))}, {int(np.max(codes))}]. Pass the right bits=."
+            )
+        if rounding == "truncate":
+            n = jnp.minimum((c + 0.5) / (top / 2) - 1, 1.0)
+        else:
+            n = c / top * 2 - 1
+    else:
+        n = decompress(codes)
+        check_finite(n, "colour")
+    if renormalize:
+        length = jnp.linalg.norm(n, axis=-1, keepdims=True)
+        n = n / jnp.where(length > 0, length, 1)
+    return n
+
+
+def quantization_step(bits: int | None) -> float:
+    """The width ``2/(2^b - 1)`` of one code in normal units; 0 for unquantized (float) maps."""
+    return 0.0 if bits is None else 2.0 / (2**bits - 1)

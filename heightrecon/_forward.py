@@ -1,0 +1,93 @@
+"""The forward model: height field → slopes → unit normals (Eq 1, 4, 6); RGB → intensity."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._discretization import Discretization
+from ._operators import gradient
+from ._validate import as_float_array, check_finite
+
+#: The seed's luminance weights for R, G and B (Section 2.5).
+INTENSITY_WEIGHTS = (0.2125, 0.7154, 0.0721)
+
+
+def height_gradient(height, disc: Discretization) -> tuple[jax.Array, jax.Array]:
+    """The slopes ``(p, q) = (σx dx h, σy dy h)`` that the normal map of `height` encodes.
+
+    Eq 3–4 (one-sided) or Eq 5–6 (centred) with the boundary rule of `disc`; on a free boundary
+    the missing derivative duplicates its neighbour. `height` has shape ``(..., H, W)``.
+    """
+    h = as_float_array(height, "height")
+    if h.ndim < 2:
+        raise ValueError(f"height must have shape (H, W); got shape {h.shape}.")
+    check_finite(h, "height")
+    return gradient(h, disc, fill=True)
+
+
+def normals_from_slopes(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
+    """Unit normals ``(s p, s q, 1) / sqrt(1 + p² + q²)`` (Eq 1), ``s = -1``, or ``+1`` if
+    left-handed (Section 2.3). Returns shape ``(..., H, W, 3)``."""
+    s = disc.normal_sign
+    one = jnp.ones_like(p)
+    inv_length = 1 / jnp.sqrt(p * p + q * q + one)
+    return jnp.stack([s * p * inv_length, s * q * inv_length, inv_length], axis=-1)
+
+
+def normals_from_height(height, disc: Discretization) -> jax.Array:
+    """The normal map of `height` under `disc`: shape ``(..., H, W)`` → ``(..., H, W, 3)``.
+
+    Eq 4 (one-sided) or Eq 6 (centred), with the boundary rule, scales, handedness and y direction
+    of `disc`. Values are unit vectors in ``[-1, 1]``; `encode` turns them into colour.
+    """
+    p, q = height_gradient(height, disc)
+    return normals_from_slopes(p, q, disc)
+
+
+def intensity(rgb, *, bits: int | None = None) -> jax.Array:
+    """Grey level ``I = (0.2125 R + 0.7154 G + 0.0721 B) / μ`` in ``[0, 1]`` (Section 2.5).
+
+    `rgb` has shape ``(H, W, 3)`` or ``(H, W, 4)`` (alpha is ignored). ``μ`` comes from the dtype:
+    255 for `uint8`, 65535 for `uint16`, ``2**bits - 1`` for other integer arrays (pass `bits`), and
+    1 for floating-point colour already in ``[0, 1]``. Integer colour is weighted in float64 and
+    rounded once to the working dtype, as the seed's tool did.
+    """
+    if not hasattr(rgb, "dtype"):
+        rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[-1] not in (3, 4):
+        raise ValueError(
+            f"rgb must have shape (H, W, 3) or (H, W, 4); got shape {tuple(rgb.shape)}. "
+            "For a grey image, use it directly as the height."
+        )
+    if jnp.issubdtype(rgb.dtype, jnp.integer):
+        mu = _integer_maximum(rgb.dtype, bits)
+        colour = np.asarray(rgb[..., :3], dtype=np.float64)
+        if colour.min() < 0 or colour.max() > mu:
+            raise ValueError(
+                f"rgb values must lie in [0, {mu}] for {bits or np.dtype(rgb.dtype).itemsize * 8}"
+                f"-bit colour; got [{colour.min():g}, {colour.max():g}]. Pass the right bits=."
+            )
+        grey = colour @ np.asarray(INTENSITY_WEIGHTS) / mu
+        return jnp.asarray(grey, dtype=jnp.result_type(float))
+    colour = as_float_array(rgb, "rgb")[..., :3]
+    check_finite(colour, "rgb")
+    weights = jnp.asarray(INTENSITY_WEIGHTS, dtype=colour.dtype)
+    return colour @ weights
+
+
+def _integer_maximum(dtype, bits: int | None) -> int:
+    dtype = np.dtype(dtype)
+    if bits is not None:
+        if not (isinstance(bits, int) and 1 <= bits <= 32):
+            raise ValueError(f"bits must be an integer from 1 to 32; got {bits!r}.")
+        return 2**bits - 1
+    if dtype == np.uint8:
+        return 255
+    if dtype == np.uint16:
+        return 65535
+    raise ValueError(
+        f"Integer colour of dtype {dtype} has no known bit depth. Pass bits= (for example bits=8 "
+        "or bits=16), or convert to uint8 / uint16."
+    )

@@ -1,0 +1,181 @@
+"""The discrete gradient of a `Discretization`: one definition, every derived form.
+
+``D h = (p, q)`` with ``p = σx · dx(h)`` and ``q = σy · dy(h)``, the raw differences ``dx``, ``dy``
+given by the tables of `_stencil`. From that one table come the matrix-free application (slices for
+the interior, a few boundary columns), its exact transpose (by `jax.linear_transpose`), the dense
+matrix for tests, the lineax operator and the null space.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+
+from ._discretization import Discretization
+from ._stencil import Stencil1D, components_1d, stencil_1d
+
+
+def _take(x: jax.Array, index: int, axis: int) -> jax.Array:
+    return jax.lax.slice_in_dim(x, index, index + 1, axis=axis)
+
+
+def apply_1d(st: Stencil1D, x: jax.Array, axis: int, *, fill: bool = False) -> jax.Array:
+    """Raw differences of `x` along `axis` by the table `st`.
+
+    Rows without an equation (free boundary) are zero, or with `fill` copy their `fill` row: the
+    forward model's duplication of the neighbouring derivative.
+    """
+    axis = axis % x.ndim
+    lo, hi, ahead, behind = st.interior()
+    interior = jax.lax.slice_in_dim(x, lo + ahead, hi + ahead, axis=axis) - jax.lax.slice_in_dim(
+        x, lo - behind, hi - behind, axis=axis
+    )
+
+    def row(e):
+        e_src = e if st.valid[e] or not fill else int(st.fill[e])
+        if not st.valid[e_src]:
+            return jnp.zeros_like(_take(x, 0, axis))
+        d = _take(x, int(st.plus[e_src]), axis) - _take(x, int(st.minus[e_src]), axis)
+        return d if st.coef[e_src] == 1 else st.coef[e_src] * d
+
+    pieces = [row(e) for e in range(lo)] + [interior] + [row(e) for e in range(hi, st.n)]
+    return jnp.concatenate(pieces, axis=axis) if len(pieces) > 1 else interior
+
+
+def axis_stencils(disc: Discretization, shape: tuple[int, int]) -> tuple[Stencil1D, Stencil1D]:
+    """The x table (along a row, length W) and the y table (along a column, length H).
+
+    The y table is written for y increasing with the row index; for ``y_axis="up"`` it applies to
+    the rows in reverse order.
+    """
+    height, width = disc.check_shape(shape)
+    return (
+        stencil_1d(disc.scheme, disc.boundary, width),
+        stencil_1d(disc.scheme, disc.boundary, height),
+    )
+
+
+def _y_frame(disc: Discretization, x: jax.Array) -> jax.Array:
+    """Map rows between the image frame and the frame where y grows with the row index."""
+    return x[..., ::-1, :] if disc.y_axis == "up" else x
+
+
+def gradient(h: jax.Array, disc: Discretization, *, fill: bool = False) -> tuple[jax.Array, jax.Array]:
+    """``(p, q) = (σx dx(h), σy dy(h))`` on the image grid: Eq 3 (one-sided) or Eq 5 (centred).
+
+    Works on any leading batch dimensions: `h` has shape ``(..., H, W)``. With `fill`, derivatives
+    the free boundary leaves undefined copy their neighbour, as the forward model needs.
+    """
+    st_x, st_y = axis_stencils(disc, h.shape[-2:])
+    sx, sy = disc.scale
+    p = sx * apply_1d(st_x, h, axis=-1, fill=fill)
+    q = sy * _y_frame(disc, apply_1d(st_y, _y_frame(disc, h), axis=-2, fill=fill))
+    return p, q
+
+
+def valid_mask(disc: Discretization, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Where `p` and `q` are equations of the inverse problem (all True except on a free boundary)."""
+    st_x, st_y = axis_stencils(disc, shape)
+    height, width = shape
+    mask_p = np.broadcast_to(st_x.valid[None, :], (height, width))
+    valid_y = st_y.valid[::-1] if disc.y_axis == "up" else st_y.valid
+    mask_q = np.broadcast_to(valid_y[:, None], (height, width))
+    return mask_p, mask_q
+
+
+def divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
+    """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence)."""
+    shape = p.shape
+    primal = jax.ShapeDtypeStruct(shape, p.dtype)
+    (out,) = jax.linear_transpose(lambda h: gradient(h, disc), primal)((p, q))
+    return out
+
+
+def gradient_operator(
+    disc: Discretization, shape: tuple[int, int], dtype=None
+) -> lx.FunctionLinearOperator:
+    """``D`` as a matrix-free `lineax` operator from ``(H, W)`` heights to ``(p, q)``."""
+    disc.check_shape(shape)
+    dtype = jnp.result_type(float) if dtype is None else dtype
+    structure = jax.ShapeDtypeStruct(tuple(shape), dtype)
+    return lx.FunctionLinearOperator(functools.partial(gradient, disc=disc), structure)
+
+
+def _reversal(n: int) -> np.ndarray:
+    return np.eye(n)[::-1]
+
+
+def gradient_matrix(disc: Discretization, shape: tuple[int, int]) -> np.ndarray:
+    """The dense ``(2 H W) × (H W)`` matrix of `gradient`, rows ``[p.ravel(), q.ravel()]``.
+
+    Assembled from the tables with Kronecker products, independently of the matrix-free code;
+    meant for tests and small problems.
+    """
+    st_x, st_y = axis_stencils(disc, shape)
+    height, width = shape
+    mx = st_x.matrix()
+    my = st_y.matrix()
+    if disc.y_axis == "up":
+        j = _reversal(height)
+        my = j @ my @ j
+    sx, sy = disc.scale
+    return np.vstack([sx * np.kron(np.eye(height), mx), sy * np.kron(my, np.eye(width))])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class NullSpace:
+    """The free constants of a discretization on a shape: the null space of its gradient.
+
+    The gradient is the weighted incidence matrix of a graph on the pixels (see `_stencil`), so its
+    null space is spanned by the indicators of the graph's connected components: `labels` gives
+    each pixel's component, `root_pixels` the ``(row, column)`` where the telescoping inverse
+    takes each component's constant. For wrap-around centred differences on an even grid these
+    are the seed's ``h00, h10, h01, h11`` (Section 3.2).
+    """
+
+    labels: np.ndarray
+    root_pixels: tuple[tuple[int, int], ...]
+
+    @property
+    def dimension(self) -> int:
+        return len(self.root_pixels)
+
+    def basis(self, dtype=np.float64) -> np.ndarray:
+        """An orthonormal basis, shape ``(dimension, H, W)``."""
+        onehot = (self.labels[None] == np.arange(self.dimension)[:, None, None]).astype(dtype)
+        return onehot / np.sqrt(onehot.sum(axis=(1, 2), keepdims=True))
+
+    def project_out(self, h: jax.Array) -> jax.Array:
+        """`h` minus its orthogonal projection on the null space (each component's mean removed)."""
+        labels = jnp.asarray(self.labels)
+        sums = jax.ops.segment_sum(h.reshape(-1), labels.reshape(-1), self.dimension)
+        counts = np.bincount(self.labels.reshape(-1), minlength=self.dimension)
+        return h - (sums / counts)[labels]
+
+
+@functools.lru_cache(maxsize=128)
+def null_space(disc: Discretization, shape: tuple[int, int]) -> NullSpace:
+    """The free constants of `disc` on `shape` ``(H, W)``: how many, where, and a basis.
+
+    The 2-D graph is the product of the x graph along each row and the y graph along each column,
+    so its components are the pairs of 1-D components: the dimension is the product of the 1-D
+    counts.
+    """
+    height, width = disc.check_shape(tuple(shape))
+    lab_x = components_1d(disc.scheme, disc.boundary, width)
+    lab_y = components_1d(disc.scheme, disc.boundary, height)
+    n_x = int(lab_x.max()) + 1
+    roots_x = [int(np.nonzero(lab_x == c)[0][0]) for c in range(n_x)]
+    roots_y = [int(np.nonzero(lab_y == c)[0][0]) for c in range(int(lab_y.max()) + 1)]
+    if disc.y_axis == "up":
+        lab_y = lab_y[::-1]
+        roots_y = [height - 1 - r for r in roots_y]
+    labels = lab_y[:, None] * n_x + lab_x[None, :]
+    labels.setflags(write=False)
+    roots = tuple((ry, rx) for ry in roots_y for rx in roots_x)
+    return NullSpace(labels, roots)

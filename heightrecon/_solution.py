@@ -1,0 +1,90 @@
+"""What every reconstruction method returns, and the interface methods implement."""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._discretization import Discretization
+
+
+class Reconstruction(eqx.Module):
+    """A reconstructed height field and what is known about it.
+
+    A pytree, so it can be returned from `jax.jit` and `jax.vmap`; `method`, `gauge` and
+    `root_pixels` are static.
+
+    - `height`: the heights, shape ``(..., H, W)``.
+    - `free_constants`: the heights at `root_pixels`, one per free constant of the discretization
+      (the null space of its gradient, see `null_space`), as the method fixed them.
+    - `root_pixels`: the ``(row, column)`` of each free constant.
+    - `gauge`: how the free constants were fixed, in words.
+    - `row_residuals`, `column_residuals`: the consistency conditions of each image row, shape
+      ``(..., H, k)``, and of each column, shape ``(..., k, W)`` (Eq 13, 16, 18, 20, 22, 24 and their
+      analogues), in height units; `None` for methods that do not telescope.
+    - `gradient_residual`: root-mean-square of ``D h - g`` over the equations, in slope units.
+    - `converged`, `iterations`, `solver_residual`: the state of an iterative solve (direct methods
+      report `True`, 0 and 0).
+    - `method`: the name of the method that produced it.
+    """
+
+    height: jax.Array
+    free_constants: jax.Array
+    gradient_residual: jax.Array
+    row_residuals: jax.Array | None
+    column_residuals: jax.Array | None
+    converged: jax.Array
+    iterations: jax.Array
+    solver_residual: jax.Array
+    method: str = eqx.field(static=True)
+    gauge: str = eqx.field(static=True)
+    root_pixels: tuple[tuple[int, int], ...] = eqx.field(static=True)
+
+    @property
+    def max_consistency_residual(self) -> jax.Array | None:
+        """The largest consistency residual over all rows and columns."""
+        if self.row_residuals is None:
+            return None
+        parts = [jnp.max(jnp.abs(r), initial=0.0) for r in (self.row_residuals, self.column_residuals)]
+        return jnp.maximum(*parts)
+
+
+class Problem(eqx.Module):
+    """The inverse problem handed to a method: slopes, weights and the discretization.
+
+    - `p`, `q`: measured slopes ``σx dx h`` and ``σy dy h`` (Section 3: ``p = σx A``, ``q = σy B``).
+    - `weights_p`, `weights_q`: the user's per-equation weights; `None` means all ones. Equations
+      a free boundary leaves undefined are zero rows of ``D`` and never count, whatever the weight.
+    - `mask`: pixels whose height is unknown are False; `None` means all pixels.
+    - `free_constants`: user-given heights at the root pixels, or `None`.
+    - `quantization_step`: width of one colour code in normal units (0 for float maps).
+    """
+
+    p: jax.Array
+    q: jax.Array
+    weights_p: jax.Array | None
+    weights_q: jax.Array | None
+    mask: jax.Array | None
+    free_constants: jax.Array | None
+    quantization_step: float = eqx.field(static=True)
+    disc: Discretization = eqx.field(static=True)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.p.shape[-2:])
+
+
+class AbstractMethod(eqx.Module):
+    """A way to turn slopes into heights. Subclasses are small immutable configuration objects."""
+
+    name: eqx.AbstractClassVar[str]
+
+    @abc.abstractmethod
+    def solve(self, problem: Problem) -> Reconstruction:
+        """Reconstruct the heights of `problem`."""
+
+    def check(self, problem: Problem) -> None:
+        """Raise `ValueError` if this method cannot solve `problem` (wrong rule, mask, weights)."""

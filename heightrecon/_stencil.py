@@ -1,0 +1,174 @@
+"""One-dimensional difference tables: every boundary rule of Section 2.4 written once.
+
+Each rule, on ``n`` samples, is a table with one row per output sample ``e``::
+
+    d[e] = coef[e] * (h[plus[e]] - h[minus[e]])        if valid[e]
+
+The ghost samples of Eq 7–11 are substituted into the raw difference, so each row is a multiple of
+``e_plus - e_minus``: the difference operator is the weighted incidence matrix of a graph on the
+samples. Everything else derives from the table: the matrix-free application, the dense matrix,
+the null space (the graph's connected components) and the telescoping order (a spanning forest).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+
+from ._discretization import MIN_SAMPLES
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Stencil1D:
+    """The table ``d[e] = coef[e] (h[plus[e]] - h[minus[e]])`` of one rule on `n` samples."""
+
+    n: int
+    plus: np.ndarray
+    minus: np.ndarray
+    coef: np.ndarray
+    valid: np.ndarray  # False where the rule defines no equation (free boundary)
+    fill: np.ndarray  # the row whose value the forward model copies where valid is False
+
+    def matrix(self) -> np.ndarray:
+        """The dense ``n × n`` difference matrix (rows where `valid` is False are zero)."""
+        m = np.zeros((self.n, self.n))
+        rows = np.nonzero(self.valid)[0]
+        m[rows, self.plus[rows]] += self.coef[rows]
+        m[rows, self.minus[rows]] -= self.coef[rows]
+        return m
+
+    def interior(self) -> tuple[int, int, int, int]:
+        """The longest run ``lo <= e < hi`` of rows ``h[e + ahead] - h[e - behind]`` with unit
+        coefficient, as ``(lo, hi, ahead, behind)``; rows outside it are boundary rows."""
+        e = np.arange(self.n)
+        ahead = self.plus - e
+        behind = e - self.minus
+        mid = self.n // 2
+        pattern = (ahead[mid], behind[mid])
+        regular = (ahead == pattern[0]) & (behind == pattern[1]) & (self.coef == 1) & self.valid
+        lo = hi = mid
+        while lo > 0 and regular[lo - 1]:
+            lo -= 1
+        while hi < self.n and regular[hi]:
+            hi += 1
+        return lo, hi, int(pattern[0]), int(pattern[1])
+
+
+@functools.lru_cache(maxsize=256)
+def stencil_1d(scheme: str, boundary: str, n: int) -> Stencil1D:
+    """The difference table of `scheme` and `boundary` on `n` samples (Eq 3, 5, 7–11)."""
+    if n < MIN_SAMPLES[scheme]:
+        raise ValueError(
+            f"{scheme} differences need at least {MIN_SAMPLES[scheme]} samples; got {n}."
+        )
+    e = np.arange(n)
+    coef = np.ones(n)
+    valid = np.ones(n, dtype=bool)
+    fill = e.copy()
+    if scheme == "one-sided":  # d[e] = h[e+1] - h[e], Eq 3
+        plus, minus = e + 1, e.copy()
+        if boundary == "wrap":  # Eq 8: h[n] = h[0]
+            plus[-1] = 0
+        else:  # Eq 7: h[n] = 2 h[n-1] - h[n-2], so d[n-1] = h[n-1] - h[n-2]
+            plus[-1], minus[-1] = n - 1, n - 2
+            if boundary == "free":
+                valid[-1] = False
+                fill[-1] = n - 2
+    else:  # d[e] = h[e+1] - h[e-1], Eq 5
+        plus, minus = e + 1, e - 1
+        if boundary == "wrap":  # Eq 11
+            plus[-1], minus[0] = 0, n - 1
+        elif boundary == "extrapolate":  # Eq 10: h[-1] = 2 h[0] - h[1], h[n] = 2 h[n-1] - h[n-2]
+            plus[0], minus[0], coef[0] = 1, 0, 2.0
+            plus[-1], minus[-1], coef[-1] = n - 1, n - 2, 2.0
+        else:  # Eq 9: h[-1] = h[0] + h[1] - h[2], h[n] = h[n-1] + h[n-2] - h[n-3]
+            plus[0], minus[0] = 2, 0
+            plus[-1], minus[-1] = n - 1, n - 3
+            if boundary == "free":
+                valid[0] = valid[-1] = False
+                fill[0], fill[-1] = 1, n - 2
+    for array in (plus, minus, coef, valid, fill):
+        array.setflags(write=False)
+    return Stencil1D(n, plus, minus, coef, valid, fill)
+
+
+@functools.lru_cache(maxsize=256)
+def components_1d(scheme: str, boundary: str, n: int) -> np.ndarray:
+    """Label of the connected component of each sample in the difference graph.
+
+    Labels are ``0, 1, ...`` in order of each component's smallest sample. Their indicator vectors
+    span the null space of the 1-D difference matrix.
+    """
+    st = stencil_1d(scheme, boundary, n)
+    parent = np.arange(n)
+
+    def find(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    for e in np.nonzero(st.valid)[0]:
+        a, b = find(st.plus[e]), find(st.minus[e])
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+    roots = np.array([find(k) for k in range(n)])
+    _, labels = np.unique(roots, return_inverse=True)
+    labels.setflags(write=False)
+    return labels
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Forest1D:
+    """A spanning forest of the 1-D difference graph, in the order the seed telescopes.
+
+    ``h[k] = h[parent[k]] + sign[k] * d[edge[k]] / coef[edge[k]]`` for every non-root ``k``.
+    `roots` are the smallest sample of each component; `cycles` are the valid rows not in the
+    forest, whose equations become the consistency conditions (Eq 13, 16, 18, 20, 22, 24).
+    """
+
+    roots: np.ndarray
+    parent: np.ndarray
+    edge: np.ndarray
+    sign: np.ndarray
+    cycles: np.ndarray
+
+
+@functools.lru_cache(maxsize=256)
+def forest_1d(scheme: str, boundary: str, n: int) -> Forest1D:
+    """Sweep the rows in order, stepping forward (``plus`` from ``minus``) while possible.
+
+    This reproduces the seed's sums: Eq 12 for one-sided differences, Eq 17 and 19 for the two
+    parity cycles of centred ones; on an odd centred wrap-around the second sweep carries the even
+    cycle on into the odd samples, merging them.
+    """
+    st = stencil_1d(scheme, boundary, n)
+    labels = components_1d(scheme, boundary, n)
+    roots = np.array([np.nonzero(labels == c)[0][0] for c in range(labels.max() + 1)])
+    known = np.zeros(n, dtype=bool)
+    known[roots] = True
+    parent = np.arange(n)
+    edge = np.full(n, -1)
+    sign = np.zeros(n)
+    used = np.zeros(n, dtype=bool)
+    for backward in (False, True):
+        progress = True
+        while progress and not known.all():
+            progress = False
+            for e in np.nonzero(st.valid & ~used)[0]:
+                a, b = st.plus[e], st.minus[e]
+                if known[b] and not known[a]:
+                    child, par, s = a, b, 1.0
+                elif backward and known[a] and not known[b]:
+                    child, par, s = b, a, -1.0
+                else:
+                    continue
+                known[child], parent[child], edge[child], sign[child] = True, par, e, s
+                used[e] = progress = True
+    assert known.all()
+    cycles = np.nonzero(st.valid & ~used)[0]
+    for array in (roots, parent, edge, sign, cycles):
+        array.setflags(write=False)
+    return Forest1D(roots, parent, edge, sign, cycles)

@@ -1,0 +1,103 @@
+"""Height fields written from their formulas, for tests, benchmarks and the demo.
+
+Each function returns heights of shape ``(H, W)`` sampled on ``x, y ∈ [0, 1)`` (periodic surfaces)
+or ``[0, 1]`` (the others), in the working float dtype.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+
+def _grid(shape, periodic: bool):
+    height, width = shape
+    if periodic:
+        x = np.arange(width) / width
+        y = np.arange(height) / height
+    else:
+        x = np.linspace(0.0, 1.0, width)
+        y = np.linspace(0.0, 1.0, height)
+    return np.meshgrid(x, y)
+
+
+def _as_float(h: np.ndarray):
+    return jnp.asarray(h, dtype=jnp.result_type(float))
+
+
+def sinusoid(shape, *, frequencies=(2, 3), amplitude=0.5):
+    """``a sin(2π fx x) cos(2π fy y)``: smooth and periodic."""
+    x, y = _grid(shape, periodic=True)
+    fx, fy = frequencies
+    return _as_float(amplitude * np.sin(2 * np.pi * fx * x) * np.cos(2 * np.pi * fy * y))
+
+
+def gaussian_bumps(shape, *, seed=0, count=6, width=0.08):
+    """A sum of Gaussian bumps of random sign at random places."""
+    rng = np.random.default_rng(seed)
+    x, y = _grid(shape, periodic=False)
+    h = np.zeros(x.shape)
+    for cx, cy, a in zip(rng.uniform(0.15, 0.85, count), rng.uniform(0.15, 0.85, count),
+                         rng.uniform(-1, 1, count)):
+        h += a * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * width**2))
+    return _as_float(h)
+
+
+def peaks(shape):
+    """The classic "peaks" function on ``[-3, 3]²``, scaled to a height range of about 1."""
+    x, y = _grid(shape, periodic=False)
+    x, y = 6 * x - 3, 6 * y - 3
+    z = (3 * (1 - x) ** 2 * np.exp(-(x**2) - (y + 1) ** 2)
+         - 10 * (x / 5 - x**3 - y**5) * np.exp(-(x**2) - y**2)
+         - np.exp(-((x + 1) ** 2) - y**2) / 3)
+    return _as_float(z / 16)
+
+
+def cone(shape, *, apex=(0.5, 0.5), radius=0.4):
+    """A cone (tent) ``max(0, 1 - r/R)``: slope discontinuities at the apex and the rim."""
+    x, y = _grid(shape, periodic=False)
+    r = np.hypot(x - apex[0], y - apex[1])
+    return _as_float(np.maximum(0.0, 1 - r / radius))
+
+
+def sphere_cap(shape, *, radius=0.6, centre=(0.5, 0.5)):
+    """The cap of a sphere of `radius` sticking out of the plane, ``sqrt(R² - r²) - R/2``."""
+    x, y = _grid(shape, periodic=False)
+    r2 = (x - centre[0]) ** 2 + (y - centre[1]) ** 2
+    base = radius / 2
+    return _as_float(np.maximum(np.sqrt(np.maximum(radius**2 - r2, 0.0)), base) - base)
+
+
+def vase(shape):
+    """The "vase" profile: a surface of revolution about the y axis (a standard test shape)."""
+    x, y = _grid(shape, periodic=False)
+    yy = 1.6 * y - 0.8
+    profile = 0.15 * (1 + np.cos(2 * np.pi * yy)) + 0.1 * np.sin(np.pi * (yy + 0.8) / 1.6) + 0.05
+    xx = x - 0.5
+    return _as_float(np.sqrt(np.maximum(profile**2 - xx**2, 0.0)))
+
+
+def bricks(shape=(256, 256), *, rows=8, columns=4, mortar=0.06, bevel=0.04, seed=0):
+    """A procedural brick wall in ``[0, 1]``, tileable: raised bricks with bevelled edges, offset
+    courses, mortar grooves and a little surface texture.
+
+    The default data of `heightrecon demo`; shaped like the seed's brick example (Section 2.5).
+    """
+    height, width = shape
+    rng = np.random.default_rng(seed)
+    y = (np.arange(height) + 0.5) / height * rows
+    x = (np.arange(width) + 0.5) / width * columns
+    xx, yy = np.meshgrid(x, y)
+    course = np.floor(yy).astype(int)
+    xs = xx + 0.5 * (course % 2)
+    fx = xs - np.floor(xs)
+    fy = yy - np.floor(yy)
+    # Distance to the nearest mortar line, in brick-height units.
+    d = np.minimum(np.minimum(fy, 1 - fy), np.minimum(fx, 1 - fx) * (rows / columns) * width / height)
+    profile = np.clip((d - mortar / 2) / bevel, 0.0, 1.0)
+    brick_id = course * 1000 + np.floor(xs).astype(int) % columns
+    tone = rng.uniform(0.75, 1.0, size=(rows + 1) * 1000)[brick_id % ((rows + 1) * 1000)]
+    kx, ky = np.meshgrid(np.arange(width) / width, np.arange(height) / height)
+    texture = 0.03 * np.sin(2 * np.pi * (7 * kx + 3 * ky)) * np.sin(2 * np.pi * (5 * ky - 2 * kx))
+    h = 0.1 + 0.8 * profile * tone + texture * profile
+    return _as_float(np.clip(h, 0.0, 1.0))
