@@ -1,0 +1,140 @@
+"""Shared fixtures and the independent references the core tests compare against.
+
+The references here are written straight from the seed's equations (D. Eberly, "Reconstructing a
+Height Field from a Normal Map", Eq 3–11) with plain numpy: the height array is padded with the
+ghost samples of Section 2.4 and the plain difference of Eq 3 or Eq 5 is taken. They share no code
+with `heightrecon`.
+
+x64: modules that check exactness ask for the `x64` fixture (``pytestmark =
+pytest.mark.usefixtures("x64")``); it turns 64-bit floats on for that module only, so float32
+behaviour elsewhere (the default) is left as users see it.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import numpy as np
+import pytest
+
+SCHEMES = ("one-sided", "centred")
+BOUNDARIES = ("wrap", "extrapolate", "duplicate", "free")
+Y_AXES = ("down", "up")
+#: Fewest samples per axis that each scheme's rules are defined on (Eq 7 reads h[n-2], Eq 9 h[n-3]).
+MIN_SAMPLES = {"one-sided": 2, "centred": 3}
+
+#: Every (scheme, boundary, y_axis, left_handed) combination.
+COMBINATIONS = tuple(itertools.product(SCHEMES, BOUNDARIES, Y_AXES, (False, True)))
+
+
+def combination_id(combo) -> str:
+    scheme, boundary, y_axis, left = combo
+    return f"{scheme}-{boundary}-y{y_axis}-{'left' if left else 'right'}"
+
+
+@pytest.fixture(scope="module")
+def x64():
+    """64-bit floats for the whole module that uses it."""
+    with jax.enable_x64(True):
+        yield
+
+
+# --------------------------------------------------------------------------------------------
+# Ghost-cell reference of the seed's boundary rules (Section 2.4), numpy only.
+# --------------------------------------------------------------------------------------------
+
+
+def ghost_difference(h: np.ndarray, scheme: str, boundary: str, *, fill: bool) -> np.ndarray:
+    """Raw differences along the last axis, from ghost samples per Eq 7–11.
+
+    One-sided: ``d[e] = h[e+1] - h[e]`` (Eq 3) with the ghost ``h[n]``. Centred:
+    ``d[e] = h[e+1] - h[e-1]`` (Eq 5) with the ghosts ``h[-1]`` and ``h[n]``.
+
+    The free boundary defines no ghost: its boundary differences are missing. They are 0 when
+    ``fill`` is False (no equation) and copy their neighbour's estimate when ``fill`` is True (the
+    forward model).
+    """
+    h = np.asarray(h, dtype=np.float64)
+    n = h.shape[-1]
+    first, second, third = h[..., 0], h[..., 1], h[..., 2] if n > 2 else None
+    last, last2 = h[..., n - 1], h[..., n - 2]
+    last3 = h[..., n - 3] if n > 2 else None
+    if scheme == "one-sided":
+        if boundary == "wrap":  # Eq 8: h[c] = h[0]
+            ghost_hi = first
+        elif boundary in ("extrapolate", "duplicate"):  # Eq 7 (both rules, one-sided)
+            ghost_hi = 2 * last - last2
+        else:
+            ghost_hi = np.full_like(last, np.nan)
+        padded = np.concatenate([h, ghost_hi[..., None]], axis=-1)
+        d = padded[..., 1:] - padded[..., :-1]
+        if boundary == "free":
+            d[..., n - 1] = d[..., n - 2] if fill else 0.0
+        return d
+    if boundary == "wrap":  # Eq 11
+        ghost_lo, ghost_hi = last, first
+    elif boundary == "extrapolate":  # Eq 10
+        ghost_lo, ghost_hi = 2 * first - second, 2 * last - last2
+    elif boundary == "duplicate":  # Eq 9
+        ghost_lo = first + second - third
+        ghost_hi = last + last2 - last3
+    else:
+        ghost_lo = ghost_hi = np.full_like(last, np.nan)
+    padded = np.concatenate([ghost_lo[..., None], h, ghost_hi[..., None]], axis=-1)
+    d = padded[..., 2:] - padded[..., :-2]
+    if boundary == "free":
+        d[..., 0] = d[..., 1] if fill else 0.0
+        d[..., n - 1] = d[..., n - 2] if fill else 0.0
+    return d
+
+
+def ghost_defined(n: int, scheme: str, boundary: str) -> np.ndarray:
+    """Which of the ``n`` differences along an axis are equations (all but a free boundary's)."""
+    defined = np.ones(n, dtype=bool)
+    if boundary == "free":
+        defined[-1] = False
+        if scheme == "centred":
+            defined[0] = False
+    return defined
+
+
+def ghost_gradient(h, scheme, boundary, scale, y_axis, *, fill: bool):
+    """``(p, q)`` on the image grid ``[row, column]``: ``p`` along x (columns), ``q`` along y.
+
+    For ``y_axis="up"`` the y samples are the rows read bottom-up, so the y difference runs up the
+    image (centred: ``h[row-1] - h[row+1]``).
+    """
+    h = np.asarray(h, dtype=np.float64)
+    sx, sy = scale
+    p = sx * ghost_difference(h, scheme, boundary, fill=fill)
+    columns = np.swapaxes(h, -1, -2)  # y samples along the last axis, y grows with the row index
+    if y_axis == "up":
+        columns = columns[..., ::-1]
+    dy = ghost_difference(columns, scheme, boundary, fill=fill)
+    if y_axis == "up":
+        dy = dy[..., ::-1]
+    q = sy * np.swapaxes(dy, -1, -2)
+    return p, q
+
+
+def ghost_matrix(scheme, boundary, scale, y_axis, shape) -> np.ndarray:
+    """The dense ``(2HW) × (HW)`` matrix of the reference gradient (fill=False), rows ``[p, q]``."""
+    height, width = shape
+    size = height * width
+    basis = np.eye(size).reshape(size, height, width)
+    p, q = ghost_gradient(basis, scheme, boundary, scale, y_axis, fill=False)
+    return np.concatenate([p.reshape(size, size), q.reshape(size, size)], axis=1).T
+
+
+def null_basis(matrix: np.ndarray, rtol: float = 1e-10) -> np.ndarray:
+    """Orthonormal basis (columns) of the null space of `matrix`, by dense SVD."""
+    _, s, vt = np.linalg.svd(matrix)
+    rank = int(np.sum(s > rtol * s[0])) if s.size else 0
+    return vt[rank:].T
+
+
+def seed_frame(x: np.ndarray, y_axis: str) -> np.ndarray:
+    """Image rows → the seed's ``j`` index (y grows with ``j``): reversed rows for y up."""
+    x = np.asarray(x)
+    return x[..., ::-1, :] if y_axis == "up" else x
