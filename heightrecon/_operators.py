@@ -41,7 +41,8 @@ def apply_1d(st: Stencil1D, x: jax.Array, axis: int, *, fill: bool = False) -> j
         if not st.valid[e_src]:
             return jnp.zeros_like(_take(x, 0, axis))
         d = _take(x, int(st.plus[e_src]), axis) - _take(x, int(st.minus[e_src]), axis)
-        return d if st.coef[e_src] == 1 else st.coef[e_src] * d
+        # A Python float is weakly typed: the coefficient keeps the dtype of `x` (float32 stays float32).
+        return d if st.coef[e_src] == 1 else float(st.coef[e_src]) * d
 
     pieces = [row(e) for e in range(lo)] + [interior] + [row(e) for e in range(hi, st.n)]
     return jnp.concatenate(pieces, axis=axis) if len(pieces) > 1 else interior

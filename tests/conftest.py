@@ -12,6 +12,7 @@ behaviour elsewhere (the default) is left as users see it.
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import jax
@@ -38,6 +39,13 @@ def x64():
     """64-bit floats for the whole module that uses it."""
     with jax.enable_x64(True):
         yield
+
+
+@functools.partial(jax.jit, static_argnums=(0, 2))
+def apply_each(fn, x, discs):
+    """``tuple(fn(x, d) for d in discs)`` as one compiled program (one compilation instead of
+    one per discretization keeps the suite fast)."""
+    return tuple(fn(x, d) for d in discs)
 
 
 # --------------------------------------------------------------------------------------------
