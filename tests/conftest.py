@@ -126,6 +126,15 @@ def ghost_gradient(h, scheme, boundary, scale, y_axis, *, fill: bool):
     return p, q
 
 
+def reference_normals(h, scheme, boundary, scale, y_axis, left_handed):
+    """Eq 4 / Eq 6 on the ghost-cell slopes: ``(∓σ dx, ∓σ dy, 1) / sqrt(1 + (σ dx)² + (σ dy)²)``,
+    minus signs for right-handed maps, plus for left-handed ones (Section 2.3)."""
+    p, q = ghost_gradient(h, scheme, boundary, scale, y_axis, fill=True)
+    sign = 1.0 if left_handed else -1.0
+    length = np.sqrt(1.0 + p**2 + q**2)
+    return np.stack([sign * p / length, sign * q / length, 1.0 / length], axis=-1)
+
+
 def ghost_matrix(scheme, boundary, scale, y_axis, shape) -> np.ndarray:
     """The dense ``(2HW) × (HW)`` matrix of the reference gradient (fill=False), rows ``[p, q]``."""
     height, width = shape
