@@ -307,7 +307,8 @@ def write_image(path, pixels: np.ndarray, *, overwrite: bool = False,
 class HeightImage:
     """A height field as a file holds it.
 
-    - `height`: float64 heights ``(H, W)``; for integer files ``offset + scale * code``.
+    - `height`: float64 heights ``(H, W)``; for integer files ``offset + scale * code``; NaN
+      where a float file marks a height unknown.
     - `offset`, `scale`: the map from codes to heights (`None` for float files).
     - `path`: the file, if any.
     - `source`: how the heights were obtained, in words.
@@ -370,9 +371,9 @@ def read_height(path) -> HeightImage:
         else:
             height = values.astype(np.float64)
             source = f"{kind}: heights as stored"
-    if not np.all(np.isfinite(height)):
-        bad = int(np.size(height) - np.count_nonzero(np.isfinite(height)))
-        raise ValueError(f"{path}: {bad} height value(s) are NaN or infinite.")
+    if np.any(np.isinf(height)):
+        bad = int(np.count_nonzero(np.isinf(height)))
+        raise ValueError(f"{path}: {bad} height value(s) are infinite.")
     return HeightImage(height, offset, scale, path, source)
 
 
@@ -410,6 +411,7 @@ def write_height(path, height, *, bits: int = 16, overwrite: bool = False,
     - `.exr`, `.tif`/`.tiff`: float32.
     - `.npy`: the array's own float dtype (float64 stays float64).
 
+    Float formats keep NaN, which marks unknown heights (pixels outside a mask); a PNG cannot.
     The returned `HeightImage` has the heights exactly as `read_height` will return them.
     """
     path = Path(path)
@@ -419,10 +421,13 @@ def write_height(path, height, *, bits: int = 16, overwrite: bool = False,
         h = h[..., 0]
     if h.ndim != 2 or h.dtype.kind not in "uif":
         raise ValueError(f"heights must be a numeric (H, W) array; got {h.dtype} {h.shape}.")
-    if not np.all(np.isfinite(h)):
-        raise ValueError("heights contain NaN or infinite values; they cannot be stored.")
+    if np.any(np.isinf(h)):
+        raise ValueError("heights contain infinite values; they cannot be stored.")
     extra = dict(attributes or {})
     if suffix == ".png":
+        if np.any(np.isnan(h)):
+            raise ValueError(f"{path}: a PNG cannot store unknown (NaN) heights; fill them first or "
+                             "write .exr, .tif or .npy, which keep NaN.")
         codes, offset, scale = quantize_height(h, bits)
         extra.update({OFFSET_KEY: repr(offset), SCALE_KEY: repr(scale),
                       "ImageDescription": f"heights = {OFFSET_KEY} + {SCALE_KEY} * code"})
@@ -460,6 +465,8 @@ class NormalMap:
     - `dtype`, `channels`: the file's pixel type and channel names.
     - `metadata`: the ``heightrecon:*`` attributes found in the file.
     - `notes`: what was detected or assumed, in words.
+    - `plausible`: whether the decoded vectors look like normals (near unit length, z mostly
+      positive); `False` for a colour texture or a map read with the wrong layout or range.
     """
 
     normals: np.ndarray
@@ -473,6 +480,7 @@ class NormalMap:
     channels: tuple[str, ...]
     metadata: dict
     notes: tuple[str, ...]
+    plausible: bool = True
     path: Path | None = None
 
     @property
@@ -615,12 +623,14 @@ def normal_map_from_pixels(pixels, *, layout: str = "auto", value_range: str = "
 
     if layout == "rgb":
         normals = decoded((0, 1, 2), value_range)
-        if not _plausible(normals):
+        plausible = _plausible(normals)
+        if not plausible:
             notes.append(f"the vectors are not unit vectors with z > 0 (median length error "
                          f"{_unit_error(normals):.2f}): is this a normal map? (try layout='rg' or "
                          "'ag', or value_range=)")
     else:
         normals, clipped = _rebuild_z(decoded((0, 1) if layout == "rg" else (3, 1), value_range))
+        plausible = True
         if clipped:
             notes.append(f"{clipped} pixel(s) with x² + y² ≥ 1: z clamped to {Z_MIN:g}")
 
@@ -648,6 +658,7 @@ def normal_map_from_pixels(pixels, *, layout: str = "auto", value_range: str = "
             looks = _unit_error(2 * linear - 1) < _unit_error(normals)
         if looks:
             srgb = "looks"
+            plausible = True  # a normal map, only wrongly encoded
             shown = ", ".join(f"{m * 255:.0f}" for m in medians)
             warnings.warn(
                 f"{name}: the neutral value is {shown} of 255 instead of 128: the map looks saved as "
@@ -661,7 +672,8 @@ def normal_map_from_pixels(pixels, *, layout: str = "auto", value_range: str = "
     return NormalMap(normals=normals, valid=valid, bits=bits, layout=layout,
                      value_range=value_range, rounding=rounding, srgb=srgb, dtype=str(dtype),
                      channels=tuple(info.get("channels", ())), metadata=metadata,
-                     notes=tuple(notes), path=Path(path) if path is not None else None)
+                     notes=tuple(notes), plausible=plausible,
+                     path=Path(path) if path is not None else None)
 
 
 def read_normal_map(path, *, layout: str = "auto", value_range: str = "auto",

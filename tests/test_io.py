@@ -150,12 +150,22 @@ def test_height_from_colour_texture_is_the_seeds_intensity():
     assert "intensity" in back.source
 
 
-def test_height_with_nan_is_refused(tmp_path):
-    with pytest.raises(ValueError, match="NaN or infinite"):
-        io.write_height(tmp_path / "h.exr", np.array([[0.0, np.nan], [1.0, 2.0]]))
+@pytest.mark.parametrize("suffix", [".exr", ".tif", ".npy"])
+def test_unknown_heights_survive_float_files(tmp_path, suffix):
+    h = np.array([[0.0, np.nan], [1.0, 2.0]])
+    io.write_height(tmp_path / f"h{suffix}", h)
+    np.testing.assert_array_equal(io.read_height(tmp_path / f"h{suffix}").height, h)
+
+
+def test_unknown_or_infinite_heights_are_refused(tmp_path):
+    with pytest.raises(ValueError, match=r"h\.png: a PNG cannot store unknown \(NaN\) heights"):
+        io.write_height(tmp_path / "h.png", np.array([[0.0, np.nan], [1.0, 2.0]]))
+    with pytest.raises(ValueError, match="infinite values"):
+        io.write_height(tmp_path / "h.exr", np.array([[0.0, np.inf], [1.0, 2.0]]))
     np.save(tmp_path / "h.npy", np.array([[0.0, np.inf], [1.0, 2.0]]))
-    with pytest.raises(ValueError, match=r"h\.npy: 1 height value\(s\) are NaN"):
+    with pytest.raises(ValueError, match=r"h\.npy: 1 height value\(s\) are infinite"):
         io.read_height(tmp_path / "h.npy")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["h.npy"]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,299 @@
+"""The command line: every subcommand, the error policy, and the no-overwrite rule."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import heightrecon as hr
+from heightrecon import io
+from heightrecon.cli import main
+from heightrecon.conventions import as_convention
+from heightrecon.data import bricks_paths
+from heightrecon.surfaces import gaussian_bumps
+
+SHAPE = (32, 28)
+
+
+def _truth():
+    return np.asarray(gaussian_bumps(SHAPE, seed=1), np.float64)
+
+
+def _raw_map(path, convention="opengl", bits=8):
+    """An 8-bit map as an outside tool writes it: no heightrecon metadata."""
+    conv = as_convention(convention)
+    n = np.asarray(hr.normals_from_height(_truth(), conv.discretization("centred", "wrap", 4.0)))
+    io.write_image(path, np.asarray(hr.encode(conv.axes_to_channels(n), bits=bits)))
+    return path
+
+
+def _rmse(h, truth, disc=hr.Discretization("centred", "wrap", 4.0)):
+    """RMSE after removing the free constants (the checkerboards of centred wrap-around)."""
+    return float(hr.rmse_modulo_null_space(h, truth, disc))
+
+
+def _one_error_line(err):
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("heightrecon: error: ")
+    assert "Traceback" not in err
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", [[], ["normals"], ["height"], ["info"], ["batch"], ["demo"]])
+def test_help_on_every_subcommand(capsys, command):
+    with pytest.raises(SystemExit) as exit_:
+        main(command + ["--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: heightrecon")
+    if command:
+        assert "--debug" in out
+
+
+def test_normals_reproduces_the_authors_map_byte_for_byte(tmp_path, capsys):
+    texture, normal_map = bricks_paths()
+    out = tmp_path / "mine.png"
+    assert main(["normals", str(texture), "-o", str(out), "--convention", "seed", "--scale", "4"]) == 0
+    np.testing.assert_array_equal(io.read_image(out), io.read_image(normal_map)[..., :3])
+    text = capsys.readouterr().out
+    assert "intensity (0.2125 R + 0.7154 G + 0.0721 B) / 255" in text
+    assert "convention seed (x-y-z+)" in text and "left-handed, y up" in text
+
+
+def test_normals_then_height_round_trip_uses_the_recorded_settings(tmp_path, capsys):
+    io.write_height(tmp_path / "h.png", _truth())
+    assert main(["normals", str(tmp_path / "h.png"), "-o", str(tmp_path / "n.png"), "--bits", "16",
+                 "--rounding", "round", "--scheme", "one-sided", "--boundary", "free",
+                 "--scale", "2", "--convention", "directx"]) == 0
+    capsys.readouterr()
+    assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "back.exr")]) == 0
+    out = capsys.readouterr().out
+    assert "rounding 'round' (recorded in the file)" in out
+    assert "convention directx (x+y-z+) (recorded in the file)" in out
+    assert "one-sided differences, free boundary, scale 2" in out
+    assert "scheme recorded in the file, boundary recorded in the file, scale recorded in the file" in out
+    assert "residuals: gradient RMS" in out and "method " in out
+    back = io.read_height(tmp_path / "back.exr").height
+    error = np.asarray(hr.error_modulo_null_space(back, _truth(), hr.Discretization("one-sided", "free", 2.0)))
+    assert np.sqrt(np.mean(error**2)) < 1e-3
+
+
+@pytest.mark.parametrize("convention, sign", [("opengl", 1), ("directx", 1), ("seed", -1),
+                                              ("y-x+z+", 1)])
+def test_height_detects_the_convention(tmp_path, capsys, convention, sign):
+    _raw_map(tmp_path / "n.png", convention)
+    assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.png"), "--scale", "4"]) == 0
+    out = capsys.readouterr().out
+    expected = as_convention(convention) if sign > 0 else as_convention(convention).flipped()
+    assert f"detected convention: {expected}, confidence 0.9" in out
+    assert "map of the negated height" in out
+    h = io.read_height(tmp_path / "h.png").height
+    assert _rmse(h, sign * _truth()) < 0.01  # the seed's map reads as -h under the x+ prior
+
+
+def test_height_prior_picks_the_other_sign_pair(tmp_path, capsys):
+    _raw_map(tmp_path / "n.png", "seed")
+    assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.npy"), "--scale", "4",
+                 "--prior", "x-"]) == 0
+    assert "detected convention: seed (x-y-z+)" in capsys.readouterr().out
+    assert _rmse(io.read_height(tmp_path / "h.npy").height, _truth()) < 0.01
+
+
+def test_height_of_a_two_channel_map(tmp_path, capsys):
+    n = np.asarray(hr.normals_from_height(_truth(), hr.Discretization("centred", "wrap", 4.0, y_axis="up")))
+    io.write_image(tmp_path / "rg.png", np.asarray(hr.encode(n, bits=16))[..., :2])
+    assert main(["height", str(tmp_path / "rg.png"), "-o", str(tmp_path / "h.png"), "--scale", "4",
+                 "--convention", "opengl"]) == 0
+    out = capsys.readouterr().out
+    assert "layout rg" in out and "z rebuilt" in out
+    assert _rmse(io.read_height(tmp_path / "h.png").height, _truth()) < 1e-4
+
+
+def test_height_with_a_mask_file(tmp_path, capsys):
+    _raw_map(tmp_path / "n.png")
+    mask = np.full(SHAPE, 255, np.uint8)
+    mask[10:14, 5:9] = 0
+    io.write_image(tmp_path / "mask.png", mask)
+    code = main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.png"), "--scale", "4",
+                 "--mask", str(tmp_path / "mask.png"), "--normalize"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "16 of 896 pixels unusable" in captured.out
+    h = io.read_height(tmp_path / "h.png").height
+    assert h.min() == 0 and h.max() == pytest.approx(1)
+
+
+def test_mask_of_the_wrong_size(tmp_path, capsys):
+    _raw_map(tmp_path / "n.png")
+    io.write_image(tmp_path / "mask.png", np.zeros((4, 4), np.uint8))
+    assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.png"),
+                 "--mask", str(tmp_path / "mask.png")]) == 2
+    assert "the mask is 4 x 4 but the map is 28 x 32" in _one_error_line(capsys.readouterr().err)
+
+
+def test_srgb_map_warns_on_one_line(tmp_path, capsys):
+    codes = np.asarray(hr.encode(np.asarray(hr.normals_from_height(_truth(), hr.Discretization()))))
+    c = codes / 255
+    srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+    io.write_image(tmp_path / "s.png", np.round(srgb * 255).astype(np.uint8))
+    assert main(["info", str(tmp_path / "s.png")]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.startswith("heightrecon: warning: ")
+    assert "looks saved as sRGB by mistake" in captured.err
+    assert len(captured.err.strip().splitlines()) == 1
+    assert "looks sRGB-encoded" in captured.out
+
+
+def test_info_on_a_normal_map(tmp_path, capsys):
+    _raw_map(tmp_path / "n.png", "directx")
+    assert main(["info", str(tmp_path / "n.png")]) == 0
+    out = capsys.readouterr().out
+    assert "size: 28 x 32, 3 channels (R, G, B), uint8" in out
+    assert "kind: normal map, 8-bit codes, layout rgb" in out
+    assert "detected convention (centred, wrap): directx (x+y-z+), confidence" in out
+    assert "invalid pixels: 0 of 896 (0.00 %)" in out
+
+
+def test_info_counts_invalid_pixels(tmp_path, capsys):
+    codes = np.array(io.read_image(_raw_map(tmp_path / "n.png")))
+    alpha = np.full(SHAPE + (1,), 255, np.uint8)
+    alpha[:2] = 0
+    io.write_image(tmp_path / "a.png", np.concatenate([codes, alpha], -1), overwrite=True)
+    assert main(["info", str(tmp_path / "a.png")]) == 0
+    out = capsys.readouterr().out
+    assert "alpha ignored (it varies" in out
+    codes[0, :7] = 0
+    io.write_image(tmp_path / "b.png", codes)
+    assert main(["info", str(tmp_path / "b.png")]) == 0
+    assert "invalid pixels: 7 of 896 (0.78 %)" in capsys.readouterr().out
+
+
+def test_info_on_height_and_colour_images(tmp_path, capsys):
+    io.write_height(tmp_path / "h.png", _truth())
+    assert main(["info", str(tmp_path / "h.png")]) == 0
+    out = capsys.readouterr().out
+    assert "kind: height image" in out and "recorded in the file" in out
+    assert main(["info", str(bricks_paths()[0])]) == 0
+    out = capsys.readouterr().out
+    assert "kind: not a normal map" in out and "colour tags: sRGB, gAMA=1/2.2" in out
+
+
+def test_missing_file(tmp_path, capsys):
+    assert main(["height", str(tmp_path / "nope.png"), "-o", str(tmp_path / "h.png")]) == 2
+    assert "nope.png: no such file" in _one_error_line(capsys.readouterr().err)
+
+
+def test_truncated_png(tmp_path, capsys):
+    _raw_map(tmp_path / "n.png")
+    data = (tmp_path / "n.png").read_bytes()
+    (tmp_path / "cut.png").write_bytes(data[: len(data) // 2])
+    assert main(["info", str(tmp_path / "cut.png")]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "cut.png: " in line and "end of file" in line
+
+
+def test_corrupt_exr(tmp_path, capsys):
+    (tmp_path / "bad.exr").write_bytes(b"\x00" * 100 + bytes(range(256)))
+    assert main(["height", str(tmp_path / "bad.exr"), "-o", str(tmp_path / "h.png")]) == 2
+    assert "bad.exr: cannot read as an image" in _one_error_line(capsys.readouterr().err)
+    assert not (tmp_path / "h.png").exists()
+
+
+def test_bad_convention(tmp_path, capsys):
+    io.write_height(tmp_path / "h.png", _truth())
+    assert main(["normals", str(tmp_path / "h.png"), "-o", str(tmp_path / "n.png"),
+                 "--convention", "x+y+"]) == 2
+    assert "Unknown convention 'x+y+'" in _one_error_line(capsys.readouterr().err)
+
+
+def test_not_a_normal_map(tmp_path, capsys):
+    assert main(["height", str(bricks_paths()[0]), "-o", str(tmp_path / "h.png")]) == 2
+    assert "do not decode to unit normals" in _one_error_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("command", ["normals", "height"])
+def test_existing_output_is_not_overwritten(tmp_path, capsys, command):
+    io.write_height(tmp_path / "h.png", _truth())
+    _raw_map(tmp_path / "n.png")
+    source, target = ("h.png", "n.png") if command == "normals" else ("n.png", "h.png")
+    before = (tmp_path / target).read_bytes()
+    args = [command, str(tmp_path / source), "-o", str(tmp_path / target), "--scale", "4"]
+    assert main(args) == 2
+    assert "file exists; pass overwrite=True (--overwrite)" in _one_error_line(capsys.readouterr().err)
+    assert (tmp_path / target).read_bytes() == before
+    assert main(args + ["--overwrite"]) == 0
+    assert (tmp_path / target).read_bytes() != before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["h.png", "n.png"]
+
+
+def test_batch_skips_a_bad_file_and_reports_it(tmp_path, capsys):
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    _raw_map(maps / "a.png", "opengl")
+    _raw_map(maps / "c.png", "directx")
+    data = (maps / "a.png").read_bytes()
+    (maps / "b.png").write_bytes(data[: len(data) // 2])
+    (maps / "notes.txt").write_text("not an image")
+    out = tmp_path / "out"
+    assert main(["batch", str(maps), "-o", str(out), "--scale", "4"]) == 1
+    captured = capsys.readouterr()
+    assert sorted(p.name for p in out.iterdir()) == ["a_height.png", "c_height.png"]
+    assert "a.png -> " in captured.out and "convention directx" in captured.out
+    assert "batch: 2 of 3 map(s) written to" in captured.out and "1 failed: b.png" in captured.out
+    errors = [line for line in captured.err.splitlines() if line.startswith("heightrecon: error:")]
+    assert len(errors) == 1 and "b.png" in errors[0]
+    assert "[----------------------------] 0/3 a.png" in captured.err  # the progress bar
+    assert "Traceback" not in captured.err
+    # Run again: the outputs exist, so every map fails without --overwrite; with it, all but b.png.
+    assert main(["batch", str(maps), "-o", str(out), "--scale", "4"]) == 1
+    assert "batch: 0 of 3" in capsys.readouterr().out
+    assert main(["batch", str(maps), "-o", str(out), "--scale", "4", "--overwrite",
+                 "--format", "npy"]) == 1
+    assert "batch: 2 of 3" in capsys.readouterr().out
+
+
+def test_batch_on_a_folder_without_maps(tmp_path, capsys):
+    assert main(["batch", str(tmp_path), "-o", str(tmp_path / "out")]) == 2
+    assert "no normal maps" in _one_error_line(capsys.readouterr().err)
+
+
+def test_progress_bar_redraws_on_a_terminal():
+    from heightrecon.cli import _Progress
+
+    class Terminal:
+        text = ""
+
+        def isatty(self):
+            return True
+
+        def write(self, s):
+            self.text += s
+
+        def flush(self):
+            pass
+
+    stream = Terminal()
+    bar = _Progress(4, stream=stream, width=8)
+    bar.show(2, "x.png")
+    bar.clear()
+    assert stream.text == "\r\033[K[####----] 2/4 x.png\r\033[K"
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "heightrecon.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_exit_code_and_no_traceback_in_a_real_process(tmp_path):
+    done = _run("info", str(tmp_path / "missing.exr"))
+    assert done.returncode == 2
+    assert done.stdout == ""
+    assert _one_error_line(done.stderr).endswith("missing.exr: no such file.")
+    debug = _run("info", str(tmp_path / "missing.exr"), "--debug")
+    assert debug.returncode == 2
+    assert "Traceback (most recent call last)" in debug.stderr
+    assert debug.stderr.strip().splitlines()[-1].startswith("heightrecon: error: ")
