@@ -146,7 +146,7 @@ def ghost_matrix(scheme, boundary, scale, y_axis, shape) -> np.ndarray:
 
 def null_basis(matrix: np.ndarray, rtol: float = 1e-10) -> np.ndarray:
     """Orthonormal basis (columns) of the null space of `matrix`, by dense SVD."""
-    _, s, vt = np.linalg.svd(matrix)
+    _, s, vt = np.linalg.svd(matrix, full_matrices=False)  # matrices here are tall or square
     rank = int(np.sum(s > rtol * s[0])) if s.size else 0
     return vt[rank:].T
 

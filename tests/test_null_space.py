@@ -1,0 +1,85 @@
+"""Free constants: `null_space` against the dense SVD nullity of the gradient, for every scheme,
+boundary, y axis and shape from 3×3 to 9×9."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+import heightrecon as hr
+from conftest import BOUNDARIES, SCHEMES, Y_AXES, ghost_matrix, null_basis
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+SCALE = (1.5, 0.5)
+SHAPES = list(itertools.product(range(3, 10), range(3, 10)))
+
+
+@pytest.mark.parametrize("scheme, boundary, y_axis", list(itertools.product(SCHEMES, BOUNDARIES, Y_AXES)))
+def test_dimension_is_the_svd_nullity(scheme, boundary, y_axis):
+    disc = hr.Discretization(scheme, boundary, SCALE, y_axis=y_axis)
+    for shape in SHAPES:
+        reference = ghost_matrix(scheme, boundary, SCALE, y_axis, shape)
+        z = null_basis(reference)  # the truth: dense SVD of the seed's rules
+        ns = hr.null_space(disc, shape)
+        assert ns.dimension == z.shape[1], shape
+        np.testing.assert_allclose(hr.gradient_matrix(disc, shape), reference, atol=1e-15)
+
+        basis = ns.basis().reshape(ns.dimension, -1).T  # columns
+        np.testing.assert_allclose(basis.T @ basis, np.eye(ns.dimension), atol=1e-12)
+        np.testing.assert_allclose(reference @ basis, 0.0, atol=1e-12)
+        # Same span: projecting the SVD null vectors on the library basis changes nothing.
+        np.testing.assert_allclose(basis @ (basis.T @ z), z, atol=1e-10)
+
+        # The root pixels fix the gauge: no null vector vanishes at all of them, i.e. the null
+        # basis restricted to the root pixels is invertible.
+        index = [r * shape[1] + c for r, c in ns.root_pixels]
+        assert abs(np.linalg.det(z[index, :])) > 1e-8
+
+
+def _nullity(scheme, boundary, shape):
+    return null_basis(ghost_matrix(scheme, boundary, (1.0, 1.0), "down", shape)).shape[1]
+
+
+def test_the_seed_counts_appear():
+    """Readable spot checks of what the SVD finds (DESIGN.md §2): the seed's four constants for
+    centred wrap-around on even sizes (Section 3.2), one for one-sided wrap-around (Section 3.1)."""
+    assert _nullity("centred", "wrap", (8, 8)) == 4
+    assert _nullity("centred", "wrap", (8, 7)) == 2
+    assert _nullity("centred", "wrap", (7, 9)) == 1
+    assert _nullity("one-sided", "wrap", (8, 8)) == 1
+    assert _nullity("one-sided", "extrapolate", (7, 8)) == 1
+    assert _nullity("centred", "extrapolate", (8, 8)) == 1
+    assert _nullity("centred", "duplicate", (7, 8)) == 4
+    seed = hr.null_space(hr.seed_example(), (512, 512))
+    assert seed.dimension == 4
+    assert sorted(seed.root_pixels) == [(510, 0), (510, 1), (511, 0), (511, 1)]  # y up
+
+
+def test_centred_wrap_modes_are_the_checkerboards():
+    """For even sizes the free modes are the constant and (-1)^i, (-1)^j, (-1)^(i+j)."""
+    shape = (6, 8)
+    rows, cols = np.indices(shape)
+    modes = np.stack([np.ones(shape), (-1.0) ** cols, (-1.0) ** rows, (-1.0) ** (rows + cols)])
+    matrix = ghost_matrix("centred", "wrap", (1.0, 1.0), "down", shape)
+    np.testing.assert_allclose(matrix @ modes.reshape(4, -1).T, 0.0, atol=1e-14)
+    ns = hr.null_space(hr.Discretization("centred", "wrap"), shape)
+    basis = ns.basis().reshape(4, -1).T
+    flat = modes.reshape(4, -1).T
+    np.testing.assert_allclose(basis @ (basis.T @ flat), flat, atol=1e-12)
+
+
+def test_project_out():
+    disc = hr.Discretization("centred", "duplicate", 1.0, y_axis="up")
+    shape = (5, 6)
+    rng = np.random.default_rng(31)
+    z = null_basis(ghost_matrix("centred", "duplicate", (1.0, 1.0), "up", shape))
+    h = rng.standard_normal(shape)
+    shifted = h + (z @ rng.standard_normal(z.shape[1])).reshape(shape)
+    ns = hr.null_space(disc, shape)
+    a, b = np.asarray(ns.project_out(h)), np.asarray(ns.project_out(shifted))
+    np.testing.assert_allclose(a, b, atol=1e-12)
+    np.testing.assert_allclose(z.T @ a.ravel(), 0.0, atol=1e-12)  # orthogonal to the null space
+    np.testing.assert_allclose(a.ravel(), h.ravel() - z @ (z.T @ h.ravel()), atol=1e-12)
+    np.testing.assert_allclose(hr.error_modulo_null_space(shifted, h, disc), 0.0, atol=1e-12)
+    assert float(hr.rmse_modulo_null_space(h + 1.0, h, disc)) == pytest.approx(0.0, abs=1e-12)
