@@ -17,7 +17,9 @@ from ._operators import (
     gradient_operator,
     null_space,
 )
-from ._reconstruct import Telescoping, reconstruct, slopes_from_normals
+from ._reconstruct import METHODS, choose_method, reconstruct, slopes_from_normals
+from ._regularization import default_weight
+from ._solvers import CG, DCT, FFT, NotConvergedError, Telescoping
 from ._solution import AbstractMethod, Problem, Reconstruction
 
 try:
@@ -27,14 +29,21 @@ except PackageNotFoundError:  # running from a source tree that was never instal
 
 __all__ = [
     "AbstractMethod",
+    "CG",
+    "DCT",
+    "FFT",
+    "METHODS",
+    "NotConvergedError",
     "Discretization",
     "NullSpace",
     "Problem",
     "Reconstruction",
     "Telescoping",
+    "choose_method",
     "compress",
     "decode",
     "decompress",
+    "default_weight",
     "divergence",
     "encode",
     "error_modulo_null_space",

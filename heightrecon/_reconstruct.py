@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-from typing import ClassVar
-
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._discretization import Discretization
 from ._encoding import decode, quantization_step
-from ._operators import gradient, null_space, valid_mask
-from ._solution import AbstractMethod, Problem, Reconstruction
-from ._telescoping import telescope
+from ._operators import null_space
+from ._solution import AbstractMethod, Problem, Reconstruction, StaticMask
+from ._solvers import CG, DCT, FFT, NotConvergedError, Telescoping
 from ._validate import as_float_array, check_finite, check_normals, is_concrete
 
 
@@ -28,68 +27,21 @@ def slopes_from_normals(normals, disc: Discretization) -> tuple[jax.Array, jax.A
     return s * n[..., 0] / n[..., 2], s * n[..., 1] / n[..., 2]
 
 
-def gradient_rms(h: jax.Array, problem: Problem) -> jax.Array:
-    """Root-mean-square of ``D h - g`` over the weighted equations that exist."""
-    p, q = gradient(h, problem.disc)
-    valid_p, valid_q = valid_mask(problem.disc, problem.shape)
-    wp = jnp.asarray(valid_p, p.dtype) * (1 if problem.weights_p is None else problem.weights_p)
-    wq = jnp.asarray(valid_q, q.dtype) * (1 if problem.weights_q is None else problem.weights_q)
-    total = jnp.sum(wp * (p - problem.p) ** 2, axis=(-2, -1)) + jnp.sum(
-        wq * (q - problem.q) ** 2, axis=(-2, -1)
-    )
-    count = jnp.sum(wp > 0, axis=(-2, -1)) + jnp.sum(wq > 0, axis=(-2, -1))
-    return jnp.sqrt(total / jnp.maximum(count, 1))
-
-
-class Telescoping(AbstractMethod):
-    """The exact inverse of Section 3: telescoping sums along rows and columns.
-
-    Exact on noise-free maps for every scheme and boundary rule; on quantized maps the noise
-    accumulates along each sum as a random walk. The free constants are the heights at the root
-    pixels: given, or chosen as the seed does (``h00``, default 0, then the one-sided rule of
-    Section 3.2). Needs every pixel, so no mask and no weights.
-    """
-
-    h00: float = 0.0
-    name: ClassVar[str] = "telescoping"
-
-    def check(self, problem: Problem) -> None:
-        if problem.mask is not None or problem.weights_p is not None:
-            raise ValueError(
-                "Telescoping integrates every row and column, so it takes no mask or weights. "
-                "Use method='cg' for masked or weighted maps."
-            )
-
-    def solve(self, problem: Problem) -> Reconstruction:
-        disc = problem.disc
-        h, constants, row_res, col_res = telescope(
-            problem.p, problem.q, disc, problem.free_constants, self.h00
-        )
-        gauge = "user-given heights at the root pixels" if problem.free_constants is not None else (
-            f"h00 = {self.h00:g}; other constants by the seed's one-sided rule (Section 3.2)"
-        )
-        zero = jnp.zeros(h.shape[:-2], h.dtype)
-        return Reconstruction(
-            height=h,
-            free_constants=constants,
-            gradient_residual=gradient_rms(h, problem),
-            row_residuals=row_res,
-            column_residuals=col_res,
-            converged=jnp.ones(h.shape[:-2], bool),
-            iterations=jnp.zeros(h.shape[:-2], jnp.int32),
-            solver_residual=zero,
-            method=self.name,
-            gauge=gauge,
-            root_pixels=null_space(disc, problem.shape).root_pixels,
-        )
-
-
-METHODS: dict[str, type[AbstractMethod]] = {"telescoping": Telescoping}
+METHODS: dict[str, type[AbstractMethod]] = {
+    method.name: method for method in (Telescoping, FFT, DCT, CG)
+}
 
 
 def choose_method(problem: Problem) -> AbstractMethod:
-    """The method ``method="auto"`` picks for `problem`."""
-    return Telescoping()
+    """The method ``method="auto"`` picks: the exact fast solve where a transform diagonalizes
+    the problem (FFT under wrap-around, DCT for one-sided free boundaries), CG otherwise."""
+    disc = problem.disc
+    plain = problem.mask is None and problem.weights_p is None
+    if plain and disc.boundary == "wrap" and problem.p.ndim >= 2:
+        return FFT()
+    if plain and disc.scheme == "one-sided" and disc.boundary == "free":
+        return DCT()
+    return CG()
 
 
 def _resolve_method(method, problem: Problem) -> AbstractMethod:
@@ -160,13 +112,21 @@ def reconstruct(
         if is_concrete(w) and bool(jnp.any(w < 0)):
             raise ValueError("weights must be non-negative; clip them with numpy.clip(w, 0, None).")
         weights_p = weights_q = w.astype(p.dtype)
-    mask_array = None
+    static_mask = None
     if mask is not None:
-        mask_array = jnp.asarray(mask)
+        if not is_concrete(mask):
+            raise ValueError(
+                "mask must be a concrete boolean array, not a traced value: it sets the structure "
+                "of the problem. Close over it instead of passing it through jax.jit or jax.vmap."
+            )
+        mask_array = np.asarray(mask)
         if mask_array.dtype != bool:
             raise ValueError(f"mask must be a boolean array; got dtype {mask_array.dtype}.")
         if tuple(mask_array.shape) != shape:
             raise ValueError(f"mask must have shape {shape} like the map; got {tuple(mask_array.shape)}.")
+        if not mask_array.any():
+            raise ValueError("mask selects no pixel; pass a mask with some True values.")
+        static_mask = StaticMask(mask_array)
     constants = None
     if free_constants is not None:
         k = null_space(disc, shape).dimension
@@ -183,11 +143,25 @@ def reconstruct(
         q=q,
         weights_p=weights_p,
         weights_q=weights_q,
-        mask=mask_array,
+        mask=static_mask,
         free_constants=constants,
         quantization_step=quantization_step(bits),
         disc=disc,
     )
     solver = _resolve_method(method, problem)
     solver.check(problem)
+    result = _solve(solver, problem)
+    converged = result.converged
+    if getattr(solver, "throw", False) and is_concrete(converged) and not bool(jnp.all(converged)):
+        raise NotConvergedError(
+            f"{solver.name} did not converge in {int(jnp.max(result.iterations))} steps (relative "
+            f"residual {float(jnp.max(result.solver_residual)):.2e}). Raise max_steps, loosen rtol, "
+            f"or pass {type(solver).__name__}(throw=False) to get the unconverged result."
+        )
+    return result
+
+
+@eqx.filter_jit
+def _solve(solver: AbstractMethod, problem: Problem) -> Reconstruction:
+    # One compiled solve per (method, discretization, shape, mask); reused across calls.
     return solver.solve(problem)

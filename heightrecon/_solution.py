@@ -7,8 +7,10 @@ import abc
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._discretization import Discretization
+from ._operators import gradient, valid_mask
 
 
 class Reconstruction(eqx.Module):
@@ -52,13 +54,29 @@ class Reconstruction(eqx.Module):
         return jnp.maximum(*parts)
 
 
+class StaticMask:
+    """A boolean mask held as static (hashable) data: the structure of the problem, not a value
+    to differentiate, so compiled solves are reused for the same mask."""
+
+    def __init__(self, mask):
+        self.array = np.array(mask, dtype=bool)
+        self.array.setflags(write=False)
+        self._key = (self.array.shape, self.array.tobytes())
+
+    def __hash__(self):
+        return hash(self._key)
+
+    def __eq__(self, other):
+        return isinstance(other, StaticMask) and self._key == other._key
+
+
 class Problem(eqx.Module):
     """The inverse problem handed to a method: slopes, weights and the discretization.
 
     - `p`, `q`: measured slopes ``σx dx h`` and ``σy dy h`` (Section 3: ``p = σx A``, ``q = σy B``).
     - `weights_p`, `weights_q`: the user's per-equation weights; `None` means all ones. Equations
       a free boundary leaves undefined are zero rows of ``D`` and never count, whatever the weight.
-    - `mask`: pixels whose height is unknown are False; `None` means all pixels.
+    - `mask`: a `StaticMask`; pixels whose height is unknown are False. `None` means all pixels.
     - `free_constants`: user-given heights at the root pixels, or `None`.
     - `quantization_step`: width of one colour code in normal units (0 for float maps).
     """
@@ -67,8 +85,8 @@ class Problem(eqx.Module):
     q: jax.Array
     weights_p: jax.Array | None
     weights_q: jax.Array | None
-    mask: jax.Array | None
     free_constants: jax.Array | None
+    mask: StaticMask | None = eqx.field(static=True)
     quantization_step: float = eqx.field(static=True)
     disc: Discretization = eqx.field(static=True)
 
@@ -88,3 +106,16 @@ class AbstractMethod(eqx.Module):
 
     def check(self, problem: Problem) -> None:
         """Raise `ValueError` if this method cannot solve `problem` (wrong rule, mask, weights)."""
+
+
+def gradient_rms(h: jax.Array, problem: Problem) -> jax.Array:
+    """Root-mean-square of ``D h - g`` over the weighted equations that exist."""
+    p, q = gradient(h, problem.disc)
+    valid_p, valid_q = valid_mask(problem.disc, problem.shape)
+    wp = jnp.asarray(valid_p, p.dtype) * (1 if problem.weights_p is None else problem.weights_p)
+    wq = jnp.asarray(valid_q, q.dtype) * (1 if problem.weights_q is None else problem.weights_q)
+    total = jnp.sum(wp * (p - problem.p) ** 2, axis=(-2, -1)) + jnp.sum(
+        wq * (q - problem.q) ** 2, axis=(-2, -1)
+    )
+    count = jnp.sum(wp > 0, axis=(-2, -1)) + jnp.sum(wq > 0, axis=(-2, -1))
+    return jnp.sqrt(total / jnp.maximum(count, 1))

@@ -1,0 +1,49 @@
+"""Pieces the least-squares methods share: the gauge, tolerances and the result."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._operators import null_space
+from .._solution import Problem, Reconstruction, gradient_rms
+
+
+def default_rtol(dtype) -> float:
+    """Relative tolerance of iterative solves: tight in float64, loose enough in float32 that the
+    backward (gradient) solve can still meet it."""
+    return 1e-11 if jnp.dtype(dtype) == jnp.float64 else 1e-5
+
+
+def match_free_constants(h: jax.Array, problem: Problem) -> jax.Array:
+    """Shift each null-space component of ``D`` so the heights at the root pixels equal the
+    user's `free_constants`; exact reconstruction on noise-free maps."""
+    ns = null_space(problem.disc, problem.shape)
+    rows, cols = np.asarray(ns.root_pixels).T
+    shift = problem.free_constants - h[..., rows, cols]
+    return h + shift[..., ns.labels]
+
+
+def finish(h: jax.Array, problem: Problem, *, method: str, gauge: str, converged=None,
+           iterations=None, solver_residual=None) -> Reconstruction:
+    """Apply user-given free constants and package the result."""
+    if problem.free_constants is not None:
+        h = match_free_constants(h, problem)
+        gauge = "user-given heights at the root pixels"
+    ns = null_space(problem.disc, problem.shape)
+    rows, cols = np.asarray(ns.root_pixels).T
+    batch = h.shape[:-2]
+    return Reconstruction(
+        height=h,
+        free_constants=h[..., rows, cols],
+        gradient_residual=gradient_rms(jnp.nan_to_num(h), problem),
+        row_residuals=None,
+        column_residuals=None,
+        converged=jnp.ones(batch, bool) if converged is None else converged,
+        iterations=jnp.zeros(batch, jnp.int32) if iterations is None else iterations,
+        solver_residual=jnp.zeros(batch, h.dtype) if solver_residual is None else solver_residual,
+        method=method,
+        gauge=gauge,
+        root_pixels=ns.root_pixels,
+    )

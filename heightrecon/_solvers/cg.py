@@ -1,0 +1,239 @@
+"""Least squares for every other case, by preconditioned matrix-free conjugate gradients."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.fft as jfft
+import lineax as lx
+import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
+
+from .._discretization import Discretization
+from .._operators import _y_frame, axis_stencils, divergence, gradient, null_space
+from .._regularization import curvature, curvature_weights, default_weight
+from .._solution import AbstractMethod, Problem, Reconstruction
+from .._spectral import dct_eigenvalues
+from ._common import default_rtol, finish
+from .fft import check_weight, inverse_symbol
+
+
+class NotConvergedError(ValueError):
+    """An iterative solve stopped before meeting its tolerance."""
+
+
+def equation_mask(disc: Discretization, shape, mask: np.ndarray | None):
+    """Which slope equations count: the rule defines them and all their samples lie in `mask`."""
+    st_x, st_y = axis_stencils(disc, shape)
+    height, width = shape
+    m = np.ones(shape, bool) if mask is None else np.asarray(mask, bool)
+    mx = st_x.valid[None, :] & m[:, st_x.plus] & m[:, st_x.minus]
+    my_frame = m[::-1] if disc.y_axis == "up" else m
+    my = st_y.valid[:, None] & my_frame[st_y.plus, :] & my_frame[st_y.minus, :]
+    my = my[::-1] if disc.y_axis == "up" else my
+    return mx, my
+
+
+def objective_components(disc: Discretization, shape, mask: np.ndarray | None, weight: float):
+    """Label each pixel inside `mask` by the connected component of the objective's graph.
+
+    The graph joins the two samples of every counted slope equation and, when ``λ > 0``, the three
+    samples of every counted second difference. Its components span the null space of the normal
+    equations; the gauge gives each one mean height 0. Pixels outside the mask get label -1.
+    """
+    height, width = shape
+    if mask is None and weight == 0:
+        ns = null_space(disc, shape)
+        return np.asarray(ns.labels), ns.dimension
+    if mask is None:
+        return np.zeros(shape, int), 1
+    m = np.asarray(mask, bool)
+    index = np.arange(height * width).reshape(shape)
+    st_x, st_y = axis_stencils(disc, shape)
+    mx, my = equation_mask(disc, shape, m)
+    rows_y = index[::-1] if disc.y_axis == "up" else index
+    my_frame = my[::-1] if disc.y_axis == "up" else my
+    a = [index[:, st_x.plus][mx], rows_y[st_y.plus, :][my_frame]]
+    b = [index[:, st_x.minus][mx], rows_y[st_y.minus, :][my_frame]]
+    if weight > 0:
+        wx, wy = curvature_weights(disc, m)
+        for axis, w in ((1, wx), (0, wy)):
+            on = w > 0
+            for shift in (1, -1):
+                a.append(index[on])
+                b.append(np.roll(index, shift, axis)[on])
+    a, b = np.concatenate(a), np.concatenate(b)
+    graph = scipy.sparse.coo_matrix((np.ones(a.size), (a, b)), shape=(height * width,) * 2)
+    _, labels = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    labels = labels.reshape(shape)
+    inside = np.unique(labels[m])
+    relabel = np.full(labels.max() + 1, -1)
+    relabel[inside] = np.arange(inside.size)
+    return np.where(m, relabel[labels], -1), inside.size
+
+
+class CG(AbstractMethod):
+    """Least squares ``min Σ w |D h − g|² + λ R(h)`` by preconditioned conjugate gradients.
+
+    For every rule, mask and weighting: the normal equations ``(Dᵀ W D + λ Rᵀ R) h = Dᵀ W g`` are
+    solved matrix-free by `lineax.CG`, preconditioned by the exact FFT (wrap-around) or DCT
+    (otherwise) solve of the nearest unmasked, unweighted problem. Gradients flow through lineax's
+    implicit differentiation of the linear solve, not through the iterations.
+
+    With a mask, only differences whose samples all lie inside count; pixels outside get height
+    `outside` (default NaN). Each connected component of the objective's graph gets mean height 0
+    (the gauge), unless free constants are given (unmasked maps only).
+
+    - `rtol`: relative tolerance on the residual of the normalized equations; `None` is 1e-11 in
+      float64 and 1e-5 in float32.
+    - `max_steps`: iteration limit (always set: lineax's default is 10 × size).
+    - `regularization`: ``λ``; `None` takes `default_weight` from the quantization step.
+    - `precondition`: use the FFT/DCT preconditioner.
+    - `outside`: height given to pixels outside the mask.
+    - `throw`: raise `NotConvergedError` if the tolerance is not met (outside `jax.jit`; inside,
+      check `Reconstruction.converged`).
+    """
+
+    rtol: float | None = None
+    max_steps: int = 2000
+    regularization: float | None = None
+    precondition: bool = True
+    outside: float = float("nan")
+    throw: bool = True
+    name: ClassVar[str] = "cg"
+
+    def __check_init__(self):
+        check_weight(self.regularization)
+        if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
+            raise ValueError(f"max_steps must be a positive integer; got {self.max_steps!r}.")
+        if self.rtol is not None and not (0 < self.rtol < 1):
+            raise ValueError(f"rtol must lie in (0, 1); got {self.rtol!r}.")
+
+    def check(self, problem: Problem) -> None:
+        if problem.mask is not None and problem.free_constants is not None:
+            raise ValueError(
+                "free_constants name heights at the root pixels of the full grid; with a mask, "
+                "drop free_constants and shift each region of the result afterwards."
+            )
+        if problem.p.ndim != 2:
+            raise ValueError(
+                f"method 'cg' solves one map at a time; got slopes of shape {problem.p.shape}. "
+                "Use jax.vmap over the batch."
+            )
+        weights = problem.weights_p
+        if weights is not None and not isinstance(weights, jax.core.Tracer):
+            inside = np.ones(problem.shape, bool) if problem.mask is None else problem.mask.array
+            if np.any(np.asarray(weights)[inside] <= 0):
+                raise ValueError(
+                    "weights must be positive inside the mask; exclude pixels with mask=False "
+                    "instead of a zero weight."
+                )
+
+    def weight(self, problem: Problem) -> float:
+        if self.regularization is not None:
+            return float(self.regularization)
+        return default_weight(problem.disc, problem.quantization_step)
+
+    def solve(self, problem: Problem) -> Reconstruction:
+        disc, shape = problem.disc, problem.shape
+        dtype = problem.p.dtype
+        weight = self.weight(problem)
+        mask = None if problem.mask is None else problem.mask.array
+        inside = jnp.ones(shape, dtype) if mask is None else jnp.asarray(mask, dtype)
+        mx, my = equation_mask(disc, shape, mask)
+        wp = jnp.asarray(mx, dtype) * (1 if problem.weights_p is None else problem.weights_p)
+        wq = jnp.asarray(my, dtype) * (1 if problem.weights_q is None else problem.weights_q)
+        curvature_w = curvature_weights(disc, mask)
+        labels, count = objective_components(disc, shape, mask, weight)
+        gauge_strength = sum(s**2 for s in disc.scale)
+
+        def gauge(h):
+            # μ Σ_c u_c u_cᵀ h over the objective's null space: the system becomes positive
+            # definite and its solution the minimum-norm one (mean 0 on each component).
+            means = _means(h, labels, count)
+            return gauge_strength * jnp.where(labels >= 0, means[np.maximum(labels, 0)], 0)
+
+        def normal_matvec(h):
+            hm = inside * h
+            p, q = gradient(hm, disc)
+            out = divergence(wp * p, wq * q, disc)
+            if weight:
+                rx, ry = curvature(hm, disc, curvature_w)
+                (reg,) = jax.linear_transpose(lambda v: curvature(v, disc, curvature_w), hm)((rx, ry))
+                out = out + weight * reg
+            return inside * (out + gauge(hm)) + (1 - inside) * h
+
+        structure = jax.ShapeDtypeStruct(shape, dtype)
+        operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
+        rhs = inside * divergence(wp * problem.p, wq * problem.q, disc)
+        # Normalize so that the elementwise tolerance test of lineax.CG is relative to max |rhs|.
+        scale = jnp.max(jnp.abs(rhs))
+        scale = jnp.where(scale > 0, scale, 1)
+        rtol = default_rtol(dtype) if self.rtol is None else self.rtol
+        solver = lx.CG(rtol=rtol, atol=rtol, max_steps=self.max_steps)
+        options = {}
+        if self.precondition:
+            options["preconditioner"] = self._preconditioner(problem, weight, inside, structure)
+        solution = lx.linear_solve(operator, rhs / scale, solver, options=options, throw=False)
+        y = solution.value
+        residual = jnp.max(jnp.abs(normal_matvec(y) - rhs / scale))
+        converged = (solution.result == lx.RESULTS.successful) & jnp.isfinite(residual)
+        h = jnp.where(inside > 0, scale * y, jnp.asarray(self.outside, dtype))
+        if mask is not None or count > 1:
+            gauge_text = "mean height 0 on each connected region" if mask is not None else (
+                "minimum norm: mean 0 on each null-space component")
+        else:
+            gauge_text = "mean height 0"
+        if disc.scheme == "centred" and weight > 0:
+            gauge_text += f"; checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"
+        return finish(h, problem, method=self.name, gauge=gauge_text, converged=converged,
+                      iterations=solution.stats["num_steps"], solver_residual=residual)
+
+    def _preconditioner(self, problem: Problem, weight: float, inside, structure):
+        """The exact inverse of the nearest problem that a fast transform diagonalizes."""
+        disc, shape = problem.disc, problem.shape
+        dtype = problem.p.dtype
+        if disc.boundary == "wrap":
+            inverse = inverse_symbol(problem, max(weight, _floor_weight(disc)))
+            inverse = jnp.where(inverse > 0, inverse, jnp.max(inverse))  # positive definite
+
+            def apply(r):
+                return jnp.fft.irfft2(jnp.fft.rfft2(r) * inverse, s=shape).astype(dtype)
+        else:
+            # One-sided free differences are the nearest DCT-diagonal problem; centred ones see
+            # twice the slope per unit difference, so their scale doubles.
+            factor = 2.0 if disc.scheme == "centred" else 1.0
+            sx, sy = disc.scale
+            near = Discretization("one-sided", "free", (factor * sx, factor * sy), y_axis=disc.y_axis)
+            ex, ey = dct_eigenvalues(near, shape)
+            lap = ex[None, :] + ey[:, None]
+            reg = max(weight, _floor_weight(disc)) * ((ex / (factor * sx) ** 2)[None, :] ** 2
+                                                        + (ey / (factor * sy) ** 2)[:, None] ** 2)
+            symbol = lap + reg
+            symbol[0, 0] = symbol[symbol > 0].min()
+            inverse = jnp.asarray(1 / symbol, dtype)
+
+            def apply(r):
+                c = jfft.dctn(r, type=2, axes=(-2, -1), norm="ortho") * inverse
+                return jfft.idctn(c, type=2, axes=(-2, -1), norm="ortho").astype(dtype)
+
+        def precondition(r):
+            return inside * apply(inside * r) + (1 - inside) * r
+
+        return lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
+
+
+def _floor_weight(disc: Discretization) -> float:
+    """A small curvature weight so the centred preconditioner stays bounded near the checkerboards."""
+    return 1e-2 * max(disc.scale) ** 2 if disc.scheme == "centred" else 0.0
+
+
+def _means(h, labels: np.ndarray, count: int):
+    flat_labels = np.maximum(labels, 0).reshape(-1)
+    keep = jnp.asarray((labels >= 0).reshape(-1), h.dtype)
+    sums = jax.ops.segment_sum(h.reshape(-1) * keep, flat_labels, count)
+    counts = np.maximum(np.bincount(flat_labels[(labels >= 0).reshape(-1)], minlength=count), 1)
+    return sums / counts

@@ -1,0 +1,45 @@
+"""Least squares for one-sided differences on a free boundary, solved exactly with the DCT-II."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import jax.numpy as jnp
+import jax.scipy.fft as jfft
+
+from .._operators import divergence
+from .._solution import AbstractMethod, Problem, Reconstruction
+from .._spectral import dct_eigenvalues
+from ._common import finish
+
+
+class DCT(AbstractMethod):
+    """Least squares ``min ‖D h − g‖²`` over the differences that exist (free boundary), one-sided.
+
+    ``DᵀD`` is then the Neumann Laplacian, diagonal in the orthonormal DCT-II basis:
+    ``h = IDCT(DCT(Dᵀ g) / e)``, with the eigenvalues ``e`` read off the operator. The one zero
+    eigenvalue (the constant) gets coefficient 0: mean height 0.
+    """
+
+    name: ClassVar[str] = "dct"
+
+    def check(self, problem: Problem) -> None:
+        disc = problem.disc
+        if disc.scheme != "one-sided" or disc.boundary != "free":
+            fits = "'fft'" if disc.boundary == "wrap" else "'cg'"
+            raise ValueError(
+                f"method 'dct' solves one-sided differences on a free boundary, not {disc.scheme} "
+                f"differences with boundary {disc.boundary!r}; use method={fits} (or 'auto')."
+            )
+        if problem.mask is not None or problem.weights_p is not None:
+            raise ValueError("method 'dct' takes no mask or weights; use method='cg' (or 'auto').")
+
+    def solve(self, problem: Problem) -> Reconstruction:
+        ex, ey = dct_eigenvalues(problem.disc, problem.shape)
+        dtype = problem.p.dtype
+        symbol = jnp.asarray(ex, dtype)[None, :] + jnp.asarray(ey, dtype)[:, None]
+        inverse = jnp.where(symbol > 0, 1 / jnp.where(symbol > 0, symbol, 1), 0).at[0, 0].set(0)
+        rhs = divergence(problem.p, problem.q, problem.disc)
+        coefficients = jfft.dctn(rhs, type=2, axes=(-2, -1), norm="ortho") * inverse
+        h = jfft.idctn(coefficients, type=2, axes=(-2, -1), norm="ortho").astype(dtype)
+        return finish(h, problem, method=self.name, gauge="mean height 0")

@@ -1,0 +1,84 @@
+"""Least squares under wrap-around, solved exactly with one real FFT pair."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import jax.numpy as jnp
+import numpy as np
+
+from .._operators import divergence
+from .._regularization import default_weight
+from .._solution import AbstractMethod, Problem, Reconstruction
+from .._spectral import fourier_symbols
+from ._common import finish
+
+#: Symbol values below this fraction of the largest are the operator's exact zeros (its null space).
+NULL_THRESHOLD = 1e-12
+
+
+def check_weight(weight) -> None:
+    if weight is not None and not (np.isfinite(weight) and weight >= 0):
+        raise ValueError(f"regularization must be a non-negative number or None; got {weight!r}.")
+
+
+def inverse_symbol(problem: Problem, weight: float):
+    """``1 / (|Ŝ|² + λ R̂)`` on the rfft2 grid, zero on the null frequencies (the gauge)."""
+    x_part, y_part = fourier_symbols(problem.disc, problem.shape, float(weight))
+    threshold = NULL_THRESHOLD * (x_part.max() + y_part.max())
+    dtype = problem.p.dtype
+    x = jnp.asarray(x_part, dtype)
+    y = jnp.asarray(y_part, dtype)
+    symbol = x[None, :] + y[:, None]
+    return jnp.where(symbol > threshold, 1 / jnp.where(symbol > threshold, symbol, 1), 0)
+
+
+class FFT(AbstractMethod):
+    """Least squares ``min ‖D h − g‖² + λ R(h)`` for wrap-around rules (Eq 8, 11), solved exactly.
+
+    ``DᵀD`` and the regularizer ``R`` (see `heightrecon._regularization`) are circulant, so the
+    normal equations are diagonal in Fourier space: ``ĥ = FFT(Dᵀ g) / (|Ŝ|² + λ R̂)``, with ``Dᵀ g``
+    computed by the stencil and one rfft2/irfft2 pair. Frequencies where the symbol vanishes get
+    ``ĥ = 0``: the mean height is 0, and with ``λ = 0`` each of the centred scheme's four parity
+    classes has mean 0 (the minimum-norm solution).
+
+    - `regularization`: the weight ``λ``; `None` takes `default_weight` from the map's quantization
+      step (0 for one-sided schemes and float maps).
+    """
+
+    regularization: float | None = None
+    name: ClassVar[str] = "fft"
+
+    def __check_init__(self):
+        check_weight(self.regularization)
+
+    def check(self, problem: Problem) -> None:
+        if problem.disc.boundary != "wrap":
+            fits = "'dct'" if problem.disc.scheme == "one-sided" and problem.disc.boundary == "free" else "'cg'"
+            raise ValueError(
+                f"method 'fft' needs a wrap-around boundary, not {problem.disc.boundary!r}; use "
+                f"method={fits} (or 'auto')."
+            )
+        if problem.mask is not None or problem.weights_p is not None:
+            raise ValueError("method 'fft' takes no mask or weights; use method='cg' (or 'auto').")
+
+    def weight(self, problem: Problem) -> float:
+        if self.regularization is not None:
+            return float(self.regularization)
+        return default_weight(problem.disc, problem.quantization_step)
+
+    def solve(self, problem: Problem) -> Reconstruction:
+        weight = self.weight(problem)
+        rhs = divergence(problem.p, problem.q, problem.disc)
+        spectrum = jnp.fft.rfft2(rhs) * inverse_symbol(problem, weight)
+        h = jnp.fft.irfft2(spectrum, s=problem.shape).astype(problem.p.dtype)
+        return finish(h, problem, method=self.name, gauge=describe_gauge(problem, weight))
+
+
+def describe_gauge(problem: Problem, weight: float) -> str:
+    if problem.disc.scheme == "centred" and weight > 0:
+        return (f"mean height 0; the centred checkerboard modes fixed by the curvature regularizer "
+                f"(lambda = {weight:.3g})")
+    if problem.disc.scheme == "centred":
+        return "minimum norm: mean 0 on each null-space component (parity class)"
+    return "mean height 0"

@@ -1,0 +1,77 @@
+"""Spectra of the normal equations where a fast transform diagonalizes them.
+
+The eigenvalues are not written down by hand: each is read off the operator itself. A circulant
+operator ``C`` (wrap-around) acts as a convolution with its first column ``C e₀``, so its Fourier
+symbol is ``fft(C e₀)``. An operator diagonalized by the DCT-II (the one-sided free boundary) has
+eigenvalues ``dct(C e₀) / dct(e₀)``, every entry of ``dct(e₀)`` being non-zero.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._discretization import Discretization
+from ._operators import axis_stencils
+from ._regularization import _second_difference
+
+
+def _delta(n: int) -> np.ndarray:
+    e = np.zeros(n)
+    e[0] = 1.0
+    return e
+
+
+def _normal_1d(st, x: np.ndarray) -> np.ndarray:
+    """``Dᵀ D x`` for the 1-D table `st`, in float64 NumPy straight from the table."""
+    rows = np.nonzero(st.valid)[0]
+    d = st.coef[rows] * (x[st.plus[rows]] - x[st.minus[rows]])
+    out = np.zeros(st.n)
+    np.add.at(out, st.plus[rows], st.coef[rows] * d)
+    np.add.at(out, st.minus[rows], -st.coef[rows] * d)
+    return out
+
+
+def _curvature_normal_1d(n: int, periodic: bool) -> np.ndarray:
+    """``Rᵀ R e₀`` of the 1-D second difference. Its integer stencil is exact in any float dtype."""
+    with jax.ensure_compile_time_eval():  # constant work, also while a solve is being traced
+        probe = jnp.asarray(_delta(n), dtype=jnp.float32)
+        second = lambda v: _second_difference(v, 0, periodic, None)
+        (out,) = jax.linear_transpose(second, probe)(second(probe))
+        return np.asarray(out, dtype=np.float64)
+
+
+@functools.lru_cache(maxsize=64)
+def fourier_symbols(disc: Discretization, shape: tuple[int, int], weight: float):
+    """The symbol of ``DᵀD + λ R`` on the rfft2 grid as ``x_part[None, :] + y_part[:, None]``.
+
+    ``DᵀD = σx² Dxᵀ Dx + σy² Dyᵀ Dy`` and ``R`` act on one axis each, so the 2-D symbol is a sum of
+    1-D ones: `x_part` has length ``W//2 + 1``, `y_part` length ``H`` (float64 NumPy). For a
+    wrap-around rule only.
+    """
+    st_x, st_y = axis_stencils(disc, shape)
+    height, width = shape
+    sx, sy = disc.scale
+    x_part = np.fft.rfft(sx**2 * _normal_1d(st_x, _delta(width))).real
+    y_part = np.fft.fft(sy**2 * _normal_1d(st_y, _delta(height))).real
+    if weight:
+        x_part = x_part + weight * np.fft.rfft(_curvature_normal_1d(width, True)).real
+        y_part = y_part + weight * np.fft.fft(_curvature_normal_1d(height, True)).real
+    return x_part, y_part
+
+
+@functools.lru_cache(maxsize=64)
+def dct_eigenvalues(disc: Discretization, shape: tuple[int, int]):
+    """Eigenvalues of ``DᵀD`` in the DCT-II basis per axis, float64 NumPy (one-sided free rule)."""
+    st_x, st_y = axis_stencils(disc, shape)
+    height, width = shape
+    sx, sy = disc.scale
+    import scipy.fft
+
+    def eig(st, n, s):
+        return s**2 * scipy.fft.dct(_normal_1d(st, _delta(n)), type=2) / scipy.fft.dct(_delta(n), type=2)
+
+    return eig(st_x, width, sx), eig(st_y, height, sy)
