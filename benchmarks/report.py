@@ -1,0 +1,238 @@
+"""Markdown tables and figures from the suites' CSV files: nothing here is typed by hand."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from heightrecon import quantization_step  # noqa: E402
+
+DPI = 90
+SEED_DISC = "centred/wrap"
+
+
+def read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def _number(text: str) -> float:
+    return float(text) if text not in ("", None) else math.nan
+
+
+def _sci(value: float) -> str:
+    return "—" if math.isnan(value) else f"{value:.2e}"
+
+
+def _cell(row: dict | None, key: str = "rmse", fmt=_sci) -> str:
+    if row is None:
+        return ""
+    if row["status"] != "ok":
+        return row["status"]
+    return fmt(_number(row[key]))
+
+
+def _methods(rows: list[dict]) -> list[str]:
+    seen = []
+    for row in rows:
+        if row["method"] not in seen:
+            seen.append(row["method"])
+    return seen
+
+
+def _markdown(header: list[str], body: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cells) + " |" for cells in body]
+    return "\n".join(lines) + "\n"
+
+
+def _encoding(row: dict) -> str:
+    return "float" if row["bits"] == "0" else f"{row['bits']}-bit {row['rounding']}"
+
+
+def _pivot(rows, key_of, value="rmse", fmt=_sci):
+    """Rows keyed by `key_of(row)`, one column per method."""
+    methods = _methods(rows)
+    table = defaultdict(dict)
+    order = []
+    for row in rows:
+        k = key_of(row)
+        if k not in table:
+            order.append(k)
+        table[k][row["method"]] = row
+    body = [list(k) + [_cell(table[k].get(m), value, fmt) for m in methods] for k in order]
+    return methods, body
+
+
+def seed_table(rows: list[dict]) -> str:
+    seed = [r for r in rows if r["study"] == "seed"]
+    if not seed:
+        return ""
+    header = ["method", "RMSE", "RMSE (grey levels)", "max error", "re-encoded exact",
+              "angular error (°)", "slope residual", "time (s)"]
+    body = []
+    for r in seed:
+        if r["status"] != "ok":
+            body.append([r["method"], r["status"]] + [""] * (len(header) - 2))
+            continue
+        rmse = _number(r["rmse"])
+        body.append([r["method"], _sci(rmse), f"{rmse * 255:.3g}", _sci(_number(r["max_error"])),
+                     f"{100 * _number(r['exact_fraction']):.1f} %",
+                     f"{_number(r['angular_error_deg']):.3g}", _sci(_number(r["slope_residual"])),
+                     f"{_number(r['seconds']):.3g}"])
+    residual = _number(seed[0]["consistency_residual"])
+    note = (f"The author's `BricksNormal.png` ({seed[0]['height']}×{seed[0]['width']}, 8-bit, "
+            f"truncating encoder), read from the file; centred differences, wrap-around, scale 4, "
+            f"left-handed, y up (Section 2.5). Largest consistency residual of the map "
+            f"(Eq 18–24): {_sci(residual)}.\n\n")
+    return note + _markdown(header, body)
+
+
+def surfaces_table(rows: list[dict], bits: str) -> str:
+    chosen = [r for r in rows if r["study"] == "surfaces" and r["bits"] == bits]
+    if not chosen:
+        return ""
+    methods, body = _pivot(chosen, lambda r: (r["surface"], f"{r['height']}×{r['width']}"))
+    what = "float (unquantized)" if bits == "0" else "8-bit, truncating encoder"
+    note = (f"RMSE modulo the null space, height range 1; the seed's discretization "
+            f"(centred, wrap-around, scale 4); {what}; no added noise.\n\n")
+    return note + _markdown(["surface", "size"] + methods, body)
+
+
+def discretization_table(rows: list[dict]) -> str:
+    chosen = [r for r in rows if r["study"] == "grid" and r["bits"] == "8"
+              and r["rounding"] == "truncate" and _number(r["noise"]) == 0]
+    if not chosen:
+        return ""
+    methods, body = _pivot(chosen, lambda r: (r["surface"], r["disc"]))
+    size = f"{chosen[0]['height']}×{chosen[0]['width']}"
+    note = (f"RMSE by scheme and boundary rule (scale 4), 8-bit truncating encoder, no added noise, "
+            f"{size} (elevation model: its top-left crop). `n/a`: the method does not solve that rule.\n\n")
+    return note + _markdown(["surface", "discretization"] + methods, body)
+
+
+def storage_table(rows: list[dict], value: str) -> str:
+    chosen = [r for r in rows if r["study"] == "grid" and r["disc"] == SEED_DISC
+              and _number(r["noise"]) == 0]
+    if not chosen:
+        return ""
+    fmt = _sci if value == "rmse" else (lambda v: "—" if math.isnan(v) else f"{100 * v:.1f} %")
+    methods, body = _pivot(chosen, lambda r: (r["surface"], _encoding(r)), value, fmt)
+    what = ("RMSE" if value == "rmse" else
+            "Fraction of pixels whose re-encoded normal equals the input byte for byte")
+    note = f"{what} by bit depth and encoder rounding; seed discretization, no added noise.\n\n"
+    return note + _markdown(["surface", "storage"] + methods, body)
+
+
+def noise_table(rows: list[dict]) -> str:
+    chosen = [r for r in rows if r["study"] == "grid" and r["disc"] == SEED_DISC
+              and r["bits"] == "8" and r["rounding"] == "truncate"]
+    if not chosen:
+        return ""
+    methods, body = _pivot(chosen, lambda r: (r["surface"], r["noise"]))
+    note = ("RMSE against Gaussian noise added to each normal component before 8-bit truncating "
+            f"storage (std in normal units; one 8-bit code is {quantization_step(8):.4f}); seed "
+            "discretization.\n\n")
+    return note + _markdown(["surface", "noise std"] + methods, body)
+
+
+ACCURACY_TABLES = {
+    "seed": seed_table,
+    "surfaces-8bit": lambda rows: surfaces_table(rows, "8"),
+    "surfaces-float": lambda rows: surfaces_table(rows, "0"),
+    "discretizations": discretization_table,
+    "storage-rmse": lambda rows: storage_table(rows, "rmse"),
+    "storage-exact": lambda rows: storage_table(rows, "exact_fraction"),
+    "noise": noise_table,
+}
+
+
+def _series(rows, x_of, methods):
+    out = {}
+    for m in methods:
+        points = sorted((x_of(r), _number(r["rmse"])) for r in rows
+                        if r["method"] == m and r["status"] == "ok")
+        if points:
+            out[m] = points
+    return out
+
+
+def _by_surface_figure(rows, x_of, xlabel, path: Path, xscale="linear", xticks=None):
+    surfaces = list(dict.fromkeys(r["surface"] for r in rows))
+    if not surfaces:
+        return
+    methods = _methods(rows)
+    fig, axes = plt.subplots(1, len(surfaces), figsize=(4 * len(surfaces), 3.4), squeeze=False)
+    for ax, surface in zip(axes[0], surfaces):
+        for m, points in _series([r for r in rows if r["surface"] == surface], x_of, methods).items():
+            xs, ys = zip(*points)
+            ax.plot(xs, np.maximum(ys, 1e-17), marker="o", label=m)
+        ax.set_yscale("log")
+        ax.set_xscale(xscale)
+        if xticks:
+            ax.set_xticks(*xticks)
+        ax.set_title(surface)
+        ax.set_xlabel(xlabel)
+        ax.grid(True, alpha=0.3)
+    axes[0][0].set_ylabel("RMSE modulo null space")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
+def accuracy_figures(rows: list[dict], folder: Path) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    grid = [r for r in rows if r["study"] == "grid" and r["disc"] == SEED_DISC]
+    bits_rows = [r for r in grid if _number(r["noise"]) == 0 and r["rounding"] in ("truncate", "none")]
+    position = {"8": 8, "16": 16, "0": 24}
+    _by_surface_figure(bits_rows, lambda r: position[r["bits"]], "bits per channel",
+                       folder / "error_vs_bits.png", xticks=([8, 16, 24], ["8", "16", "float"]))
+    noise_rows = [r for r in grid if r["bits"] == "8" and r["rounding"] == "truncate"]
+    _by_surface_figure(noise_rows, lambda r: _number(r["noise"]), "noise std (normal units)",
+                       folder / "error_vs_noise.png", xscale="symlog")
+    return [folder / "error_vs_bits.png", folder / "error_vs_noise.png"]
+
+
+def error_map_figure(maps: dict[str, np.ndarray], path: Path, title: str) -> None:
+    """One panel per method, a shared symmetric colour scale (height units)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    names = list(maps)
+    fig, axes = plt.subplots(1, len(names), figsize=(2.6 * len(names), 2.9), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        error = maps[name]
+        limit = max(float(np.abs(error).max()), 1e-300)
+        image = ax.imshow(error, cmap="RdBu", vmin=-limit, vmax=limit, interpolation="nearest")
+        ax.set_title(f"{name}\n±{limit:.1e}", fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        fig.colorbar(image, ax=ax, fraction=0.046, pad=0.02)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
+def write_tables(tables: dict[str, str], folder: Path) -> Path:
+    """Each table in ``tables/<name>.md`` and all of them in ``tables.md``."""
+    (folder / "tables").mkdir(parents=True, exist_ok=True)
+    parts = []
+    for name, text in tables.items():
+        if not text:
+            continue
+        (folder / "tables" / f"{name}.md").write_text(text)
+        parts.append(f"### {name}\n\n{text}")
+    (folder / "tables.md").write_text("\n".join(parts))
+    return folder / "tables.md"
+
+
+def accuracy_tables(rows: list[dict]) -> dict[str, str]:
+    return {name: make(rows) for name, make in ACCURACY_TABLES.items()}
