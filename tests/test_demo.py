@@ -1,0 +1,70 @@
+"""`heightrecon demo`: runs on a small size, writes its files, refuses to overwrite them."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import heightrecon as hr
+from heightrecon.cli import main
+from heightrecon.io import read_image
+from heightrecon.surfaces import bricks
+
+SIZE = 24
+
+
+@pytest.fixture(scope="module")
+def demo_folder(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "out"
+    assert main(["demo", "--size", str(SIZE), "--out", str(out)]) == 0
+    return out
+
+
+def test_demo_writes_its_files(demo_folder):
+    normal_map = read_image(demo_folder / "normal_map.png")
+    assert normal_map.dtype == np.uint8 and normal_map.shape == (SIZE, SIZE, 3)
+    expected = hr.encode(hr.normals_from_height(bricks((SIZE, SIZE)), hr.seed_example()), bits=8,
+                         rounding="truncate")
+    np.testing.assert_array_equal(normal_map, expected)
+    heights = sorted(demo_folder.glob("height_*.png"))
+    assert heights, list(demo_folder.iterdir())
+    for path in heights:
+        image = read_image(path)
+        assert image.dtype == np.uint16 and image.shape == (SIZE, SIZE, 1)
+        assert image.min() == 0 and image.max() == 65535  # the full 16-bit range is used
+    assert not [p for p in demo_folder.iterdir() if p.name.startswith(".")]  # no temporary files
+
+
+def test_demo_refuses_to_overwrite(demo_folder, capsys):
+    before = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in demo_folder.iterdir()}
+    capsys.readouterr()
+    assert main(["demo", "--size", str(SIZE), "--out", str(demo_folder)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("heightrecon: error: ")
+    assert "file exists; pass --overwrite" in err
+    after = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in demo_folder.iterdir()}
+    assert after == before
+
+
+def test_demo_overwrites_when_asked(demo_folder, capsys):
+    assert main(["demo", "--size", str(SIZE), "--out", str(demo_folder), "--overwrite"]) == 0
+    out = capsys.readouterr().out
+    assert "RMSE" in out and "normal_map.png" in out
+
+
+def test_console_script_refuses(demo_folder):
+    """The installed `heightrecon` command, as a user runs it: exit status 2 and one error line
+    when the outputs exist."""
+    script = Path(sys.executable).with_name("heightrecon")
+    if not script.exists():
+        pytest.skip("the heightrecon console script is not installed beside this Python")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    run = subprocess.run([str(script), "demo", "--size", str(SIZE), "--out", str(demo_folder)],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.startswith("heightrecon: error: ")
+    assert "file exists" in run.stderr and "--overwrite" in run.stderr
+    assert "Traceback" not in run.stderr
