@@ -572,11 +572,14 @@ def normal_map_from_pixels(pixels, *, layout: str = "auto", value_range: str = "
             raise ValueError(f"{name}: integer pixels of type {dtype} are not supported; normal maps "
                              "are 8- or 16-bit codes or float.")
         if value_range != "auto":
-            notes.append(f"value range {value_range!r} ignored: integer codes are decoded by rounding rule")
+            notes.append(f"value range {value_range!r} ignored: integer codes are decoded by "
+                         "their rounding rule")
         value_range = "codes"
         if rounding is None:
             rounding = str(metadata.get(ROUNDING_KEY, "truncate"))
-            notes.append(f"rounding {rounding!r} ({'recorded in the file' if ROUNDING_KEY in metadata else 'assumed: the seed default; pass rounding= if the maker rounded'})")
+            source = ("recorded in the file" if ROUNDING_KEY in metadata else
+                      "assumed: the seed default; pass rounding= if the maker rounded")
+            notes.append(f"rounding {rounding!r} ({source})")
         if rounding not in ("truncate", "round"):
             raise ValueError(f"{name}: unknown rounding {rounding!r}; use 'truncate' or 'round'.")
     elif dtype.kind == "f":
@@ -603,7 +606,8 @@ def normal_map_from_pixels(pixels, *, layout: str = "auto", value_range: str = "
             value_range = "unit"
             notes.append("float values 0..1: colour, decoded as 2C - 1 (detected)")
 
-    if layout == "auto":
+    detected = layout == "auto"
+    if detected:
         layout = "rgb"
         if channels == 2:
             layout = "rg"
@@ -612,8 +616,9 @@ def normal_map_from_pixels(pixels, *, layout: str = "auto", value_range: str = "
                 layout = "ag"
             elif channels >= 3 and np.ptp(pixels[..., 2]) == 0:
                 layout = "rg"
-        if layout != "rgb" or channels == 2:
-            notes.append(f"layout {layout!r} (detected: {'x in alpha, y in green, as DXT5nm' if layout == 'ag' else 'two channels x, y, as BC5'}); z rebuilt")
+    if layout != "rgb":
+        what = "x in alpha, y in green, as DXT5nm" if layout == "ag" else "x, y as in BC5"
+        notes.append(f"layout {layout!r} ({what}{', detected' if detected else ''}): z rebuilt")
     if layout == "ag" and channels != 4:
         raise ValueError(f"{name}: layout 'ag' needs four channels (x in alpha); this map has {channels}.")
     if layout == "rgb" and channels < 3:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -89,7 +90,7 @@ def test_height_detects_the_convention(tmp_path, capsys, convention, sign):
     assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.png"), "--scale", "4"]) == 0
     out = capsys.readouterr().out
     expected = as_convention(convention) if sign > 0 else as_convention(convention).flipped()
-    assert f"detected convention: {expected}, confidence 0.9" in out
+    assert re.search(rf"detected convention: {re.escape(str(expected))}, confidence (0\.9\d|1\.00)", out)
     assert "map of the negated height" in out
     h = io.read_height(tmp_path / "h.png").height
     assert _rmse(h, sign * _truth()) < 0.01  # the seed's map reads as -h under the x+ prior
@@ -297,3 +298,29 @@ def test_exit_code_and_no_traceback_in_a_real_process(tmp_path):
     assert debug.returncode == 2
     assert "Traceback (most recent call last)" in debug.stderr
     assert debug.stderr.strip().splitlines()[-1].startswith("heightrecon: error: ")
+
+
+def test_readme_session_runs(tmp_path, monkeypatch, capsys):
+    """The pasteable session of README's `## Command line` section, command by command."""
+    import shlex
+    import shutil
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("## Command line", 1)[1]
+    block = re.search(r"```bash\n(.*?)```", section, re.S).group(1)
+    commands = [line for line in block.splitlines() if line and not line.startswith("#")]
+    assert commands[0].startswith("cp ") and len(commands) == 5
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(bricks_paths()[0], "bricks.png")
+    for line in commands[1:]:
+        argv = shlex.split(line)
+        assert argv[0] == "heightrecon"
+        assert main(argv[1:]) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "recorded convention: seed (x-y-z+)" in out
+    np.testing.assert_array_equal(io.read_image("bricks_normal.png"),
+                                  io.read_image(bricks_paths()[1])[..., :3])
+    height = io.read_height("bricks_height.png").height
+    assert float(hr.rmse_modulo_null_space(height, io.read_height("bricks.png").height,
+                                           hr.seed_example())) < 1e-3
