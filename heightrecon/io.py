@@ -663,7 +663,9 @@ def normal_map_from_pixels(pixels, *, layout: str = "auto", value_range: str = "
             looks = _unit_error(2 * linear - 1) < _unit_error(normals)
         if looks:
             srgb = "looks"
-            plausible = True  # a normal map, only wrongly encoded
+            if not plausible:  # a normal map after all, only wrongly encoded
+                plausible = True
+                notes = [n for n in notes if not n.startswith("the vectors are not unit vectors")]
             shown = ", ".join(f"{m * 255:.0f}" for m in medians)
             warnings.warn(
                 f"{name}: the neutral value is {shown} of 255 instead of 128: the map looks saved as "
