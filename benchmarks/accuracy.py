@@ -50,7 +50,9 @@ from cases import (  # noqa: E402
     Unavailable,
     make_map,
 )
+from report import error_map_figure  # noqa: E402
 
+NOT_CONVERGED = getattr(hr, "NotConvergedError", ())
 BASELINES = {"frankot-chellappa": frankot_chellappa, "simchony": simchony}
 
 COLUMNS = (
@@ -167,8 +169,10 @@ def _seed_map(case: Case, truth: np.ndarray) -> Map:
     return Map(truth, np.asarray(hr.decode(codes, bits=8, rounding="truncate")), codes)
 
 
-def run(plan: Plan, echo=print) -> list[dict]:
+def run(plan: Plan, echo=print) -> tuple[list[dict], dict[str, np.ndarray]]:
+    """All cases of `plan`: the rows of the CSV, and the error maps of the seed's own file."""
     solvers = Solvers()
+    seed_errors = {}
     truths: dict = {}
     rows = []
     skipped = set()
@@ -190,6 +194,10 @@ def run(plan: Plan, echo=print) -> list[dict]:
             row = dict(base, method=method, status="ok", note="")
             try:
                 out, seconds = solvers(method, case.disc, case.bits, normals)
+            except NOT_CONVERGED as why:
+                row.update(status="not converged", note=str(why)[:200])
+                results.append(row)
+                continue
             except ValueError as why:
                 row.update(status="n/a", note=str(why).split(". ")[0])
                 results.append(row)
@@ -199,6 +207,9 @@ def run(plan: Plan, echo=print) -> list[dict]:
                 results.append(row)
                 continue
             row.update(measure(case, made, out["height"]), seconds=seconds)
+            if case.study == "seed":
+                seed_errors[method] = np.asarray(hr.error_modulo_null_space(
+                    out["height"], jnp.asarray(truth), DISCRETIZATIONS[case.disc]))
             if "converged" in out:
                 row.update(converged=bool(np.all(out["converged"])),
                            iterations=int(np.max(out["iterations"])))
@@ -212,7 +223,7 @@ def run(plan: Plan, echo=print) -> list[dict]:
                             f"{r['method']}={r['status']}" for r in results)
         echo(f"  {case.study:<8} {case.surface:<15} {case.disc:<21} {case.bits:>2} "
              f"{case.rounding:<8} noise={case.noise:<5g} {summary}")
-    return rows
+    return rows, seed_errors
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
@@ -237,8 +248,14 @@ def main(argv=None):
     parser.add_argument("mode", choices=sorted(PLANS))
     parser.add_argument("out", type=Path)
     args = parser.parse_args(argv)
-    rows = run(PLANS[args.mode], echo=lambda s: print(s, file=sys.stderr, flush=True))
+    rows, seed_errors = run(PLANS[args.mode], echo=lambda s: print(s, file=sys.stderr, flush=True))
     write_csv(rows, args.out / "accuracy.csv")
+    title = ("Error modulo the null space on the author's BricksNormal.png (8-bit, seed discretization): "
+             "whole map")
+    error_map_figure(seed_errors, args.out / "figures" / "error_maps.png", title)
+    crops = {name: e[:64, :64] for name, e in seed_errors.items()}
+    error_map_figure(crops, args.out / "figures" / "error_maps_detail.png",
+                     title.replace("whole map", "top-left 64 × 64 pixels"))
 
 
 if __name__ == "__main__":

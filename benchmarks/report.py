@@ -236,3 +236,94 @@ def write_tables(tables: dict[str, str], folder: Path) -> Path:
 
 def accuracy_tables(rows: list[dict]) -> dict[str, str]:
     return {name: make(rows) for name, make in ACCURACY_TABLES.items()}
+
+
+def _seconds(value) -> str:
+    return "—" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.3g}"
+
+
+def speed_tables(speed: dict) -> dict[str, str]:
+    targets = speed.get("targets", {})
+    body = []
+    pairs = {r["size"]: r["seconds"] for r in speed["ratios"] if r["quantity"] == "rfft2+irfft2"}
+    for r in speed["ratios"]:
+        if r["quantity"] == "rfft2+irfft2":
+            continue
+        if r.get("status") == "n/a":
+            body.append([r["quantity"], f"{r['size']}²", "n/a", "", "", ""])
+            continue
+        target = targets.get(r["quantity"])
+        base = "forward solve" if r["quantity"] == "grad-fft" else "FFT pair"
+        ok = "" if target is None else ("yes" if r["ratio"] <= target else "no")
+        body.append([r["quantity"], f"{r['size']}²", _seconds(r["seconds"]),
+                     f"{r['ratio']:.2f} × {base}", f"≤ {target:g}" if target else "", ok])
+    ratio_note = ("float32, best of several calls of a jitted solve, in one process. The FFT pair: "
+                  + ", ".join(f"{size}² {_seconds(s)} s" for size, s in sorted(pairs.items())) + ".\n\n")
+    tables = {"speed-ratios": ratio_note + _markdown(
+        ["quantity", "size", "time (s)", "ratio", "target", "met"], body)}
+
+    sizes = sorted({r["size"] for r in speed["sizes"] if "seconds" in r})
+    methods = list(dict.fromkeys(r["method"] for r in speed["sizes"]))
+    body = []
+    for m in methods:
+        times = {r["size"]: r["seconds"] for r in speed["sizes"] if r["method"] == m and "seconds" in r}
+        if not times:
+            body.append([m] + ["n/a"] * len(sizes) + [""])
+            continue
+        alpha = speed["exponents"].get(m, math.nan)
+        body.append([m] + [_seconds(times.get(s)) for s in sizes]
+                    + ["—" if math.isnan(alpha) else f"{alpha:.2f}"])
+    tables["speed-sizes"] = ("Seconds per solve (float32, jitted) against the side of a square map, and the "
+                             "exponent α of t ∝ n^α (n pixels) fitted on the three largest sizes; "
+                             "— where a method stopped growing.\n\n"
+                             + _markdown(["method"] + [f"{s}²" for s in sizes] + ["α"], body))
+
+    body = []
+    for r in speed["compile"]:
+        if "compile" not in r:
+            body.append([r["method"], f"{r['size']}²", r.get("status", "?"), "", "", ""])
+            continue
+        target = targets.get("compile", math.inf)
+        body.append([r["method"], f"{r['size']}²", _seconds(r["first_call"]), _seconds(r["later_call"]),
+                     _seconds(r["compile"]), "yes" if r["compile"] <= target else "no"])
+    tables["speed-compile"] = (f"First call minus a later call, each method in a fresh process; target "
+                               f"≤ {targets.get('compile', math.nan):g} s.\n\n"
+                               + _markdown(["method", "size", "first call (s)", "later call (s)",
+                                            "compile (s)", "met"], body))
+    body = []
+    for r in speed.get("memory", []):
+        if "peak_rss" not in r:
+            body.append([f"{r['size']}²", f"{r['input_bytes'] / 2**30:.2f}", r.get("status", "?"),
+                         r.get("note", ""), ""])
+            continue
+        body.append([f"{r['size']}²", f"{r['input_bytes'] / 2**30:.2f}", f"{r['peak_rss'] / 2**30:.2f}",
+                     _seconds(r["seconds"]), "yes" if r["finite"] else "no"])
+    if body:
+        tables["speed-memory"] = ("Peak resident memory (ru_maxrss) of a child process that makes one "
+                                  "float32 map on the fly and solves it with the FFT method.\n\n"
+                                  + _markdown(["size", "map (GiB)", "peak RSS (GiB)", "solve (s)",
+                                               "completed, finite"], body))
+    return tables
+
+
+def speed_figure(speed: dict, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    methods = list(dict.fromkeys(r["method"] for r in speed["sizes"]))
+    for m in methods:
+        points = sorted((r["size"], r["seconds"]) for r in speed["sizes"] if r["method"] == m and "seconds" in r)
+        if points:
+            xs, ys = zip(*points)
+            alpha = speed["exponents"].get(m, math.nan)
+            ax.loglog(np.square(xs), ys, marker="o", label=f"{m} (α = {alpha:.2f})")
+    pair = sorted((r["size"], r["seconds"]) for r in speed["ratios"] if r["quantity"] == "rfft2+irfft2")
+    if pair:
+        xs, ys = zip(*pair)
+        ax.loglog(np.square(xs), ys, "k--", label="rfft2 + irfft2")
+    ax.set_xlabel("pixels")
+    ax.set_ylabel("seconds per solve")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)

@@ -39,7 +39,6 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import heightrecon as hr
-from heightrecon._reconstruct import METHODS
 from heightrecon.baselines import frankot_chellappa, pixel_gradients, simchony
 from heightrecon.data import bricks_paths
 from heightrecon.io import read_image
@@ -93,18 +92,17 @@ for ax in axes: ax.axis("off")
 plt.show()"""),
     ("md", """## Reconstructing the height field (Section 3)
 
-Every method `heightrecon` has, plus the two literature baselines, inverts the author's file.
-The error is measured modulo the null space (the four free constants of Section 3.2), in grey
-levels (height × 255)."""),
-    ("code", """baselines = {"frankot-chellappa": frankot_chellappa, "simchony": simchony}
-results = {}
-for name in METHODS:
-    try:
-        results[name] = hr.reconstruct(authors, disc, method=name, rounding="truncate").height
-    except ValueError as why:
-        print(f"{name:>18}: n/a ({str(why).split('.')[0]})")
-for name, baseline in baselines.items():
-    results[name] = baseline(*pixel_gradients(normals, disc))
+The telescoping inverse of Section 3.2, the least-squares solve that `method="auto"` picks for this
+discretization, and the two literature baselines invert the author's file. The codes are decoded
+with the rule that made them (truncation: each code stands for the centre of its interval). The
+error is measured modulo the null space (the four free constants of Section 3.2), in grey levels
+(height × 255)."""),
+    ("code", """results = {}
+for method in ("telescoping", "auto"):
+    r = hr.reconstruct(normals, disc, method=method, bits=8)
+    results[r.method if method == "telescoping" else f"auto ({r.method})"] = r.height
+results["frankot-chellappa"] = frankot_chellappa(*pixel_gradients(normals, disc))
+results["simchony"] = simchony(*pixel_gradients(normals, disc))
 errors = {name: np.asarray(hr.error_modulo_null_space(h, height, disc)) for name, h in results.items()}
 for name, e in errors.items():
     print(f"{name:>18}: RMSE {255 * np.sqrt(np.mean(e**2)):.3f} grey levels, max {255 * np.abs(e).max():.2f}")"""),
@@ -120,7 +118,7 @@ plt.tight_layout(); plt.show()"""),
     ("md", """The consistency conditions (Eq 18, 20, 22, 24) of the 8-bit map: on the exact float map they
 vanish; quantization leaves residuals of a few code steps summed along each row and column."""),
     ("code", """exact = hr.reconstruct(hr.normals_from_height(height, disc), disc, method="telescoping")
-quantized = hr.reconstruct(authors, disc, method="telescoping", rounding="truncate")
+quantized = hr.reconstruct(normals, disc, method="telescoping", bits=8)
 print("largest consistency residual, float map:", float(exact.max_consistency_residual))
 print("largest consistency residual, 8-bit map:", float(quantized.max_consistency_residual))
 plt.figure(figsize=(7, 3))
@@ -173,7 +171,8 @@ the error is a checkerboard whose amplitude grows away from the root pixels.""")
     ("code", """truth = np.asarray(surfaces.gaussian_bumps((SIZE, SIZE)))
 truth = (truth - truth.min()) / (truth.max() - truth.min())
 codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=8, rounding="truncate"))
-tele = hr.reconstruct(codes, disc, method="telescoping", rounding="truncate")
+normals = hr.decode(codes, rounding="truncate")
+tele = hr.reconstruct(normals, disc, method="telescoping", bits=8)
 error = np.asarray(hr.error_modulo_null_space(tele.height, truth, disc))
 
 def spectrum(e):
@@ -201,23 +200,24 @@ print(f"telescoping RMSE {np.sqrt(np.mean(error**2)):.2e}; share of error energy
 show(error, "telescoping error (8-bit)")"""),
     ("md", """## What the regularizer does
 
-Least squares with the same operator averages the quantization noise instead of summing it, but
-near the four exact zeros the operator is nearly singular, so noise at frequencies close to π is
-amplified. The regularized FFT solve adds a small curvature penalty whose weight follows from the
+Least squares with the same operator averages the quantization noise instead of summing it. Near
+the four exact zeros the operator is nearly singular, so whatever noise lies at frequencies close to
+π is barely constrained. The FFT solve adds a curvature penalty there whose weight follows from the
 map's quantization step (`heightrecon.default_weight`); with weight 0 it is the minimum-norm least
-squares solution."""),
+squares solution. The numbers below show how much the weight changes the error on this map, and
+how a weight far above the default starts to smooth the surface itself."""),
     ("code", """solves = {}
 if "fft" in METHODS:
     weight = hr.default_weight(disc, hr.quantization_step(8))
     print("default regularization weight for 8-bit maps:", weight)
-    for w in (0.0, weight, 10 * weight):
-        solves[f"fft, λ = {w:.1e}"] = hr.reconstruct(codes, disc, method=hr.FFT(regularization=w)).height
+    for w in (0.0, weight, 10 * weight, 1000 * weight):
+        solves[f"fft, λ = {w:.1e}"] = hr.reconstruct(normals, disc, method=hr.FFT(regularization=w), bits=8).height
 else:
     print("No FFT method is registered in this version; showing least squares by", list(METHODS))
     for name in METHODS:
         if name != "telescoping":
             try:
-                solves[name] = hr.reconstruct(codes, disc, method=name).height
+                solves[name] = hr.reconstruct(normals, disc, method=name, bits=8).height
             except ValueError:
                 pass
 for name, h in solves.items():
@@ -238,6 +238,7 @@ problem solved with `jax.grad` through the solver."""),
     ("code", SIZE.replace('"128"', '"64"') + """
 import time
 import jax
+jax.config.update("jax_enable_x64", True)  # the descent runs in float32; the check below in float64
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
@@ -267,17 +268,18 @@ def loss(slopes):
     return jnp.mean((shading(height_from(slopes)) - target) ** 2)
 
 value_and_grad = jax.jit(jax.value_and_grad(loss))
+start_slopes = (jnp.zeros((SIZE, SIZE), jnp.float32), jnp.zeros((SIZE, SIZE), jnp.float32))
 fig, axes = plt.subplots(1, 3, figsize=(9, 3))
 for ax, image, k in zip(axes, target, range(3)):
     ax.imshow(image, cmap="gray", vmin=0, vmax=1); ax.set_title(f"target under light {k}"); ax.axis("off")
 plt.show()"""),
     ("md", "Adam on the slopes, started from a flat surface. Each step differentiates through the solve."),
-    ("code", """slopes = (jnp.zeros((SIZE, SIZE), jnp.float32), jnp.zeros((SIZE, SIZE), jnp.float32))
+    ("code", """slopes = start_slopes
 m = jax.tree_util.tree_map(jnp.zeros_like, slopes); v = jax.tree_util.tree_map(jnp.zeros_like, slopes)
 rate, b1, b2 = 0.05, 0.9, 0.999
 history = []
 start = time.perf_counter()
-for step in range(1, 301):
+for step in range(1, 201):
     value, grads = value_and_grad(slopes)
     m = jax.tree_util.tree_map(lambda a, g: b1 * a + (1 - b1) * g, m, grads)
     v = jax.tree_util.tree_map(lambda a, g: b2 * a + (1 - b2) * g * g, v, grads)
@@ -295,14 +297,16 @@ for ax, image, title in zip(axes[1:], (truth, recovered, hr.error_modulo_null_sp
     im = ax.imshow(np.asarray(image), cmap="viridis"); ax.set_title(title); ax.axis("off")
     fig.colorbar(im, ax=ax, fraction=0.046)
 plt.tight_layout(); plt.show()"""),
-    ("md", "The gradient through `reconstruct` agrees with central finite differences along a random direction:"),
-    ("code", """direction = jax.tree_util.tree_map(lambda s: jax.random.normal(jax.random.PRNGKey(0), s.shape, s.dtype), slopes)
-_, grads = value_and_grad(slopes)
-analytic = sum(jnp.vdot(g, d) for g, d in zip(grads, direction))
-eps = 1e-2
-shift = lambda sign: tuple(s + sign * eps * d for s, d in zip(slopes, direction))
-numeric = (loss(shift(+1)) - loss(shift(-1))) / (2 * eps)
-print(f"directional derivative: jax.grad {float(analytic):.5e}, finite differences {float(numeric):.5e}")"""),
+    ("md", "The gradient through `reconstruct` agrees with central finite differences along a random "
+           "direction (in float64, at a point where the shading is still far from the target):"),
+    ("code", """point = tuple(0.5 * s.astype(jnp.float64) for s in slopes)
+direction = tuple(jax.random.normal(jax.random.PRNGKey(k), s.shape, jnp.float64) for k, s in enumerate(point))
+analytic = sum(jnp.vdot(g, d) for g, d in zip(jax.grad(loss)(point), direction))
+eps = 1e-5
+numeric = (loss(tuple(s + eps * d for s, d in zip(point, direction)))
+           - loss(tuple(s - eps * d for s, d in zip(point, direction)))) / (2 * eps)
+print(f"directional derivative: jax.grad {float(analytic):.8e}, finite differences {float(numeric):.8e}")
+assert abs(float(analytic) - float(numeric)) <= 1e-5 * abs(float(numeric))"""),
 ]
 
 

@@ -1,0 +1,285 @@
+"""Speed suite, float32: solve time against a bare FFT pair, growth with size, compile time,
+gradient cost and peak memory.
+
+- ``ratios``: each solve's time over a bare ``rfft2`` + ``irfft2`` pair of the same size, in one
+  process (FFT and DCT at every size of the plan, CG on a masked map and on the linear
+  extrapolation rule at the smallest), and ``jax.grad`` of the FFT solve over its forward time.
+- ``sizes``: time of each method from 256² up, with the exponent ``α`` of ``t ∝ n^α`` (``n`` pixels)
+  fitted by least squares on the log-log points of the largest sizes. A method stops growing once
+  one solve passes `Plan.budget` seconds.
+- ``compile``: first call minus a later call, in a fresh process per method.
+- ``memory``: peak resident memory (``ru_maxrss``) of a child process that makes one map and
+  solves it with the FFT method.
+
+Times are the best of `Plan.repeats` calls of a jitted function, after one call to compile. Targets
+are printed next to the ratios, never asserted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import heightrecon as hr
+from heightrecon._reconstruct import METHODS
+from heightrecon.baselines import frankot_chellappa, pixel_gradients, simchony
+
+SEED = hr.seed_example()
+_disc = lambda scheme, boundary: hr.Discretization(scheme, boundary, 4.0, left_handed=True, y_axis="up")  # noqa: E731
+
+#: The discretization each method is timed on: its home rule (the seed's where it applies).
+HOME = {
+    "telescoping": SEED,
+    "fft": SEED,
+    "dct": _disc("one-sided", "free"),
+    "cg": _disc("centred", "extrapolate"),
+    "frankot-chellappa": SEED,
+    "simchony": SEED,
+}
+TARGETS = {"fft": 1.5, "dct": 3.0, "cg-masked": 40.0, "cg-extrapolate": 40.0, "grad-fft": 3.0,
+           "compile": 2.0}
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    ratio_sizes: tuple[int, ...]
+    cg_size: int
+    growth_sizes: tuple[int, ...]
+    compile_size: int
+    memory_sizes: tuple[int, ...]
+    repeats: int
+    budget: float
+
+
+PLANS = {
+    "quick": Plan((512, 1024), 512, (256, 512, 1024), 256, (2048,), 3, 20.0),
+    "full": Plan((1024, 2048, 4096), 1024, (256, 512, 1024, 2048, 4096, 8192), 1024, (8192, 16384),
+                 5, 120.0),
+}
+
+
+def make_normals(size: int, disc: hr.Discretization) -> jax.Array:
+    """A decoded 8-bit normal map (float32) of a smooth surface plus bumps, made on the device."""
+
+    @jax.jit
+    def make():
+        y, x = jnp.meshgrid(jnp.arange(size, dtype=jnp.float32) / size,
+                            jnp.arange(size, dtype=jnp.float32) / size, indexing="ij")
+        h = 0.3 * jnp.sin(2 * jnp.pi * 3 * x) * jnp.cos(2 * jnp.pi * 2 * y) + 0.05 * jnp.sin(
+            2 * jnp.pi * 40 * x + 1) * jnp.sin(2 * jnp.pi * 37 * y)
+        normals = hr.normals_from_height(h, disc)
+        code = jnp.floor(127.5 * (normals + 1))
+        return jnp.minimum((code + 0.5) / 127.5 - 1, 1.0)
+
+    return jax.block_until_ready(make())
+
+
+def solve_function(method: str, disc: hr.Discretization, mask=None):
+    """A jitted ``normals -> height`` for a method name or a baseline."""
+    if method == "frankot-chellappa":
+        return jax.jit(lambda n: frankot_chellappa(*pixel_gradients(n, disc)))
+    if method == "simchony":
+        return jax.jit(lambda n: simchony(*pixel_gradients(n, disc)))
+    return jax.jit(lambda n: hr.reconstruct(n, disc, method=method, bits=8, mask=mask).height)
+
+
+def fft_pair():
+    return jax.jit(lambda x: jnp.fft.irfft2(jnp.fft.rfft2(x), s=x.shape[-2:]))
+
+
+def best_time(function, argument, repeats: int) -> float:
+    jax.block_until_ready(function(argument))
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(function(argument))
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def available(method: str, disc, size: int = 8, mask=None) -> bool:
+    """Whether `method` accepts `disc` (its `check` raises `ValueError` otherwise)."""
+    if method not in METHODS:
+        return method in ("frankot-chellappa", "simchony")
+    try:
+        solve_function(method, disc, mask).trace(jax.ShapeDtypeStruct((size, size, 3), jnp.float32))
+    except ValueError:
+        return False
+    return True
+
+
+def disk_mask(size: int) -> np.ndarray:
+    y, x = np.mgrid[:size, :size]
+    return (x - size / 2) ** 2 + (y - size / 2) ** 2 < (0.45 * size) ** 2
+
+
+def ratios(plan: Plan, echo) -> list[dict]:
+    rows = []
+    for size in plan.ratio_sizes:
+        normals = make_normals(size, SEED)
+        pair = best_time(fft_pair(), normals[..., 0], plan.repeats)
+        rows.append({"quantity": "rfft2+irfft2", "size": size, "seconds": pair, "ratio": 1.0})
+        for label, method, disc, mask in (
+            ("fft", "fft", SEED, None),
+            ("dct", "dct", HOME["dct"], None),
+            ("cg-masked", "cg", SEED, disk_mask(size)),
+            ("cg-extrapolate", "cg", HOME["cg"], None),
+        ):
+            if label.startswith("cg") and size != plan.cg_size:
+                continue
+            if not available(method, disc, size, mask):
+                rows.append({"quantity": label, "size": size, "status": "n/a"})
+                continue
+            maps = normals if disc is SEED else make_normals(size, disc)
+            seconds = best_time(solve_function(method, disc, mask), maps, plan.repeats)
+            rows.append({"quantity": label, "size": size, "seconds": seconds, "ratio": seconds / pair})
+            echo(f"  {label:<15} {size:>5}²  {seconds:.4f} s  = {seconds / pair:.2f} × FFT pair")
+        if available("fft", SEED):
+            forward = solve_function("fft", SEED)
+            weights = jnp.linspace(0, 1, size * size, dtype=jnp.float32).reshape(size, size)
+            grad = jax.jit(jax.grad(lambda n: jnp.sum(weights * hr.reconstruct(n, SEED, method="fft",
+                                                                                bits=8).height)))
+            t_forward = best_time(forward, normals, plan.repeats)
+            t_grad = best_time(grad, normals, plan.repeats)
+            rows.append({"quantity": "grad-fft", "size": size, "seconds": t_grad,
+                         "ratio": t_grad / t_forward})
+            echo(f"  grad of fft     {size:>5}²  {t_grad:.4f} s  = {t_grad / t_forward:.2f} × forward")
+    return rows
+
+
+def growth(plan: Plan, echo) -> list[dict]:
+    rows = []
+    for method, disc in HOME.items():
+        if not available(method, disc):
+            rows.append({"method": method, "size": plan.growth_sizes[0], "status": "n/a"})
+            continue
+        for size in plan.growth_sizes:
+            normals = make_normals(size, disc)
+            seconds = best_time(solve_function(method, disc), normals, plan.repeats if size <= 2048 else 1)
+            rows.append({"method": method, "size": size, "seconds": seconds})
+            echo(f"  {method:<18} {size:>5}²  {seconds:.4f} s")
+            del normals
+            if seconds > plan.budget:
+                break
+    return rows
+
+
+def fitted_exponent(points: list[tuple[int, float]], count: int = 3) -> float:
+    """``α`` of ``t ∝ n^α`` over the `count` largest sizes (``n`` = pixels)."""
+    points = sorted(points)[-count:]
+    if len(points) < 2:
+        return math.nan
+    n = np.log([size * size for size, _ in points])
+    t = np.log([seconds for _, seconds in points])
+    return float(np.polyfit(n, t, 1)[0])
+
+
+def _child(argv: list[str], timeout: float) -> dict:
+    out = subprocess.run([sys.executable, __file__, *argv], capture_output=True, text=True,
+                         timeout=timeout)
+    if out.returncode != 0:
+        return {"status": "failed", "note": (out.stderr.strip().splitlines() or ["?"])[-1][:200]}
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def compile_times(plan: Plan, echo) -> list[dict]:
+    rows = []
+    for method, disc in HOME.items():
+        if method not in METHODS and method not in ("frankot-chellappa", "simchony"):
+            continue
+        result = _child(["compile", method, str(plan.compile_size)], timeout=600)
+        result.update(method=method, size=plan.compile_size)
+        rows.append(result)
+        if "compile" in result:
+            echo(f"  compile {method:<18} {result['compile']:.2f} s")
+    return rows
+
+
+def memory(plan: Plan, echo) -> list[dict]:
+    rows = []
+    for size in plan.memory_sizes:
+        result = _child(["memory", str(size)], timeout=1800)
+        result.update(size=size, input_bytes=size * size * 3 * 4)
+        rows.append(result)
+        if "peak_rss" in result:
+            echo(f"  memory fft {size:>5}²  peak {result['peak_rss'] / 2**30:.2f} GiB, "
+                 f"solve {result['seconds']:.2f} s")
+        else:
+            echo(f"  memory fft {size:>5}²  {result}")
+    return rows
+
+
+def _compile_child(method: str, size: int) -> dict:
+    disc = HOME[method]
+    normals = make_normals(size, disc)
+    function = solve_function(method, disc)
+    start = time.perf_counter()
+    jax.block_until_ready(function(normals))
+    first = time.perf_counter() - start
+    later = best_time(function, normals, 3)
+    return {"first_call": first, "later_call": later, "compile": first - later}
+
+
+def _memory_child(size: int) -> dict:
+    normals = make_normals(size, SEED)
+    function = solve_function("fft", SEED)
+    start = time.perf_counter()
+    height = jax.block_until_ready(function(normals))
+    seconds = time.perf_counter() - start
+    ok = bool(jnp.all(jnp.isfinite(height)))
+    # ru_maxrss is in KiB on Linux.
+    return {"peak_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+            "seconds": seconds, "finite": ok, "status": "ok"}
+
+
+def run(plan: Plan, echo=print) -> dict:
+    echo("speed: ratios")
+    result = {"ratios": ratios(plan, echo)}
+    echo("speed: time against size")
+    result["sizes"] = growth(plan, echo)
+    exponents = {}
+    for method in HOME:
+        points = [(r["size"], r["seconds"]) for r in result["sizes"]
+                  if r["method"] == method and "seconds" in r]
+        if points:
+            exponents[method] = fitted_exponent(points)
+    result["exponents"] = exponents
+    echo("speed: first-call compile time")
+    result["compile"] = compile_times(plan, echo)
+    echo("speed: peak memory")
+    result["memory"] = memory(plan, echo) if available("fft", SEED) else []
+    result["targets"] = TARGETS
+    return result
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "compile":
+        print(json.dumps(_compile_child(argv[1], int(argv[2]))))
+        return
+    if argv and argv[0] == "memory":
+        print(json.dumps(_memory_child(int(argv[1]))))
+        return
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("mode", choices=sorted(PLANS))
+    parser.add_argument("out", type=Path)
+    args = parser.parse_args(argv)
+    result = run(PLANS[args.mode], echo=lambda s: print(s, file=sys.stderr, flush=True))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "speed.json").write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
