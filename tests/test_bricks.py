@@ -6,7 +6,6 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 import heightrecon as hr
 from heightrecon.data import bricks_paths
@@ -27,11 +26,6 @@ def test_files_are_what_the_seed_describes():
     assert np.all(expected[..., 3] == 255)
 
 
-def _make_map(heights, disc=None):
-    return np.asarray(hr.encode(hr.normals_from_height(heights, disc or hr.seed_example()),
-                                bits=8, rounding="truncate"))
-
-
 def test_bricks_byte_exact_float32_default():
     """With the default configuration (float32), as a user runs it."""
     rgb, expected = _images()
@@ -46,25 +40,22 @@ def test_bricks_byte_exact_float32_default():
 
 
 def test_bricks_byte_exact_float64():
+    """In float64 (x64 on), and in float32 given explicitly with x64 on: the dtype is kept and
+    the bytes are the same."""
     rgb, expected = _images()
     with jax.enable_x64(True):
         heights = hr.intensity(rgb)
         assert heights.dtype == jnp.float64
-        normals = hr.normals_from_height(heights, hr.seed_example())
-        assert normals.dtype == jnp.float64
-        codes = np.asarray(hr.encode(normals, bits=8, rounding="truncate"))
-    np.testing.assert_array_equal(codes, expected[..., :3])
+        n64, n32 = _seed_normals(heights, jnp.asarray(heights, jnp.float32))
+        assert n64.dtype == jnp.float64 and n32.dtype == jnp.float32
+        for normals in (n64, n32):
+            codes = np.asarray(hr.encode(normals, bits=8, rounding="truncate"))
+            np.testing.assert_array_equal(codes, expected[..., :3])
 
 
-def test_bricks_float32_under_x64():
-    """Explicit float32 stays float32 with x64 on and gives the same bytes."""
-    rgb, expected = _images()
-    with jax.enable_x64(True):
-        heights = jnp.asarray(hr.intensity(rgb), jnp.float32)
-        normals = hr.normals_from_height(heights, hr.seed_example())
-        assert normals.dtype == jnp.float32
-        codes = np.asarray(hr.encode(normals, bits=8, rounding="truncate"))
-    np.testing.assert_array_equal(codes, expected[..., :3])
+@jax.jit
+def _seed_normals(*heights):
+    return tuple(hr.normals_from_height(h, hr.seed_example()) for h in heights)
 
 
 def test_intensity_is_the_seed_formula():
@@ -82,8 +73,14 @@ def test_every_setting_matters():
     with jax.enable_x64(False):
         heights = hr.intensity(rgb)[tile, tile]
         seed = hr.seed_example()
-        for other in (seed.replace(y_axis="down"), seed.replace(left_handed=False),
-                      seed.replace(scale=2.0), seed.replace(scheme="one-sided")):
-            codes = _make_map(heights, other)
+        others = (seed.replace(y_axis="down"), seed.replace(left_handed=False),
+                  seed.replace(scale=2.0), seed.replace(scheme="one-sided"))
+        for other, normals in zip(others, _each_normals(heights, others)):
+            codes = np.asarray(hr.encode(normals, bits=8, rounding="truncate"))
             mismatch = np.mean(codes[1:-1, 1:-1] != expected[tile, tile, :3][1:-1, 1:-1])
             assert mismatch > 0.1, other
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _each_normals(heights, discs):
+    return tuple(hr.normals_from_height(heights, d) for d in discs)

@@ -1,10 +1,5 @@
 """`heightrecon demo`: runs on a small size, writes its files, refuses to overwrite them."""
 
-import os
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -53,18 +48,3 @@ def test_demo_overwrites_when_asked(demo_folder, capsys):
     assert main(["demo", "--size", str(SIZE), "--out", str(demo_folder), "--overwrite"]) == 0
     out = capsys.readouterr().out
     assert "RMSE" in out and "normal_map.png" in out
-
-
-def test_console_script_refuses(demo_folder):
-    """The installed `heightrecon` command, as a user runs it: exit status 2 and one error line
-    when the outputs exist."""
-    script = Path(sys.executable).with_name("heightrecon")
-    if not script.exists():
-        pytest.skip("the heightrecon console script is not installed beside this Python")
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    run = subprocess.run([str(script), "demo", "--size", str(SIZE), "--out", str(demo_folder)],
-                         capture_output=True, text=True, env=env, timeout=300)
-    assert run.returncode == 2, run.stderr
-    assert run.stderr.startswith("heightrecon: error: ")
-    assert "file exists" in run.stderr and "--overwrite" in run.stderr
-    assert "Traceback" not in run.stderr

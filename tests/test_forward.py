@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import heightrecon as hr
-from conftest import COMBINATIONS, apply_each, ghost_gradient
+from conftest import COMBINATIONS, apply_each, ghost_gradient, reference_normals
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -66,11 +66,16 @@ def test_normals_written_out_for_the_seed_listing():
 
 def test_left_handed_is_the_normal_map_of_minus_h():
     """Section 2.3: using +σ is the same as negating the height field."""
-    h = np.random.default_rng(13).standard_normal((6, 5))
+    h = jnp.asarray(np.random.default_rng(13).standard_normal((6, 5)))
     right = hr.Discretization("centred", "duplicate", 3.0)
     left = right.replace(left_handed=True)
-    np.testing.assert_allclose(hr.normals_from_height(h, left), hr.normals_from_height(-h, right),
-                               atol=1e-15)
+    (of_left,) = apply_each(hr.normals_from_height, h, (left,))
+    (of_minus,) = apply_each(hr.normals_from_height, -h, (right,))
+    np.testing.assert_allclose(of_left, of_minus, atol=1e-15)
+
+
+def _slopes_and_normals(h, disc):
+    return hr.height_gradient(h, disc), hr.normals_from_height(h, disc)
 
 
 def test_dtype_is_kept():
@@ -80,9 +85,8 @@ def test_dtype_is_kept():
         ["one-sided", "centred"], ["wrap", "extrapolate", "duplicate", "free"]))
     h = np.random.default_rng(14).standard_normal((5, 6))
     for dtype in (jnp.float32, jnp.float64):
-        x = jnp.asarray(h, dtype)
-        for disc, (p, q), n in zip(discs, apply_each(hr.height_gradient, x, discs),
-                                   apply_each(hr.normals_from_height, x, discs)):
+        for disc, ((p, q), n) in zip(discs, apply_each(_slopes_and_normals, jnp.asarray(h, dtype),
+                                                       discs)):
             assert p.dtype == q.dtype == n.dtype == dtype, (disc, dtype)
     # And eagerly, on the rule whose boundary coefficient is not 1.
     p, q = hr.height_gradient(jnp.asarray(h, jnp.float32), hr.Discretization("centred", "extrapolate"))
@@ -102,7 +106,8 @@ def test_jit_with_static_discretization():
     a = jitted(h, disc)
     b = jitted(h, hr.seed_example().replace(scale=4.0))  # equal, not identical: no retrace
     assert len(traces) == 1
-    np.testing.assert_allclose(a, hr.normals_from_height(h, disc), atol=1e-15)
+    np.testing.assert_allclose(a, reference_normals(h, "centred", "wrap", (4.0, 4.0), "up", True),
+                               atol=1e-15)
     np.testing.assert_array_equal(a, b)
     jitted(h, disc.replace(scale=2.0))  # a different discretization compiles anew
     assert len(traces) == 2

@@ -13,6 +13,7 @@ import heightrecon as hr
 from heightrecon._operators import gradient
 from conftest import (
     BOUNDARIES,
+    apply_each,
     MIN_SAMPLES,
     SCHEMES,
     Y_AXES,
@@ -76,27 +77,34 @@ def test_gradient_matches_ghost_cells(scheme, boundary, y_axis):
 def test_explicit_seed_stencils():
     """A few differences written out by index, as the seed prints them."""
     h = np.random.default_rng(2).standard_normal((5, 6))
+    discs = (hr.Discretization("centred", "wrap", 4.0, y_axis="up"),
+             hr.Discretization("one-sided", "wrap", 2.0, y_axis="up"),
+             hr.Discretization("one-sided", "extrapolate", 1.0),
+             hr.Discretization("centred", "extrapolate", 1.0),
+             hr.Discretization("centred", "duplicate", 1.0))
+    slopes = iter([tuple(np.asarray(a) for a in pq)
+                   for pq in apply_each(hr.height_gradient, jnp.asarray(h), discs)])
     # Centred wrap, y up (the seed's example): q[row] = σy (h[row-1] - h[row+1]), wrapping.
-    p, q = hr.height_gradient(h, hr.Discretization("centred", "wrap", 4.0, y_axis="up"))
+    p, q = next(slopes)
     np.testing.assert_allclose(q[2], 4 * (h[1] - h[3]), atol=1e-13)
     np.testing.assert_allclose(q[0], 4 * (h[4] - h[1]), atol=1e-13)  # h[-1] is the last row
     np.testing.assert_allclose(q[4], 4 * (h[3] - h[0]), atol=1e-13)
     np.testing.assert_allclose(p[:, 0], 4 * (h[:, 1] - h[:, 5]), atol=1e-13)
     # One-sided wrap, y up: q[row] = σy (h[row-1] - h[row]); the top row wraps to the bottom one.
-    p, q = hr.height_gradient(h, hr.Discretization("one-sided", "wrap", 2.0, y_axis="up"))
+    p, q = next(slopes)
     np.testing.assert_allclose(q[3], 2 * (h[2] - h[3]), atol=1e-13)
     np.testing.assert_allclose(q[0], 2 * (h[4] - h[0]), atol=1e-13)
     np.testing.assert_allclose(p[:, 5], 2 * (h[:, 0] - h[:, 5]), atol=1e-13)
     # One-sided extrapolate (Eq 7), y down: the last difference repeats the one before it.
-    p, q = hr.height_gradient(h, hr.Discretization("one-sided", "extrapolate", 1.0))
+    p, q = next(slopes)
     np.testing.assert_allclose(p[:, 5], h[:, 5] - h[:, 4], atol=1e-13)
     np.testing.assert_allclose(q[4], h[4] - h[3], atol=1e-13)
     # Centred extrapolate (Eq 10): one-sided differences at the boundary, 2 (h[1] - h[0]).
-    p, q = hr.height_gradient(h, hr.Discretization("centred", "extrapolate", 1.0))
+    p, q = next(slopes)
     np.testing.assert_allclose(p[:, 0], 2 * (h[:, 1] - h[:, 0]), atol=1e-13)
     np.testing.assert_allclose(p[:, 5], 2 * (h[:, 5] - h[:, 4]), atol=1e-13)
     # Centred duplicate (Eq 9): the boundary copies its neighbour's estimate h[2] - h[0].
-    p, q = hr.height_gradient(h, hr.Discretization("centred", "duplicate", 1.0))
+    p, q = next(slopes)
     np.testing.assert_allclose(p[:, 0], h[:, 2] - h[:, 0], atol=1e-13)
     np.testing.assert_allclose(q[4], h[4] - h[2], atol=1e-13)
 
@@ -109,7 +117,7 @@ def test_free_boundary(scheme, y_axis):
     free = hr.Discretization(scheme, "free", SCALE, y_axis=y_axis)
     dup = hr.Discretization(scheme, "duplicate", SCALE, y_axis=y_axis)
     h = np.random.default_rng(3).standard_normal((6, 7))
-    p, q = gradient(jnp.asarray(h), free)
+    (p, q), forward_free, forward_dup = _free_and_duplicate(jnp.asarray(h), free, dup)
     edge_x = [-1] if scheme == "one-sided" else [0, -1]
     edge_y = edge_x if y_axis == "down" else [-1 - e for e in edge_x]  # rows counted from the top
     assert np.all(np.asarray(p)[:, edge_x] == 0)
@@ -117,8 +125,13 @@ def test_free_boundary(scheme, y_axis):
     interior = np.ones(7, bool)
     interior[edge_x] = False
     assert np.all(np.asarray(p)[:, interior] != 0)
-    for a, b in zip(hr.height_gradient(h, free), hr.height_gradient(h, dup)):
+    for a, b in zip(forward_free, forward_dup):
         np.testing.assert_allclose(a, b, atol=1e-14)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _free_and_duplicate(h, free, dup):
+    return gradient(h, free), hr.height_gradient(h, free), hr.height_gradient(h, dup)
 
 
 def test_divergence_adjointness():

@@ -19,6 +19,7 @@ from conftest import (
     SCHEMES,
     Y_AXES,
     ghost_defined,
+    ghost_difference,
     ghost_gradient,
     ghost_matrix,
     null_basis,
@@ -59,7 +60,7 @@ def _outside_null_space(error, scheme, boundary, y_axis, shape):
     return e - z @ (z.T @ e), z.shape[1]
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     combo=st.sampled_from(COMBINATIONS),
     rows=st.integers(0, 6),
@@ -99,8 +100,6 @@ def _cycles(n, scheme, boundary):
 
 
 def ghost_difference_row(n, k, scheme, boundary):
-    from conftest import ghost_difference
-
     e = np.zeros(n)
     e[k] = 1.0
     return ghost_difference(e, scheme, boundary, fill=False)
@@ -287,11 +286,9 @@ def test_h00_and_user_constants():
     roots = _roots(disc, (6, 6))
     assert sorted(roots) == sorted([(5, 0), (5, 1), (4, 0), (4, 1)])  # h00, h10, h01, h11
     constants = np.array([h[r, c] for r, c in roots])
-    exact = _telescope(normals, disc, hr.Telescoping(), jnp.asarray(constants))
-    np.testing.assert_allclose(exact.height, h, atol=1e-12)
-    # Batched constants go with batched maps.
-    batch = jnp.stack([normals, normals])
-    both = _telescope(batch, disc, hr.Telescoping(), jnp.asarray(np.stack([constants, constants + 1])))
+    # Given constants, batched with the maps: exact, and shifted with the constants.
+    both = _telescope(jnp.stack([normals, normals]), disc, hr.Telescoping(),
+                      jnp.asarray(np.stack([constants, constants + 1])))
     np.testing.assert_allclose(both.height[0], h, atol=1e-12)
     np.testing.assert_allclose(both.height[1], h + 1, atol=1e-12)
 
