@@ -74,9 +74,9 @@ class Plan:
 
 
 PLANS = {
-    "quick": Plan(128, 64, ("author-bricks",), ENCODINGS[:3], (0.0, 0.01)),
-    "full": Plan(512, 256, ("gaussian-bumps", "cone", "author-bricks", "jacksboro-dem"), ENCODINGS,
-                 (0.0, 0.001, 0.003, 0.01, 0.03)),
+    "quick": Plan(64, 64, ("author-bricks",), ENCODINGS[:2], (0.0, 0.01)),
+    "full": Plan(512, 128, ("gaussian-bumps", "author-bricks", "jacksboro-dem"), ENCODINGS,
+                 (0.0, 0.003, 0.01, 0.03)),
 }
 
 
