@@ -55,8 +55,11 @@ def frankot_chellappa(gx, gy) -> jax.Array:
     and the height is the real part of the inverse transform. It assumes a periodic surface and
     exact derivatives ``i u``, ``i v``, not any finite difference.
     """
-    gx = as_float_array(gx, "gx")
-    gy = as_float_array(gy, "gy")
+    return _frankot_chellappa(as_float_array(gx, "gx"), as_float_array(gy, "gy"))
+
+
+@jax.jit
+def _frankot_chellappa(gx: jax.Array, gy: jax.Array) -> jax.Array:
     height, width = gx.shape[-2:]
     u = jnp.asarray(_angular_frequencies(width), gx.dtype)[None, :]
     v = jnp.asarray(_angular_frequencies(height), gx.dtype)[:, None]
@@ -90,8 +93,11 @@ def simchony(gx, gy) -> jax.Array:
     whose boundary fluxes cancel: the divergence of face-averaged gradients with zero flux through
     the boundary faces. The ``k = l = 0`` mode is set to zero.
     """
-    gx = as_float_array(gx, "gx")
-    gy = as_float_array(gy, "gy")
+    return _simchony(as_float_array(gx, "gx"), as_float_array(gy, "gy"))
+
+
+@jax.jit
+def _simchony(gx: jax.Array, gy: jax.Array) -> jax.Array:
     height, width = gx.shape[-2:]
     rhs = _face_divergence(gx, -1) + _face_divergence(gy, -2)
     kx = np.arange(width)
