@@ -257,7 +257,8 @@ def speed_tables(speed: dict) -> dict[str, str]:
         ok = "" if target is None else ("yes" if r["ratio"] <= target else "no")
         body.append([r["quantity"], f"{r['size']}²", _seconds(r["seconds"]),
                      f"{r['ratio']:.2f} × {base}", f"≤ {target:g}" if target else "", ok])
-    ratio_note = ("float32, best of several calls of a jitted solve, in one process. The FFT pair: "
+    ratio_note = ("float32, best of several calls of a jitted solve, in one process, each ratio's two "
+                  "functions called alternately. The FFT pair alone: "
                   + ", ".join(f"{size}² {_seconds(s)} s" for size, s in sorted(pairs.items())) + ".\n\n")
     tables = {"speed-ratios": ratio_note + _markdown(
         ["quantity", "size", "time (s)", "ratio", "target", "met"], body)}

@@ -11,7 +11,8 @@ gradient cost and peak memory.
 - ``memory``: peak resident memory (``ru_maxrss``) of a child process that makes one map and
   solves it with the FFT method.
 
-Times are the best of `Plan.repeats` calls of a jitted function, after one call to compile. Targets
+Times are the best of `Plan.repeats` calls of a jitted function, after one call to compile; a ratio's
+two functions are called alternately, so that both see the same load of a shared machine. Targets
 are printed next to the ratios, never asserted.
 """
 
@@ -107,6 +108,19 @@ def best_time(function, argument, repeats: int) -> float:
     return min(times)
 
 
+def paired_times(first, a, second, b, repeats: int) -> tuple[float, float]:
+    """Best times of two functions called alternately, so both see the same machine load."""
+    jax.block_until_ready(first(a))
+    jax.block_until_ready(second(b))
+    times_a, times_b = [], []
+    for _ in range(repeats):
+        for function, argument, times in ((first, a, times_a), (second, b, times_b)):
+            start = time.perf_counter()
+            jax.block_until_ready(function(argument))
+            times.append(time.perf_counter() - start)
+    return min(times_a), min(times_b)
+
+
 def available(method: str, disc, size: int = 8, mask=None) -> bool:
     """Whether `method` accepts `disc` (its `check` raises `ValueError` otherwise)."""
     if method not in METHODS:
@@ -127,7 +141,8 @@ def ratios(plan: Plan, echo) -> list[dict]:
     rows = []
     for size in plan.ratio_sizes:
         normals = make_normals(size, SEED)
-        pair = best_time(fft_pair(), normals[..., 0], plan.repeats)
+        pair_function = fft_pair()
+        pair = best_time(pair_function, normals[..., 0], plan.repeats)
         rows.append({"quantity": "rfft2+irfft2", "size": size, "seconds": pair, "ratio": 1.0})
         for label, method, disc, mask in (
             ("fft", "fft", SEED, None),
@@ -141,16 +156,17 @@ def ratios(plan: Plan, echo) -> list[dict]:
                 rows.append({"quantity": label, "size": size, "status": "n/a"})
                 continue
             maps = normals if disc is SEED else make_normals(size, disc)
-            seconds = best_time(solve_function(method, disc, mask), maps, plan.repeats)
-            rows.append({"quantity": label, "size": size, "seconds": seconds, "ratio": seconds / pair})
+            pair, seconds = paired_times(pair_function, normals[..., 0], solve_function(method, disc, mask),
+                                         maps, plan.repeats)
+            rows.append({"quantity": label, "size": size, "seconds": seconds, "ratio": seconds / pair,
+                         "pair_seconds": pair})
             echo(f"  {label:<15} {size:>5}²  {seconds:.4f} s  = {seconds / pair:.2f} × FFT pair")
         if available("fft", SEED):
             forward = solve_function("fft", SEED)
             weights = jnp.linspace(0, 1, size * size, dtype=jnp.float32).reshape(size, size)
             grad = jax.jit(jax.grad(lambda n: jnp.sum(weights * hr.reconstruct(n, SEED, method="fft",
                                                                                 bits=8).height)))
-            t_forward = best_time(forward, normals, plan.repeats)
-            t_grad = best_time(grad, normals, plan.repeats)
+            t_forward, t_grad = paired_times(forward, normals, grad, normals, plan.repeats)
             rows.append({"quantity": "grad-fft", "size": size, "seconds": t_grad,
                          "ratio": t_grad / t_forward})
             echo(f"  grad of fft     {size:>5}²  {t_grad:.4f} s  = {t_grad / t_forward:.2f} × forward")
