@@ -119,17 +119,22 @@ def discretization_table(rows: list[dict]) -> str:
     return note + _markdown(["surface", "discretization"] + methods, body)
 
 
+STORAGE_DISCS = (SEED_DISC, "one-sided/free")
+
+
 def storage_table(rows: list[dict], value: str) -> str:
-    chosen = [r for r in rows if r["study"] == "grid" and r["disc"] == SEED_DISC
+    chosen = [r for r in rows if r["study"] == "grid" and r["disc"] in STORAGE_DISCS
               and _number(r["noise"]) == 0]
     if not chosen:
         return ""
     fmt = _sci if value == "rmse" else (lambda v: "—" if math.isnan(v) else f"{100 * v:.1f} %")
-    methods, body = _pivot(chosen, lambda r: (r["surface"], _encoding(r)), value, fmt)
+    chosen.sort(key=lambda r: (r["surface"], STORAGE_DISCS.index(r["disc"])))
+    methods, body = _pivot(chosen, lambda r: (r["surface"], r["disc"], _encoding(r)), value, fmt)
     what = ("RMSE" if value == "rmse" else
             "Fraction of pixels whose re-encoded normal equals the input byte for byte")
-    note = f"{what} by bit depth and encoder rounding; seed discretization, no added noise.\n\n"
-    return note + _markdown(["surface", "storage"] + methods, body)
+    note = (f"{what} by bit depth and encoder rounding, for the seed's rule and a non-periodic one; "
+            "no added noise.\n\n")
+    return note + _markdown(["surface", "discretization", "storage"] + methods, body)
 
 
 def noise_table(rows: list[dict]) -> str:
