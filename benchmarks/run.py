@@ -15,6 +15,7 @@ import json
 import os
 import platform
 import re
+import resource
 import shutil
 import subprocess
 import sys
@@ -83,10 +84,14 @@ def machine() -> dict:
     }
 
 
-def _suite(name: str, mode: str, out: Path) -> float:
+def _suite(name: str, mode: str, out: Path) -> tuple[float, float]:
+    """Run one suite in its own process: (wall seconds, CPU seconds of it and its children)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run([sys.executable, str(HERE / f"{name}.py"), mode, str(out)], check=True, cwd=HERE)
-    return time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return time.perf_counter() - start, cpu
 
 
 def regenerate(out: Path) -> dict[str, str]:
@@ -147,16 +152,18 @@ def main(argv=None) -> None:
     mode = "quick" if args.quick else "full"
     out = (args.out or HERE / "results" / mode).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"mode": mode, **machine(), "seconds": {}}
+    meta = {"mode": mode, **machine(), "seconds": {}, "cpu_seconds": {}}
     for suite in ("accuracy", "speed"):
         if args.only in (None, suite):
             print(f"== {suite} ({mode})", flush=True)
-            meta["seconds"][suite] = round(_suite(suite, mode, out), 1)
+            wall, cpu = _suite(suite, mode, out)
+            meta["seconds"][suite], meta["cpu_seconds"][suite] = round(wall, 1), round(cpu, 1)
     meta["load_average_at_end"] = os.getloadavg()
     previous = out / "meta.json"
     if args.only and previous.exists():  # keep the other suite's record
         old = json.loads(previous.read_text())
-        meta["seconds"] = {**old.get("seconds", {}), **meta["seconds"]}
+        for key in ("seconds", "cpu_seconds"):
+            meta[key] = {**old.get(key, {}), **meta[key]}
     previous.write_text(json.dumps(meta, indent=1) + "\n")
     regenerate(out)
     if mode == "full" and out == (HERE / "results" / "full").resolve():
