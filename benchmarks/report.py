@@ -175,13 +175,21 @@ def _by_surface_figure(rows, x_of, xlabel, path: Path, xscale="linear", xticks=N
     if not surfaces:
         return
     methods = _methods(rows)
+    styles = [("o", "-"), ("s", "--"), ("^", "-."), ("v", ":"), ("D", "-"), ("x", "--"), ("*", "-.")]
     fig, axes = plt.subplots(1, len(surfaces), figsize=(4 * len(surfaces), 3.4), squeeze=False)
     for ax, surface in zip(axes[0], surfaces):
-        for m, points in _series([r for r in rows if r["surface"] == surface], x_of, methods).items():
+        for k, (m, points) in enumerate(
+                _series([r for r in rows if r["surface"] == surface], x_of, methods).items()):
             xs, ys = zip(*points)
-            ax.plot(xs, np.maximum(ys, 1e-17), marker="o", label=m)
+            marker, line = styles[k % len(styles)]
+            ax.plot(xs, np.maximum(ys, 1e-17), marker=marker, linestyle=line, label=m, alpha=0.85)
         ax.set_yscale("log")
-        ax.set_xscale(xscale)
+        if xscale == "symlog":
+            positive = sorted({x_of(r) for r in rows if x_of(r) > 0})
+            ax.set_xscale("symlog", linthresh=positive[0] if positive else 1.0)
+            ax.set_xticks([0.0] + positive, ["0"] + [f"{x:g}" for x in positive])
+        else:
+            ax.set_xscale(xscale)
         if xticks:
             ax.set_xticks(*xticks)
         ax.set_title(surface)
