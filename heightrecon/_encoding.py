@@ -94,16 +94,12 @@ def decode(
                     "Pass bits=8 or bits=16, or convert to uint8 / uint16."
                 )
         top = 2 ** _check_bits(bits) - 1
-        c = jnp.asarray(codes).astype(jnp.result_type(float))
         if np.size(codes) and (int(np.min(codes)) < 0 or int(np.max(codes)) > top):
             raise ValueError(
                 f"Codes must lie in [0, {top}] for {bits}-bit colour; got "
                 f"[{int(np.min(codes))}, {int(np.max(codes))}]. Pass the right bits=."
             )
-        if rounding == "truncate":
-            n = jnp.minimum((c + 0.5) / (top / 2) - 1, 1.0)
-        else:
-            n = c / top * 2 - 1
+        n = decode_codes(jnp.asarray(codes), bits, rounding)
     else:
         n = decompress(codes)
         check_finite(n, "colour")
@@ -111,6 +107,15 @@ def decode(
         length = jnp.linalg.norm(n, axis=-1, keepdims=True)
         n = n / jnp.where(length > 0, length, 1)
     return n
+
+
+def decode_codes(codes: jax.Array, bits: int, rounding: str) -> jax.Array:
+    """`decode` for integer codes already checked: traceable, no value checks."""
+    top = 2**bits - 1
+    c = codes.astype(jnp.result_type(float))
+    if rounding == "truncate":
+        return jnp.minimum((c + 0.5) / (top / 2) - 1, 1.0)
+    return c / top * 2 - 1
 
 
 def quantization_step(bits: int | None) -> float:

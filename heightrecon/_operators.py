@@ -79,14 +79,15 @@ def gradient(h: jax.Array, disc: Discretization, *, fill: bool = False) -> tuple
     return p, q
 
 
-def valid_mask(disc: Discretization, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Where `p` and `q` are equations of the inverse problem (all True except on a free boundary)."""
+def valid_mask(disc: Discretization, shape: tuple[int, int], mask=None) -> tuple[np.ndarray, np.ndarray]:
+    """Which slope equations count: the rule defines them (not so on a free boundary) and, given
+    a pixel `mask`, all their samples lie inside it. Boolean ``(H, W)`` arrays for `p` and `q`."""
     st_x, st_y = axis_stencils(disc, shape)
-    height, width = shape
-    mask_p = np.broadcast_to(st_x.valid[None, :], (height, width))
-    valid_y = st_y.valid[::-1] if disc.y_axis == "up" else st_y.valid
-    mask_q = np.broadcast_to(valid_y[:, None], (height, width))
-    return mask_p, mask_q
+    m = np.ones(shape, bool) if mask is None else np.asarray(mask, bool)
+    mx = st_x.valid[None, :] & m[:, st_x.plus] & m[:, st_x.minus]
+    m_frame = m[::-1] if disc.y_axis == "up" else m
+    my = st_y.valid[:, None] & m_frame[st_y.plus, :] & m_frame[st_y.minus, :]
+    return mx, (my[::-1] if disc.y_axis == "up" else my)
 
 
 def divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:

@@ -8,11 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._discretization import Discretization
-from ._encoding import decode, quantization_step
+from ._encoding import decode_codes, quantization_step
 from ._operators import null_space
 from ._solution import AbstractMethod, Problem, Reconstruction, StaticMask
 from ._solvers import CG, DCT, FFT, NotConvergedError, Telescoping
-from ._validate import as_float_array, check_finite, check_normals, is_concrete
+from ._validate import as_float_array, check_codes, check_finite, check_normals, is_concrete
 
 
 def slopes_from_normals(normals, disc: Discretization) -> tuple[jax.Array, jax.Array]:
@@ -23,6 +23,10 @@ def slopes_from_normals(normals, disc: Discretization) -> tuple[jax.Array, jax.A
     """
     n = as_float_array(normals, "normals")
     check_normals(n)
+    return _slopes(n, disc)
+
+
+def _slopes(n: jax.Array, disc: Discretization) -> tuple[jax.Array, jax.Array]:
     s = disc.normal_sign
     return s * n[..., 0] / n[..., 2], s * n[..., 1] / n[..., 2]
 
@@ -91,27 +95,36 @@ def reconstruct(
             f"disc must be a heightrecon.Discretization; got {type(disc).__name__}. For example "
             "Discretization('centred', 'wrap', scale=4.0)."
         )
+    codes_bits = None
     if hasattr(normals, "dtype") and np.dtype(normals.dtype).kind in "iu":
-        bits = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}.get(np.dtype(normals.dtype), bits)
+        codes_bits = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}.get(np.dtype(normals.dtype), bits)
         if normals.ndim < 3 or normals.shape[-1] != 3:
             raise ValueError(
                 f"normals must have shape (H, W, 3); got shape {tuple(normals.shape)}. Drop the "
                 "alpha channel (normals[..., :3]) or rebuild z of a two-channel map first."
             )
-        normals = decode(normals, bits=bits, rounding=rounding)
-    p, q = slopes_from_normals(normals, disc)
-    shape = tuple(p.shape[-2:])
+        check_codes(normals, codes_bits, rounding)
+        bits = codes_bits
+        normals = jnp.asarray(normals)
+        dtype = jnp.result_type(float)
+    else:
+        normals = as_float_array(normals, "normals")
+        check_normals(normals)
+        dtype = normals.dtype
+    shape = tuple(normals.shape[-3:-1])
     disc.check_shape(shape)
 
-    weights_p = weights_q = None
+    weights_array = None
     if weights is not None:
-        w = as_float_array(weights, "weights")
-        if tuple(w.shape[-2:]) != shape:
-            raise ValueError(f"weights must have shape {shape} like the map; got {tuple(w.shape)}.")
-        check_finite(w, "weights")
-        if is_concrete(w) and bool(jnp.any(w < 0)):
+        weights_array = as_float_array(weights, "weights")
+        if tuple(weights_array.shape) != shape:
+            raise ValueError(
+                f"weights must have shape {shape} like the map; got {tuple(weights_array.shape)}."
+            )
+        check_finite(weights_array, "weights")
+        if is_concrete(weights_array) and np.any(np.asarray(weights_array) < 0):
             raise ValueError("weights must be non-negative; clip them with numpy.clip(w, 0, None).")
-        weights_p = weights_q = w.astype(p.dtype)
+        weights_array = weights_array.astype(dtype)
     static_mask = None
     if mask is not None:
         if not is_concrete(mask):
@@ -129,39 +142,44 @@ def reconstruct(
         static_mask = StaticMask(mask_array)
     constants = None
     if free_constants is not None:
-        k = null_space(disc, shape).dimension
+        ns = null_space(disc, shape)
         constants = as_float_array(free_constants, "free_constants")
-        if constants.shape[-1:] != (k,):
+        if constants.shape[-1:] != (ns.dimension,):
             raise ValueError(
-                f"free_constants must hold {k} value(s), the heights at the root pixels "
-                f"{null_space(disc, shape).root_pixels} of this discretization; got shape "
-                f"{tuple(constants.shape)}."
+                f"free_constants must hold {ns.dimension} value(s), the heights at the root pixels "
+                f"{ns.root_pixels} of this discretization; got shape {tuple(constants.shape)}."
             )
-        constants = constants.astype(p.dtype)
-    problem = Problem(
-        p=p,
-        q=q,
-        weights_p=weights_p,
-        weights_q=weights_q,
+        check_finite(constants, "free_constants")
+        constants = constants.astype(dtype)
+    slope = jax.ShapeDtypeStruct(normals.shape[:-1], dtype)
+    outline = Problem(
+        p=slope,
+        q=slope,
+        weights_p=weights_array,
+        weights_q=weights_array,
         mask=static_mask,
         free_constants=constants,
         quantization_step=quantization_step(bits),
         disc=disc,
     )
-    solver = _resolve_method(method, problem)
-    solver.check(problem)
-    result = _solve(solver, problem)
+    solver = _resolve_method(method, outline)
+    solver.check(outline)
+    result = _solve(solver, normals, outline, codes_bits, rounding)
     converged = result.converged
-    if getattr(solver, "throw", False) and is_concrete(converged) and not bool(jnp.all(converged)):
+    if getattr(solver, "throw", False) and is_concrete(converged) and not bool(np.all(converged)):
         raise NotConvergedError(
-            f"{solver.name} did not converge in {int(jnp.max(result.iterations))} steps (relative "
-            f"residual {float(jnp.max(result.solver_residual)):.2e}). Raise max_steps, loosen rtol, "
+            f"{solver.name} did not converge in {int(np.max(result.iterations))} steps (relative "
+            f"residual {float(np.max(result.solver_residual)):.2e}). Raise max_steps, loosen rtol, "
             f"or pass {type(solver).__name__}(throw=False) to get the unconverged result."
         )
     return result
 
 
 @eqx.filter_jit
-def _solve(solver: AbstractMethod, problem: Problem) -> Reconstruction:
-    # One compiled solve per (method, discretization, shape, mask); reused across calls.
+def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding) -> Reconstruction:
+    # One compiled function per (method, discretization, shape, mask), reused across calls.
+    if codes_bits is not None:
+        normals = decode_codes(normals, codes_bits, rounding)
+    p, q = _slopes(normals, outline.disc)
+    problem = eqx.tree_at(lambda pr: (pr.p, pr.q), outline, (p, q))
     return solver.solve(problem)

@@ -109,13 +109,19 @@ class AbstractMethod(eqx.Module):
 
 
 def gradient_rms(h: jax.Array, problem: Problem) -> jax.Array:
-    """Root-mean-square of ``D h - g`` over the weighted equations that exist."""
+    """Root-mean-square of ``D h - g`` over the weighted equations that count."""
     p, q = gradient(h, problem.disc)
-    valid_p, valid_q = valid_mask(problem.disc, problem.shape)
-    wp = jnp.asarray(valid_p, p.dtype) * (1 if problem.weights_p is None else problem.weights_p)
-    wq = jnp.asarray(valid_q, q.dtype) * (1 if problem.weights_q is None else problem.weights_q)
-    total = jnp.sum(wp * (p - problem.p) ** 2, axis=(-2, -1)) + jnp.sum(
-        wq * (q - problem.q) ** 2, axis=(-2, -1)
-    )
-    count = jnp.sum(wp > 0, axis=(-2, -1)) + jnp.sum(wq > 0, axis=(-2, -1))
-    return jnp.sqrt(total / jnp.maximum(count, 1))
+    mask = None if problem.mask is None else problem.mask.array
+    valid_p, valid_q = valid_mask(problem.disc, problem.shape, mask)
+    # Sums over constant masks are computed here, not in the compiled graph, which would fold them.
+    wp = jnp.asarray(valid_p, p.dtype)
+    wq = jnp.asarray(valid_q, q.dtype)
+    if problem.weights_p is None:
+        count = int(valid_p.sum() + valid_q.sum())
+    else:
+        wp, wq = wp * problem.weights_p, wq * problem.weights_q
+        count = jnp.maximum(jnp.sum(wp > 0, axis=(-2, -1)) + jnp.sum(wq > 0, axis=(-2, -1)), 1)
+    dp = jnp.where(valid_p, p - problem.p, 0)
+    dq = jnp.where(valid_q, q - problem.q, 0)
+    total = jnp.sum(wp * dp**2, axis=(-2, -1)) + jnp.sum(wq * dq**2, axis=(-2, -1))
+    return jnp.sqrt(total / max(count, 1) if isinstance(count, int) else total / count)

@@ -30,9 +30,14 @@ def as_float_array(x, name: str) -> jax.Array:
     return jnp.asarray(x)
 
 
+def _count_non_finite(values: np.ndarray) -> int:
+    finite = np.isfinite(values)
+    return 0 if finite.all() else int(finite.size - np.count_nonzero(finite))
+
+
 def check_finite(x: jax.Array, name: str) -> None:
     if is_concrete(x):
-        bad = int(np.size(x) - np.count_nonzero(np.isfinite(np.asarray(x))))
+        bad = _count_non_finite(np.asarray(x))
         if bad:
             raise ValueError(
                 f"{name} contains {bad} non-finite value(s) (NaN or inf). Replace them first, e.g. "
@@ -47,11 +52,41 @@ def check_normals(normals: jax.Array, name: str = "normals") -> None:
             f"{name} must have shape (H, W, 3); got shape {tuple(normals.shape)}. Decode an image "
             "with heightrecon.decode first; for two-channel maps rebuild z (heightrecon.io reads them)."
         )
-    check_finite(normals, name)
-    if is_concrete(normals):
-        bad = int(np.count_nonzero(np.asarray(normals[..., 2]) <= 0))
-        if bad:
+    if not is_concrete(normals):
+        return
+    values = np.asarray(normals)
+    bad = _count_non_finite(values)
+    if bad:
+        raise ValueError(
+            f"{name} contains {bad} non-finite value(s) (NaN or inf). Replace them first, e.g. "
+            f"with numpy.nan_to_num, or exclude those pixels with a mask."
+        )
+    z = values[..., 2]
+    if z.min() <= 0:
+        raise ValueError(
+            f"{name} has {int(np.count_nonzero(z <= 0))} pixel(s) with z <= 0, which no height "
+            "field produces (Eq 1). Check the channel order and signs of the map, or exclude those "
+            "pixels with a mask."
+        )
+
+
+def check_codes(codes, bits, rounding: str) -> None:
+    """Integer colour codes: a known bit depth and values within it."""
+    if rounding not in ("truncate", "round"):
+        raise ValueError(
+            f"Unknown rounding {rounding!r}. Use rounding='truncate' (the seed's listing) or "
+            "rounding='round' (glTF, Blender, Unity)."
+        )
+    if bits not in (8, 16):
+        raise ValueError(
+            f"Integer codes of dtype {np.dtype(codes.dtype)} have no known bit depth. Pass bits=8 "
+            "or bits=16, or convert to uint8 / uint16."
+        )
+    if is_concrete(codes) and np.size(codes):
+        values = np.asarray(codes)
+        low, high = int(values.min()), int(values.max())
+        if low < 0 or high > 2**bits - 1:
             raise ValueError(
-                f"{name} has {bad} pixel(s) with z <= 0, which no height field produces (Eq 1). "
-                "Check the channel order and signs of the map, or exclude those pixels with a mask."
+                f"Codes must lie in [0, {2**bits - 1}] for {bits}-bit colour; got [{low}, {high}]. "
+                "Pass the right bits=."
             )

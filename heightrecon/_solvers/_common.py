@@ -13,7 +13,7 @@ from .._solution import Problem, Reconstruction, gradient_rms
 def default_rtol(dtype) -> float:
     """Relative tolerance of iterative solves: tight in float64, loose enough in float32 that the
     backward (gradient) solve can still meet it."""
-    return 1e-11 if jnp.dtype(dtype) == jnp.float64 else 1e-5
+    return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 1e-5
 
 
 def match_free_constants(h: jax.Array, problem: Problem) -> jax.Array:
@@ -37,7 +37,7 @@ def finish(h: jax.Array, problem: Problem, *, method: str, gauge: str, converged
     return Reconstruction(
         height=h,
         free_constants=h[..., rows, cols],
-        gradient_residual=gradient_rms(jnp.nan_to_num(h), problem),
+        gradient_residual=gradient_rms(h, problem),
         row_residuals=None,
         column_residuals=None,
         converged=jnp.ones(batch, bool) if converged is None else converged,

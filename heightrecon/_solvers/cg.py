@@ -6,14 +6,14 @@ from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.fft as jfft
 import lineax as lx
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
 from .._discretization import Discretization
-from .._operators import _y_frame, axis_stencils, divergence, gradient, null_space
+from .._dct import dct2, idct2
+from .._operators import axis_stencils, divergence, gradient, null_space, valid_mask
 from .._regularization import curvature, curvature_weights, default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import dct_eigenvalues
@@ -23,18 +23,6 @@ from .fft import check_weight, inverse_symbol
 
 class NotConvergedError(ValueError):
     """An iterative solve stopped before meeting its tolerance."""
-
-
-def equation_mask(disc: Discretization, shape, mask: np.ndarray | None):
-    """Which slope equations count: the rule defines them and all their samples lie in `mask`."""
-    st_x, st_y = axis_stencils(disc, shape)
-    height, width = shape
-    m = np.ones(shape, bool) if mask is None else np.asarray(mask, bool)
-    mx = st_x.valid[None, :] & m[:, st_x.plus] & m[:, st_x.minus]
-    my_frame = m[::-1] if disc.y_axis == "up" else m
-    my = st_y.valid[:, None] & my_frame[st_y.plus, :] & my_frame[st_y.minus, :]
-    my = my[::-1] if disc.y_axis == "up" else my
-    return mx, my
 
 
 def objective_components(disc: Discretization, shape, mask: np.ndarray | None, weight: float):
@@ -53,7 +41,7 @@ def objective_components(disc: Discretization, shape, mask: np.ndarray | None, w
     m = np.asarray(mask, bool)
     index = np.arange(height * width).reshape(shape)
     st_x, st_y = axis_stencils(disc, shape)
-    mx, my = equation_mask(disc, shape, m)
+    mx, my = valid_mask(disc, shape, m)
     rows_y = index[::-1] if disc.y_axis == "up" else index
     my_frame = my[::-1] if disc.y_axis == "up" else my
     a = [index[:, st_x.plus][mx], rows_y[st_y.plus, :][my_frame]]
@@ -87,7 +75,7 @@ class CG(AbstractMethod):
     `outside` (default NaN). Each connected component of the objective's graph gets mean height 0
     (the gauge), unless free constants are given (unmasked maps only).
 
-    - `rtol`: relative tolerance on the residual of the normalized equations; `None` is 1e-11 in
+    - `rtol`: relative tolerance on the residual of the normalized equations; `None` is 1e-10 in
       float64 and 1e-5 in float32.
     - `max_steps`: iteration limit (always set: lineax's default is 10 × size).
     - `regularization`: ``λ``; `None` takes `default_weight` from the quantization step.
@@ -143,7 +131,7 @@ class CG(AbstractMethod):
         weight = self.weight(problem)
         mask = None if problem.mask is None else problem.mask.array
         inside = jnp.ones(shape, dtype) if mask is None else jnp.asarray(mask, dtype)
-        mx, my = equation_mask(disc, shape, mask)
+        mx, my = valid_mask(disc, shape, mask)
         wp = jnp.asarray(mx, dtype) * (1 if problem.weights_p is None else problem.weights_p)
         wq = jnp.asarray(my, dtype) * (1 if problem.weights_q is None else problem.weights_q)
         curvature_w = curvature_weights(disc, mask)
@@ -166,19 +154,33 @@ class CG(AbstractMethod):
                 out = out + weight * reg
             return inside * (out + gauge(hm)) + (1 - inside) * h
 
-        structure = jax.ShapeDtypeStruct(shape, dtype)
-        operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
         rhs = inside * divergence(wp * problem.p, wq * problem.q, disc)
         # Normalize so that the elementwise tolerance test of lineax.CG is relative to max |rhs|.
         scale = jnp.max(jnp.abs(rhs))
         scale = jnp.where(scale > 0, scale, 1)
+        # Split preconditioning: with S = M^(1/2), M the exact inverse of the nearest problem a
+        # fast transform diagonalizes, CG runs on S A S z = S b, y = S z. That system is well
+        # conditioned, so its residual (which lineax tests) bounds the error. S is scaled up so
+        # that lineax's breakdown test, p·Ap < 100 ε n p·p, cannot fire falsely on large grids;
+        # the scale cancels in y = S z.
+        size = shape[0] * shape[1]
+        boost = float(np.sqrt(1e3 * max(1.0, 100 * float(jnp.finfo(dtype).eps) * size)))  # weak: keeps float32
+        if self.precondition:
+            half = self._half_preconditioner(problem, weight, inside)
+        else:
+            half = lambda r: r / min(disc.scale)
+        split = lambda r: boost * half(r)
+        structure = jax.ShapeDtypeStruct(shape, dtype)
+        operator = lx.FunctionLinearOperator(
+            lambda z: split(normal_matvec(split(z))), structure, lx.positive_semidefinite_tag
+        )
         rtol = default_rtol(dtype) if self.rtol is None else self.rtol
         solver = lx.CG(rtol=rtol, atol=rtol, max_steps=self.max_steps)
-        options = {}
-        if self.precondition:
-            options["preconditioner"] = self._preconditioner(problem, weight, inside, structure)
-        solution = lx.linear_solve(operator, rhs / scale, solver, options=options, throw=False)
-        y = solution.value
+        split_rhs = split(rhs / scale)
+        # Start from S b: the exact solution of the nearest problem (S A S ≈ I there).
+        solution = lx.linear_solve(operator, split_rhs, solver, options={"y0": split_rhs / boost**2},
+                                   throw=False)
+        y = split(solution.value)
         residual = jnp.max(jnp.abs(normal_matvec(y) - rhs / scale))
         converged = (solution.result == lx.RESULTS.successful) & jnp.isfinite(residual)
         h = jnp.where(inside > 0, scale * y, jnp.asarray(self.outside, dtype))
@@ -192,16 +194,16 @@ class CG(AbstractMethod):
         return finish(h, problem, method=self.name, gauge=gauge_text, converged=converged,
                       iterations=solution.stats["num_steps"], solver_residual=residual)
 
-    def _preconditioner(self, problem: Problem, weight: float, inside, structure):
-        """The exact inverse of the nearest problem that a fast transform diagonalizes."""
+    def _half_preconditioner(self, problem: Problem, weight: float, inside):
+        """``S = M^(1/2)``, M the exact inverse of the nearest problem a transform diagonalizes."""
         disc, shape = problem.disc, problem.shape
         dtype = problem.p.dtype
         if disc.boundary == "wrap":
             inverse = inverse_symbol(problem, max(weight, _floor_weight(disc)))
-            inverse = jnp.where(inverse > 0, inverse, jnp.max(inverse))  # positive definite
+            root = jnp.sqrt(jnp.where(inverse > 0, inverse, jnp.max(inverse)))  # positive definite
 
             def apply(r):
-                return jnp.fft.irfft2(jnp.fft.rfft2(r) * inverse, s=shape).astype(dtype)
+                return jnp.fft.irfft2(jnp.fft.rfft2(r) * root, s=shape).astype(dtype)
         else:
             # One-sided free differences are the nearest DCT-diagonal problem; centred ones see
             # twice the slope per unit difference, so their scale doubles.
@@ -214,16 +216,15 @@ class CG(AbstractMethod):
                                                         + (ey / (factor * sy) ** 2)[:, None] ** 2)
             symbol = lap + reg
             symbol[0, 0] = symbol[symbol > 0].min()
-            inverse = jnp.asarray(1 / symbol, dtype)
+            root = jnp.asarray(1 / np.sqrt(symbol), dtype)
 
             def apply(r):
-                c = jfft.dctn(r, type=2, axes=(-2, -1), norm="ortho") * inverse
-                return jfft.idctn(c, type=2, axes=(-2, -1), norm="ortho").astype(dtype)
+                return idct2(dct2(r) * root).astype(dtype)
 
-        def precondition(r):
+        def half(r):
             return inside * apply(inside * r) + (1 - inside) * r
 
-        return lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
+        return half
 
 
 def _floor_weight(disc: Discretization) -> float:

@@ -5,8 +5,8 @@ from __future__ import annotations
 from typing import ClassVar
 
 import jax.numpy as jnp
-import jax.scipy.fft as jfft
 
+from .._dct import dct2, idct2
 from .._operators import divergence
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import dct_eigenvalues
@@ -40,6 +40,6 @@ class DCT(AbstractMethod):
         symbol = jnp.asarray(ex, dtype)[None, :] + jnp.asarray(ey, dtype)[:, None]
         inverse = jnp.where(symbol > 0, 1 / jnp.where(symbol > 0, symbol, 1), 0).at[0, 0].set(0)
         rhs = divergence(problem.p, problem.q, problem.disc)
-        coefficients = jfft.dctn(rhs, type=2, axes=(-2, -1), norm="ortho") * inverse
-        h = jfft.idctn(coefficients, type=2, axes=(-2, -1), norm="ortho").astype(dtype)
+        coefficients = dct2(rhs) * inverse
+        h = idct2(coefficients).astype(dtype)
         return finish(h, problem, method=self.name, gauge="mean height 0")
