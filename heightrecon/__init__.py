@@ -6,6 +6,8 @@ Field from a Normal Map", Sections 2–3): the forward model makes maps, `recons
 
 from importlib.metadata import PackageNotFoundError, version
 
+from . import conventions, io, surfaces
+
 from ._discretization import Discretization, seed_example
 from ._encoding import compress, decode, decompress, encode, quantization_step
 from ._forward import height_gradient, intensity, normals_from_height, normals_from_slopes
@@ -40,6 +42,7 @@ __all__ = [
     "Reconstruction",
     "Telescoping",
     "choose_method",
+    "conventions",
     "compress",
     "decode",
     "decompress",
@@ -51,6 +54,7 @@ __all__ = [
     "gradient_operator",
     "height_gradient",
     "intensity",
+    "io",
     "normals_from_height",
     "normals_from_slopes",
     "null_space",
@@ -59,4 +63,5 @@ __all__ = [
     "rmse_modulo_null_space",
     "seed_example",
     "slopes_from_normals",
+    "surfaces",
 ]
