@@ -75,8 +75,7 @@ class Plan:
 
 PLANS = {
     "quick": Plan(64, 64, ("author-bricks",), ENCODINGS[:2], (0.0, 0.01)),
-    "full": Plan(512, 128, ("gaussian-bumps", "author-bricks", "jacksboro-dem"), ENCODINGS,
-                 (0.0, 0.003, 0.01, 0.03)),
+    "full": Plan(512, 128, ("gaussian-bumps", "author-bricks"), ENCODINGS, (0.0, 0.01, 0.03)),
 }
 
 
