@@ -178,7 +178,9 @@ class CG(AbstractMethod):
         solver = lx.CG(rtol=rtol, atol=rtol, max_steps=self.max_steps)
         split_rhs = split(rhs / scale)
         # Start from S b: the exact solution of the nearest problem (S A S ≈ I there).
-        solution = lx.linear_solve(operator, split_rhs, solver, options={"y0": split_rhs / boost**2},
+        # The start is no input of the solution: no tangent through it (lineax refuses one).
+        y0 = jax.lax.stop_gradient(split_rhs / boost**2)
+        solution = lx.linear_solve(operator, split_rhs, solver, options={"y0": y0},
                                    throw=False)
         y = split(solution.value)
         residual = jnp.max(jnp.abs(normal_matvec(y) - rhs / scale))
