@@ -24,9 +24,12 @@ def _to_uint16(h: np.ndarray) -> tuple[np.ndarray, float, float]:
     return np.round((h - lo) / scale).astype(np.uint16), lo, scale
 
 
-def run_demo(out: Path, *, size: int = 256, methods=("telescoping",), overwrite: bool = False,
+def run_demo(out: Path, *, size: int = 256, methods=("telescoping", "fft"), overwrite: bool = False,
              echo=print) -> dict:
-    """Procedural bricks → 8-bit normal map (seed's example settings) → heights; writes PNGs."""
+    """Procedural bricks → 8-bit normal map (seed's example settings) → heights; writes PNGs.
+
+    Each method is timed on its second call, after compiling on the first.
+    """
     out = Path(out)
     disc = seed_example()
     truth = bricks((size, size))
@@ -40,6 +43,7 @@ def run_demo(out: Path, *, size: int = 256, methods=("telescoping",), overwrite:
     write_image(paths["normal_map"], codes, overwrite=overwrite)
     results = {}
     for method in methods:
+        reconstruct(codes, disc, method=method, rounding="truncate").height.block_until_ready()
         start = time.perf_counter()
         result = reconstruct(codes, disc, method=method, rounding="truncate")
         result.height.block_until_ready()
