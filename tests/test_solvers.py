@@ -1,0 +1,536 @@
+"""Least squares (FFT, DCT, CG) against a dense `numpy.linalg.lstsq` of the same objective, exact
+recovery of noise-free heights, method selection, solver status, dtypes, 8-bit robustness and the
+errors on bad input.
+
+The dense reference solves ``min Σ w |D h − g|² + λ R(h)`` with ``D`` the seed's gradient written
+from the ghost samples of Eq 7–11 (`conftest.ghost_matrix`) and ``R`` the squared second
+differences written here from their definition. Its minimum-norm solution is the library's gauge
+(mean 0 on each connected component of the objective's null space). Which equations a mask keeps
+is decided here from the matrices alone: a row counts iff all its non-zero columns lie inside the
+mask.
+"""
+
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import heightrecon as hr
+from heightrecon import surfaces
+from conftest import ghost_matrix
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+LAMBDA = 0.3  # a regularization weight well away from 0, so R matters in every comparison
+TOL = 1e-8
+
+
+# --------------------------------------------------------------------------------------------
+# The dense reference
+# --------------------------------------------------------------------------------------------
+
+
+def second_difference_matrix(n: int, periodic: bool) -> np.ndarray:
+    """Rows ``h[i-1] - 2 h[i] + h[i+1]``: every ``i`` (indices mod n) when periodic, else the
+    interior ``1 <= i <= n-2`` only."""
+    centres = range(n) if periodic else range(1, n - 1)
+    rows = []
+    for i in centres:
+        row = np.zeros(n)
+        row[(i - 1) % n] += 1
+        row[i] -= 2
+        row[(i + 1) % n] += 1
+        rows.append(row)
+    return np.array(rows).reshape(-1, n)
+
+
+def curvature_reference(disc, shape) -> np.ndarray:
+    """``R(h) = Σ`` squared second differences along rows and along columns, as a dense matrix
+    on ``h.ravel()`` (periodic under wrap-around)."""
+    height, width = shape
+    periodic = disc.boundary == "wrap"
+    along_rows = np.kron(np.eye(height), second_difference_matrix(width, periodic))
+    along_columns = np.kron(second_difference_matrix(height, periodic), np.eye(width))
+    return np.vstack([along_rows, along_columns])
+
+
+def rows_inside(matrix: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """A row counts iff every column it touches is a pixel inside the mask."""
+    touches = matrix != 0
+    return ~np.any(touches & ~inside.ravel()[None, :], axis=1)
+
+
+def reference_slopes(normals, disc):
+    """Eq 4/6 solved for the slopes: ``p = ∓N0/N2``, ``q = ∓N1/N2`` (minus sign right-handed)."""
+    n = np.asarray(normals, dtype=np.float64)
+    sign = 1.0 if disc.left_handed else -1.0
+    return sign * n[..., 0] / n[..., 2], sign * n[..., 1] / n[..., 2]
+
+
+def dense_solution(disc, shape, normals, lam, mask=None, weights=None):
+    """Minimum-norm minimizer of ``Σ w |D h − g|² + λ R(h)`` over the pixels inside `mask`
+    (zero outside)."""
+    size = shape[0] * shape[1]
+    inside = np.ones(shape, bool) if mask is None else np.asarray(mask, bool)
+    d = ghost_matrix(disc.scheme, disc.boundary, disc.scale, disc.y_axis, shape)
+    p, q = reference_slopes(normals, disc)
+    g = np.concatenate([p.ravel(), q.ravel()])
+    w = np.ones(size) if weights is None else np.asarray(weights, np.float64).ravel()
+    w = np.concatenate([w, w]) * rows_inside(d, inside)
+    blocks, rhs = [np.sqrt(w)[:, None] * d], [np.sqrt(w) * g]
+    if lam:
+        r = curvature_reference(disc, shape)
+        r = r[rows_inside(r, inside)]
+        blocks.append(np.sqrt(lam) * r)
+        rhs.append(np.zeros(r.shape[0]))
+    a, b = np.vstack(blocks), np.concatenate(rhs)
+    keep = inside.ravel()
+    h = np.zeros(size)
+    h[keep] = np.linalg.lstsq(a[:, keep], b, rcond=None)[0]
+    return h.reshape(shape)
+
+
+#: The forward model as one compiled program per (discretization, shape): much cheaper than
+#: its many small eager operations.
+forward = jax.jit(hr.normals_from_height, static_argnums=1)
+
+
+def noisy_normals(disc, shape, seed):
+    """The normal map of random heights with noise added, so the slopes are not integrable and
+    least squares has something to do; z stays positive."""
+    rng = np.random.default_rng(seed)
+    n = np.asarray(forward(jnp.asarray(rng.normal(size=shape)), disc))
+    n = n + 0.02 * rng.normal(size=n.shape)
+    n[..., 2] = np.abs(n[..., 2]) + 0.1
+    return jnp.asarray(n)
+
+
+def exact_normals(disc, shape, seed):
+    h = np.random.default_rng(seed).normal(size=shape)
+    return h, forward(jnp.asarray(h), disc)
+
+
+def random_mask(shape, seed, keep=0.75):
+    mask = np.random.default_rng(seed).random(shape) < keep
+    mask[0, 0] = True
+    return mask
+
+
+def random_weights(shape, seed):
+    return np.random.default_rng(seed).uniform(0.5, 2.0, shape)
+
+
+# --------------------------------------------------------------------------------------------
+# Cases. Compilation dominates the cost: each (method, discretization, shape, mask, λ) compiles
+# once, so the cases are fixed here and shared by the tests below.
+# --------------------------------------------------------------------------------------------
+
+SCALE = (1.5, 2.5)
+
+#: Shapes for the fast transforms: even × even, odd × odd, mixed, tiny. Few distinct sizes keep
+#: the one-off cost of each size's symbols and eager operations down.
+FFT_SHAPES = ((6, 4), (5, 3), (6, 5), (3, 3))
+DCT_SHAPES = ((6, 4), (5, 3), (2, 3), (8, 8))
+
+#: One shape per rule for CG: (scheme, boundary, shape, y axis of the unmasked cases).
+CG_RULES = (
+    ("one-sided", "wrap", (5, 6), "down"),
+    ("one-sided", "extrapolate", (6, 5), "up"),
+    ("one-sided", "duplicate", (6, 5), "up"),  # the same rule as extrapolate (Eq 7): cache hits
+    ("one-sided", "free", (4, 7), "down"),
+    ("centred", "wrap", (6, 4), "up"),  # even × even: four free constants
+    ("centred", "extrapolate", (5, 5), "down"),
+    ("centred", "duplicate", (7, 6), "up"),
+    ("centred", "free", (6, 7), "down"),
+)
+
+#: The CG comparisons of each rule, (masked, weighted, λ). Every rule is solved unmasked with
+#: λ = 0 and masked; the options alternate over the rules so that masks meet weights and both
+#: values of λ, and weights meet both values of λ. Masked cases flip the y axis and handedness.
+#: One compilation each, so not the full product.
+CG_VARIANTS = {
+    "one-sided-wrap": ((False, True, 0.0), (True, True, 0.0)),
+    "one-sided-extrapolate": ((False, False, 0.0), (True, False, LAMBDA)),
+    "one-sided-duplicate": ((False, False, 0.0), (True, False, LAMBDA)),
+    "one-sided-free": ((False, True, 0.0), (True, False, 0.0)),
+    "centred-wrap": ((False, False, 0.0), (True, True, LAMBDA), (False, False, LAMBDA)),
+    "centred-extrapolate": ((False, True, 0.0), (True, False, 0.0)),
+    "centred-duplicate": ((False, False, 0.0), (True, True, 0.0)),
+    "centred-free": ((False, False, 0.0), (True, True, LAMBDA), (False, True, LAMBDA)),
+}
+
+
+def rule_id(rule):
+    return f"{rule[0]}-{rule[1]}"
+
+
+def split_mask(shape):
+    """Column 3 unknown, cutting the grid into two regions, plus one hole."""
+    mask = np.ones(shape, bool)
+    mask[:, 3] = False
+    mask[1, 5] = False
+    return mask
+
+
+def cg_case(rule, variant):
+    """(disc, shape, mask, weights, λ, method) of one CG comparison."""
+    scheme, boundary, shape, y_axis = rule
+    masked, weighted, lam = variant
+    flip = masked
+    if flip:
+        y_axis = "up" if y_axis == "down" else "down"
+    disc = hr.Discretization(scheme, boundary, SCALE, y_axis=y_axis, left_handed=flip)
+    seed = sum(map(ord, scheme + hr.Discretization(scheme, boundary).boundary))  # aliases alike
+    mask = None
+    if masked:
+        mask = split_mask(shape) if boundary == "free" and scheme == "one-sided" else random_mask(shape, seed)
+    weights = random_weights(shape, seed) if weighted else None
+    method = hr.CG() if lam == 0 else hr.CG(regularization=lam)  # float maps: default λ is 0
+    return disc, shape, mask, weights, lam, method
+
+
+CG_CASES = tuple((rule, variant) for rule in CG_RULES for variant in CG_VARIANTS[rule_id(rule)])
+
+
+def cg_case_id(case):
+    rule, (masked, weighted, lam) = case
+    return (f"{rule_id(rule)}-{'mask' if masked else 'full'}-{'w' if weighted else 'nw'}-lam{lam:g}")
+
+
+def unmasked_cg_case(rule):
+    """The rule's unmasked λ = 0 case (its weights, if any, kept)."""
+    return cg_case(rule, CG_VARIANTS[rule_id(rule)][0])
+
+
+def fft_disc(scheme, y_axis, left):
+    return hr.Discretization(scheme, "wrap", SCALE, y_axis=y_axis, left_handed=left)
+
+
+def dct_disc(y_axis, left):
+    return hr.Discretization("one-sided", "free", SCALE, y_axis=y_axis, left_handed=left)
+
+
+def fft_method(lam):
+    return hr.FFT() if lam == 0 else hr.FFT(regularization=lam)
+
+
+# --------------------------------------------------------------------------------------------
+# Every method against the dense least-squares solution
+# --------------------------------------------------------------------------------------------
+
+
+def test_curvature_reference_matches_library_regularizer():
+    """The reference ``R`` is the library's regularizer: ``RᵀR`` of the library's second
+    differences, applied to every basis vector, equals the reference's."""
+    for boundary, shape in (("wrap", (4, 5)), ("free", (5, 3))):
+        disc = hr.Discretization("centred", boundary)
+        mine = curvature_reference(disc, shape)
+        basis = jnp.eye(shape[0] * shape[1]).reshape(-1, *shape)
+        rx, ry = jax.jit(jax.vmap(lambda e: hr._regularization.curvature(e, disc)))(basis)
+        theirs = np.concatenate([np.asarray(rx).reshape(len(basis), -1),
+                                 np.asarray(ry).reshape(len(basis), -1)], axis=1).T
+        np.testing.assert_allclose(theirs.T @ theirs, mine.T @ mine, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("lam", (0.0, LAMBDA))
+@pytest.mark.parametrize("shape", FFT_SHAPES, ids=str)
+@pytest.mark.parametrize("scheme", ("one-sided", "centred"))
+def test_fft_matches_dense_least_squares(scheme, shape, lam):
+    # y axis and handedness alternate over shapes and λ: each shape meets both.
+    flip = (FFT_SHAPES.index(shape) + (lam > 0)) % 2 == 1
+    disc = fft_disc(scheme, "up" if flip else "down", flip)
+    normals = noisy_normals(disc, shape, seed=shape[0] * 10 + shape[1])
+    expected = dense_solution(disc, shape, normals, lam)
+    result = hr.reconstruct(normals, disc, fft_method(lam))
+    assert result.method == "fft"
+    np.testing.assert_allclose(np.asarray(result.height), expected, rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize("y_axis", ("down", "up"))
+@pytest.mark.parametrize("shape", DCT_SHAPES, ids=str)
+def test_dct_matches_dense_least_squares(shape, y_axis):
+    disc = dct_disc(y_axis, y_axis == "up")
+    normals = noisy_normals(disc, shape, seed=shape[0] * 10 + shape[1])
+    expected = dense_solution(disc, shape, normals, 0.0)
+    result = hr.reconstruct(normals, disc, hr.DCT())
+    assert result.method == "dct"
+    np.testing.assert_allclose(np.asarray(result.height), expected, rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize("case", CG_CASES, ids=cg_case_id)
+def test_cg_matches_dense_least_squares(case):
+    disc, shape, mask, weights, lam, method = cg_case(*case)
+    normals = noisy_normals(disc, shape, seed=7)
+    expected = dense_solution(disc, shape, normals, lam, mask, weights)
+    result = hr.reconstruct(normals, disc, method, mask=mask, weights=weights)
+    assert result.method == "cg"
+    assert bool(result.converged)
+    height = np.asarray(result.height)
+    if mask is None:
+        np.testing.assert_allclose(height, expected, rtol=0, atol=TOL)
+        return
+    assert np.all(np.isnan(height[~mask])), "pixels outside the mask must be NaN by default"
+    np.testing.assert_allclose(height[mask], expected[mask], rtol=0, atol=TOL)
+    if disc.scheme == "one-sided" and disc.boundary == "free" and lam == 0:
+        # One-sided free differences: the two sides of the cut are the two regions, each of
+        # mean height 0.
+        for side in (height[:, :3], height[:, 4:]):
+            assert abs(np.nanmean(side)) < 1e-10
+
+
+def test_cg_ignores_weights_outside_the_mask():
+    """A zero (or any) weight where the mask is False is allowed and changes nothing."""
+    disc, shape, mask, weights, lam, method = cg_case(*CG_CASES[1])  # one-sided wrap, masked
+    assert mask is not None and weights is not None
+    normals = noisy_normals(disc, shape, seed=7)
+    expected = dense_solution(disc, shape, normals, lam, mask, weights)
+    for outside in (0.0, 100.0):
+        w = np.where(mask, weights, outside)
+        result = hr.reconstruct(normals, disc, method, mask=mask, weights=w)
+        np.testing.assert_allclose(np.asarray(result.height)[mask], expected[mask], rtol=0, atol=TOL)
+
+
+def test_fft_tends_to_minimum_norm_solution_as_lambda_vanishes():
+    """Centred wrap-around: as λ → 0 the regularized FFT solution tends to the minimum-norm
+    least-squares solution of ``D`` alone, with error O(λ)."""
+    disc, shape = fft_disc("centred", "up", True), FFT_SHAPES[0]
+    normals = noisy_normals(disc, shape, seed=11)
+    d = ghost_matrix(disc.scheme, disc.boundary, disc.scale, disc.y_axis, shape)
+    p, q = reference_slopes(normals, disc)
+    minimum_norm = np.linalg.lstsq(d, np.concatenate([p.ravel(), q.ravel()]), rcond=None)[0]
+    minimum_norm = minimum_norm.reshape(shape)
+    lambdas = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6)
+    errors = []
+    for lam in lambdas:
+        h = np.asarray(hr.reconstruct(normals, disc, hr.FFT(regularization=lam)).height)
+        errors.append(np.abs(h - minimum_norm).max())
+    errors = np.array(errors)
+    print("\nmax |h_λ - h_min-norm| for λ =", lambdas, ":", errors)
+    assert np.all(np.diff(errors) < 0), errors
+    # Each Fourier coefficient errs by λ r b / (s (s + λ r)): first order in λ, so each decade
+    # divides the error by a bit more than 10, tending to exactly 10.
+    ratios = errors[1:] / errors[:-1]
+    assert np.all(ratios > 0.1 * (1 - 1e-6)) and np.all(ratios < 0.2), ratios
+    np.testing.assert_allclose(ratios[-2:], 0.1, rtol=1e-2)
+    assert errors[-1] < 1e-5 * np.abs(minimum_norm).max()
+
+
+# --------------------------------------------------------------------------------------------
+# Exact recovery of noise-free heights
+# --------------------------------------------------------------------------------------------
+
+
+def _exact_cases():
+    for scheme in ("one-sided", "centred"):
+        for shape in FFT_SHAPES:
+            yield "fft", fft_disc(scheme, "down", False), shape, None, True
+    for shape in DCT_SHAPES:
+        yield "dct", dct_disc("up", True), shape, None, True
+    for rule in CG_RULES:
+        if rule[:2] == ("one-sided", "duplicate"):
+            continue  # the same rule as extrapolate
+        disc, shape, _, weights, _, _ = unmasked_cg_case(rule)
+        # Free constants through CG for the rules with several (or boundary-dependent) ones.
+        pin = rule[:2] in (("centred", "duplicate"), ("centred", "free"))
+        yield "cg", disc, shape, weights, pin
+
+
+EXACT_CASES = tuple(_exact_cases())
+
+
+def _exact_id(case):
+    method, disc, shape, weights, _ = case
+    return (f"{method}-{disc.scheme}-{disc.boundary}-{shape[0]}x{shape[1]}"
+            f"{'-weighted' if weights is not None else ''}")
+
+
+@pytest.mark.parametrize("case", EXACT_CASES, ids=_exact_id)
+def test_exact_recovery(case):
+    name, disc, shape, weights, pin = case
+    truth, normals = exact_normals(disc, shape, seed=shape[0] + 3 * shape[1])
+    method = {"fft": hr.FFT(), "dct": hr.DCT(), "cg": hr.CG()}[name]
+    result = hr.reconstruct(normals, disc, method, weights=weights)
+    assert result.method == name
+    assert float(hr.rmse_modulo_null_space(result.height, truth, disc)) < 1e-10
+    # The error lies in the null space: projecting it out leaves nothing.
+    error = hr.null_space(disc, shape).project_out(result.height - truth)
+    assert float(jnp.max(jnp.abs(error))) < 1e-10
+    assert float(result.gradient_residual) < 1e-10
+    if not pin:
+        return
+    roots = hr.null_space(disc, shape).root_pixels
+    constants = np.array([truth[r, c] for r, c in roots])
+    pinned = hr.reconstruct(normals, disc, method, weights=weights, free_constants=constants)
+    np.testing.assert_allclose(np.asarray(pinned.height), truth, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(pinned.free_constants), constants, rtol=0, atol=1e-12)
+    assert pinned.root_pixels == roots
+
+
+# --------------------------------------------------------------------------------------------
+# Method selection
+# --------------------------------------------------------------------------------------------
+
+
+def test_auto_picks_the_matching_method():
+    shape = FFT_SHAPES[0]
+    for scheme in ("one-sided", "centred"):
+        disc = fft_disc(scheme, "down", False)
+        assert hr.reconstruct(noisy_normals(disc, shape, 0), disc).method == "fft"
+    disc = dct_disc("down", False)
+    assert hr.reconstruct(noisy_normals(disc, DCT_SHAPES[0], 0), disc, "auto").method == "dct"
+    # Everything else is CG: the other rules, and wrap-around with a mask or weights.
+    for rule in (CG_RULES[1], CG_RULES[7]):  # one-sided extrapolate, centred free
+        disc, shape, *_ = unmasked_cg_case(rule)
+        assert hr.reconstruct(noisy_normals(disc, shape, 0), disc).method == "cg"
+    disc, shape, _, weights, _, _ = unmasked_cg_case(CG_RULES[0])  # one-sided wrap, weighted
+    assert hr.reconstruct(noisy_normals(disc, shape, 0), disc, weights=weights).method == "cg"
+    disc, shape, mask, weights, _, _ = cg_case(*CG_CASES[1])  # one-sided wrap, masked, weighted
+    assert hr.reconstruct(noisy_normals(disc, shape, 0), disc, mask=mask, weights=weights).method == "cg"
+
+
+def test_impossible_method_names_the_one_that_fits():
+    shape = (6, 4)
+    cases = (
+        (hr.Discretization("one-sided", "extrapolate"), "fft", "'cg'"),
+        (hr.Discretization("centred", "free"), "fft", "'cg'"),
+        (hr.Discretization("one-sided", "free"), "fft", "'dct'"),
+        (hr.Discretization("centred", "wrap"), "dct", "'fft'"),
+        (hr.Discretization("centred", "free"), "dct", "'cg'"),
+        (hr.Discretization("one-sided", "wrap"), "dct", "'fft'"),
+    )
+    for disc, method, fits in cases:
+        normals = noisy_normals(disc, shape, 0)
+        with pytest.raises(ValueError, match=re.escape(f"use method={fits}")):
+            hr.reconstruct(normals, disc, method)
+    for method, boundary in (("fft", "wrap"), ("dct", "free")):
+        disc = hr.Discretization("one-sided", boundary)
+        normals = noisy_normals(disc, shape, 0)
+        with pytest.raises(ValueError, match=re.escape("use method='cg'")):
+            hr.reconstruct(normals, disc, method, mask=np.ones(shape, bool))
+        with pytest.raises(ValueError, match=re.escape("use method='cg'")):
+            hr.reconstruct(normals, disc, method, weights=np.ones(shape))
+    with pytest.raises(ValueError, match=re.escape("Unknown method 'poisson'. Use 'auto' or one of")):
+        hr.reconstruct(normals, disc, "poisson")
+
+
+# --------------------------------------------------------------------------------------------
+# Solver status
+# --------------------------------------------------------------------------------------------
+
+
+def test_cg_reports_convergence():
+    disc, shape, mask, weights, lam, method = cg_case(*CG_CASES[1])  # masked and weighted
+    normals = noisy_normals(disc, shape, seed=7)
+    result = hr.reconstruct(normals, disc, method, mask=mask, weights=weights)
+    assert bool(result.converged)
+    assert int(result.iterations) > 1
+    assert 0 <= float(result.solver_residual) < 1e-9
+
+    with pytest.raises(hr.NotConvergedError, match="Raise max_steps"):
+        hr.reconstruct(normals, disc, hr.CG(max_steps=1), mask=mask, weights=weights)
+    assert issubclass(hr.NotConvergedError, ValueError)
+    stopped = hr.reconstruct(normals, disc, hr.CG(max_steps=1, throw=False), mask=mask, weights=weights)
+    assert not bool(stopped.converged)
+    assert int(stopped.iterations) == 1
+    assert float(stopped.solver_residual) > 1e-6
+
+
+def test_direct_methods_report_converged():
+    disc = fft_disc("one-sided", "down", False)
+    result = hr.reconstruct(noisy_normals(disc, FFT_SHAPES[0], 0), disc, hr.FFT())
+    assert bool(result.converged) and int(result.iterations) == 0
+    assert float(result.solver_residual) == 0
+
+
+# --------------------------------------------------------------------------------------------
+# dtypes
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dtype", (jnp.float32, jnp.float64), ids=("float32", "float64"))
+def test_dtype_is_kept(dtype):
+    wrap = fft_disc("centred", "down", False)
+    cases = (
+        (hr.Telescoping(), wrap, FFT_SHAPES[0]),
+        (hr.FFT(), wrap, FFT_SHAPES[0]),
+        (hr.FFT(regularization=LAMBDA), wrap, FFT_SHAPES[0]),
+        (hr.DCT(), dct_disc("down", False), DCT_SHAPES[0]),
+        (hr.CG(), *unmasked_cg_case(CG_RULES[6])[:2]),  # centred duplicate
+    )
+    for method, disc, shape in cases:
+        truth, normals = exact_normals(disc, shape, seed=1)
+        result = hr.reconstruct(normals.astype(dtype), disc, method)
+        assert result.height.dtype == dtype, method
+        assert result.free_constants.dtype == dtype, method
+        if method.name != "fft" or not method.regularization:
+            tol = 1e-4 if dtype == jnp.float32 else 1e-10
+            assert float(hr.rmse_modulo_null_space(result.height, truth, disc)) < tol, method
+
+
+# --------------------------------------------------------------------------------------------
+# 8-bit robustness
+# --------------------------------------------------------------------------------------------
+
+
+def test_least_squares_beats_telescoping_on_8_bit_maps():
+    """Telescoping accumulates quantization noise along each sum; least squares averages it.
+    Measured at 64², where the random walk is short: about 3× (one-sided) and 2× (centred) here;
+    the benchmark measures the ≥5× target at 512²."""
+    shape = (64, 64)
+    truth = np.asarray(surfaces.sinusoid(shape, frequencies=(2, 3), amplitude=0.5))
+    lines = []
+    for scheme in ("one-sided", "centred"):
+        disc = hr.Discretization(scheme, "wrap", 4.0, left_handed=True, y_axis="up")
+        codes = hr.encode(forward(jnp.asarray(truth), disc), bits=8, rounding="truncate")
+        codes = np.asarray(codes)
+        telescoped = hr.reconstruct(codes, disc, "telescoping", rounding="truncate")
+        squares = hr.reconstruct(codes, disc, "auto", rounding="truncate")
+        assert squares.method == "fft"
+        rmse_t = float(hr.rmse_modulo_null_space(telescoped.height, truth, disc))
+        rmse_ls = float(hr.rmse_modulo_null_space(squares.height, truth, disc))
+        lines.append(f"{scheme}: telescoping {rmse_t:.2e}, least squares {rmse_ls:.2e}, "
+                     f"ratio {rmse_t / rmse_ls:.1f}")
+        assert rmse_t > 1.5 * rmse_ls, lines[-1]
+    print("\n8-bit 64² sinusoid, RMSE modulo null space: " + "; ".join(lines))
+
+
+# --------------------------------------------------------------------------------------------
+# Bad input
+# --------------------------------------------------------------------------------------------
+
+
+def test_bad_input_messages():
+    disc, shape = hr.Discretization("centred", "wrap"), (6, 4)
+    normals = noisy_normals(disc, shape, 0)
+    with pytest.raises(ValueError, match=re.escape("mask must have shape (6, 4) like the map")):
+        hr.reconstruct(normals, disc, "cg", mask=np.ones((4, 6), bool))
+    with pytest.raises(ValueError, match="mask must be a boolean array; got dtype int"):
+        hr.reconstruct(normals, disc, "cg", mask=np.ones(shape, int))
+    with pytest.raises(ValueError, match="mask selects no pixel; pass a mask with some True values"):
+        hr.reconstruct(normals, disc, "cg", mask=np.zeros(shape, bool))
+    weights = np.ones(shape)
+    weights[2, 1] = -0.5
+    with pytest.raises(ValueError, match=re.escape("weights must be non-negative; clip them with numpy.clip")):
+        hr.reconstruct(normals, disc, "cg", weights=weights)
+    weights[2, 1] = 0.0
+    with pytest.raises(ValueError, match="weights must be positive inside the mask; exclude pixels with mask=False"):
+        hr.reconstruct(normals, disc, "cg", weights=weights)
+    mask = np.ones(shape, bool)
+    with pytest.raises(ValueError, match="weights must be positive inside the mask"):
+        hr.reconstruct(normals, disc, "cg", weights=weights, mask=mask)
+    with pytest.raises(ValueError, match=re.escape("weights must have shape (6, 4) like the map")):
+        hr.reconstruct(normals, disc, "cg", weights=np.ones((6, 5)))
+    roots = hr.null_space(disc, shape).root_pixels
+    assert len(roots) == 4
+    for method in ("fft", "cg", "telescoping"):
+        with pytest.raises(ValueError, match=re.escape(
+                f"free_constants must hold 4 value(s), the heights at the root pixels {roots}")):
+            hr.reconstruct(normals, disc, method, free_constants=np.zeros(3))
+    with pytest.raises(ValueError, match="with a mask, drop free_constants and shift each region"):
+        hr.reconstruct(normals, disc, "cg", mask=mask, free_constants=np.zeros(4))
+    with pytest.raises(ValueError, match="regularization must be a non-negative number"):
+        hr.FFT(regularization=-1.0)
+    with pytest.raises(ValueError, match="max_steps must be a positive integer"):
+        hr.CG(max_steps=0)
