@@ -123,8 +123,10 @@ def update_paper(out: Path) -> None:
     text = PAPER.read_text()
 
     def fill(match):
-        table = (out / "tables" / f"{match['name']}.md").read_text()
-        return match.group(1) + table + match.group(4)
+        table = out / "tables" / f"{match['name']}.md"
+        if not table.exists():  # a suite that has not run: leave its block as it was
+            return match.group(0)
+        return match.group(1) + table.read_text() + match.group(4)
 
     PAPER.write_text(_BLOCK.sub(fill, text))
     PAPER_FIGURES.mkdir(parents=True, exist_ok=True)
