@@ -476,9 +476,9 @@ def test_dtype_is_kept(dtype):
 
 def test_least_squares_beats_telescoping_on_8_bit_maps():
     """Telescoping accumulates quantization noise along each sum; least squares averages it.
-    Measured at 64², where the random walk is short: about 3× (one-sided) and 2× (centred) here;
-    the benchmark measures the ≥5× target at 512²."""
-    shape = (64, 64)
+    The issue's target, at least 5× on a smooth analytic surface, at 512² (measured about 7× for
+    one-sided and 15× for centred differences)."""
+    shape = (512, 512)
     truth = np.asarray(surfaces.sinusoid(shape, frequencies=(2, 3), amplitude=0.5))
     lines = []
     for scheme in ("one-sided", "centred"):
@@ -492,8 +492,8 @@ def test_least_squares_beats_telescoping_on_8_bit_maps():
         rmse_ls = float(hr.rmse_modulo_null_space(squares.height, truth, disc))
         lines.append(f"{scheme}: telescoping {rmse_t:.2e}, least squares {rmse_ls:.2e}, "
                      f"ratio {rmse_t / rmse_ls:.1f}")
-        assert rmse_t > 1.5 * rmse_ls, lines[-1]
-    print("\n8-bit 64² sinusoid, RMSE modulo null space: " + "; ".join(lines))
+        assert rmse_t > 5 * rmse_ls, lines[-1]
+    print("\n8-bit 512² sinusoid, RMSE modulo null space: " + "; ".join(lines))
 
 
 # --------------------------------------------------------------------------------------------
