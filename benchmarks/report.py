@@ -313,7 +313,7 @@ def speed_tables(speed: dict) -> dict[str, str]:
         body.append([f"{r['size']}²", f"{r['input_bytes'] / 2**30:.2f}", f"{r['peak_rss'] / 2**30:.2f}",
                      _seconds(r["seconds"]), "yes" if r["finite"] else "no"])
     if body:
-        tables["speed-memory"] = ("Peak resident memory (ru_maxrss) of a child process that makes one "
+        tables["speed-memory"] = ("Peak resident memory (VmHWM) of a child process that makes one "
                                   "float32 map on the fly and solves it with the FFT method.\n\n"
                                   + _markdown(["size", "map (GiB)", "peak RSS (GiB)", "solve (s)",
                                                "completed, finite"], body))

@@ -8,8 +8,8 @@ gradient cost and peak memory.
   fitted by least squares on the log-log points of the largest sizes. A method stops growing once
   one solve passes `Plan.budget` seconds.
 - ``compile``: first call minus a later call, in a fresh process per method.
-- ``memory``: peak resident memory (``ru_maxrss``) of a child process that makes one map and
-  solves it with the FFT method.
+- ``memory``: peak resident memory (``VmHWM``, the high-water mark of its own address space) of a
+  child process that makes one map and solves it with the FFT method.
 
 Times are the best of `Plan.repeats` calls of a jitted function, after one call to compile; a ratio's
 two functions are called alternately, so that both see the same load of a shared machine. Targets
@@ -253,9 +253,22 @@ def _memory_child(size: int) -> dict:
     height = jax.block_until_ready(function(normals))
     seconds = time.perf_counter() - start
     ok = bool(jnp.all(jnp.isfinite(height)))
-    # ru_maxrss is in KiB on Linux.
-    return {"peak_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
-            "seconds": seconds, "finite": ok, "status": "ok"}
+    return {"peak_rss": _peak_rss(), "seconds": seconds, "finite": ok, "status": "ok"}
+
+
+def _peak_rss() -> int:
+    """This process's peak resident memory in bytes.
+
+    Linux keeps ``ru_maxrss`` across ``exec``, so a child started by a large parent would report
+    the parent's peak; ``VmHWM`` belongs to the child's own address space.
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
 
 
 def run(plan: Plan, echo=print) -> dict:
@@ -291,8 +304,16 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("mode", choices=sorted(PLANS))
     parser.add_argument("out", type=Path)
+    parser.add_argument("--part", choices=("memory",),
+                        help="measure only this part again, into the existing speed.json")
     args = parser.parse_args(argv)
-    result = run(PLANS[args.mode], echo=lambda s: print(s, file=sys.stderr, flush=True))
+    echo = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    if args.part == "memory":
+        result = json.loads((args.out / "speed.json").read_text())
+        result["memory"] = memory(PLANS[args.mode], echo)
+        (args.out / "speed.json").write_text(json.dumps(result, indent=1))
+        return
+    result = run(PLANS[args.mode], echo=echo)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "speed.json").write_text(json.dumps(result, indent=1))
 
