@@ -10,13 +10,10 @@ from __future__ import annotations
 
 import functools
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ._discretization import Discretization
 from ._operators import axis_stencils
-from ._regularization import _second_difference
 
 
 def _delta(n: int) -> np.ndarray:
@@ -35,13 +32,13 @@ def _normal_1d(st, x: np.ndarray) -> np.ndarray:
     return out
 
 
-def _curvature_normal_1d(n: int, periodic: bool) -> np.ndarray:
-    """``Rᵀ R e₀`` of the 1-D second difference. Its integer stencil is exact in any float dtype."""
-    with jax.ensure_compile_time_eval():  # constant work, also while a solve is being traced
-        probe = jnp.asarray(_delta(n), dtype=jnp.float32)
-        second = lambda v: _second_difference(v, 0, periodic, None)
-        (out,) = jax.linear_transpose(second, probe)(second(probe))
-        return np.asarray(out, dtype=np.float64)
+def _curvature_normal_1d(n: int) -> np.ndarray:
+    """``Rᵀ R e₀`` of the periodic second difference ``x[i-1] - 2 x[i] + x[i+1]`` (symmetric, so
+    ``Rᵀ = R``), in float64 NumPy."""
+    def second(x):
+        return np.roll(x, 1) - 2 * x + np.roll(x, -1)
+
+    return second(second(_delta(n)))
 
 
 @functools.lru_cache(maxsize=64)
@@ -58,8 +55,8 @@ def fourier_symbols(disc: Discretization, shape: tuple[int, int], weight: float)
     x_part = np.fft.rfft(sx**2 * _normal_1d(st_x, _delta(width))).real
     y_part = np.fft.fft(sy**2 * _normal_1d(st_y, _delta(height))).real
     if weight:
-        x_part = x_part + weight * np.fft.rfft(_curvature_normal_1d(width, True)).real
-        y_part = y_part + weight * np.fft.fft(_curvature_normal_1d(height, True)).real
+        x_part = x_part + weight * np.fft.rfft(_curvature_normal_1d(width)).real
+        y_part = y_part + weight * np.fft.fft(_curvature_normal_1d(height)).real
     return x_part, y_part
 
 
