@@ -42,16 +42,18 @@ def _path_sums(d: jax.Array, st: Stencil1D, scheme: str, boundary: str) -> jax.A
     is_child = forest.edge >= 0
     edge = np.where(is_child, forest.edge, 0)
     factor = np.where(is_child, forest.sign / st.coef[edge], 0.0)
-    total = d[..., edge] * jnp.asarray(factor, dtype=d.dtype)
+    # Static indices are int32 whatever jax_enable_x64 says, so compiled programs never mix widths.
+    total = d[..., edge.astype(np.int32)] * jnp.asarray(factor, dtype=d.dtype)
     for ancestor in _jump_table(scheme, boundary, n):
-        total = total + total[..., ancestor]
+        total = total + total[..., ancestor.astype(np.int32)]
     return total
 
 
 def _cycle_residuals(d: jax.Array, h: jax.Array, st: Stencil1D, cycles: np.ndarray) -> jax.Array:
     """``d[e] - coef[e] (h[plus[e]] - h[minus[e]])`` for the equations outside the forest."""
     coef = jnp.asarray(st.coef[cycles], dtype=d.dtype)
-    return d[..., cycles] - coef * (h[..., st.plus[cycles]] - h[..., st.minus[cycles]])
+    cycles, plus, minus = (a.astype(np.int32) for a in (cycles, st.plus[cycles], st.minus[cycles]))
+    return d[..., cycles] - coef * (h[..., plus] - h[..., minus])
 
 
 def seed_constants(a: jax.Array, b: jax.Array, roots: tuple[tuple[int, int], ...], h00) -> jax.Array:
