@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._validate import as_float_array, check_finite
+from ._validate import as_float_array, check_codes, check_finite
 
 Rounding = Literal["truncate", "round"]
 _ROUNDINGS = ("truncate", "round")
@@ -82,23 +82,11 @@ def decode(
         codes = np.asarray(codes)
     kind = np.dtype(codes.dtype).kind
     if kind in "iu":
-        _check_rounding(rounding)
         if bits is None:
-            if np.dtype(codes.dtype) == np.uint8:
-                bits = 8
-            elif np.dtype(codes.dtype) == np.uint16:
-                bits = 16
-            else:
-                raise ValueError(
-                    f"Integer codes of dtype {np.dtype(codes.dtype)} have no known bit depth. "
-                    "Pass bits=8 or bits=16, or convert to uint8 / uint16."
-                )
-        top = 2 ** _check_bits(bits) - 1
-        if np.size(codes) and (int(np.min(codes)) < 0 or int(np.max(codes)) > top):
-            raise ValueError(
-                f"Codes must lie in [0, {top}] for {bits}-bit colour; got "
-                f"[{int(np.min(codes))}, {int(np.max(codes))}]. Pass the right bits=."
-            )
+            bits = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}.get(np.dtype(codes.dtype))
+        else:
+            _check_bits(bits)
+        check_codes(codes, bits, rounding)
         n = decode_codes(jnp.asarray(codes), bits, rounding)
     else:
         n = decompress(codes)

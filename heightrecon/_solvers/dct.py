@@ -11,6 +11,7 @@ from .._operators import divergence
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import dct_eigenvalues
 from ._common import finish
+from .fft import require_plain
 
 
 class DCT(AbstractMethod):
@@ -31,8 +32,7 @@ class DCT(AbstractMethod):
                 f"method 'dct' solves one-sided differences on a free boundary, not {disc.scheme} "
                 f"differences with boundary {disc.boundary!r}; use method={fits} (or 'auto')."
             )
-        if problem.mask is not None or problem.weights_p is not None:
-            raise ValueError("method 'dct' takes no mask or weights; use method='cg' (or 'auto').")
+        require_plain(problem, self.name)
 
     def solve(self, problem: Problem) -> Reconstruction:
         ex, ey = dct_eigenvalues(problem.disc, problem.shape)

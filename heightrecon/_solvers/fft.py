@@ -22,6 +22,12 @@ def check_weight(weight) -> None:
         raise ValueError(f"regularization must be a non-negative number or None; got {weight!r}.")
 
 
+def require_plain(problem: Problem, name: str) -> None:
+    """Transform solvers need the whole grid with equal weights."""
+    if problem.mask is not None or problem.weights_p is not None:
+        raise ValueError(f"method {name!r} takes no mask or weights; use method='cg' (or 'auto').")
+
+
 def inverse_symbol(problem: Problem, weight: float):
     """``1 / (|Ŝ|² + λ R̂)`` on the rfft2 grid, zero on the null frequencies (the gauge)."""
     x_part, y_part = fourier_symbols(problem.disc, problem.shape, float(weight))
@@ -59,8 +65,7 @@ class FFT(AbstractMethod):
                 f"method 'fft' needs a wrap-around boundary, not {problem.disc.boundary!r}; use "
                 f"method={fits} (or 'auto')."
             )
-        if problem.mask is not None or problem.weights_p is not None:
-            raise ValueError("method 'fft' takes no mask or weights; use method='cg' (or 'auto').")
+        require_plain(problem, self.name)
 
     def weight(self, problem: Problem) -> float:
         if self.regularization is not None:
