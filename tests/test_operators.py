@@ -31,7 +31,7 @@ def shapes_for(scheme):
     """The smallest legal size on one axis with one more on the other, and a larger pair with
     the parities swapped: odd and even, square-free, tiny."""
     m = MIN_SAMPLES[scheme]
-    return [(m, m + 1), (m + 3, m + 2)]
+    return [(m, m + 1), (m + 3, m + 2), (m + 8, m + 5)]
 
 
 @functools.partial(jax.jit, static_argnums=(2,))

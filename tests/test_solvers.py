@@ -534,3 +534,36 @@ def test_bad_input_messages():
         hr.FFT(regularization=-1.0)
     with pytest.raises(ValueError, match="max_steps must be a positive integer"):
         hr.CG(max_steps=0)
+
+
+@pytest.mark.parametrize("scheme, boundary", [("centred", "extrapolate"), ("centred", "duplicate"),
+                                              ("centred", "free"), ("one-sided", "extrapolate")])
+def test_cg_preconditioner_keeps_float32_solves_short(scheme, boundary):
+    """An 8-bit float32 map of a smooth surface, 96 × 96: the preconditioned CG meets its float32
+    tolerance in a few dozen steps on every non-transform rule (a preconditioner blind to the
+    centred near-checkerboard modes needed hundreds, or never converged on large grids)."""
+    disc = hr.Discretization(scheme, boundary, 4.0, left_handed=True, y_axis="up")
+    y, x = np.mgrid[0:96, 0:96] / 96
+    h = 0.3 * np.sin(2 * np.pi * 3 * x) * np.cos(2 * np.pi * 2 * y)
+    codes = hr.encode(forward(jnp.asarray(h), disc), bits=8)
+    normals = hr.decode(codes, bits=8).astype(jnp.float32)
+    result = hr.reconstruct(normals, disc, hr.CG(), bits=8)
+    assert result.height.dtype == jnp.float32
+    assert bool(result.converged)
+    assert int(result.iterations) <= 60
+    assert float(result.solver_residual) < 1e-4
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 4), (4, 1), (2, 3), (5, 5), (6, 8), (7, 9), (3, 4, 6)])
+def test_dct_transform_matches_scipy(shape):
+    """`dct2` equals SciPy's DCT-II (its cosine sums, a quarter of scipy's unnormalized values)
+    over the last two axes, and `idct2` inverts it, on odd, even, one-wide and batched shapes."""
+    import scipy.fft
+
+    from heightrecon._dct import dct2, idct2
+
+    x = np.random.default_rng(sum(shape)).normal(size=shape)
+    expected = scipy.fft.dctn(x, type=2, axes=(-2, -1)) / 4
+    got = np.asarray(dct2(jnp.asarray(x)))
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(idct2(jnp.asarray(expected))), x, rtol=0, atol=1e-13)

@@ -13,7 +13,7 @@ from .._solution import Problem, Reconstruction, gradient_rms
 def default_rtol(dtype) -> float:
     """Relative tolerance of iterative solves: tight in float64, loose enough in float32 that the
     backward (gradient) solve can still meet it."""
-    return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 1e-5
+    return 1e-12 if jnp.dtype(dtype) == jnp.float64 else 1e-5
 
 
 def match_free_constants(h: jax.Array, problem: Problem) -> jax.Array:

@@ -18,7 +18,7 @@ from .._regularization import curvature, curvature_weights, default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import dct_eigenvalues
 from ._common import default_rtol, finish
-from .fft import check_weight, inverse_symbol
+from .fft import NULL_THRESHOLD, check_weight, inverse_symbol
 
 
 class NotConvergedError(ValueError):
@@ -75,8 +75,8 @@ class CG(AbstractMethod):
     `outside` (default NaN). Each connected component of the objective's graph gets mean height 0
     (the gauge), unless free constants are given (unmasked maps only).
 
-    - `rtol`: relative tolerance on the residual of the normalized equations; `None` is 1e-10 in
-      float64 and 1e-5 in float32.
+    - `rtol`: relative tolerance on the root-mean-square residual of the normalized equations;
+      `None` is 1e-12 in float64 and 1e-5 in float32.
     - `max_steps`: iteration limit (always set: lineax's default is 10 × size).
     - `regularization`: ``λ``; `None` takes `default_weight` from the quantization step.
     - `precondition`: use the FFT/DCT preconditioner.
@@ -175,7 +175,7 @@ class CG(AbstractMethod):
             lambda z: split(normal_matvec(split(z))), structure, lx.positive_semidefinite_tag
         )
         rtol = default_rtol(dtype) if self.rtol is None else self.rtol
-        solver = lx.CG(rtol=rtol, atol=rtol, max_steps=self.max_steps)
+        solver = lx.CG(rtol=rtol, atol=rtol, norm=_rms, max_steps=self.max_steps)
         split_rhs = split(rhs / scale)
         # Start from S b: the exact solution of the nearest problem (S A S ≈ I there).
         # The start is no input of the solution: no tangent through it (lineax refuses one).
@@ -183,7 +183,9 @@ class CG(AbstractMethod):
         solution = lx.linear_solve(operator, split_rhs, solver, options={"y0": y0},
                                    throw=False)
         y = split(solution.value)
-        residual = jnp.max(jnp.abs(normal_matvec(y) - rhs / scale))
+        # Relative root-mean-square residual of the normal equations (absolute for a zero rhs).
+        rhs_rms = _rms(rhs / scale)
+        residual = _rms(normal_matvec(y) - rhs / scale) / jnp.where(rhs_rms > 0, rhs_rms, 1)
         converged = (solution.result == lx.RESULTS.successful) & jnp.isfinite(residual)
         h = jnp.where(inside > 0, scale * y, jnp.asarray(self.outside, dtype))
         if mask is not None or count > 1:
@@ -207,18 +209,25 @@ class CG(AbstractMethod):
             def apply(r):
                 return jnp.fft.irfft2(jnp.fft.rfft2(r) * root, s=shape).astype(dtype)
         else:
-            # One-sided free differences are the nearest DCT-diagonal problem; centred ones see
-            # twice the slope per unit difference, so their scale doubles.
-            factor = 2.0 if disc.scheme == "centred" else 1.0
+            # The DCT-II diagonalizes each axis' operator on the half-sample-symmetric extension:
+            # one-sided differences give the Neumann Laplacian e = 4 sin²(πk/2N), read off the
+            # one-sided free table; a centred difference is a one-sided one times a two-sample
+            # sum, symbol e (4 - e) = 4 sin²(πk/N), which keeps the near-checkerboard modes small
+            # as they are in the operator. The curvature regularizer has symbol e².
+            unit = Discretization("one-sided", "free", 1.0, y_axis=disc.y_axis)
+            ex, ey = dct_eigenvalues(unit, shape)
             sx, sy = disc.scale
-            near = Discretization("one-sided", "free", (factor * sx, factor * sy), y_axis=disc.y_axis)
-            ex, ey = dct_eigenvalues(near, shape)
-            lap = ex[None, :] + ey[:, None]
-            reg = max(weight, _floor_weight(disc)) * ((ex / (factor * sx) ** 2)[None, :] ** 2
-                                                        + (ey / (factor * sy) ** 2)[:, None] ** 2)
-            symbol = lap + reg
-            symbol[0, 0] = symbol[symbol > 0].min()
-            root = jnp.asarray(1 / np.sqrt(symbol), dtype)
+
+            def axis_symbol(e, s):
+                slope = e * (4 - e) if disc.scheme == "centred" else e
+                return s**2 * slope + weight * e**2
+
+            px, py = axis_symbol(ex, sx), axis_symbol(ey, sy)
+            threshold = NULL_THRESHOLD * (px.max() + py.max())
+            total = px[None, :] + py[:, None]
+            smallest = float(total[total > threshold].min())  # the constant mode gets this
+            total_j = jnp.asarray(px, dtype)[None, :] + jnp.asarray(py, dtype)[:, None]
+            root = jax.lax.rsqrt(jnp.where(total_j > threshold, total_j, smallest))
 
             def apply(r):
                 return idct2(dct2(r) * root).astype(dtype)
@@ -227,6 +236,12 @@ class CG(AbstractMethod):
             return inside * apply(inside * r) + (1 - inside) * r
 
         return half
+
+
+def _rms(x: jax.Array) -> jax.Array:
+    """Root-mean-square: the tolerance holds on average over the pixels, as float32 rounding
+    allows on large grids, rather than at the single worst pixel."""
+    return jnp.sqrt(jnp.mean(jnp.square(x)))
 
 
 def _floor_weight(disc: Discretization) -> float:

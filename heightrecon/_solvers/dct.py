@@ -11,7 +11,7 @@ from .._operators import divergence
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import dct_eigenvalues
 from ._common import finish
-from .fft import require_plain
+from .fft import NULL_THRESHOLD, require_plain
 
 
 class DCT(AbstractMethod):
@@ -38,7 +38,9 @@ class DCT(AbstractMethod):
         ex, ey = dct_eigenvalues(problem.disc, problem.shape)
         dtype = problem.p.dtype
         symbol = jnp.asarray(ex, dtype)[None, :] + jnp.asarray(ey, dtype)[:, None]
-        inverse = jnp.where(symbol > 0, 1 / jnp.where(symbol > 0, symbol, 1), 0).at[0, 0].set(0)
+        # The constant's eigenvalue is zero up to rounding: it and only it falls below the threshold.
+        threshold = NULL_THRESHOLD * (ex.max() + ey.max())
+        inverse = jnp.where(symbol > threshold, 1 / jnp.where(symbol > threshold, symbol, 1), 0)
         rhs = divergence(problem.p, problem.q, problem.disc)
         coefficients = dct2(rhs) * inverse
         h = idct2(coefficients).astype(dtype)
