@@ -141,8 +141,7 @@ class CG(AbstractMethod):
         def gauge(h):
             # μ Σ_c u_c u_cᵀ h over the objective's null space: the system becomes positive
             # definite and its solution the minimum-norm one (mean 0 on each component).
-            means = _means(h, labels, count)
-            return gauge_strength * jnp.where(labels >= 0, means[np.maximum(labels, 0)], 0)
+            return gauge_strength * _component_means(h, labels, count)
 
         def normal_matvec(h):
             hm = inside * h
@@ -249,9 +248,24 @@ def _floor_weight(disc: Discretization) -> float:
     return 1e-2 * max(disc.scale) ** 2 if disc.scheme == "centred" else 0.0
 
 
-def _means(h, labels: np.ndarray, count: int):
+#: Up to this many components, masked sums replace a scatter and a gather (slow on CPU).
+FEW_COMPONENTS = 4
+
+
+def _component_means(h, labels: np.ndarray, count: int):
+    """Each pixel's component mean of `h` (0 where `labels` is -1, outside every component)."""
+    if count == 1 and (labels == 0).all():
+        return jnp.broadcast_to(jnp.mean(h), h.shape)
+    if count <= FEW_COMPONENTS:
+        out = jnp.zeros_like(h)
+        for c in range(count):
+            member = labels == c
+            inside = jnp.asarray(member)
+            mean = jnp.sum(jnp.where(inside, h, 0)) / int(member.sum())
+            out = out + jnp.where(inside, mean, 0)
+        return out
     flat_labels = np.maximum(labels, 0).reshape(-1)
     keep = jnp.asarray((labels >= 0).reshape(-1), h.dtype)
     sums = jax.ops.segment_sum(h.reshape(-1) * keep, flat_labels, count)
     counts = np.maximum(np.bincount(flat_labels[(labels >= 0).reshape(-1)], minlength=count), 1)
-    return sums / counts
+    return jnp.where(labels >= 0, (sums / counts)[np.maximum(labels, 0)], 0)
