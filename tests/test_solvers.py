@@ -546,12 +546,16 @@ def test_cg_preconditioner_keeps_float32_solves_short(scheme, boundary):
     y, x = np.mgrid[0:96, 0:96] / 96
     h = 0.3 * np.sin(2 * np.pi * 3 * x) * np.cos(2 * np.pi * 2 * y)
     codes = hr.encode(forward(jnp.asarray(h), disc), bits=8)
-    normals = hr.decode(codes, bits=8).astype(jnp.float32)
-    result = hr.reconstruct(normals, disc, hr.CG(), bits=8)
+    normals = hr.decode(codes, bits=8)
+    result = hr.reconstruct(normals.astype(jnp.float32), disc, hr.CG(), bits=8)
     assert result.height.dtype == jnp.float32
     assert bool(result.converged)
     assert int(result.iterations) <= 60
-    assert float(result.solver_residual) < 1e-4
+    # As accurate as the float64 solve of the same map (the 8-bit error dominates both).
+    error32 = float(hr.rmse_modulo_null_space(result.height.astype(jnp.float64), jnp.asarray(h), disc))
+    error64 = float(hr.rmse_modulo_null_space(hr.reconstruct(normals, disc, hr.CG(), bits=8).height,
+                                              jnp.asarray(h), disc))
+    assert error32 <= 1.05 * error64
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (1, 4), (4, 1), (2, 3), (5, 5), (6, 8), (7, 9), (3, 4, 6)])
@@ -567,3 +571,22 @@ def test_dct_transform_matches_scipy(shape):
     got = np.asarray(dct2(jnp.asarray(x)))
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13)
     np.testing.assert_allclose(np.asarray(idct2(jnp.asarray(expected))), x, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("boundary", ["wrap", "extrapolate", "free"])
+def test_cg_converges_on_unregularized_float32_centred_maps(boundary):
+    """A float (unquantized, so λ = 0) float32 map under centred differences with a disk mask:
+    the near-checkerboard modes set float32's rounding floor, and the default tolerance for
+    them is one CG can meet; the heights match the float64 solve to float32 accuracy."""
+    disc = hr.Discretization("centred", boundary, 4.0)
+    size = 64
+    h = jnp.asarray(surfaces.peaks((size, size)))
+    normals = forward(h, disc)
+    y, x = np.mgrid[0:size, 0:size] - (size - 1) / 2
+    mask = x**2 + y**2 < (0.45 * size) ** 2
+    result = hr.reconstruct(normals.astype(jnp.float32), disc, hr.CG(), mask=mask)
+    assert bool(result.converged) and int(result.iterations) <= 100
+    reference = hr.reconstruct(normals, disc, hr.CG(), mask=mask)
+    spread = float(jnp.nanmax(reference.height) - jnp.nanmin(reference.height))
+    gap = np.nanmax(np.abs(np.asarray(result.height, np.float64) - np.asarray(reference.height)))
+    assert gap < 3e-4 * spread

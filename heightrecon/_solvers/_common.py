@@ -10,10 +10,14 @@ from .._operators import null_space
 from .._solution import Problem, Reconstruction, gradient_rms
 
 
-def default_rtol(dtype) -> float:
-    """Relative tolerance of iterative solves: tight in float64, loose enough in float32 that the
-    backward (gradient) solve can still meet it."""
-    return 1e-12 if jnp.dtype(dtype) == jnp.float64 else 1e-5
+def default_rtol(dtype, *, near_singular: bool = False) -> float:
+    """Relative tolerance of iterative solves (root-mean-square residual): tight in float64; in
+    float32 as tight as rounding allows, 1e-5, or 1e-4 for `near_singular` problems (centred
+    differences without regularization, whose near-checkerboard modes put float32's floor at
+    about 5e-5)."""
+    if jnp.dtype(dtype) == jnp.float64:
+        return 1e-12
+    return 1e-4 if near_singular else 1e-5
 
 
 def match_free_constants(h: jax.Array, problem: Problem) -> jax.Array:

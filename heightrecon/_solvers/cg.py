@@ -76,7 +76,8 @@ class CG(AbstractMethod):
     (the gauge), unless free constants are given (unmasked maps only).
 
     - `rtol`: relative tolerance on the root-mean-square residual of the normalized equations;
-      `None` is 1e-12 in float64 and 1e-5 in float32.
+      `None` is 1e-12 in float64; in float32 1e-5, or 1e-4 for centred differences without
+      regularization (see `default_rtol`).
     - `max_steps`: iteration limit (always set: lineax's default is 10 × size).
     - `regularization`: ``λ``; `None` takes `default_weight` from the quantization step.
     - `precondition`: use the FFT/DCT preconditioner.
@@ -173,7 +174,8 @@ class CG(AbstractMethod):
         operator = lx.FunctionLinearOperator(
             lambda z: split(normal_matvec(split(z))), structure, lx.positive_semidefinite_tag
         )
-        rtol = default_rtol(dtype) if self.rtol is None else self.rtol
+        near_singular = disc.scheme == "centred" and weight == 0
+        rtol = default_rtol(dtype, near_singular=near_singular) if self.rtol is None else self.rtol
         solver = lx.CG(rtol=rtol, atol=rtol, norm=_rms, max_steps=self.max_steps)
         split_rhs = split(rhs / scale)
         # Start from S b: the exact solution of the nearest problem (S A S ≈ I there).
@@ -202,7 +204,7 @@ class CG(AbstractMethod):
         disc, shape = problem.disc, problem.shape
         dtype = problem.p.dtype
         if disc.boundary == "wrap":
-            inverse = inverse_symbol(problem, max(weight, _floor_weight(disc)))
+            inverse = inverse_symbol(problem, weight)
             root = jnp.sqrt(jnp.where(inverse > 0, inverse, jnp.max(inverse)))  # positive definite
 
             def apply(r):
@@ -241,11 +243,6 @@ def _rms(x: jax.Array) -> jax.Array:
     """Root-mean-square: the tolerance holds on average over the pixels, as float32 rounding
     allows on large grids, rather than at the single worst pixel."""
     return jnp.sqrt(jnp.mean(jnp.square(x)))
-
-
-def _floor_weight(disc: Discretization) -> float:
-    """A small curvature weight so the centred preconditioner stays bounded near the checkerboards."""
-    return 1e-2 * max(disc.scale) ** 2 if disc.scheme == "centred" else 0.0
 
 
 #: Up to this many components, masked sums replace a scatter and a gather (slow on CPU).
