@@ -12,8 +12,9 @@ gradient cost and peak memory.
   child process that makes one map and solves it with the FFT method.
 
 Times are the best of `Plan.repeats` calls of a jitted function, after one call to compile; a ratio's
-two functions are called alternately, so that both see the same load of a shared machine. Targets
-are printed next to the ratios, never asserted.
+two functions are called alternately, so that both see the same load of a shared machine, for at
+least `Plan.repeats` rounds and about `PAIR_BUDGET` seconds (millisecond solves get many rounds).
+Targets are printed next to the ratios, never asserted.
 """
 
 from __future__ import annotations
@@ -108,12 +109,21 @@ def best_time(function, argument, repeats: int) -> float:
     return min(times)
 
 
+#: Paired timings repeat until they have spent about this many seconds (at least `repeats`
+#: rounds, at most 200): millisecond solves need many rounds for a stable best time.
+PAIR_BUDGET = 2.0
+
+
 def paired_times(first, a, second, b, repeats: int) -> tuple[float, float]:
     """Best times of two functions called alternately, so both see the same machine load."""
     jax.block_until_ready(first(a))
+    start = time.perf_counter()
     jax.block_until_ready(second(b))
+    jax.block_until_ready(first(a))
+    one_round = time.perf_counter() - start
+    rounds = min(200, max(repeats, math.ceil(PAIR_BUDGET / max(one_round, 1e-6))))
     times_a, times_b = [], []
-    for _ in range(repeats):
+    for _ in range(rounds):
         for function, argument, times in ((first, a, times_a), (second, b, times_b)):
             start = time.perf_counter()
             jax.block_until_ready(function(argument))
