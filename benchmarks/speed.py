@@ -6,7 +6,7 @@ gradient cost and peak memory.
   extrapolation rule at the smallest), and ``jax.grad`` of the FFT solve over its forward time.
 - ``sizes``: time of each method from 256² up, with the exponent ``α`` of ``t ∝ n^α`` (``n`` pixels)
   fitted by least squares on the log-log points of the largest sizes. A method stops growing once
-  one solve passes `Plan.budget` seconds.
+  one solve passes `Plan.budget` seconds, and CG at `Plan.cg_growth_limit`.
 - ``compile``: first call minus a later call, in a fresh process per method.
 - ``memory``: peak resident memory (``VmHWM``, the high-water mark of its own address space) of a
   child process that makes one map and solves it with the FFT method.
@@ -61,12 +61,13 @@ class Plan:
     memory_sizes: tuple[int, ...]
     repeats: int
     budget: float
+    cg_growth_limit: int  # the largest CG solve of the growth study (minutes each beyond it)
 
 
 PLANS = {
-    "quick": Plan((512, 1024), 512, (256, 512, 1024), 256, (2048,), 3, 20.0),
+    "quick": Plan((512, 1024), 512, (256, 512, 1024), 256, (2048,), 3, 20.0, 1024),
     "full": Plan((1024, 2048, 4096), 1024, (256, 512, 1024, 2048, 4096, 8192), 1024, (8192, 16384),
-                 5, 120.0),
+                 5, 120.0, 4096),
 }
 
 
@@ -195,7 +196,7 @@ def growth(plan: Plan, echo) -> list[dict]:
             rows.append({"method": method, "size": size, "seconds": seconds})
             echo(f"  {method:<18} {size:>5}²  {seconds:.4f} s")
             del normals
-            if seconds > plan.budget:
+            if seconds > plan.budget or (method == "cg" and size >= plan.cg_growth_limit):
                 break
     return rows
 

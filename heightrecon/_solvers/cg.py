@@ -77,7 +77,7 @@ class CG(AbstractMethod):
 
     - `rtol`: relative tolerance on the root-mean-square residual of the normalized equations;
       `None` is 1e-12 in float64; in float32 1e-5, or 1e-4 for centred differences without
-      regularization (see `default_rtol`).
+      regularization, and at least ``3e-8 √pixels`` (see `default_rtol`).
     - `max_steps`: iteration limit (always set: lineax's default is 10 × size).
     - `regularization`: ``λ``; `None` takes `default_weight` from the quantization step.
     - `precondition`: use the FFT/DCT preconditioner.
@@ -175,7 +175,7 @@ class CG(AbstractMethod):
             lambda z: split(normal_matvec(split(z))), structure, lx.positive_semidefinite_tag
         )
         near_singular = disc.scheme == "centred" and weight == 0
-        rtol = default_rtol(dtype, near_singular=near_singular) if self.rtol is None else self.rtol
+        rtol = default_rtol(dtype, size, near_singular=near_singular) if self.rtol is None else self.rtol
         solver = lx.CG(rtol=rtol, atol=rtol, norm=_rms, max_steps=self.max_steps)
         split_rhs = split(rhs / scale)
         # Start from S b: the exact solution of the nearest problem (S A S ≈ I there).
