@@ -4,14 +4,13 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-import jax.numpy as jnp
 
 from .._dct import dct2, idct2
 from .._operators import divergence
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import dct_eigenvalues
 from ._common import finish
-from .fft import NULL_THRESHOLD, require_plain
+from .fft import require_plain, separable_pseudo_inverse
 
 
 class DCT(AbstractMethod):
@@ -37,10 +36,8 @@ class DCT(AbstractMethod):
     def solve(self, problem: Problem) -> Reconstruction:
         ex, ey = dct_eigenvalues(problem.disc, problem.shape)
         dtype = problem.p.dtype
-        symbol = jnp.asarray(ex, dtype)[None, :] + jnp.asarray(ey, dtype)[:, None]
-        # The constant's eigenvalue is zero up to rounding: it and only it falls below the threshold.
-        threshold = NULL_THRESHOLD * (ex.max() + ey.max())
-        inverse = jnp.where(symbol > threshold, 1 / jnp.where(symbol > threshold, symbol, 1), 0)
+        # The constant's eigenvalue is zero up to rounding: the only one the inverse sets to 0.
+        inverse = separable_pseudo_inverse(ex, ey, dtype)
         rhs = divergence(problem.p, problem.q, problem.disc)
         coefficients = dct2(rhs) * inverse
         h = idct2(coefficients).astype(dtype)

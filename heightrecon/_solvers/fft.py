@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -31,11 +32,14 @@ def require_plain(problem: Problem, name: str) -> None:
 def inverse_symbol(problem: Problem, weight: float):
     """``1 / (|Ŝ|² + λ R̂)`` on the rfft2 grid, zero on the null frequencies (the gauge)."""
     x_part, y_part = fourier_symbols(problem.disc, problem.shape, float(weight))
+    return separable_pseudo_inverse(x_part, y_part, problem.p.dtype)
+
+
+def separable_pseudo_inverse(x_part: np.ndarray, y_part: np.ndarray, dtype) -> jax.Array:
+    """``1 / (x_part[None, :] + y_part[:, None])``, and 0 where that sum is an exact zero of the
+    operator up to rounding (below `NULL_THRESHOLD` of the largest): its null space, the gauge."""
     threshold = NULL_THRESHOLD * (x_part.max() + y_part.max())
-    dtype = problem.p.dtype
-    x = jnp.asarray(x_part, dtype)
-    y = jnp.asarray(y_part, dtype)
-    symbol = x[None, :] + y[:, None]
+    symbol = jnp.asarray(x_part, dtype)[None, :] + jnp.asarray(y_part, dtype)[:, None]
     return jnp.where(symbol > threshold, 1 / jnp.where(symbol > threshold, symbol, 1), 0)
 
 
