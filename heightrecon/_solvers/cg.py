@@ -18,7 +18,8 @@ from .._regularization import curvature, curvature_weights, default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import dct_eigenvalues
 from ._common import default_rtol, finish
-from .fft import NULL_THRESHOLD, check_weight, inverse_symbol
+from .fft import check_weight, inverse_symbol, separable_pseudo_inverse
+from .pcg import PreconditionedCG
 
 
 class NotConvergedError(ValueError):
@@ -155,40 +156,24 @@ class CG(AbstractMethod):
             return inside * (out + gauge(hm)) + (1 - inside) * h
 
         rhs = inside * divergence(wp * problem.p, wq * problem.q, disc)
-        # Normalize so that the elementwise tolerance test of lineax.CG is relative to max |rhs|.
-        scale = jnp.max(jnp.abs(rhs))
-        scale = jnp.where(scale > 0, scale, 1)
-        # Split preconditioning: with S = M^(1/2), M the exact inverse of the nearest problem a
-        # fast transform diagonalizes, CG runs on S A S z = S b, y = S z. That system is well
-        # conditioned, so its residual (which lineax tests) bounds the error. S is scaled up so
-        # that lineax's breakdown test, p·Ap < 100 ε n p·p, cannot fire falsely on large grids;
-        # the scale cancels in y = S z.
-        size = shape[0] * shape[1]
-        boost = float(np.sqrt(1e3 * max(1.0, 100 * float(jnp.finfo(dtype).eps) * size)))  # weak: keeps float32
-        if self.precondition:
-            half = self._half_preconditioner(problem, weight, inside)
-        else:
-            half = lambda r: r / min(disc.scale)
-        split = lambda r: boost * half(r)
         structure = jax.ShapeDtypeStruct(shape, dtype)
-        operator = lx.FunctionLinearOperator(
-            lambda z: split(normal_matvec(split(z))), structure, lx.positive_semidefinite_tag
-        )
+        operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
+        if self.precondition:
+            precondition = self._preconditioner(problem, weight, inside)
+        else:
+            precondition = lambda r: r / min(disc.scale) ** 2
+        preconditioner = lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
+        size = shape[0] * shape[1]
         near_singular = disc.scheme == "centred" and weight == 0
         rtol = default_rtol(dtype, size, near_singular=near_singular) if self.rtol is None else self.rtol
-        solver = lx.CG(rtol=rtol, atol=rtol, norm=_rms, max_steps=self.max_steps)
-        split_rhs = split(rhs / scale)
-        # Start from S b: the exact solution of the nearest problem (S A S ≈ I there).
-        # The start is no input of the solution: no tangent through it (lineax refuses one).
-        y0 = jax.lax.stop_gradient(split_rhs / boost**2)
-        solution = lx.linear_solve(operator, split_rhs, solver, options={"y0": y0},
-                                   throw=False)
-        y = split(solution.value)
+        solution = lx.linear_solve(operator, rhs, PreconditionedCG(rtol=rtol, max_steps=self.max_steps),
+                                   options={"preconditioner": preconditioner}, throw=False)
+        y = solution.value
         # Relative root-mean-square residual of the normal equations (absolute for a zero rhs).
-        rhs_rms = _rms(rhs / scale)
-        residual = _rms(normal_matvec(y) - rhs / scale) / jnp.where(rhs_rms > 0, rhs_rms, 1)
+        rhs_rms = _rms(rhs)
+        residual = _rms(normal_matvec(y) - rhs) / jnp.where(rhs_rms > 0, rhs_rms, 1)
         converged = (solution.result == lx.RESULTS.successful) & jnp.isfinite(residual)
-        h = jnp.where(inside > 0, scale * y, jnp.asarray(self.outside, dtype))
+        h = jnp.where(inside > 0, y, jnp.asarray(self.outside, dtype))
         if mask is not None or count > 1:
             gauge_text = "mean height 0 on each connected region" if mask is not None else (
                 "minimum norm: mean 0 on each null-space component")
@@ -199,16 +184,14 @@ class CG(AbstractMethod):
         return finish(h, problem, method=self.name, gauge=gauge_text, converged=converged,
                       iterations=solution.stats["num_steps"], solver_residual=residual)
 
-    def _half_preconditioner(self, problem: Problem, weight: float, inside):
-        """``S = M^(1/2)``, M the exact inverse of the nearest problem a transform diagonalizes."""
+    def _preconditioner(self, problem: Problem, weight: float, inside):
+        """``M``, the exact inverse of the nearest problem a transform diagonalizes, with its null
+        modes (which the gauge term lifts) given the largest eigenvalue so that M is definite."""
         disc, shape = problem.disc, problem.shape
         dtype = problem.p.dtype
         if disc.boundary == "wrap":
             inverse = inverse_symbol(problem, weight)
-            root = jnp.sqrt(jnp.where(inverse > 0, inverse, jnp.max(inverse)))  # positive definite
-
-            def apply(r):
-                return jnp.fft.irfft2(jnp.fft.rfft2(r) * root, s=shape).astype(dtype)
+            transform, inverse_transform = jnp.fft.rfft2, lambda x: jnp.fft.irfft2(x, s=shape)
         else:
             # The DCT-II diagonalizes each axis' operator on the half-sample-symmetric extension:
             # one-sided differences give the Neumann Laplacian e = 4 sin²(πk/2N), read off the
@@ -223,20 +206,15 @@ class CG(AbstractMethod):
                 slope = e * (4 - e) if disc.scheme == "centred" else e
                 return s**2 * slope + weight * e**2
 
-            px, py = axis_symbol(ex, sx), axis_symbol(ey, sy)
-            threshold = NULL_THRESHOLD * (px.max() + py.max())
-            total = px[None, :] + py[:, None]
-            smallest = float(total[total > threshold].min())  # the constant mode gets this
-            total_j = jnp.asarray(px, dtype)[None, :] + jnp.asarray(py, dtype)[:, None]
-            root = jax.lax.rsqrt(jnp.where(total_j > threshold, total_j, smallest))
+            inverse = separable_pseudo_inverse(axis_symbol(ex, sx), axis_symbol(ey, sy), dtype)
+            transform, inverse_transform = dct2, idct2
+        inverse = jnp.where(inverse > 0, inverse, jnp.max(inverse))
 
-            def apply(r):
-                return idct2(dct2(r) * root).astype(dtype)
+        def precondition(r):
+            inner = inverse_transform(transform(inside * r) * inverse).astype(dtype)
+            return inside * inner + (1 - inside) * r
 
-        def half(r):
-            return inside * apply(inside * r) + (1 - inside) * r
-
-        return half
+        return precondition
 
 
 def _rms(x: jax.Array) -> jax.Array:

@@ -1,0 +1,78 @@
+"""Preconditioned conjugate gradients as a `lineax` solver: one operator and one preconditioner
+application per step, stopping on the preconditioned residual."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+
+
+class PreconditionedCG(lx.AbstractLinearSolver):
+    """Conjugate gradients for ``A y = b``, ``A`` symmetric positive definite, preconditioned by a
+    symmetric positive definite ``M ≈ A⁻¹`` (the `options` entry ``"preconditioner"``, a lineax
+    operator).
+
+    Stops when ``‖r‖_M ≤ rtol ‖b‖_M``, with ``‖r‖²_M = rᵀ M r``: the quantity the iteration already
+    forms (``γ = zᵀ r``), and when ``M`` is close to ``A⁻¹`` close to the ``A``-norm of the error, so
+    that smooth error modes with a small residual are not taken for converged. The start is
+    ``y = 0``. The residual is updated by the recurrence: a few tens of steps do not drift in
+    float32, and the caller checks the true residual of the answer.
+
+    Used through `lineax.linear_solve`, which differentiates the solve implicitly (a second solve
+    with the transposed system and the same preconditioner), never through the iterations.
+
+    - `rtol`: relative tolerance on the preconditioned residual.
+    - `max_steps`: iteration limit; reaching it is reported as ``max_steps_reached``.
+    """
+
+    rtol: float
+    max_steps: int
+
+    def init(self, operator: lx.AbstractLinearOperator, options: dict[str, Any]):
+        if not lx.is_positive_semidefinite(operator):
+            raise ValueError("PreconditionedCG needs an operator tagged positive (semi)definite.")
+        if "preconditioner" not in options:
+            raise ValueError("PreconditionedCG needs options={'preconditioner': M}.")
+        return operator
+
+    def compute(self, state, vector, options):
+        operator, precondition = state, options["preconditioner"]
+        z = precondition.mv(vector)
+        gamma = jnp.vdot(z, vector)
+        threshold = self.rtol**2 * gamma
+
+        def keep_going(carry):
+            _, _, _, gamma, step = carry
+            return (gamma > threshold) & (step < self.max_steps)
+
+        def step_once(carry):
+            y, r, p, gamma, step = carry
+            a_p = operator.mv(p)
+            alpha = gamma / jnp.vdot(p, a_p)
+            y = y + alpha * p
+            r = r - alpha * a_p
+            z = precondition.mv(r)
+            gamma_next = jnp.vdot(z, r)
+            # A non-finite γ (breakdown) also ends the loop: NaN > threshold is False.
+            return y, r, z + (gamma_next / gamma) * p, gamma_next, step + 1
+
+        start = (jnp.zeros_like(vector), vector, z, gamma, jnp.asarray(0, jnp.int32))
+        y, _, _, gamma, steps = jax.lax.while_loop(keep_going, step_once, start)
+        result = lx.RESULTS.where(
+            gamma <= threshold,
+            lx.RESULTS.successful,
+            lx.RESULTS.where(steps >= self.max_steps, lx.RESULTS.max_steps_reached, lx.RESULTS.breakdown),
+        )
+        return y, result, {"num_steps": steps, "max_steps": self.max_steps}
+
+    def transpose(self, state, options):
+        return state.transpose(), {"preconditioner": options["preconditioner"].transpose()}
+
+    def conj(self, state, options):
+        return lx.conj(state), {"preconditioner": lx.conj(options["preconditioner"])}
+
+    def assume_full_rank(self) -> bool:
+        return True
