@@ -2,7 +2,7 @@
 
 ``D h = (p, q)`` with ``p = σx · dx(h)`` and ``q = σy · dy(h)``, the raw differences ``dx``, ``dy``
 given by the tables of `_stencil`. From that one table come the matrix-free application (slices for
-the interior, a few boundary columns), its exact transpose (by `jax.linear_transpose`), the dense
+the interior, a few boundary rows), its exact transpose (the same table read backwards), the dense
 matrix for tests, the lineax operator and the null space.
 """
 
@@ -24,6 +24,22 @@ def _take(x: jax.Array, index: int, axis: int) -> jax.Array:
     return jax.lax.slice_in_dim(x, index, index + 1, axis=axis)
 
 
+def _pad(x: jax.Array, before: int, after: int, axis: int) -> jax.Array:
+    config = [(0, 0, 0)] * x.ndim
+    config[axis] = (before, after, 0)
+    return jax.lax.pad(x, jnp.zeros((), x.dtype), config)
+
+
+def _set(x: jax.Array, row: jax.Array, index: int, axis: int) -> jax.Array:
+    return jax.lax.dynamic_update_slice_in_dim(x, row, index, axis)
+
+
+def _boundary_rows(st: Stencil1D, lo: int, hi: int) -> list[int]:
+    return [*range(lo), *range(hi, st.n)]
+
+
+# The run of regular rows is one padded difference of two slices and each boundary row an update in
+# place: XLA fuses these into a few vectorized loops, where concatenated or reversed pieces are not.
 def apply_1d(st: Stencil1D, x: jax.Array, axis: int, *, fill: bool = False) -> jax.Array:
     """Raw differences of `x` along `axis` by the table `st`.
 
@@ -31,21 +47,34 @@ def apply_1d(st: Stencil1D, x: jax.Array, axis: int, *, fill: bool = False) -> j
     forward model's duplication of the neighbouring derivative.
     """
     axis = axis % x.ndim
-    lo, hi, ahead, behind = st.interior()
-    interior = jax.lax.slice_in_dim(x, lo + ahead, hi + ahead, axis=axis) - jax.lax.slice_in_dim(
-        x, lo - behind, hi - behind, axis=axis
+    lo, hi, plus, minus = st.interior()
+    run = jax.lax.slice_in_dim(x, lo + plus, hi + plus, axis=axis) - jax.lax.slice_in_dim(
+        x, lo + minus, hi + minus, axis=axis
     )
+    out = _pad(run, lo, st.n - hi, axis)
+    for e in _boundary_rows(st, lo, hi):
+        source = e if st.valid[e] or not fill else int(st.fill[e])
+        if st.valid[source]:
+            d = _take(x, int(st.plus[source]), axis) - _take(x, int(st.minus[source]), axis)
+            # A Python float is weakly typed: the coefficient keeps the dtype of `x`.
+            out = _set(out, d if st.coef[source] == 1 else float(st.coef[source]) * d, e, axis)
+    return out
 
-    def row(e):
-        e_src = e if st.valid[e] or not fill else int(st.fill[e])
-        if not st.valid[e_src]:
-            return jnp.zeros_like(_take(x, 0, axis))
-        d = _take(x, int(st.plus[e_src]), axis) - _take(x, int(st.minus[e_src]), axis)
-        # A Python float is weakly typed: the coefficient keeps the dtype of `x` (float32 stays float32).
-        return d if st.coef[e_src] == 1 else float(st.coef[e_src]) * d
 
-    pieces = [row(e) for e in range(lo)] + [interior] + [row(e) for e in range(hi, st.n)]
-    return jnp.concatenate(pieces, axis=axis) if len(pieces) > 1 else interior
+def transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
+    """The exact transpose of `apply_1d` (without `fill`): row ``e`` of `d` adds ``coef[e] d[e]``
+    to sample ``plus[e]`` and subtracts it from sample ``minus[e]``."""
+    axis = axis % d.ndim
+    lo, hi, plus, minus = st.interior()
+    run = jax.lax.slice_in_dim(d, lo, hi, axis=axis)
+    out = _pad(run, lo + plus, st.n - hi - plus, axis) - _pad(run, lo + minus, st.n - hi - minus, axis)
+    for e in _boundary_rows(st, lo, hi):
+        if st.valid[e]:
+            value = _take(d, e, axis)
+            value = value if st.coef[e] == 1 else float(st.coef[e]) * value
+            for sample, contribution in ((int(st.plus[e]), value), (int(st.minus[e]), -value)):
+                out = _set(out, _take(out, sample, axis) + contribution, sample, axis)
+    return out
 
 
 def axis_stencils(disc: Discretization, shape: tuple[int, int]) -> tuple[Stencil1D, Stencil1D]:
@@ -66,17 +95,21 @@ def _y_frame(disc: Discretization, x: jax.Array) -> jax.Array:
     return x[..., ::-1, :] if disc.y_axis == "up" else x
 
 
+def image_stencils(disc: Discretization, shape: tuple[int, int]) -> tuple[Stencil1D, Stencil1D]:
+    """`axis_stencils` with the y table in the image frame (reflected when y grows upwards)."""
+    st_x, st_y = axis_stencils(disc, shape)
+    return st_x, (st_y.reflected if disc.y_axis == "up" else st_y)
+
+
 def gradient(h: jax.Array, disc: Discretization, *, fill: bool = False) -> tuple[jax.Array, jax.Array]:
     """``(p, q) = (σx dx(h), σy dy(h))`` on the image grid: Eq 3 (one-sided) or Eq 5 (centred).
 
     Works on any leading batch dimensions: `h` has shape ``(..., H, W)``. With `fill`, derivatives
     the free boundary leaves undefined copy their neighbour, as the forward model needs.
     """
-    st_x, st_y = axis_stencils(disc, h.shape[-2:])
+    st_x, st_y = image_stencils(disc, h.shape[-2:])
     sx, sy = disc.scale
-    p = sx * apply_1d(st_x, h, axis=-1, fill=fill)
-    q = sy * _y_frame(disc, apply_1d(st_y, _y_frame(disc, h), axis=-2, fill=fill))
-    return p, q
+    return sx * apply_1d(st_x, h, axis=-1, fill=fill), sy * apply_1d(st_y, h, axis=-2, fill=fill)
 
 
 def valid_mask(disc: Discretization, shape: tuple[int, int], mask=None) -> tuple[np.ndarray, np.ndarray]:
@@ -91,11 +124,11 @@ def valid_mask(disc: Discretization, shape: tuple[int, int], mask=None) -> tuple
 
 
 def divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
-    """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence)."""
-    shape = p.shape
-    primal = jax.ShapeDtypeStruct(shape, p.dtype)
-    (out,) = jax.linear_transpose(lambda h: gradient(h, disc), primal)((p, q))
-    return out
+    """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence), row by row of the
+    same tables (see `transpose_1d`)."""
+    st_x, st_y = image_stencils(disc, p.shape[-2:])
+    sx, sy = disc.scale
+    return transpose_1d(st_x, sx * p, axis=-1) + transpose_1d(st_y, sy * q, axis=-2)
 
 
 def gradient_operator(

@@ -40,20 +40,33 @@ class Stencil1D:
         return m
 
     def interior(self) -> tuple[int, int, int, int]:
-        """The longest run ``lo <= e < hi`` of rows ``h[e + ahead] - h[e - behind]`` with unit
-        coefficient, as ``(lo, hi, ahead, behind)``; rows outside it are boundary rows."""
+        """The longest run ``lo <= e < hi`` of rows ``h[e + plus] - h[e + minus]`` with unit
+        coefficient and fixed offsets, as ``(lo, hi, plus, minus)``; rows outside it are boundary
+        rows."""
         e = np.arange(self.n)
-        ahead = self.plus - e
-        behind = e - self.minus
+        plus = self.plus - e
+        minus = self.minus - e
         mid = self.n // 2
-        pattern = (ahead[mid], behind[mid])
-        regular = (ahead == pattern[0]) & (behind == pattern[1]) & (self.coef == 1) & self.valid
+        pattern = (plus[mid], minus[mid])
+        regular = (plus == pattern[0]) & (minus == pattern[1]) & (self.coef == 1) & self.valid
         lo = hi = mid
         while lo > 0 and regular[lo - 1]:
             lo -= 1
         while hi < self.n and regular[hi]:
             hi += 1
         return lo, hi, int(pattern[0]), int(pattern[1])
+
+    @functools.cached_property
+    def reflected(self) -> "Stencil1D":
+        """The same rule on the samples in reverse order (row ``e`` becomes row ``n - 1 - e``):
+        the y table in the image frame when y grows upwards."""
+        last = self.n - 1
+        order = slice(None, None, -1)
+        arrays = [last - self.plus[order], last - self.minus[order], self.coef[order],
+                  self.valid[order], last - self.fill[order]]
+        for array in arrays:
+            array.setflags(write=False)
+        return Stencil1D(self.n, *arrays)
 
 
 @functools.lru_cache(maxsize=256)
