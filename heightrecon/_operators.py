@@ -20,17 +20,20 @@ from ._discretization import Discretization
 from ._stencil import Stencil1D, components_1d, stencil_1d
 
 
-def _take(x: jax.Array, index: int, axis: int) -> jax.Array:
+def row_at(x: jax.Array, index: int, axis: int) -> jax.Array:
+    """Row `index` of `x` along `axis`, keeping that axis (length 1)."""
     return jax.lax.slice_in_dim(x, index, index + 1, axis=axis)
 
 
-def _pad(x: jax.Array, before: int, after: int, axis: int) -> jax.Array:
+def pad_along(x: jax.Array, before: int, after: int, axis: int) -> jax.Array:
+    """`x` with `before` and `after` zero rows added along `axis`."""
     config = [(0, 0, 0)] * x.ndim
     config[axis] = (before, after, 0)
     return jax.lax.pad(x, jnp.zeros((), x.dtype), config)
 
 
-def _set(x: jax.Array, row: jax.Array, index: int, axis: int) -> jax.Array:
+def set_row(x: jax.Array, row: jax.Array, index: int, axis: int) -> jax.Array:
+    """`x` with row `index` along `axis` replaced by `row` (in place under `jax.jit`)."""
     return jax.lax.dynamic_update_slice_in_dim(x, row, index, axis)
 
 
@@ -51,13 +54,13 @@ def apply_1d(st: Stencil1D, x: jax.Array, axis: int, *, fill: bool = False) -> j
     run = jax.lax.slice_in_dim(x, lo + plus, hi + plus, axis=axis) - jax.lax.slice_in_dim(
         x, lo + minus, hi + minus, axis=axis
     )
-    out = _pad(run, lo, st.n - hi, axis)
+    out = pad_along(run, lo, st.n - hi, axis)
     for e in _boundary_rows(st, lo, hi):
         source = e if st.valid[e] or not fill else int(st.fill[e])
         if st.valid[source]:
-            d = _take(x, int(st.plus[source]), axis) - _take(x, int(st.minus[source]), axis)
+            d = row_at(x, int(st.plus[source]), axis) - row_at(x, int(st.minus[source]), axis)
             # A Python float is weakly typed: the coefficient keeps the dtype of `x`.
-            out = _set(out, d if st.coef[source] == 1 else float(st.coef[source]) * d, e, axis)
+            out = set_row(out, d if st.coef[source] == 1 else float(st.coef[source]) * d, e, axis)
     return out
 
 
@@ -67,13 +70,13 @@ def transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
     axis = axis % d.ndim
     lo, hi, plus, minus = st.interior()
     run = jax.lax.slice_in_dim(d, lo, hi, axis=axis)
-    out = _pad(run, lo + plus, st.n - hi - plus, axis) - _pad(run, lo + minus, st.n - hi - minus, axis)
+    out = pad_along(run, lo + plus, st.n - hi - plus, axis) - pad_along(run, lo + minus, st.n - hi - minus, axis)
     for e in _boundary_rows(st, lo, hi):
         if st.valid[e]:
-            value = _take(d, e, axis)
+            value = row_at(d, e, axis)
             value = value if st.coef[e] == 1 else float(st.coef[e]) * value
             for sample, contribution in ((int(st.plus[e]), value), (int(st.minus[e]), -value)):
-                out = _set(out, _take(out, sample, axis) + contribution, sample, axis)
+                out = set_row(out, row_at(out, sample, axis) + contribution, sample, axis)
     return out
 
 

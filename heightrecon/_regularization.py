@@ -28,21 +28,34 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._discretization import Discretization
+from ._operators import pad_along, row_at
 
 
-def _second_difference(x: jax.Array, axis: int, periodic: bool, weight) -> jax.Array:
+def _three_point(x: jax.Array, axis: int, periodic: bool) -> jax.Array:
+    """``x[i-1] - 2 x[i] + x[i+1]`` along `axis`; the end rows wrap around, or are 0.
+
+    Written as one padded run and two rows updated in place, which XLA fuses (see `apply_1d`).
+    """
+    axis = axis % x.ndim
+    n = x.shape[axis]
+    run = (jax.lax.slice_in_dim(x, 0, n - 2, axis=axis) - 2 * jax.lax.slice_in_dim(x, 1, n - 1, axis=axis)
+           + jax.lax.slice_in_dim(x, 2, n, axis=axis))
+    out = pad_along(run, 1, 1, axis)
     if periodic:
-        d = jnp.roll(x, 1, axis) - 2 * x + jnp.roll(x, -1, axis)
-    else:
-        n = x.shape[axis]
-        inner = (
-            jax.lax.slice_in_dim(x, 0, n - 2, axis=axis)
-            - 2 * jax.lax.slice_in_dim(x, 1, n - 1, axis=axis)
-            + jax.lax.slice_in_dim(x, 2, n, axis=axis)
-        )
-        zero = jnp.zeros_like(jax.lax.slice_in_dim(x, 0, 1, axis=axis))
-        d = jnp.concatenate([zero, inner, zero], axis=axis)
-    return d if weight is None else d * weight
+        for i in (0, n - 1):
+            row = row_at(x, (i - 1) % n, axis) - 2 * row_at(x, i, axis) + row_at(x, (i + 1) % n, axis)
+            out = jax.lax.dynamic_update_slice_in_dim(out, row, i, axis)
+    return out
+
+
+def _three_point_transpose(r: jax.Array, axis: int, periodic: bool) -> jax.Array:
+    """The transpose of `_three_point`: itself when periodic (a symmetric circulant), otherwise
+    the run's rows spread back over their three samples."""
+    if periodic:
+        return _three_point(r, axis, periodic)
+    axis = axis % r.ndim
+    run = jax.lax.slice_in_dim(r, 1, r.shape[axis] - 1, axis=axis)
+    return pad_along(run, 0, 2, axis) - 2 * pad_along(run, 1, 1, axis) + pad_along(run, 2, 0, axis)
 
 
 def curvature_weights(disc: Discretization, mask: np.ndarray | None):
@@ -67,14 +80,23 @@ def curvature_weights(disc: Discretization, mask: np.ndarray | None):
 
 
 def curvature(h: jax.Array, disc: Discretization, weights=(None, None)) -> tuple[jax.Array, jax.Array]:
-    """The second differences ``(rx, ry)`` whose squares `R` sums; periodic under wrap-around."""
-    wx, wy = weights
-    wx = None if wx is None else jnp.asarray(wx, h.dtype)
-    wy = None if wy is None else jnp.asarray(wy, h.dtype)
-    return (
-        _second_difference(h, -1, disc.periodic, wx),
-        _second_difference(h, -2, disc.periodic, wy),
+    """The second differences ``(rx, ry)`` whose squares `R` sums; periodic under wrap-around.
+    `weights` (from `curvature_weights`) keep only the second differences inside a mask."""
+    return tuple(
+        _weighted(_three_point(h, axis, disc.periodic), w) for axis, w in ((-1, weights[0]), (-2, weights[1]))
     )
+
+
+def curvature_transpose(rx: jax.Array, ry: jax.Array, disc: Discretization, weights=(None, None)) -> jax.Array:
+    """The exact transpose of `curvature`: ``Rᵀ (rx, ry)``."""
+    return sum(
+        _three_point_transpose(_weighted(r, w), axis, disc.periodic)
+        for r, axis, w in ((rx, -1, weights[0]), (ry, -2, weights[1]))
+    )
+
+
+def _weighted(x: jax.Array, weight) -> jax.Array:
+    return x if weight is None else x * jnp.asarray(weight, x.dtype)
 
 
 def curvature_matrix(disc: Discretization, shape, mask=None) -> np.ndarray:

@@ -234,6 +234,26 @@ def test_curvature_reference_matches_library_regularizer():
         np.testing.assert_allclose(theirs.T @ theirs, mine.T @ mine, rtol=0, atol=1e-12)
 
 
+def test_curvature_normal_operator_matches_reference():
+    """``Rᵀ R`` applied by `curvature_transpose` after `curvature`, with and without a mask, is the
+    reference's ``RᵀR`` over the second differences whose samples all lie inside."""
+    from heightrecon._regularization import curvature, curvature_transpose, curvature_weights
+    for boundary, shape in (("wrap", (4, 5)), ("free", (5, 3)), ("wrap", (5, 6))):
+        disc = hr.Discretization("centred", boundary)
+        size = shape[0] * shape[1]
+        reference = curvature_reference(disc, shape)
+        mask = np.ones(shape, bool)
+        mask[0, 0] = mask[-1, 2] = False
+        for inside in (None, mask):
+            weights = curvature_weights(disc, inside)
+            basis = jnp.eye(size).reshape(size, *shape)
+            normal = jax.jit(jax.vmap(
+                lambda e: curvature_transpose(*curvature(e, disc, weights), disc, weights)))(basis)
+            kept = reference if inside is None else reference[rows_inside(reference, inside)]
+            np.testing.assert_allclose(np.asarray(normal).reshape(size, size), kept.T @ kept,
+                                       rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("lam", (0.0, LAMBDA))
 @pytest.mark.parametrize("shape", FFT_SHAPES, ids=str)
 @pytest.mark.parametrize("scheme", ("one-sided", "centred"))

@@ -14,7 +14,7 @@ import scipy.sparse.csgraph
 from .._discretization import Discretization
 from .._dct import dct2, idct2
 from .._operators import axis_stencils, divergence, gradient, null_space, valid_mask
-from .._regularization import curvature, curvature_weights, default_weight
+from .._regularization import curvature, curvature_transpose, curvature_weights, default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import dct_eigenvalues
 from ._common import default_rtol, finish
@@ -150,9 +150,7 @@ class CG(AbstractMethod):
             p, q = gradient(hm, disc)
             out = divergence(wp * p, wq * q, disc)
             if weight:
-                rx, ry = curvature(hm, disc, curvature_w)
-                (reg,) = jax.linear_transpose(lambda v: curvature(v, disc, curvature_w), hm)((rx, ry))
-                out = out + weight * reg
+                out = out + weight * curvature_transpose(*curvature(hm, disc, curvature_w), disc, curvature_w)
             return inside * (out + gauge(hm)) + (1 - inside) * h
 
         rhs = inside * divergence(wp * problem.p, wq * problem.q, disc)
