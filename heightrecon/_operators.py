@@ -32,17 +32,35 @@ def pad_along(x: jax.Array, before: int, after: int, axis: int) -> jax.Array:
     return jax.lax.pad(x, jnp.zeros((), x.dtype), config)
 
 
-def set_row(x: jax.Array, row: jax.Array, index: int, axis: int) -> jax.Array:
-    """`x` with row `index` along `axis` replaced by `row` (in place under `jax.jit`)."""
-    return jax.lax.dynamic_update_slice_in_dim(x, row, index, axis)
+def add_rows(x: jax.Array, rows: dict[int, list[jax.Array]], axis: int) -> jax.Array:
+    """`x` plus, at each index along `axis`, the sum of its list of rows (each of length 1 there).
+
+    Nearby indices are updated together, one slab in place per cluster: a boundary touches only
+    rows near the ends, so this is one or two small updates however many rows change.
+    """
+    indices = sorted(rows)
+    clusters = []
+    for index in indices:
+        if clusters and index - clusters[-1][-1] <= 2:
+            clusters[-1].append(index)
+        else:
+            clusters.append([index])
+    for cluster in clusters:
+        first, last = cluster[0], cluster[-1]
+        slab = jax.lax.slice_in_dim(x, first, last + 1, axis=axis)
+        zero = jnp.zeros_like(row_at(x, 0, axis))
+        change = jnp.concatenate([sum(rows.get(i, []), zero) for i in range(first, last + 1)], axis=axis)
+        x = jax.lax.dynamic_update_slice_in_dim(x, slab + change, first, axis)
+    return x
 
 
 def _boundary_rows(st: Stencil1D, lo: int, hi: int) -> list[int]:
     return [*range(lo), *range(hi, st.n)]
 
 
-# The run of regular rows is one padded difference of two slices and each boundary row an update in
-# place: XLA fuses these into a few vectorized loops, where concatenated or reversed pieces are not.
+# The run of regular rows is one padded difference of two slices and the boundary rows a small
+# update in place at each end: XLA fuses these into a few vectorized loops, where concatenated or
+# reversed pieces of the whole array are not.
 def apply_1d(st: Stencil1D, x: jax.Array, axis: int, *, fill: bool = False) -> jax.Array:
     """Raw differences of `x` along `axis` by the table `st`.
 
@@ -54,14 +72,14 @@ def apply_1d(st: Stencil1D, x: jax.Array, axis: int, *, fill: bool = False) -> j
     run = jax.lax.slice_in_dim(x, lo + plus, hi + plus, axis=axis) - jax.lax.slice_in_dim(
         x, lo + minus, hi + minus, axis=axis
     )
-    out = pad_along(run, lo, st.n - hi, axis)
+    rows = {}
     for e in _boundary_rows(st, lo, hi):
         source = e if st.valid[e] or not fill else int(st.fill[e])
         if st.valid[source]:
             d = row_at(x, int(st.plus[source]), axis) - row_at(x, int(st.minus[source]), axis)
             # A Python float is weakly typed: the coefficient keeps the dtype of `x`.
-            out = set_row(out, d if st.coef[source] == 1 else float(st.coef[source]) * d, e, axis)
-    return out
+            rows[e] = [d if st.coef[source] == 1 else float(st.coef[source]) * d]
+    return add_rows(pad_along(run, lo, st.n - hi, axis), rows, axis)
 
 
 def transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
@@ -71,13 +89,14 @@ def transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
     lo, hi, plus, minus = st.interior()
     run = jax.lax.slice_in_dim(d, lo, hi, axis=axis)
     out = pad_along(run, lo + plus, st.n - hi - plus, axis) - pad_along(run, lo + minus, st.n - hi - minus, axis)
+    rows = {}
     for e in _boundary_rows(st, lo, hi):
         if st.valid[e]:
             value = row_at(d, e, axis)
             value = value if st.coef[e] == 1 else float(st.coef[e]) * value
-            for sample, contribution in ((int(st.plus[e]), value), (int(st.minus[e]), -value)):
-                out = set_row(out, row_at(out, sample, axis) + contribution, sample, axis)
-    return out
+            rows.setdefault(int(st.plus[e]), []).append(value)
+            rows.setdefault(int(st.minus[e]), []).append(-value)
+    return add_rows(out, rows, axis)
 
 
 def axis_stencils(disc: Discretization, shape: tuple[int, int]) -> tuple[Stencil1D, Stencil1D]:

@@ -28,24 +28,23 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._discretization import Discretization
-from ._operators import pad_along, row_at
+from ._operators import add_rows, pad_along, row_at
 
 
 def _three_point(x: jax.Array, axis: int, periodic: bool) -> jax.Array:
     """``x[i-1] - 2 x[i] + x[i+1]`` along `axis`; the end rows wrap around, or are 0.
 
-    Written as one padded run and two rows updated in place, which XLA fuses (see `apply_1d`).
+    Written as one padded run and its end rows updated in place, which XLA fuses (see `apply_1d`).
     """
     axis = axis % x.ndim
     n = x.shape[axis]
     run = (jax.lax.slice_in_dim(x, 0, n - 2, axis=axis) - 2 * jax.lax.slice_in_dim(x, 1, n - 1, axis=axis)
            + jax.lax.slice_in_dim(x, 2, n, axis=axis))
-    out = pad_along(run, 1, 1, axis)
+    ends = {}
     if periodic:
         for i in (0, n - 1):
-            row = row_at(x, (i - 1) % n, axis) - 2 * row_at(x, i, axis) + row_at(x, (i + 1) % n, axis)
-            out = jax.lax.dynamic_update_slice_in_dim(out, row, i, axis)
-    return out
+            ends[i] = [row_at(x, (i - 1) % n, axis) - 2 * row_at(x, i, axis) + row_at(x, (i + 1) % n, axis)]
+    return add_rows(pad_along(run, 1, 1, axis), ends, axis)
 
 
 def _three_point_transpose(r: jax.Array, axis: int, periodic: bool) -> jax.Array:
