@@ -132,10 +132,10 @@ class CG(AbstractMethod):
         dtype = problem.p.dtype
         weight = self.weight(problem)
         mask = None if problem.mask is None else problem.mask.array
-        inside = jnp.ones(shape, dtype) if mask is None else jnp.asarray(mask, dtype)
+        restrict, keep_outside = _mask_functions(mask, dtype)
         mx, my = valid_mask(disc, shape, mask)
-        wp = jnp.asarray(mx, dtype) * (1 if problem.weights_p is None else problem.weights_p)
-        wq = jnp.asarray(my, dtype) * (1 if problem.weights_q is None else problem.weights_q)
+        wp = _equation_weights(mx, problem.weights_p, dtype)
+        wq = _equation_weights(my, problem.weights_q, dtype)
         curvature_w = curvature_weights(disc, mask)
         labels, count = objective_components(disc, shape, mask, weight)
         gauge_strength = sum(s**2 for s in disc.scale)
@@ -146,18 +146,18 @@ class CG(AbstractMethod):
             return gauge_strength * _component_means(h, labels, count)
 
         def normal_matvec(h):
-            hm = inside * h
+            hm = restrict(h)
             p, q = gradient(hm, disc)
-            out = divergence(wp * p, wq * q, disc)
+            out = divergence(_times(wp, p), _times(wq, q), disc)
             if weight:
                 out = out + weight * curvature_transpose(*curvature(hm, disc, curvature_w), disc, curvature_w)
-            return inside * (out + gauge(hm)) + (1 - inside) * h
+            return keep_outside(out + gauge(hm), h)
 
-        rhs = inside * divergence(wp * problem.p, wq * problem.q, disc)
+        rhs = restrict(divergence(_times(wp, problem.p), _times(wq, problem.q), disc))
         structure = jax.ShapeDtypeStruct(shape, dtype)
         operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
         if self.precondition:
-            precondition = self._preconditioner(problem, weight, inside)
+            precondition = self._preconditioner(problem, weight)
         else:
             precondition = lambda r: r / min(disc.scale) ** 2
         preconditioner = lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
@@ -171,7 +171,7 @@ class CG(AbstractMethod):
         rhs_rms = _rms(rhs)
         residual = _rms(normal_matvec(y) - rhs) / jnp.where(rhs_rms > 0, rhs_rms, 1)
         converged = (solution.result == lx.RESULTS.successful) & jnp.isfinite(residual)
-        h = jnp.where(inside > 0, y, jnp.asarray(self.outside, dtype))
+        h = y if mask is None else jnp.where(mask, y, jnp.asarray(self.outside, dtype))
         if mask is not None or count > 1:
             gauge_text = "mean height 0 on each connected region" if mask is not None else (
                 "minimum norm: mean 0 on each null-space component")
@@ -182,7 +182,7 @@ class CG(AbstractMethod):
         return finish(h, problem, method=self.name, gauge=gauge_text, converged=converged,
                       iterations=solution.stats["num_steps"], solver_residual=residual)
 
-    def _preconditioner(self, problem: Problem, weight: float, inside):
+    def _preconditioner(self, problem: Problem, weight: float):
         """``M``, the exact inverse of the nearest problem a transform diagonalizes, with its null
         modes (which the gauge term lifts) given the largest eigenvalue so that M is definite."""
         disc, shape = problem.disc, problem.shape
@@ -204,15 +204,38 @@ class CG(AbstractMethod):
                 slope = e * (4 - e) if disc.scheme == "centred" else e
                 return s**2 * slope + weight * e**2
 
-            inverse = separable_pseudo_inverse(axis_symbol(ex, sx), axis_symbol(ey, sy), dtype)
+            inverse = separable_pseudo_inverse(axis_symbol(ex, sx), axis_symbol(ey, sy))
             transform, inverse_transform = dct2, idct2
-        inverse = jnp.where(inverse > 0, inverse, jnp.max(inverse))
+        inverse = jnp.asarray(np.where(inverse > 0, inverse, inverse.max()), dtype)
+
+        restrict, keep_outside = _mask_functions(None if problem.mask is None else problem.mask.array, dtype)
 
         def precondition(r):
-            inner = inverse_transform(transform(inside * r) * inverse).astype(dtype)
-            return inside * inner + (1 - inside) * r
+            return keep_outside(inverse_transform(transform(restrict(r)) * inverse).astype(dtype), r)
 
         return precondition
+
+
+# Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
+# on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
+def _mask_functions(mask: np.ndarray | None, dtype):
+    """``restrict`` (zero outside the mask) and ``keep_outside(inner, x)`` (`inner` inside, `x`
+    outside: the normal operator and its preconditioner are the identity there)."""
+    if mask is None:
+        return (lambda x: x), (lambda inner, x: inner)
+    inside = jnp.asarray(mask, dtype)
+    return (lambda x: inside * x), (lambda inner, x: jnp.where(mask, inner, x))
+
+
+def _equation_weights(valid: np.ndarray, weights, dtype):
+    """The weight of each slope equation, 0 where it does not count; `None` when all are 1."""
+    if weights is None:
+        return None if valid.all() else jnp.asarray(valid, dtype)
+    return jnp.where(valid, weights, 0)
+
+
+def _times(weight, x: jax.Array) -> jax.Array:
+    return x if weight is None else weight * x
 
 
 def _rms(x: jax.Array) -> jax.Array:

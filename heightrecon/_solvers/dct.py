@@ -5,6 +5,8 @@ from __future__ import annotations
 from typing import ClassVar
 
 
+import jax.numpy as jnp
+
 from .._dct import dct2, idct2
 from .._operators import divergence
 from .._solution import AbstractMethod, Problem, Reconstruction
@@ -37,7 +39,7 @@ class DCT(AbstractMethod):
         ex, ey = dct_eigenvalues(problem.disc, problem.shape)
         dtype = problem.p.dtype
         # The constant's eigenvalue is zero up to rounding: the only one the inverse sets to 0.
-        inverse = separable_pseudo_inverse(ex, ey, dtype)
+        inverse = jnp.asarray(separable_pseudo_inverse(ex, ey), dtype)
         rhs = divergence(problem.p, problem.q, problem.disc)
         coefficients = dct2(rhs) * inverse
         h = idct2(coefficients).astype(dtype)

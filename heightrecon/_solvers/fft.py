@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -29,18 +28,23 @@ def require_plain(problem: Problem, name: str) -> None:
         raise ValueError(f"method {name!r} takes no mask or weights; use method='cg' (or 'auto').")
 
 
-def inverse_symbol(problem: Problem, weight: float):
+def inverse_symbol(problem: Problem, weight: float) -> np.ndarray:
     """``1 / (|Ŝ|² + λ R̂)`` on the rfft2 grid, zero on the null frequencies (the gauge)."""
     x_part, y_part = fourier_symbols(problem.disc, problem.shape, float(weight))
-    return separable_pseudo_inverse(x_part, y_part, problem.p.dtype)
+    return separable_pseudo_inverse(x_part, y_part)
 
 
-def separable_pseudo_inverse(x_part: np.ndarray, y_part: np.ndarray, dtype) -> jax.Array:
+def separable_pseudo_inverse(x_part: np.ndarray, y_part: np.ndarray) -> np.ndarray:
     """``1 / (x_part[None, :] + y_part[:, None])``, and 0 where that sum is an exact zero of the
-    operator up to rounding (below `NULL_THRESHOLD` of the largest): its null space, the gauge."""
+    operator up to rounding (below `NULL_THRESHOLD` of the largest): its null space, the gauge.
+
+    Computed on the host in float64: the solvers embed it as one constant of their dtype, since
+    XLA folds arithmetic on constants at compile time, slowly (seconds at 1024²).
+    """
     threshold = NULL_THRESHOLD * (x_part.max() + y_part.max())
-    symbol = jnp.asarray(x_part, dtype)[None, :] + jnp.asarray(y_part, dtype)[:, None]
-    return jnp.where(symbol > threshold, 1 / jnp.where(symbol > threshold, symbol, 1), 0)
+    symbol = np.add.outer(np.asarray(y_part, np.float64), np.asarray(x_part, np.float64))
+    inverse = np.divide(1.0, symbol, out=np.zeros_like(symbol), where=symbol > threshold)
+    return inverse
 
 
 class FFT(AbstractMethod):
@@ -79,7 +83,7 @@ class FFT(AbstractMethod):
     def solve(self, problem: Problem) -> Reconstruction:
         weight = self.weight(problem)
         rhs = divergence(problem.p, problem.q, problem.disc)
-        spectrum = jnp.fft.rfft2(rhs) * inverse_symbol(problem, weight)
+        spectrum = jnp.fft.rfft2(rhs) * jnp.asarray(inverse_symbol(problem, weight), problem.p.dtype)
         h = jnp.fft.irfft2(spectrum, s=problem.shape).astype(problem.p.dtype)
         return finish(h, problem, method=self.name, gauge=describe_gauge(problem, weight))
 

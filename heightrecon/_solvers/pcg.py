@@ -18,8 +18,9 @@ class PreconditionedCG(lx.AbstractLinearSolver):
     Stops when ``‖r‖_M ≤ rtol ‖b‖_M``, with ``‖r‖²_M = rᵀ M r``: the quantity the iteration already
     forms (``γ = zᵀ r``), and when ``M`` is close to ``A⁻¹`` close to the ``A``-norm of the error, so
     that smooth error modes with a small residual are not taken for converged. The start is
-    ``y = 0``. The residual is updated by the recurrence: a few tens of steps do not drift in
-    float32, and the caller checks the true residual of the answer.
+    ``y = 0``; the tolerance is tested before each step, so `max_steps` steps that end within it
+    still report ``max_steps_reached``. The residual is updated by the recurrence: a few tens of
+    steps do not drift in float32, and the caller checks the true residual of the answer.
 
     Used through `lineax.linear_solve`, which differentiates the solve implicitly (a second solve
     with the transposed system and the same preconditioner), never through the iterations.
@@ -40,31 +41,32 @@ class PreconditionedCG(lx.AbstractLinearSolver):
 
     def compute(self, state, vector, options):
         operator, precondition = state, options["preconditioner"]
-        z = precondition.mv(vector)
-        gamma = jnp.vdot(z, vector)
-        threshold = self.rtol**2 * gamma
+        zero = jnp.zeros((), vector.dtype)
+
+        # Each step preconditions its residual first and tests it, so one trace of each operator
+        # serves the whole loop; the step that meets the tolerance changes nothing.
+        def step_once(carry):
+            y, r, p, gamma_before, threshold, _, step = carry
+            z = precondition.mv(r)
+            gamma = jnp.vdot(z, r)
+            threshold = jnp.where(step == 0, self.rtol**2 * gamma, threshold)
+            done = (gamma <= threshold) | ~jnp.isfinite(gamma)
+            p = z + jnp.where(step == 0, zero, gamma / gamma_before) * p
+            a_p = operator.mv(p)
+            alpha = jnp.where(done, zero, gamma / jnp.vdot(p, a_p))
+            return y + alpha * p, r - alpha * a_p, p, gamma, threshold, done, step + (~done).astype(step.dtype)
 
         def keep_going(carry):
-            _, _, _, gamma, step = carry
-            return (gamma > threshold) & (step < self.max_steps)
+            *_, done, step = carry
+            return ~done & (step < self.max_steps)
 
-        def step_once(carry):
-            y, r, p, gamma, step = carry
-            a_p = operator.mv(p)
-            alpha = gamma / jnp.vdot(p, a_p)
-            y = y + alpha * p
-            r = r - alpha * a_p
-            z = precondition.mv(r)
-            gamma_next = jnp.vdot(z, r)
-            # A non-finite γ (breakdown) also ends the loop: NaN > threshold is False.
-            return y, r, z + (gamma_next / gamma) * p, gamma_next, step + 1
-
-        start = (jnp.zeros_like(vector), vector, z, gamma, jnp.asarray(0, jnp.int32))
-        y, _, _, gamma, steps = jax.lax.while_loop(keep_going, step_once, start)
+        start = (jnp.zeros_like(vector), vector, jnp.zeros_like(vector), zero, zero,
+                 jnp.asarray(False), jnp.asarray(0, jnp.int32))
+        y, _, _, gamma, threshold, _, steps = jax.lax.while_loop(keep_going, step_once, start)
         result = lx.RESULTS.where(
             gamma <= threshold,
             lx.RESULTS.successful,
-            lx.RESULTS.where(steps >= self.max_steps, lx.RESULTS.max_steps_reached, lx.RESULTS.breakdown),
+            lx.RESULTS.where(jnp.isfinite(gamma), lx.RESULTS.max_steps_reached, lx.RESULTS.breakdown),
         )
         return y, result, {"num_steps": steps, "max_steps": self.max_steps}
 
