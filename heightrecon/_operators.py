@@ -86,9 +86,15 @@ def transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
     """The exact transpose of `apply_1d` (without `fill`): row ``e`` of `d` adds ``coef[e] d[e]``
     to sample ``plus[e]`` and subtracts it from sample ``minus[e]``."""
     axis = axis % d.ndim
+    run, rows = _transpose_parts(st, d, axis)
+    return add_rows(run, rows, axis)
+
+
+def _transpose_parts(st: Stencil1D, d: jax.Array, axis: int) -> tuple[jax.Array, dict]:
+    """`transpose_1d` as the run's contribution (a whole array) and the boundary rows'."""
     lo, hi, plus, minus = st.interior()
     run = jax.lax.slice_in_dim(d, lo, hi, axis=axis)
-    out = pad_along(run, lo + plus, st.n - hi - plus, axis) - pad_along(run, lo + minus, st.n - hi - minus, axis)
+    run = pad_along(run, lo + plus, st.n - hi - plus, axis) - pad_along(run, lo + minus, st.n - hi - minus, axis)
     rows = {}
     for e in _boundary_rows(st, lo, hi):
         if st.valid[e]:
@@ -96,7 +102,7 @@ def transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
             value = value if st.coef[e] == 1 else float(st.coef[e]) * value
             rows.setdefault(int(st.plus[e]), []).append(value)
             rows.setdefault(int(st.minus[e]), []).append(-value)
-    return add_rows(out, rows, axis)
+    return run, rows
 
 
 def axis_stencils(disc: Discretization, shape: tuple[int, int]) -> tuple[Stencil1D, Stencil1D]:
@@ -150,7 +156,11 @@ def divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
     same tables (see `transpose_1d`)."""
     st_x, st_y = image_stencils(disc, p.shape[-2:])
     sx, sy = disc.scale
-    return transpose_1d(st_x, sx * p, axis=-1) + transpose_1d(st_y, sy * q, axis=-2)
+    x_axis, y_axis = p.ndim - 1, p.ndim - 2
+    run_x, rows_x = _transpose_parts(st_x, sx * p, x_axis)
+    run_y, rows_y = _transpose_parts(st_y, sy * q, y_axis)
+    # Both runs in one pass over the grid, then the few boundary rows in place.
+    return add_rows(add_rows(run_x + run_y, rows_x, x_axis), rows_y, y_axis)
 
 
 def gradient_operator(

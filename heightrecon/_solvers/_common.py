@@ -11,7 +11,7 @@ from .._solution import Problem, Reconstruction, gradient_rms
 
 
 def default_rtol(dtype, size: int = 1, *, near_singular: bool = False) -> float:
-    """Relative tolerance of iterative solves (root-mean-square residual) on `size` pixels.
+    """Relative tolerance of iterative solves (on the preconditioned residual) on `size` pixels.
 
     Tight in float64. In float32 as tight as rounding allows: 1e-5, or 1e-4 for `near_singular`
     problems (centred differences without regularization, whose near-checkerboard modes put the

@@ -68,18 +68,19 @@ class CG(AbstractMethod):
     """Least squares ``min Σ w |D h − g|² + λ R(h)`` by preconditioned conjugate gradients.
 
     For every rule, mask and weighting: the normal equations ``(Dᵀ W D + λ Rᵀ R) h = Dᵀ W g`` are
-    solved matrix-free by `lineax.CG`, preconditioned by the exact FFT (wrap-around) or DCT
-    (otherwise) solve of the nearest unmasked, unweighted problem. Gradients flow through lineax's
-    implicit differentiation of the linear solve, not through the iterations.
+    solved matrix-free by `PreconditionedCG` through `lineax.linear_solve`, preconditioned by the
+    exact FFT (wrap-around) or DCT (otherwise) solve of the nearest unmasked, unweighted problem:
+    one operator and one transform pair per step. Gradients flow through lineax's implicit
+    differentiation of the linear solve, not through the iterations.
 
     With a mask, only differences whose samples all lie inside count; pixels outside get height
     `outside` (default NaN). Each connected component of the objective's graph gets mean height 0
     (the gauge), unless free constants are given (unmasked maps only).
 
-    - `rtol`: relative tolerance on the root-mean-square residual of the normalized equations;
-      `None` is 1e-12 in float64; in float32 1e-5, or 1e-4 for centred differences without
-      regularization, and at least ``3e-8 √pixels`` (see `default_rtol`).
-    - `max_steps`: iteration limit (always set: lineax's default is 10 × size).
+    - `rtol`: relative tolerance on the preconditioned residual, ``‖r‖_M ≤ rtol ‖b‖_M``; `None` is
+      1e-12 in float64; in float32 1e-5, or 1e-4 for centred differences without regularization,
+      and at least ``3e-8 √pixels`` (see `default_rtol`).
+    - `max_steps`: iteration limit (always set).
     - `regularization`: ``λ``; `None` takes `default_weight` from the quantization step.
     - `precondition`: use the FFT/DCT preconditioner.
     - `outside`: height given to pixels outside the mask.
@@ -239,8 +240,7 @@ def _times(weight, x: jax.Array) -> jax.Array:
 
 
 def _rms(x: jax.Array) -> jax.Array:
-    """Root-mean-square: the tolerance holds on average over the pixels, as float32 rounding
-    allows on large grids, rather than at the single worst pixel."""
+    """Root-mean-square over the pixels (the reported residual)."""
     return jnp.sqrt(jnp.mean(jnp.square(x)))
 
 
