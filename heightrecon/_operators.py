@@ -54,6 +54,12 @@ def add_rows(x: jax.Array, rows: dict[int, list[jax.Array]], axis: int) -> jax.A
     return x
 
 
+def padded_rows(rows: dict[int, list[jax.Array]], n: int, axis: int):
+    """The rows of `add_rows` as a sum of arrays of length `n` along `axis` (0 if none): one
+    fusable expression instead of updates in place."""
+    return sum((pad_along(row, index, n - 1 - index, axis) for index, values in rows.items() for row in values), 0)
+
+
 def _boundary_rows(st: Stencil1D, lo: int, hi: int) -> list[int]:
     return [*range(lo), *range(hi, st.n)]
 
@@ -151,16 +157,23 @@ def valid_mask(disc: Discretization, shape: tuple[int, int], mask=None) -> tuple
     return mx, (my[::-1] if disc.y_axis == "up" else my)
 
 
-def divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
+def divergence(p: jax.Array, q: jax.Array, disc: Discretization, *, rows_in_place: bool = False) -> jax.Array:
     """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence), row by row of the
-    same tables (see `transpose_1d`)."""
+    same tables (see `transpose_1d`).
+
+    Two schedules of the same sum, for speed: by default every term is a padded slice, which XLA
+    computes in one pass together with the elementwise work that made `p` and `q` (slopes from
+    normals); `rows_in_place` sums the runs in one pass and then adds the few boundary rows in
+    place, cheaper when `p` and `q` are already in memory (the normal operator of CG).
+    """
     st_x, st_y = image_stencils(disc, p.shape[-2:])
     sx, sy = disc.scale
     x_axis, y_axis = p.ndim - 1, p.ndim - 2
     run_x, rows_x = _transpose_parts(st_x, sx * p, x_axis)
     run_y, rows_y = _transpose_parts(st_y, sy * q, y_axis)
-    # Both runs in one pass over the grid, then the few boundary rows in place.
-    return add_rows(add_rows(run_x + run_y, rows_x, x_axis), rows_y, y_axis)
+    if rows_in_place:
+        return add_rows(add_rows(run_x + run_y, rows_x, x_axis), rows_y, y_axis)
+    return run_x + run_y + padded_rows(rows_x, st_x.n, x_axis) + padded_rows(rows_y, st_y.n, y_axis)
 
 
 def gradient_operator(

@@ -330,9 +330,11 @@ def test_fft_tends_to_minimum_norm_solution_as_lambda_vanishes():
     print("\nmax |h_λ - h_min-norm| for λ =", lambdas, ":", errors)
     assert np.all(np.diff(errors) < 0), errors
     # Each Fourier coefficient errs by λ r b / (s (s + λ r)): first order in λ, so each decade
-    # divides the error by a bit more than 10, tending to exactly 10.
+    # divides the error by a bit more than 10, tending to exactly 10. Rounding of the right-hand
+    # side on the four null frequencies (exactly 0 in exact arithmetic) is amplified by 1/(λ r)
+    # there: about 2e-11 at λ = 1e-6, 3e-5 of that error, so the strict bound stops at 1e-5.
     ratios = errors[1:] / errors[:-1]
-    assert np.all(ratios > 0.1 * (1 - 1e-6)) and np.all(ratios < 0.2), ratios
+    assert np.all(ratios[:-1] > 0.1 * (1 - 1e-6)) and np.all(ratios < 0.2), ratios
     np.testing.assert_allclose(ratios[-2:], 0.1, rtol=1e-2)
     assert errors[-1] < 1e-5 * np.abs(minimum_norm).max()
 
