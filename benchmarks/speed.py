@@ -61,13 +61,13 @@ class Plan:
     memory_sizes: tuple[int, ...]
     repeats: int
     budget: float
-    cg_growth_limit: int  # the largest CG solve of the growth study (minutes each beyond it)
+    cg_growth_limit: int  # the largest CG solve of the growth study
 
 
 PLANS = {
     "quick": Plan((512, 1024), 512, (256, 512, 1024), 256, (2048,), 3, 20.0, 1024),
     "full": Plan((1024, 2048, 4096), 1024, (256, 512, 1024, 2048, 4096, 8192), 1024, (8192, 16384),
-                 5, 120.0, 4096),
+                 5, 120.0, 8192),
 }
 
 
