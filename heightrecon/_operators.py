@@ -88,16 +88,10 @@ def apply_1d(st: Stencil1D, x: jax.Array, axis: int, *, fill: bool = False) -> j
     return add_rows(pad_along(run, lo, st.n - hi, axis), rows, axis)
 
 
-def transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
-    """The exact transpose of `apply_1d` (without `fill`): row ``e`` of `d` adds ``coef[e] d[e]``
-    to sample ``plus[e]`` and subtracts it from sample ``minus[e]``."""
-    axis = axis % d.ndim
-    run, rows = _transpose_parts(st, d, axis)
-    return add_rows(run, rows, axis)
-
-
 def _transpose_parts(st: Stencil1D, d: jax.Array, axis: int) -> tuple[jax.Array, dict]:
-    """`transpose_1d` as the run's contribution (a whole array) and the boundary rows'."""
+    """The exact transpose of `apply_1d` (without `fill`) along `axis`, in two parts: the run's
+    contribution (a whole array) and the boundary rows' (for `add_rows`). Row ``e`` of `d` adds
+    ``coef[e] d[e]`` to sample ``plus[e]`` and subtracts it from sample ``minus[e]``."""
     lo, hi, plus, minus = st.interior()
     run = jax.lax.slice_in_dim(d, lo, hi, axis=axis)
     run = pad_along(run, lo + plus, st.n - hi - plus, axis) - pad_along(run, lo + minus, st.n - hi - minus, axis)
@@ -159,7 +153,7 @@ def valid_mask(disc: Discretization, shape: tuple[int, int], mask=None) -> tuple
 
 def divergence(p: jax.Array, q: jax.Array, disc: Discretization, *, rows_in_place: bool = False) -> jax.Array:
     """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence), row by row of the
-    same tables (see `transpose_1d`).
+    same tables (see `_transpose_parts`).
 
     Two schedules of the same sum, for speed: by default every term is a padded slice, which XLA
     computes in one pass together with the elementwise work that made `p` and `q` (slopes from
