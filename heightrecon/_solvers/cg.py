@@ -133,7 +133,7 @@ class CG(AbstractMethod):
         dtype = problem.p.dtype
         weight = self.weight(problem)
         mask = None if problem.mask is None else problem.mask.array
-        restrict, keep_outside = _mask_functions(mask, dtype)
+        restrict, keep_outside = _mask_functions(mask)
         mx, my = valid_mask(disc, shape, mask)
         wp = _equation_weights(mx, problem.weights_p, dtype)
         wq = _equation_weights(my, problem.weights_q, dtype)
@@ -158,7 +158,7 @@ class CG(AbstractMethod):
         structure = jax.ShapeDtypeStruct(shape, dtype)
         operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
         if self.precondition:
-            precondition = self._preconditioner(problem, weight)
+            precondition = self._preconditioner(problem, weight, restrict, keep_outside)
         else:
             precondition = lambda r: r / min(disc.scale) ** 2
         preconditioner = lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
@@ -183,9 +183,10 @@ class CG(AbstractMethod):
         return finish(h, problem, method=self.name, gauge=gauge_text, converged=converged,
                       iterations=solution.stats["num_steps"], solver_residual=residual)
 
-    def _preconditioner(self, problem: Problem, weight: float):
-        """``M``, the exact inverse of the nearest problem a transform diagonalizes, with its null
-        modes (which the gauge term lifts) given the largest eigenvalue so that M is definite."""
+    def _preconditioner(self, problem: Problem, weight: float, restrict, keep_outside):
+        """``M``, the exact inverse of the nearest problem a transform diagonalizes, restricted to
+        the mask (the identity outside), with its null modes (which the gauge term lifts) given
+        M's largest eigenvalue so that M is definite."""
         disc, shape = problem.disc, problem.shape
         dtype = problem.p.dtype
         if disc.boundary == "wrap":
@@ -209,8 +210,6 @@ class CG(AbstractMethod):
             transform, inverse_transform = dct2, idct2
         inverse = jnp.asarray(np.where(inverse > 0, inverse, inverse.max()), dtype)
 
-        restrict, keep_outside = _mask_functions(None if problem.mask is None else problem.mask.array, dtype)
-
         def precondition(r):
             return keep_outside(inverse_transform(transform(restrict(r)) * inverse).astype(dtype), r)
 
@@ -219,13 +218,12 @@ class CG(AbstractMethod):
 
 # Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
 # on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
-def _mask_functions(mask: np.ndarray | None, dtype):
+def _mask_functions(mask: np.ndarray | None):
     """``restrict`` (zero outside the mask) and ``keep_outside(inner, x)`` (`inner` inside, `x`
     outside: the normal operator and its preconditioner are the identity there)."""
     if mask is None:
         return (lambda x: x), (lambda inner, x: inner)
-    inside = jnp.asarray(mask, dtype)
-    return (lambda x: inside * x), (lambda inner, x: jnp.where(mask, inner, x))
+    return (lambda x: jnp.where(mask, x, 0)), (lambda inner, x: jnp.where(mask, inner, x))
 
 
 def _equation_weights(valid: np.ndarray, weights, dtype):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-
 import jax.numpy as jnp
 
 from .._dct import dct2, idct2

@@ -43,8 +43,7 @@ def separable_pseudo_inverse(x_part: np.ndarray, y_part: np.ndarray) -> np.ndarr
     """
     threshold = NULL_THRESHOLD * (x_part.max() + y_part.max())
     symbol = np.add.outer(np.asarray(y_part, np.float64), np.asarray(x_part, np.float64))
-    inverse = np.divide(1.0, symbol, out=np.zeros_like(symbol), where=symbol > threshold)
-    return inverse
+    return np.divide(1.0, symbol, out=np.zeros_like(symbol), where=symbol > threshold)
 
 
 class FFT(AbstractMethod):
