@@ -36,6 +36,13 @@ def normals_from_slopes(p: jax.Array, q: jax.Array, disc: Discretization) -> jax
     return jnp.stack([s * p * inv_length, s * q * inv_length, inv_length], axis=-1)
 
 
+def slopes_of_normals(n: jax.Array, disc: Discretization) -> tuple[jax.Array, jax.Array]:
+    """The inverse of `normals_from_slopes`: ``p = s N0 / N2``, ``q = s N1 / N2`` (Section 3), on
+    unit normals already checked. `heightrecon.slopes_from_normals` is the checked public form."""
+    s = disc.normal_sign
+    return s * n[..., 0] / n[..., 2], s * n[..., 1] / n[..., 2]
+
+
 def normals_from_height(height, disc: Discretization) -> jax.Array:
     """The normal map of `height` under `disc`: shape ``(..., H, W)`` → ``(..., H, W, 3)``.
 

@@ -151,23 +151,100 @@ def valid_mask(disc: Discretization, shape: tuple[int, int], mask=None) -> tuple
     return mx, (my[::-1] if disc.y_axis == "up" else my)
 
 
-def divergence(p: jax.Array, q: jax.Array, disc: Discretization, *, rows_in_place: bool = False) -> jax.Array:
-    """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence), row by row of the
-    same tables (see `_transpose_parts`).
+def transpose_core(st: Stencil1D) -> tuple[int, int]:
+    """The output samples ``a <= k < b`` where the transpose is the plain run
+    ``d[k - plus] - d[k - minus]``: both run rows exist and no boundary row adds to ``k``.
 
-    Two schedules of the same sum, for speed: by default every term is a padded slice, which XLA
-    computes in one pass together with the elementwise work that made `p` and `q` (slopes from
-    normals); `rows_in_place` sums the runs in one pass and then adds the few boundary rows in
-    place, cheaper when `p` and `q` are already in memory (the normal operator of CG).
+    Empty (``a >= b``) on grids too small to have such samples.
     """
-    st_x, st_y = image_stencils(disc, p.shape[-2:])
+    lo, hi, plus, minus = st.interior()
+    a, b = lo + max(plus, minus), hi + min(plus, minus)
+    for e in _boundary_rows(st, lo, hi):
+        if not st.valid[e]:
+            continue
+        for k in (int(st.plus[e]), int(st.minus[e])):
+            if a <= k < b:
+                a, b = (k + 1, b) if k - a < b - k else (a, k)
+    return a, b
+
+
+def _transpose_at(st: Stencil1D, row_of, indices: range, axis: int) -> jax.Array:
+    """Samples `indices` of the transpose along `axis`, each the sum of the rows of the input
+    (``row_of(e)``, length 1 along `axis`) that the table sends there: a frame sample outside
+    `transpose_core`."""
+    pieces = []
+    for k in indices:
+        total = jnp.zeros_like(row_of(0))
+        for e in np.nonzero(st.valid & ((st.plus == k) | (st.minus == k)))[0]:
+            sign = float(st.plus[e] == k) - float(st.minus[e] == k)
+            if sign:
+                total = total + sign * float(st.coef[e]) * row_of(int(e))
+        pieces.append(total)
+    return jnp.concatenate(pieces, axis=axis)
+
+
+def _transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
+    """The whole transpose along `axis` as one fusable expression of padded slices: for thin
+    strips and tiny grids, where its per-sample selects cost nothing."""
+    run, rows = _transpose_parts(st, d, axis)
+    return run + padded_rows(rows, st.n, axis)
+
+
+def divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
+    """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence), row by row of the
+    same tables (see `_transpose_parts`). `p` and `q` have shape ``(..., H, W)``."""
+    return divergence_of(lambda rows, cols: (p[..., rows, cols], q[..., rows, cols]), p.shape, disc)
+
+
+# The core of the grid is one vectorized loop of plain slices; only the frame of a few rows and
+# columns around it, where boundary rows add, is computed apart and written in place. Padded or
+# concatenated terms over the whole grid would cost XLA a select per sample and term.
+def divergence_of(slopes_at, shape: tuple[int, ...], disc: Discretization) -> jax.Array:
+    """`divergence` of slopes given window by window: ``slopes_at(rows, cols)`` returns ``(p, q)``
+    on the window of two slices, and `shape` is ``(..., H, W)``.
+
+    Each window is read once where it is needed, so slopes computed on the fly (from normals)
+    fuse into the loop that reads them instead of being stored whole first: XLA stores a
+    division that several loops read.
+    """
+    height, width = shape[-2:]
+    st_x, st_y = image_stencils(disc, (height, width))
     sx, sy = disc.scale
-    x_axis, y_axis = p.ndim - 1, p.ndim - 2
-    run_x, rows_x = _transpose_parts(st_x, sx * p, x_axis)
-    run_y, rows_y = _transpose_parts(st_y, sy * q, y_axis)
-    if rows_in_place:
-        return add_rows(add_rows(run_x + run_y, rows_x, x_axis), rows_y, y_axis)
-    return run_x + run_y + padded_rows(rows_x, st_x.n, x_axis) + padded_rows(rows_y, st_y.n, y_axis)
+    x_axis, y_axis = len(shape) - 1, len(shape) - 2
+    whole = slice(None)
+
+    def p_at(rows, cols):
+        p = slopes_at(rows, cols)[0]
+        return p if sx == 1 else sx * p
+
+    def q_at(rows, cols):
+        q = slopes_at(rows, cols)[1]
+        return q if sy == 1 else sy * q
+
+    (x0, x1), (y0, y1) = transpose_core(st_x), transpose_core(st_y)
+    if x0 >= x1 or y0 >= y1:
+        return _transpose_1d(st_x, p_at(whole, whole), x_axis) + _transpose_1d(st_y, q_at(whole, whole), y_axis)
+    _, _, px, mx = st_x.interior()
+    _, _, py, my = st_y.interior()
+    core_rows, core_cols = slice(y0, y1), slice(x0, x1)
+
+    def run_y(cols):
+        return q_at(slice(y0 - py, y1 - py), cols) - q_at(slice(y0 - my, y1 - my), cols)
+
+    core = p_at(core_rows, slice(x0 - px, x1 - px)) - p_at(core_rows, slice(x0 - mx, x1 - mx)) + run_y(core_cols)
+    corner = (0,) * (len(shape) - 2)
+    out = jax.lax.dynamic_update_slice(jnp.zeros(shape, core.dtype), core, corner + (y0, x0))
+    for first, last in ((0, y0), (y1, height)):
+        if first < last:
+            strip = _transpose_1d(st_x, p_at(slice(first, last), whole), x_axis) + _transpose_at(
+                st_y, lambda e: q_at(slice(e, e + 1), whole), range(first, last), y_axis)
+            out = jax.lax.dynamic_update_slice(out, strip, corner + (first, 0))
+    for first, last in ((0, x0), (x1, width)):
+        if first < last:
+            strip = _transpose_at(st_x, lambda e: p_at(core_rows, slice(e, e + 1)), range(first, last),
+                                  x_axis) + run_y(slice(first, last))
+            out = jax.lax.dynamic_update_slice(out, strip, corner + (y0, first))
+    return out
 
 
 def gradient_operator(

@@ -9,6 +9,7 @@ import numpy as np
 
 from ._discretization import Discretization
 from ._encoding import decode_codes, quantization_step
+from ._forward import slopes_of_normals
 from ._operators import null_space
 from ._solution import AbstractMethod, Problem, Reconstruction, StaticMask
 from ._solvers import CG, DCT, FFT, NotConvergedError, Telescoping
@@ -23,12 +24,7 @@ def slopes_from_normals(normals, disc: Discretization) -> tuple[jax.Array, jax.A
     """
     n = as_float_array(normals, "normals")
     check_normals(n)
-    return _slopes(n, disc)
-
-
-def _slopes(n: jax.Array, disc: Discretization) -> tuple[jax.Array, jax.Array]:
-    s = disc.normal_sign
-    return s * n[..., 0] / n[..., 2], s * n[..., 1] / n[..., 2]
+    return slopes_of_normals(n, disc)
 
 
 METHODS: dict[str, type[AbstractMethod]] = {
@@ -180,6 +176,7 @@ def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, roundi
     # One compiled function per (method, discretization, shape, mask), reused across calls.
     if codes_bits is not None:
         normals = decode_codes(normals, codes_bits, rounding)
-    p, q = _slopes(normals, outline.disc)
-    problem = eqx.tree_at(lambda pr: (pr.p, pr.q), outline, (p, q))
+    p, q = slopes_of_normals(normals, outline.disc)
+    problem = eqx.tree_at(lambda pr: (pr.p, pr.q, pr.normals), outline, (p, q, normals),
+                          is_leaf=lambda x: x is None)
     return solver.solve(problem)

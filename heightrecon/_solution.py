@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._discretization import Discretization
-from ._operators import gradient, valid_mask
+from ._forward import slopes_of_normals
+from ._operators import divergence, divergence_of, gradient, valid_mask
 
 
 class Reconstruction(eqx.Module):
@@ -79,6 +80,7 @@ class Problem(eqx.Module):
     - `mask`: a `StaticMask`; pixels whose height is unknown are False. `None` means all pixels.
     - `free_constants`: user-given heights at the root pixels, or `None`.
     - `quantization_step`: width of one colour code in normal units (0 for float maps).
+    - `normals`: the unit normals `p` and `q` were decoded from, shape ``(..., H, W, 3)``, or `None`.
     """
 
     p: jax.Array
@@ -89,10 +91,21 @@ class Problem(eqx.Module):
     mask: StaticMask | None = eqx.field(static=True)
     quantization_step: float = eqx.field(static=True)
     disc: Discretization = eqx.field(static=True)
+    normals: jax.Array | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
         return tuple(self.p.shape[-2:])
+
+    def slope_divergence(self) -> jax.Array:
+        """``Dᵀ (p, q)``, the unweighted right-hand side of the normal equations. From `normals`
+        when given, decoded window by window where the divergence reads them (one pass over the
+        map, no stored slopes)."""
+        if self.normals is None:
+            return divergence(self.p, self.q, self.disc)
+        n = self.normals
+        return divergence_of(lambda rows, cols: slopes_of_normals(n[..., rows, cols, :], self.disc),
+                             self.p.shape, self.disc)
 
 
 class AbstractMethod(eqx.Module):

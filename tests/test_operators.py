@@ -11,6 +11,7 @@ import pytest
 
 import heightrecon as hr
 from heightrecon._operators import gradient
+from heightrecon._solution import Problem
 from conftest import (
     BOUNDARIES,
     apply_each,
@@ -19,6 +20,7 @@ from conftest import (
     Y_AXES,
     ghost_gradient,
     ghost_matrix,
+    reference_normals,
 )
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -174,3 +176,24 @@ def test_batched_gradient_matches_loop():
         p_ref, q_ref = ghost_gradient(h[k], "centred", "extrapolate", SCALE, "down", fill=True)
         np.testing.assert_allclose(p[k], p_ref, atol=1e-13)
         np.testing.assert_allclose(q[k], q_ref, atol=1e-13)
+
+
+@pytest.mark.parametrize("scheme, boundary, y_axis", CASES)
+def test_right_hand_side_from_normals_matches_dense_transpose(scheme, boundary, y_axis):
+    """``Dᵀ g`` computed from the normals window by window (the transform solvers' right-hand
+    side) equals the reference matrix's transpose applied to the slopes ``g`` decoded with
+    numpy, on a batch of two maps."""
+    disc = hr.Discretization(scheme, boundary, SCALE, left_handed=True, y_axis=y_axis)
+    rng = np.random.default_rng(11)
+    for shape in shapes_for(scheme):
+        h = rng.standard_normal((2, *shape))
+        normals = np.stack([reference_normals(x, scheme, boundary, SCALE, y_axis, True) for x in h])
+        p_ref, q_ref = normals[..., 0] / normals[..., 2], normals[..., 1] / normals[..., 2]
+        slope = jax.ShapeDtypeStruct((2, *shape), jnp.float64)
+        problem = Problem(p=slope, q=slope, weights_p=None, weights_q=None, free_constants=None,
+                          mask=None, quantization_step=0.0, disc=disc, normals=jnp.asarray(normals))
+        rhs = np.asarray(jax.jit(lambda pr: pr.slope_divergence())(problem))
+        reference = ghost_matrix(scheme, boundary, SCALE, y_axis, shape)
+        for k in range(2):
+            expected = reference.T @ np.concatenate([p_ref[k].ravel(), q_ref[k].ravel()])
+            np.testing.assert_allclose(rhs[k].ravel(), expected, rtol=0, atol=1e-12)

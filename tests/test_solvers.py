@@ -19,6 +19,7 @@ import pytest
 
 import heightrecon as hr
 from heightrecon import surfaces
+from heightrecon._spectral import scale_in_place
 from conftest import ghost_matrix
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -611,3 +612,16 @@ def test_cg_converges_on_unregularized_float32_centred_maps(boundary):
     spread = float(jnp.nanmax(reference.height) - jnp.nanmin(reference.height))
     gap = np.nanmax(np.abs(np.asarray(result.height, np.float64) - np.asarray(reference.height)))
     assert gap < 3e-4 * spread
+
+
+def test_scale_in_place_is_the_elementwise_product():
+    """The in-place spectrum scaling equals ``spectrum * factor`` on a batch, under jit, and
+    its gradient is that of the product."""
+    rng = np.random.default_rng(3)
+    spectrum = rng.standard_normal((2, 5, 4)) + 1j * rng.standard_normal((2, 5, 4))
+    factor = rng.standard_normal((5, 4))
+    out = jax.jit(scale_in_place)(jnp.asarray(spectrum), jnp.asarray(factor))
+    np.testing.assert_allclose(out, spectrum * factor, rtol=1e-15, atol=0)
+    weights = rng.standard_normal((2, 5, 4))
+    grad = jax.grad(lambda s: jnp.sum(weights * jnp.real(scale_in_place(s, factor))))(jnp.asarray(spectrum.real))
+    np.testing.assert_allclose(grad, weights * factor, rtol=1e-15, atol=0)

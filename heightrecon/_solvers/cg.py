@@ -149,7 +149,7 @@ class CG(AbstractMethod):
         def normal_matvec(h):
             hm = restrict(h)
             p, q = gradient(hm, disc)
-            out = divergence(_times(wp, p), _times(wq, q), disc, rows_in_place=True)
+            out = divergence(_times(wp, p), _times(wq, q), disc)
             if weight:
                 out = out + weight * curvature_transpose(*curvature(hm, disc, curvature_w), disc, curvature_w)
             return keep_outside(out + gauge(hm), h)

@@ -7,7 +7,6 @@ from typing import ClassVar
 import jax.numpy as jnp
 
 from .._dct import dct2, idct2
-from .._operators import divergence
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import dct_eigenvalues
 from ._common import finish
@@ -39,7 +38,7 @@ class DCT(AbstractMethod):
         dtype = problem.p.dtype
         # The constant's eigenvalue is zero up to rounding: the only one the inverse sets to 0.
         inverse = jnp.asarray(separable_pseudo_inverse(ex, ey), dtype)
-        rhs = divergence(problem.p, problem.q, problem.disc)
+        rhs = problem.slope_divergence()
         coefficients = dct2(rhs) * inverse
         h = idct2(coefficients).astype(dtype)
         return finish(h, problem, method=self.name, gauge="mean height 0")

@@ -7,10 +7,9 @@ from typing import ClassVar
 import jax.numpy as jnp
 import numpy as np
 
-from .._operators import divergence
 from .._regularization import default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
-from .._spectral import fourier_symbols
+from .._spectral import fourier_symbols, scale_in_place
 from ._common import finish
 
 #: Symbol values below this fraction of the largest are the operator's exact zeros (its null space).
@@ -81,8 +80,9 @@ class FFT(AbstractMethod):
 
     def solve(self, problem: Problem) -> Reconstruction:
         weight = self.weight(problem)
-        rhs = divergence(problem.p, problem.q, problem.disc)
-        spectrum = jnp.fft.rfft2(rhs) * jnp.asarray(inverse_symbol(problem, weight), problem.p.dtype)
+        rhs = problem.slope_divergence()
+        inverse = jnp.asarray(inverse_symbol(problem, weight), problem.p.dtype)
+        spectrum = scale_in_place(jnp.fft.rfft2(rhs), inverse)
         h = jnp.fft.irfft2(spectrum, s=problem.shape).astype(problem.p.dtype)
         return finish(h, problem, method=self.name, gauge=describe_gauge(problem, weight))
 
