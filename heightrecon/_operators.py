@@ -190,10 +190,25 @@ def _transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
     return run + padded_rows(rows, st.n, axis)
 
 
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
 def divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
     """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence), row by row of the
     same tables (see `_transpose_parts`). `p` and `q` have shape ``(..., H, W)``."""
     return divergence_of(lambda rows, cols: (p[..., rows, cols], q[..., rows, cols]), p.shape, disc)
+
+
+def padded_divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
+    """`divergence` as one expression of padded slices: slower than `divergence_of` forwards,
+    but its automatic transpose is a few slices (a gradient), where that of `divergence_of` pads
+    every window it reads to the whole grid. The tangent rule of the divergences."""
+    st_x, st_y = image_stencils(disc, p.shape[-2:])
+    sx, sy = disc.scale
+    return _transpose_1d(st_x, sx * p, p.ndim - 1) + _transpose_1d(st_y, sy * q, p.ndim - 2)
+
+
+@divergence.defjvp
+def _divergence_jvp(disc, primals, tangents):
+    return divergence(*primals, disc), padded_divergence(*tangents, disc)
 
 
 # The core of the grid is one vectorized loop of plain slices; only the frame of a few rows and
@@ -223,7 +238,8 @@ def divergence_of(slopes_at, shape: tuple[int, ...], disc: Discretization) -> ja
 
     (x0, x1), (y0, y1) = transpose_core(st_x), transpose_core(st_y)
     if x0 >= x1 or y0 >= y1:
-        return _transpose_1d(st_x, p_at(whole, whole), x_axis) + _transpose_1d(st_y, q_at(whole, whole), y_axis)
+        p, q = slopes_at(whole, whole)
+        return padded_divergence(p, q, disc)
     _, _, px, mx = st_x.interior()
     _, _, py, my = st_y.interior()
     core_rows, core_cols = slice(y0, y1), slice(x0, x1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import functools
 
 import equinox as eqx
 import jax
@@ -11,7 +12,7 @@ import numpy as np
 
 from ._discretization import Discretization
 from ._forward import slopes_of_normals
-from ._operators import divergence, divergence_of, gradient, valid_mask
+from ._operators import divergence, divergence_of, gradient, padded_divergence, valid_mask
 
 
 class Reconstruction(eqx.Module):
@@ -103,9 +104,22 @@ class Problem(eqx.Module):
         map, no stored slopes)."""
         if self.normals is None:
             return divergence(self.p, self.q, self.disc)
-        n = self.normals
-        return divergence_of(lambda rows, cols: slopes_of_normals(n[..., rows, cols, :], self.disc),
-                             self.p.shape, self.disc)
+        return normals_divergence(self.normals, self.disc)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def normals_divergence(normals: jax.Array, disc: Discretization) -> jax.Array:
+    """``Dᵀ (p, q)`` of the slopes that `normals` encode, decoded window by window where the
+    divergence reads them (see `divergence_of`)."""
+    return divergence_of(lambda rows, cols: slopes_of_normals(normals[..., rows, cols, :], disc),
+                         normals.shape[:-1], disc)
+
+
+@normals_divergence.defjvp
+def _normals_divergence_jvp(disc, primals, tangents):
+    (normals,), (tangent,) = primals, tangents
+    _, (dp, dq) = jax.jvp(lambda n: slopes_of_normals(n, disc), (normals,), (tangent,))
+    return normals_divergence(normals, disc), padded_divergence(dp, dq, disc)
 
 
 class AbstractMethod(eqx.Module):

@@ -197,3 +197,25 @@ def test_right_hand_side_from_normals_matches_dense_transpose(scheme, boundary, 
         for k in range(2):
             expected = reference.T @ np.concatenate([p_ref[k].ravel(), q_ref[k].ravel()])
             np.testing.assert_allclose(rhs[k].ravel(), expected, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("scheme, boundary, y_axis", CASES)
+def test_divergence_derivatives_match_dense_matrix(scheme, boundary, y_axis):
+    """The divergence's tangent rule and its transpose (reverse mode) are ``Dᵀ`` and ``D`` of
+    the reference matrix."""
+    disc = hr.Discretization(scheme, boundary, SCALE, y_axis=y_axis)
+    rng = np.random.default_rng(12)
+    for shape in shapes_for(scheme):
+        p, q, dp, dq = (jnp.asarray(rng.standard_normal(shape)) for _ in range(4))
+        cotangent = rng.standard_normal(shape)
+        reference = ghost_matrix(scheme, boundary, SCALE, y_axis, shape)
+
+        _, tangent = jax.jvp(lambda a, b: hr.divergence(a, b, disc), (p, q), (dp, dq))
+        expected = reference.T @ np.concatenate([np.ravel(dp), np.ravel(dq)])
+        np.testing.assert_allclose(np.ravel(tangent), expected, rtol=0, atol=1e-12)
+
+        _, pullback = jax.vjp(lambda a, b: hr.divergence(a, b, disc), p, q)
+        gp, gq = pullback(jnp.asarray(cotangent))
+        expected = reference @ cotangent.ravel()
+        np.testing.assert_allclose(np.concatenate([np.ravel(gp), np.ravel(gq)]), expected,
+                                   rtol=0, atol=1e-12)
