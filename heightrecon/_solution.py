@@ -109,17 +109,10 @@ class Problem(eqx.Module):
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
 def normals_divergence(normals: jax.Array, disc: Discretization) -> jax.Array:
-    """``Dᵀ (p, q)`` of the slopes that `normals` encode (Section 3), decoded window by window
-    where the divergence reads them (see `divergence_of`)."""
-    # One division per pixel, stored, and only multiplications in the windows: four divisions
-    # per sample inside the divergence's loop, under its bounds test, cost more than that pass.
-    reciprocal = disc.normal_sign / normals[..., 2]
-
-    def slopes_at(rows, cols):
-        r = reciprocal[..., rows, cols]
-        return normals[..., rows, cols, 0] * r, normals[..., rows, cols, 1] * r
-
-    return divergence_of(slopes_at, normals.shape[:-1], disc)
+    """``Dᵀ (p, q)`` of the slopes that `normals` encode, decoded window by window where the
+    divergence reads them (see `divergence_of`)."""
+    return divergence_of(lambda rows, cols: slopes_of_normals(normals[..., rows, cols, :], disc),
+                         normals.shape[:-1], disc)
 
 
 @normals_divergence.defjvp
