@@ -249,7 +249,11 @@ def divergence_of(slopes_at, shape: tuple[int, ...], disc: Discretization) -> ja
 
     core = p_at(core_rows, slice(x0 - px, x1 - px)) - p_at(core_rows, slice(x0 - mx, x1 - mx)) + run_y(core_cols)
     corner = (0,) * (len(shape) - 2)
-    out = jax.lax.dynamic_update_slice(jnp.zeros(shape, core.dtype), core, corner + (y0, x0))
+    # The zero grid is stored first and the core written into it in place: left visible, XLA
+    # turns the update into a pad of the core, whose bounds test per sample keeps the core's loop
+    # (and any division in it) from vectorizing.
+    zeros = jax.lax.optimization_barrier(jnp.zeros(shape, core.dtype))
+    out = jax.lax.dynamic_update_slice(zeros, core, corner + (y0, x0))
     for first, last in ((0, y0), (y1, height)):
         if first < last:
             strip = _transpose_1d(st_x, p_at(slice(first, last), whole), x_axis) + _transpose_at(
