@@ -263,18 +263,21 @@ def speed_tables(speed: dict) -> dict[str, str]:
         if r["quantity"] == "rfft2+irfft2":
             continue
         if r.get("status") == "n/a":
-            body.append([r["quantity"], f"{r['size']}²", "n/a", "", "", ""])
+            body.append([r["quantity"], f"{r['size']}²", "n/a", "", "", "", ""])
             continue
         target = targets.get(r["quantity"])
         base = "forward solve" if r["quantity"] == "grad-fft" else "FFT pair"
         ok = "" if target is None else ("yes" if r["ratio"] <= target else "no")
+        faults = f"{r['faults']:.0f} / {r['base_faults']:.0f}" if "faults" in r else ""
         body.append([r["quantity"], f"{r['size']}²", _seconds(r["seconds"]),
-                     f"{r['ratio']:.2f} × {base}", f"≤ {target:g}" if target else "", ok])
+                     f"{r['ratio']:.2f} × {base}", f"≤ {target:g}" if target else "", ok, faults])
     ratio_note = ("float32, best of several calls of a jitted solve, in one process, each ratio's two "
                   "functions called alternately. The FFT pair alone: "
-                  + ", ".join(f"{size}² {_seconds(s)} s" for size, s in sorted(pairs.items())) + ".\n\n")
+                  + ", ".join(f"{size}² {_seconds(s)} s" for size, s in sorted(pairs.items()))
+                  + ". Page faults: the median minor page faults of one call, against those of the "
+                  "ratio's baseline (fresh pages mapped for temporaries).\n\n")
     tables = {"speed-ratios": ratio_note + _markdown(
-        ["quantity", "size", "time (s)", "ratio", "target", "met"], body)}
+        ["quantity", "size", "time (s)", "ratio", "target", "met", "page faults / baseline"], body)}
 
     sizes = sorted({r["size"] for r in speed["sizes"] if "seconds" in r})
     methods = list(dict.fromkeys(r["method"] for r in speed["sizes"]))

@@ -3,7 +3,8 @@ gradient cost and peak memory.
 
 - ``ratios``: each solve's time over a bare ``rfft2`` + ``irfft2`` pair of the same size, in one
   process (FFT and DCT at every size of the plan, CG on a masked map and on the linear
-  extrapolation rule at the smallest), and ``jax.grad`` of the FFT solve over its forward time.
+  extrapolation rule at the smallest), and ``jax.grad`` of the FFT solve over its forward time;
+  with each, the minor page faults of one call and of its baseline.
 - ``sizes``: time of each method from 256² up, with the exponent ``α`` of ``t ∝ n^α`` (``n`` pixels)
   fitted by least squares on the log-log points of the largest sizes. A method stops growing once
   one solve passes `Plan.budget` seconds, and CG at `Plan.cg_growth_limit`.
@@ -26,6 +27,7 @@ import resource
 import subprocess
 import sys
 import time
+import typing
 from pathlib import Path
 
 import jax
@@ -115,7 +117,17 @@ def best_time(function, argument, repeats: int) -> float:
 PAIR_BUDGET = 2.0
 
 
-def paired_times(first, a, second, b, repeats: int) -> tuple[float, float]:
+class Paired(typing.NamedTuple):
+    """Best times of two alternated functions, and the median minor page faults of one call
+    (fresh pages the allocator maps: a cost of temporaries that a time alone does not explain)."""
+
+    first: float
+    second: float
+    first_faults: float
+    second_faults: float
+
+
+def paired_times(first, a, second, b, repeats: int) -> Paired:
     """Best times of two functions called alternately, so both see the same machine load."""
     jax.block_until_ready(first(a))
     start = time.perf_counter()
@@ -123,13 +135,16 @@ def paired_times(first, a, second, b, repeats: int) -> tuple[float, float]:
     jax.block_until_ready(first(a))
     one_round = time.perf_counter() - start
     rounds = min(200, max(repeats, math.ceil(PAIR_BUDGET / max(one_round, 1e-6))))
-    times_a, times_b = [], []
+    times = ([], [])
+    faults = ([], [])
     for _ in range(rounds):
-        for function, argument, times in ((first, a, times_a), (second, b, times_b)):
+        for k, (function, argument) in enumerate(((first, a), (second, b))):
+            faults_before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
             start = time.perf_counter()
             jax.block_until_ready(function(argument))
-            times.append(time.perf_counter() - start)
-    return min(times_a), min(times_b)
+            times[k].append(time.perf_counter() - start)
+            faults[k].append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults_before)
+    return Paired(min(times[0]), min(times[1]), float(np.median(faults[0])), float(np.median(faults[1])))
 
 
 def available(method: str, disc, size: int = 8, mask=None) -> bool:
@@ -167,19 +182,21 @@ def ratios(plan: Plan, echo) -> list[dict]:
                 rows.append({"quantity": label, "size": size, "status": "n/a"})
                 continue
             maps = normals if disc is SEED else make_normals(size, disc)
-            pair, seconds = paired_times(pair_function, normals[..., 0], solve_function(method, disc, mask),
-                                         maps, plan.repeats)
+            pair, seconds, pair_faults, faults = paired_times(
+                pair_function, normals[..., 0], solve_function(method, disc, mask), maps, plan.repeats)
             rows.append({"quantity": label, "size": size, "seconds": seconds, "ratio": seconds / pair,
-                         "pair_seconds": pair})
-            echo(f"  {label:<15} {size:>5}²  {seconds:.4f} s  = {seconds / pair:.2f} × FFT pair")
+                         "pair_seconds": pair, "faults": faults, "base_faults": pair_faults})
+            echo(f"  {label:<15} {size:>5}²  {seconds:.4f} s  = {seconds / pair:.2f} × FFT pair"
+                 f"  (page faults per call {faults:.0f}, pair {pair_faults:.0f})")
         if available("fft", SEED):
             forward = solve_function("fft", SEED)
             weights = jnp.linspace(0, 1, size * size, dtype=jnp.float32).reshape(size, size)
             grad = jax.jit(jax.grad(lambda n: jnp.sum(weights * hr.reconstruct(n, SEED, method="fft",
                                                                                 bits=8).height)))
-            t_forward, t_grad = paired_times(forward, normals, grad, normals, plan.repeats)
+            t_forward, t_grad, forward_faults, grad_faults = paired_times(forward, normals, grad, normals,
+                                                                          plan.repeats)
             rows.append({"quantity": "grad-fft", "size": size, "seconds": t_grad,
-                         "ratio": t_grad / t_forward})
+                         "ratio": t_grad / t_forward, "faults": grad_faults, "base_faults": forward_faults})
             echo(f"  grad of fft     {size:>5}²  {t_grad:.4f} s  = {t_grad / t_forward:.2f} × forward")
     return rows
 
