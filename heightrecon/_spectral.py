@@ -11,8 +11,10 @@ from __future__ import annotations
 import functools
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from ._dct import dct2, idct2
 from ._discretization import Discretization
 from ._operators import axis_stencils
 
@@ -90,3 +92,15 @@ def scale_in_place(spectrum: jax.Array, factor) -> jax.Array:
         spectrum, spectrum[..., 1:, :] * factor[..., 1:, :], corner + (1, 0))
     return jax.lax.dynamic_update_slice(
         spectrum, spectrum[..., :1, :] * factor[..., :1, :], corner + (0, 0))
+
+
+def fourier_solve(rhs: jax.Array, inverse, shape: tuple[int, int]) -> jax.Array:
+    """``irfft2(rfft2(rhs) · inverse)``: a system diagonal in Fourier space solved by its inverse
+    symbol on the rfft2 grid (see `fourier_symbols`), the product taken in place."""
+    return jnp.fft.irfft2(scale_in_place(jnp.fft.rfft2(rhs), inverse), s=shape)
+
+
+def cosine_solve(rhs: jax.Array, inverse) -> jax.Array:
+    """``idct2(dct2(rhs) · inverse)``: a system diagonal in the DCT-II basis solved by its
+    inverse eigenvalues (see `dct_eigenvalues`)."""
+    return idct2(dct2(rhs) * inverse)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import ClassVar
 
 import jax
@@ -12,11 +13,10 @@ import scipy.sparse
 import scipy.sparse.csgraph
 
 from .._discretization import Discretization
-from .._dct import dct2, idct2
 from .._operators import axis_stencils, divergence, gradient, null_space, valid_mask
 from .._regularization import curvature, curvature_transpose, curvature_weights, default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
-from .._spectral import dct_eigenvalues
+from .._spectral import cosine_solve, dct_eigenvalues, fourier_solve
 from ._common import default_rtol, finish
 from .fft import check_weight, inverse_symbol, separable_pseudo_inverse
 from .pcg import PreconditionedCG
@@ -191,7 +191,7 @@ class CG(AbstractMethod):
         dtype = problem.p.dtype
         if disc.boundary == "wrap":
             inverse = inverse_symbol(problem, weight)
-            transform, inverse_transform = jnp.fft.rfft2, lambda x: jnp.fft.irfft2(x, s=shape)
+            solve = functools.partial(fourier_solve, shape=shape)
         else:
             # The DCT-II diagonalizes each axis' operator on the half-sample-symmetric extension:
             # one-sided differences give the Neumann Laplacian e = 4 sin²(πk/2N), read off the
@@ -207,11 +207,11 @@ class CG(AbstractMethod):
                 return s**2 * slope + weight * e**2
 
             inverse = separable_pseudo_inverse(axis_symbol(ex, sx), axis_symbol(ey, sy))
-            transform, inverse_transform = dct2, idct2
+            solve = cosine_solve
         inverse = jnp.asarray(np.where(inverse > 0, inverse, inverse.max()), dtype)
 
         def precondition(r):
-            return keep_outside(inverse_transform(transform(restrict(r)) * inverse).astype(dtype), r)
+            return keep_outside(solve(restrict(r), inverse).astype(dtype), r)
 
         return precondition
 

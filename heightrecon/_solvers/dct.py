@@ -6,9 +6,8 @@ from typing import ClassVar
 
 import jax.numpy as jnp
 
-from .._dct import dct2, idct2
 from .._solution import AbstractMethod, Problem, Reconstruction
-from .._spectral import dct_eigenvalues
+from .._spectral import cosine_solve, dct_eigenvalues
 from ._common import finish
 from .fft import require_plain, separable_pseudo_inverse
 
@@ -39,6 +38,5 @@ class DCT(AbstractMethod):
         # The constant's eigenvalue is zero up to rounding: the only one the inverse sets to 0.
         inverse = jnp.asarray(separable_pseudo_inverse(ex, ey), dtype)
         rhs = problem.slope_divergence()
-        coefficients = dct2(rhs) * inverse
-        h = idct2(coefficients).astype(dtype)
+        h = cosine_solve(rhs, inverse).astype(dtype)
         return finish(h, problem, method=self.name, gauge="mean height 0")

@@ -9,7 +9,7 @@ import numpy as np
 
 from .._regularization import default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
-from .._spectral import fourier_symbols, scale_in_place
+from .._spectral import fourier_solve, fourier_symbols
 from ._common import finish
 
 #: Symbol values below this fraction of the largest are the operator's exact zeros (its null space).
@@ -82,8 +82,7 @@ class FFT(AbstractMethod):
         weight = self.weight(problem)
         rhs = problem.slope_divergence()
         inverse = jnp.asarray(inverse_symbol(problem, weight), problem.p.dtype)
-        spectrum = scale_in_place(jnp.fft.rfft2(rhs), inverse)
-        h = jnp.fft.irfft2(spectrum, s=problem.shape).astype(problem.p.dtype)
+        h = fourier_solve(rhs, inverse, problem.shape).astype(problem.p.dtype)
         return finish(h, problem, method=self.name, gauge=describe_gauge(problem, weight))
 
 
