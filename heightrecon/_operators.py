@@ -202,7 +202,7 @@ def _transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
 def divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
     """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence), row by row of the
     same tables (see `_transpose_parts`). `p` and `q` have shape ``(..., H, W)``."""
-    return divergence_of(lambda rows, cols: (p[..., rows, cols], q[..., rows, cols]), p.shape, disc)
+    return divergence_of(lambda p, q: (p, q), (p, q), p.shape, disc)
 
 
 def padded_divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
@@ -219,58 +219,83 @@ def _divergence_jvp(disc, primals, tangents):
     return divergence(*primals, disc), padded_divergence(*tangents, disc)
 
 
-# The core of the grid is one vectorized loop of plain slices; only the frame of a few rows and
-# columns around it, where boundary rows add, is computed apart and written in place. Padded or
-# concatenated terms over the whole grid would cost XLA a select per sample and term.
-def divergence_of(slopes_at, shape: tuple[int, ...], disc: Discretization) -> jax.Array:
-    """`divergence` of slopes given window by window: ``slopes_at(rows, cols)`` returns ``(p, q)``
-    on the window of two slices, and `shape` is ``(..., H, W)``.
+def _window(field: jax.Array, ndim: int, rows: slice, cols: slice) -> jax.Array:
+    """The pixels ``rows × cols`` of `field`, whose pixel axes are ``ndim - 2`` and ``ndim - 1``."""
+    return field[(Ellipsis, rows, cols) + (slice(None),) * (field.ndim - ndim)]
+
+
+def _run(field: jax.Array, ndim: int, start: int, stop: int) -> jax.Array:
+    """The pixels ``start <= k < stop`` of `field` in row-major order, as one axis (a view)."""
+    height, width = field.shape[ndim - 2:ndim]
+    flat = field.reshape(field.shape[:ndim - 2] + (height * width,) + field.shape[ndim:])
+    return jax.lax.slice_in_dim(flat, start, stop, axis=ndim - 2)
+
+
+# The rows of the core are one loop over whole rows, computed as a run of pixels in row-major
+# order: the x differences become shifts of that run by a pixel, so no sample needs a bounds
+# test, and the loop vectorizes and splits over threads. Its samples outside the core's columns
+# are overwritten in place by the frame's columns; the frame's rows are concatenated around it.
+def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ...],
+                  disc: Discretization) -> jax.Array:
+    """`divergence` of the slopes that per-pixel `fields` encode, read window by window:
+    ``slopes_of(*windows)`` returns ``(p, q)`` on windows of `fields`, whose leading axes are
+    `shape` ``(..., H, W)`` and whose trailing ones (channels) are kept.
 
     Each window is read once where it is needed, so slopes computed on the fly (from normals)
     fuse into the loop that reads them instead of being stored whole first: XLA stores a
     division that several loops read.
     """
     height, width = shape[-2:]
+    ndim = len(shape)
     st_x, st_y = image_stencils(disc, (height, width))
     sx, sy = disc.scale
-    x_axis, y_axis = len(shape) - 1, len(shape) - 2
+    x_axis, y_axis = ndim - 1, ndim - 2
     whole = slice(None)
 
-    def p_at(rows, cols):
-        p = slopes_at(rows, cols)[0]
-        return p if sx == 1 else sx * p
+    def scaled(p, q):
+        return (p if sx == 1 else sx * p), (q if sy == 1 else sy * q)
 
-    def q_at(rows, cols):
-        q = slopes_at(rows, cols)[1]
-        return q if sy == 1 else sy * q
+    def slopes_at(rows, cols):
+        return scaled(*slopes_of(*(_window(f, ndim, rows, cols) for f in fields)))
+
+    def slopes_along(start, stop):
+        return scaled(*slopes_of(*(_run(f, ndim, start, stop) for f in fields)))
 
     (x0, x1), (y0, y1) = transpose_core(st_x), transpose_core(st_y)
     if x0 >= x1 or y0 >= y1:
-        p, q = slopes_at(whole, whole)
-        return padded_divergence(p, q, disc)
+        return padded_divergence(*slopes_of(*fields), disc)
     _, _, px, mx = st_x.interior()
     _, _, py, my = st_y.interior()
-    core_rows, core_cols = slice(y0, y1), slice(x0, x1)
+    core_rows = slice(y0, y1)
+    start, stop = y0 * width, y1 * width
+    # The core's run of pixels, shifted by -px and -mx, stays on the grid: the x differences reach
+    # one pixel, and the core's rows never include the first or the last row.
+    assert start - max(px, mx) >= 0 and stop - min(px, mx) <= height * width
 
     def run_y(cols):
-        return q_at(slice(y0 - py, y1 - py), cols) - q_at(slice(y0 - my, y1 - my), cols)
+        return (slopes_at(slice(y0 - py, y1 - py), cols)[1]
+                - slopes_at(slice(y0 - my, y1 - my), cols)[1])
 
-    core = p_at(core_rows, slice(x0 - px, x1 - px)) - p_at(core_rows, slice(x0 - mx, x1 - mx)) + run_y(core_cols)
-    corner = (0,) * (len(shape) - 2)
-    # The zero grid is stored first and the core written into it in place: left visible, XLA
-    # turns the update into a pad of the core, whose bounds test per sample keeps the core's loop
-    # (and any division in it) from vectorizing.
-    zeros = jax.lax.optimization_barrier(jnp.zeros(shape, core.dtype))
-    out = jax.lax.dynamic_update_slice(zeros, core, corner + (y0, x0))
-    for first, last in ((0, y0), (y1, height)):
-        if first < last:
-            strip = _transpose_1d(st_x, p_at(slice(first, last), whole), x_axis) + _transpose_at(
-                st_y, lambda e: q_at(slice(e, e + 1), whole), range(first, last), y_axis)
-            out = jax.lax.dynamic_update_slice(out, strip, corner + (first, 0))
+    def rows_of_core():
+        plus, minus = slopes_along(start - px, stop - px)[0], slopes_along(start - mx, stop - mx)[0]
+        run_x = (plus - minus).reshape(plus.shape[:-1] + (y1 - y0, width))
+        return run_x + run_y(whole)
+
+    def frame_rows(first, last):
+        rows = slice(first, last)
+        return _transpose_1d(st_x, slopes_at(rows, whole)[0], x_axis) + _transpose_at(
+            st_y, lambda e: slopes_at(slice(e, e + 1), whole)[1], range(first, last), y_axis)
+
+    parts = [frame_rows(0, y0)] if y0 > 0 else []
+    parts.append(rows_of_core())
+    if y1 < height:
+        parts.append(frame_rows(y1, height))
+    out = jnp.concatenate(parts, axis=y_axis) if len(parts) > 1 else parts[0]
+    corner = (0,) * (ndim - 2)
     for first, last in ((0, x0), (x1, width)):
         if first < last:
-            strip = _transpose_at(st_x, lambda e: p_at(core_rows, slice(e, e + 1)), range(first, last),
-                                  x_axis) + run_y(slice(first, last))
+            strip = _transpose_at(st_x, lambda e: slopes_at(core_rows, slice(e, e + 1))[0],
+                                  range(first, last), x_axis) + run_y(slice(first, last))
             out = jax.lax.dynamic_update_slice(out, strip, corner + (y0, first))
     return out
 

@@ -121,8 +121,7 @@ def normals_divergence(normals: jax.Array, disc: Discretization, decode=None) ->
     divergence reads them (see `divergence_of`). With `decode`, `normals` are colour codes and
     each window is decoded from them where it is read: decoded whole first, the normals would be
     stored, as XLA stores a division that several loops read."""
-    return divergence_of(lambda rows, cols: _decoded_slopes(normals[..., rows, cols, :], disc, decode),
-                         normals.shape[:-1], disc)
+    return divergence_of(lambda n: _decoded_slopes(n, disc, decode), (normals,), normals.shape[:-1], disc)
 
 
 @normals_divergence.defjvp
