@@ -277,8 +277,10 @@ def speed_tables(speed: dict) -> dict[str, str]:
         faults = f"{r['faults']:.0f} / {r['base_faults']:.0f}" if "faults" in r else ""
         body.append([r["quantity"], f"{r['size']}²", _seconds(r["seconds"]),
                      f"{r['ratio']:.2f} × {base}", f"≤ {target:g}" if target else "", ok, faults])
+    passes = speed.get("passes", 1)
+    spread = "" if passes == 1 else f", in {passes} passes through the table"
     ratio_note = ("float32, best of several calls of a jitted solve, in one process, each ratio's two "
-                  "functions called alternately. The FFT pair alone: "
+                  f"functions called alternately{spread}. The FFT pair alone: "
                   + ", ".join(f"{size}² {_seconds(s)} s" for size, s in sorted(pairs.items()))
                   + ". Page faults: the median minor page faults of one call, against those of the "
                   "ratio's baseline (fresh pages mapped for temporaries)."

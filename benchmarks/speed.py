@@ -14,7 +14,8 @@ gradient cost and peak memory.
 
 Times are the best of `Plan.repeats` calls of a jitted function, after one call to compile; a ratio's
 two functions are called alternately, so that both see the same load of a shared machine, for at
-least `Plan.repeats` rounds and about `PAIR_BUDGET` seconds (millisecond solves get many rounds).
+least `Plan.repeats` rounds and about `PAIR_BUDGET` seconds (millisecond solves get many rounds) in
+each of `PASSES` passes through the table.
 Targets are printed next to the ratios, never asserted. On a virtual machine the share of CPU time
 the hypervisor took (steal, from ``/proc/stat``) during the ratios and the growth study is recorded
 beside them.
@@ -103,6 +104,12 @@ def solve_function(method: str, disc: hr.Discretization, mask=None):
     return jax.jit(lambda n: hr.reconstruct(n, disc, method=method, bits=8, mask=mask).height)
 
 
+def fft_gradient(size: int):
+    """A jitted ``jax.grad`` of a weighted sum of the FFT solve's height, over the normals."""
+    weights = jnp.linspace(0, 1, size * size, dtype=jnp.float32).reshape(size, size)
+    return jax.jit(jax.grad(lambda n: jnp.sum(weights * hr.reconstruct(n, SEED, method="fft", bits=8).height)))
+
+
 def fft_pair():
     return jax.jit(lambda x: jnp.fft.irfft2(jnp.fft.rfft2(x), s=x.shape[-2:]))
 
@@ -120,6 +127,12 @@ def best_time(function, argument, repeats: int) -> float:
 #: Paired timings repeat until they have spent about this many seconds (at least `repeats`
 #: rounds, at most 200): millisecond solves need many rounds for a stable best time.
 PAIR_BUDGET = 2.0
+
+#: Each ratio's rounds are spread over this many passes through the whole table (each half a
+#: minute or more), and the best call of each function over all passes counts: a slow phase of a
+#: shared machine (others' load on its cache and memory, which steal does not show) lasting one
+#: pass cannot decide a row.
+PASSES = 3
 
 
 class Paired(typing.NamedTuple):
@@ -169,7 +182,7 @@ def disk_mask(size: int) -> np.ndarray:
 
 
 def ratios(plan: Plan, echo) -> list[dict]:
-    rows = []
+    rows, comparisons = [], []
     for size in plan.ratio_sizes:
         normals = make_normals(size, SEED)
         pair_function = fft_pair()
@@ -190,22 +203,29 @@ def ratios(plan: Plan, echo) -> list[dict]:
             maps = normals if disc is SEED else make_normals(size, disc)
             if label == "fft-codes":
                 maps = make_codes(size, disc)
-            pair, seconds, pair_faults, faults = paired_times(
-                pair_function, normals[..., 0], solve_function(method, disc, mask), maps, plan.repeats)
-            rows.append({"quantity": label, "size": size, "seconds": seconds, "ratio": seconds / pair,
-                         "pair_seconds": pair, "faults": faults, "base_faults": pair_faults})
-            echo(f"  {label:<15} {size:>5}²  {seconds:.4f} s  = {seconds / pair:.2f} × FFT pair"
-                 f"  (page faults per call {faults:.0f}, pair {pair_faults:.0f})")
+            rows.append({"quantity": label, "size": size})
+            comparisons.append((rows[-1], pair_function, normals[..., 0], solve_function(method, disc, mask),
+                                maps))
         if available("fft", SEED):
-            forward = solve_function("fft", SEED)
-            weights = jnp.linspace(0, 1, size * size, dtype=jnp.float32).reshape(size, size)
-            grad = jax.jit(jax.grad(lambda n: jnp.sum(weights * hr.reconstruct(n, SEED, method="fft",
-                                                                                bits=8).height)))
-            t_forward, t_grad, forward_faults, grad_faults = paired_times(forward, normals, grad, normals,
-                                                                          plan.repeats)
-            rows.append({"quantity": "grad-fft", "size": size, "seconds": t_grad,
-                         "ratio": t_grad / t_forward, "faults": grad_faults, "base_faults": forward_faults})
-            echo(f"  grad of fft     {size:>5}²  {t_grad:.4f} s  = {t_grad / t_forward:.2f} × forward")
+            rows.append({"quantity": "grad-fft", "size": size})
+            comparisons.append((rows[-1], solve_function("fft", SEED), normals, fft_gradient(size), normals))
+    runs = [[] for _ in comparisons]
+    for k in range(PASSES):
+        echo(f"  pass {k + 1} of {PASSES} through the table")
+        for (_, first, a, second, b), row_runs in zip(comparisons, runs):
+            row_runs.append(paired_times(first, a, second, b, plan.repeats))
+    for (row, *_), row_runs in zip(comparisons, runs):
+        base, seconds = min(r.first for r in row_runs), min(r.second for r in row_runs)
+        row.update(seconds=seconds, ratio=seconds / base,
+                   faults=float(np.median([r.second_faults for r in row_runs])),
+                   base_faults=float(np.median([r.first_faults for r in row_runs])))
+        label, size = row["quantity"], row["size"]
+        if label == "grad-fft":
+            echo(f"  grad of fft     {size:>5}²  {seconds:.4f} s  = {seconds / base:.2f} × forward")
+        else:
+            row["pair_seconds"] = base
+            echo(f"  {label:<15} {size:>5}²  {seconds:.4f} s  = {seconds / base:.2f} × FFT pair"
+                 f"  (page faults per call {row['faults']:.0f}, pair {row['base_faults']:.0f})")
     return rows
 
 
@@ -328,7 +348,7 @@ def steal_share(before, after) -> float | None:
 def run(plan: Plan, echo=print) -> dict:
     echo("speed: ratios")
     ticks = cpu_ticks()
-    result = {"ratios": ratios(plan, echo)}
+    result = {"ratios": ratios(plan, echo), "passes": PASSES}
     result["steal"] = {"ratios": steal_share(ticks, cpu_ticks())}
     if result["steal"]["ratios"] is not None:
         echo(f"  CPU time stolen by the hypervisor during the ratios: {result['steal']['ratios']:.0%}")
