@@ -198,11 +198,32 @@ def _transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
     return run + padded_rows(rows, st.n, axis)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
-def divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
+def divergence(p: jax.Array, q: jax.Array, disc: Discretization, weights=(None, None)) -> jax.Array:
     """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence), row by row of the
-    same tables (see `_transpose_parts`). `p` and `q` have shape ``(..., H, W)``."""
-    return divergence_of(lambda p, q: (p, q), (p, q), p.shape, disc)
+    same tables (see `_transpose_parts`). `p` and `q` have shape ``(..., H, W)``.
+
+    With `weights` ``(wp, wq)`` (either may be `None`), ``Dᵀ(wp p, wq q)``: the products are formed
+    where the divergence reads its windows. Formed first, they would be a grid that the core's run
+    of pixels reads through a reshape, which XLA does not vectorize (4× slower at 1024²).
+    """
+    present = tuple(w is not None for w in weights)
+    fields = (p, q) + tuple(w for w in weights if w is not None)
+    return _divergence(fields, disc, present)
+
+
+def _weighted_slopes(present: tuple[bool, bool]):
+    """``(p, q, *weights) -> (wp p, wq q)`` for the weights `present`."""
+
+    def slopes(p, q, *weights):
+        weights = iter(weights)
+        return tuple(next(weights) * x if on else x for x, on in zip((p, q), present))
+
+    return slopes
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))
+def _divergence(fields: tuple[jax.Array, ...], disc: Discretization, present) -> jax.Array:
+    return divergence_of(_weighted_slopes(present), fields, fields[0].shape, disc)
 
 
 def padded_divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
@@ -214,9 +235,11 @@ def padded_divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.A
     return _transpose_1d(st_x, sx * p, p.ndim - 1) + _transpose_1d(st_y, sy * q, p.ndim - 2)
 
 
-@divergence.defjvp
-def _divergence_jvp(disc, primals, tangents):
-    return divergence(*primals, disc), padded_divergence(*tangents, disc)
+@_divergence.defjvp
+def _divergence_jvp(disc, present, primals, tangents):
+    (fields,), (dfields,) = primals, tangents
+    _, (dp, dq) = jax.jvp(_weighted_slopes(present), fields, dfields)
+    return _divergence(fields, disc, present), padded_divergence(dp, dq, disc)
 
 
 def _window(field: jax.Array, ndim: int, rows: slice, cols: slice) -> jax.Array:

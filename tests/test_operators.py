@@ -247,3 +247,38 @@ def test_divergence_derivatives_match_dense_matrix(scheme, boundary, y_axis):
         expected = reference @ cotangent.ravel()
         np.testing.assert_allclose(np.concatenate([np.ravel(gp), np.ravel(gq)]), expected,
                                    rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("scheme, boundary, y_axis", CASES)
+def test_weighted_divergence_matches_dense_matrix(scheme, boundary, y_axis):
+    """``divergence(p, q, weights=(wp, wq))`` is ``Dᵀ (wp p, wq q)`` of the reference matrix, with
+    either weight absent; its tangent in all four arrays and its pullback match the same matrix."""
+    disc = hr.Discretization(scheme, boundary, SCALE, y_axis=y_axis)
+    rng = np.random.default_rng(13)
+    for shape in shapes_for(scheme):
+        p, q, wp, wq, dp, dq, dwp, dwq = (jnp.asarray(rng.standard_normal(shape)) for _ in range(8))
+        reference = ghost_matrix(scheme, boundary, SCALE, y_axis, shape)
+
+        def transpose_of(a, b):
+            return (reference.T @ np.concatenate([np.ravel(a), np.ravel(b)])).reshape(shape)
+
+        for weights in ((wp, wq), (wp, None), (None, wq)):
+            ones = [np.ones(shape) if w is None else np.asarray(w) for w in weights]
+            got = hr.divergence(p, q, disc, weights=weights)
+            np.testing.assert_allclose(got, transpose_of(ones[0] * p, ones[1] * q), rtol=0, atol=1e-12)
+
+        def weighted(a, b, u, v):
+            return hr.divergence(a, b, disc, weights=(u, v))
+
+        _, tangent = jax.jvp(weighted, (p, q, wp, wq), (dp, dq, dwp, dwq))
+        expected = transpose_of(dwp * p + wp * dp, dwq * q + wq * dq)
+        np.testing.assert_allclose(tangent, expected, rtol=0, atol=1e-12)
+
+        cotangent = rng.standard_normal(shape)
+        _, pullback = jax.vjp(weighted, p, q, wp, wq)
+        gp, gq, gwp, gwq = pullback(jnp.asarray(cotangent))
+        dual = (reference @ cotangent.ravel()).reshape(2, *shape)
+        np.testing.assert_allclose(gp, wp * dual[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(gq, wq * dual[1], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(gwp, p * dual[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(gwq, q * dual[1], rtol=0, atol=1e-12)

@@ -149,12 +149,12 @@ class CG(AbstractMethod):
         def normal_matvec(h):
             hm = restrict(h)
             p, q = gradient(hm, disc)
-            out = divergence(_times(wp, p), _times(wq, q), disc)
+            out = divergence(p, q, disc, weights=(wp, wq))
             if weight:
                 out = out + weight * curvature_transpose(*curvature(hm, disc, curvature_w), disc, curvature_w)
             return keep_outside(out + gauge(hm), h)
 
-        rhs = restrict(divergence(_times(wp, problem.p), _times(wq, problem.q), disc))
+        rhs = restrict(divergence(problem.p, problem.q, disc, weights=(wp, wq)))
         structure = jax.ShapeDtypeStruct(shape, dtype)
         operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
         if self.precondition:
@@ -231,10 +231,6 @@ def _equation_weights(valid: np.ndarray, weights, dtype):
     if weights is None:
         return None if valid.all() else jnp.asarray(valid, dtype)
     return jnp.where(valid, weights, 0)
-
-
-def _times(weight, x: jax.Array) -> jax.Array:
-    return x if weight is None else weight * x
 
 
 def _rms(x: jax.Array) -> jax.Array:
