@@ -204,7 +204,7 @@ def divergence(p: jax.Array, q: jax.Array, disc: Discretization, weights=(None, 
 
     With `weights` ``(wp, wq)`` (either may be `None`), ``Dᵀ(wp p, wq q)``: the products are formed
     where the divergence reads its windows. Formed first, they would be a grid that the core's run
-    of pixels reads through a reshape, which XLA does not vectorize (4× slower at 1024²).
+    of pixels reads through a reshape, which XLA does not vectorize (3–4× slower at 1024²).
     """
     present = tuple(w is not None for w in weights)
     fields = (p, q) + tuple(w for w in weights if w is not None)
