@@ -3,8 +3,9 @@ gradient cost and peak memory.
 
 - ``ratios``: each solve's time over a bare ``rfft2`` + ``irfft2`` pair of the same size, in one
   process (FFT and DCT at every size of the plan, the FFT also from the 8-bit codes themselves, CG
-  on a masked map and on the linear extrapolation rule at the smallest), and ``jax.grad`` of the FFT solve over its forward time;
-  with each, the minor page faults of one call and of its baseline.
+  on a masked map and on the linear extrapolation rule at the smallest), and ``jax.grad`` of the
+  FFT solve over its forward time; with each, the minor page faults of one call and of its
+  baseline.
 - ``sizes``: time of each method from 256² up, with the exponent ``α`` of ``t ∝ n^α`` (``n`` pixels)
   fitted by least squares on the log-log points of the largest sizes. A method stops growing once
   one solve passes `Plan.budget` seconds, and CG at `Plan.cg_growth_limit`.
@@ -107,7 +108,8 @@ def solve_function(method: str, disc: hr.Discretization, mask=None):
 def fft_gradient(size: int):
     """A jitted ``jax.grad`` of a weighted sum of the FFT solve's height, over the normals."""
     weights = jnp.linspace(0, 1, size * size, dtype=jnp.float32).reshape(size, size)
-    return jax.jit(jax.grad(lambda n: jnp.sum(weights * hr.reconstruct(n, SEED, method="fft", bits=8).height)))
+    return jax.jit(jax.grad(
+        lambda n: jnp.sum(weights * hr.reconstruct(n, SEED, method="fft", bits=8).height)))
 
 
 def fft_pair():

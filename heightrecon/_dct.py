@@ -10,8 +10,9 @@ cosine sums of `dct2`,
 
 (``X`` is 0 at index ``N``), so the half spectrum of one ``rfft2`` gives every coefficient and one
 ``irfft2`` inverts them. `diagonal_solve` joins the two relations: a diagonal operator in the cosine
-basis is applied in one pass between the two FFTs. The transform is not normalized: an operator diagonal in the cosine basis
-acts as ``idct2(eigenvalues * dct2(x))`` whatever the scaling of the basis.
+basis is applied in one pass between the two FFTs. The transform is not normalized: an operator
+diagonal in the cosine basis acts as ``idct2(eigenvalues * dct2(x))`` whatever the scaling of the
+basis.
 """
 
 from __future__ import annotations

@@ -123,14 +123,10 @@ class SeparableInverse:
 
     def at(self, rows, cols, dtype) -> jax.Array:
         """The inverse at rows `rows` and columns `cols` (slices or index arrays) as a grid."""
-        symbol = jnp.asarray(self.y_part[rows], dtype)[:, None] + jnp.asarray(self.x_part[cols], dtype)[None, :]
+        y, x = jnp.asarray(self.y_part[rows], dtype), jnp.asarray(self.x_part[cols], dtype)
+        symbol = y[:, None] + x[None, :]
         positive = symbol > 0
         return jnp.where(positive, 1 / jnp.where(positive, symbol, 1), jnp.asarray(self.null_value, dtype))
-
-    def dense(self) -> np.ndarray:
-        """The whole inverse in float64 NumPy."""
-        symbol = np.add.outer(self.y_part, self.x_part)
-        return np.where(symbol > 0, 1 / np.where(symbol > 0, symbol, 1), self.null_value)
 
 
 def _two_smallest(part: np.ndarray) -> list[float]:

@@ -644,11 +644,12 @@ def test_scale_in_place_is_the_elementwise_product():
     null = (y_part[:, None] <= 1e-12 * 5) & (x_part[None, :] <= 1e-12 * 5)
     factor[~null] = 1 / symbol[~null]
     assert null.sum() == 4
-    np.testing.assert_allclose(inverse.dense(), factor, rtol=1e-15, atol=0)
+    np.testing.assert_allclose(inverse.at(slice(None), slice(None), jnp.float64), factor, rtol=1e-15, atol=0)
     out = jax.jit(lambda s: scale_in_place(s, inverse))(jnp.asarray(spectrum))
     np.testing.assert_allclose(out, spectrum * factor, rtol=1e-15, atol=0)
     weights = rng.standard_normal((2, 5, 4))
-    grad = jax.grad(lambda s: jnp.sum(weights * jnp.real(scale_in_place(s, inverse))))(jnp.asarray(spectrum.real))
+    grad = jax.grad(lambda s: jnp.sum(weights * jnp.real(scale_in_place(s, inverse))))(
+        jnp.asarray(spectrum.real))
     np.testing.assert_allclose(grad, weights * factor, rtol=1e-15, atol=0)
 
 
@@ -662,5 +663,6 @@ def test_definite_inverse_puts_the_largest_value_on_the_null_space():
     symbol = y_part[:, None] + x_part[None, :]
     range_values = 1 / symbol[symbol > 1e-12]
     expected = np.where(symbol > 1e-12, 1 / np.maximum(symbol, 1e-300), range_values.max())
-    np.testing.assert_allclose(definite.dense(), expected, rtol=1e-15, atol=0)
+    np.testing.assert_allclose(definite.at(slice(None), slice(None), jnp.float64), expected, rtol=1e-15,
+                               atol=0)
     assert definite.null_value == pytest.approx(1 / 0.05, rel=1e-15)
