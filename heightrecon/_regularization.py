@@ -31,19 +31,22 @@ from ._discretization import Discretization
 from ._operators import add_rows, pad_along, row_at
 
 
+#: The taps ``(offset, coefficient)`` of the second difference ``x[i-1] - 2 x[i] + x[i+1]``.
+SECOND_DIFFERENCE = ((-1, 1.0), (0, -2.0), (1, 1.0))
+
+
 def _three_point(x: jax.Array, axis: int, periodic: bool) -> jax.Array:
-    """``x[i-1] - 2 x[i] + x[i+1]`` along `axis`; the end rows wrap around, or are 0.
+    """`SECOND_DIFFERENCE` along `axis`; the end rows wrap around, or are 0.
 
     Written as one padded run and its end rows updated in place, which XLA fuses (see `apply_1d`).
     """
     axis = axis % x.ndim
     n = x.shape[axis]
-    run = (jax.lax.slice_in_dim(x, 0, n - 2, axis=axis) - 2 * jax.lax.slice_in_dim(x, 1, n - 1, axis=axis)
-           + jax.lax.slice_in_dim(x, 2, n, axis=axis))
+    run = sum(a * jax.lax.slice_in_dim(x, 1 + o, n - 1 + o, axis=axis) for o, a in SECOND_DIFFERENCE)
     ends = {}
     if periodic:
         for i in (0, n - 1):
-            ends[i] = [row_at(x, (i - 1) % n, axis) - 2 * row_at(x, i, axis) + row_at(x, (i + 1) % n, axis)]
+            ends[i] = [sum(a * row_at(x, (i + o) % n, axis) for o, a in SECOND_DIFFERENCE)]
     return add_rows(pad_along(run, 1, 1, axis), ends, axis)
 
 
@@ -54,18 +57,18 @@ def _three_point_transpose(r: jax.Array, axis: int, periodic: bool) -> jax.Array
         return _three_point(r, axis, periodic)
     axis = axis % r.ndim
     run = jax.lax.slice_in_dim(r, 1, r.shape[axis] - 1, axis=axis)
-    return pad_along(run, 0, 2, axis) - 2 * pad_along(run, 1, 1, axis) + pad_along(run, 2, 0, axis)
+    return sum(a * pad_along(run, 1 + o, 1 - o, axis) for o, a in SECOND_DIFFERENCE)
 
 
 def curvature_weights(disc: Discretization, mask: np.ndarray | None):
     """Which second differences count: all three samples inside `mask` (None: every one)."""
     if mask is None:
         return None, None
-    m = np.asarray(mask, dtype=np.float64)
+    m = np.asarray(mask, dtype=bool)
     periodic = disc.periodic
     def triple(axis):
         if periodic:
-            return m * np.roll(m, 1, axis) * np.roll(m, -1, axis)
+            return m & np.roll(m, 1, axis) & np.roll(m, -1, axis)
         out = np.zeros_like(m)
         inner = [slice(None)] * 2
         inner[axis] = slice(1, -1)
@@ -73,7 +76,7 @@ def curvature_weights(disc: Discretization, mask: np.ndarray | None):
         lo[axis] = slice(0, -2)
         hi = [slice(None)] * 2
         hi[axis] = slice(2, None)
-        out[tuple(inner)] = m[tuple(inner)] * m[tuple(lo)] * m[tuple(hi)]
+        out[tuple(inner)] = m[tuple(inner)] & m[tuple(lo)] & m[tuple(hi)]
         return out
     return triple(-1), triple(-2)
 
@@ -95,7 +98,7 @@ def curvature_transpose(rx: jax.Array, ry: jax.Array, disc: Discretization, weig
 
 
 def _weighted(x: jax.Array, weight) -> jax.Array:
-    return x if weight is None else x * jnp.asarray(weight, x.dtype)
+    return x if weight is None else jnp.where(weight, x, 0)
 
 
 def curvature_matrix(disc: Discretization, shape, mask=None) -> np.ndarray:
