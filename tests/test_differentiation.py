@@ -111,14 +111,20 @@ def test_jvp_against_finite_differences(case):
         assert _relative_error(tangent, fd) < 1e-6
 
 
-def test_cg_grad_with_respect_to_weights():
-    disc = hr.Discretization("centred", "duplicate", 1.5)
+@pytest.mark.parametrize("disc, method, kwargs", (
+    (hr.Discretization("centred", "duplicate", 1.5), CG_TIGHT, {}),
+    # Wrap-around: the one-pass operator, its weights shifted inside the traced function.
+    (hr.Discretization("centred", "wrap", (1.5, 0.7), y_axis="up"),
+     hr.CG(rtol=1e-12, regularization=0.3, outside=0.0),
+     {"mask": np.random.default_rng(6).random(SHAPE) < 0.8}),
+), ids=("duplicate", "wrap-mask-lambda"))
+def test_cg_grad_with_respect_to_weights(disc, method, kwargs):
     normals = noisy_normals(disc, SHAPE, seed=1)
     weights = jnp.asarray(np.random.default_rng(5).uniform(0.5, 2, SHAPE))
     fixed = jnp.asarray(np.random.default_rng(2).normal(size=SHAPE))
 
     def objective(w):
-        return jnp.sum(jnp.sin(hr.reconstruct(normals, disc, CG_TIGHT, weights=w).height) * fixed)
+        return jnp.sum(jnp.sin(hr.reconstruct(normals, disc, method, weights=w, **kwargs).height) * fixed)
 
     grad = jax.grad(objective)(weights)
     assert bool(jnp.all(jnp.isfinite(grad))) and float(jnp.max(jnp.abs(grad))) > 0

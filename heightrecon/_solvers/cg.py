@@ -13,8 +13,10 @@ import scipy.sparse
 import scipy.sparse.csgraph
 
 from .._discretization import Discretization
-from .._operators import axis_stencils, divergence, gradient, null_space, valid_mask
-from .._regularization import curvature, curvature_transpose, curvature_weights, default_weight
+from .._circulant import SquaresTerm, circulant_taps, normal_operator
+from .._operators import axis_stencils, divergence, gradient, image_stencils, null_space, valid_mask
+from .._regularization import (SECOND_DIFFERENCE, curvature, curvature_transpose, curvature_weights,
+                               default_weight)
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import SeparableInverse, cosine_solve, dct_eigenvalues, fourier_solve
 from ._common import default_rtol, finish
@@ -137,22 +139,16 @@ class CG(AbstractMethod):
         mx, my = valid_mask(disc, shape, mask)
         wp = _equation_weights(mx, problem.weights_p, dtype)
         wq = _equation_weights(my, problem.weights_q, dtype)
-        curvature_w = curvature_weights(disc, mask)
         labels, count = objective_components(disc, shape, mask, weight)
         gauge_strength = sum(s**2 for s in disc.scale)
-
-        def gauge(h):
-            # μ Σ_c u_c u_cᵀ h over the objective's null space: the system becomes positive
-            # definite and its solution the minimum-norm one (mean 0 on each component).
-            return gauge_strength * _component_means(h, labels, count)
+        normal = self._normal_operator(problem, weight, mask, (mx, my), (wp, wq))
 
         def normal_matvec(h):
-            hm = restrict(h)
-            p, q = gradient(hm, disc)
-            out = divergence(p, q, disc, weights=(wp, wq))
-            if weight:
-                out = out + weight * curvature_transpose(*curvature(hm, disc, curvature_w), disc, curvature_w)
-            return keep_outside(out + gauge(hm), h)
+            # The gauge, μ Σ_c u_c u_cᵀ h over the objective's null space, makes the system
+            # positive definite and its solution the minimum-norm one (mean 0 on each component).
+            # Neither term reads a pixel outside the mask, where the operator is the identity.
+            gauge = gauge_strength * _component_means(h, labels, count)
+            return keep_outside(normal(h) + gauge, h)
 
         rhs = restrict(divergence(problem.p, problem.q, disc, weights=(wp, wq)))
         structure = jax.ShapeDtypeStruct(shape, dtype)
@@ -182,6 +178,34 @@ class CG(AbstractMethod):
             gauge_text += f"; checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"
         return finish(h, problem, method=self.name, gauge=gauge_text, converged=converged,
                       iterations=solution.stats["num_steps"], solver_residual=residual)
+
+    @staticmethod
+    def _normal_operator(problem: Problem, weight: float, mask, valid, equation_weights):
+        """``h ↦ (Dᵀ W D + λ Rᵀ U R) h`` over the equations that count: one fused stencil pass
+        under wrap-around (`_circulant`), otherwise the gradient, the regularizer and their
+        transposes applied in turn."""
+        disc, shape = problem.disc, problem.shape
+        counts = curvature_weights(disc, mask)
+        taps = [circulant_taps(st) for st in image_stencils(disc, shape)]
+        if None not in taps:
+            sx, sy = disc.scale
+            terms = [
+                SquaresTerm(-1, taps[0], sx**2, None if valid[0].all() else valid[0], problem.weights_p),
+                SquaresTerm(-2, taps[1], sy**2, None if valid[1].all() else valid[1], problem.weights_q),
+            ]
+            if weight:
+                terms += [SquaresTerm(axis, SECOND_DIFFERENCE, weight, c) for axis, c in zip((-1, -2), counts)]
+            return normal_operator(tuple(terms), shape)
+        restrict, _ = _mask_functions(mask)
+
+        def normal(h):
+            hm = restrict(h)
+            out = divergence(*gradient(hm, disc), disc, weights=equation_weights)
+            if weight:
+                out = out + weight * curvature_transpose(*curvature(hm, disc, counts), disc, counts)
+            return out
+
+        return normal
 
     def _preconditioner(self, problem: Problem, weight: float, restrict, keep_outside):
         """``M``, the exact inverse of the nearest problem a transform diagonalizes, restricted to
