@@ -72,7 +72,8 @@ class CG(AbstractMethod):
     For every rule, mask and weighting: the normal equations ``(Dᵀ W D + λ Rᵀ R) h = Dᵀ W g`` are
     solved matrix-free by `PreconditionedCG` through `lineax.linear_solve`, preconditioned by the
     exact FFT (wrap-around) or DCT (otherwise) solve of the nearest unmasked, unweighted problem:
-    one operator and one transform pair per step. Gradients flow through lineax's implicit
+    one operator and one transform pair per step. Under wrap-around the operator is one fused
+    stencil pass (`heightrecon._circulant`). Gradients flow through lineax's implicit
     differentiation of the linear solve, not through the iterations.
 
     With a mask, only differences whose samples all lie inside count; pixels outside get height
