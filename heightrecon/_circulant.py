@@ -92,9 +92,9 @@ def normal_operator(terms: tuple[SquaresTerm, ...], shape: tuple[int, int]):
             plan.append((term, o_k, term.scale * a_k, counts, weights))
 
     def apply(h: jax.Array) -> jax.Array:
-        # The barrier keeps the padded grid one array, written in one pass. Left to itself, XLA
-        # splits the padding into five pieces of different shapes, each fused into the stencil
-        # loop or materialized on its own (1.2 ms against 0.7 ms at 1024²).
+        # The barrier keeps the padded grid an array of its own, which the stencil loop reads by
+        # plain windows. Left to itself, XLA splits the padding into pieces of different shapes
+        # and fuses them into that loop (1.2 ms against 0.7 ms at 1024²).
         widths = [(0, 0)] * (h.ndim - 2) + [(halo, halo)] * 2
         padded = jax.lax.optimization_barrier(jnp.pad(h, widths, mode="wrap"))
 
