@@ -378,11 +378,37 @@ class NullSpace:
         return onehot / np.sqrt(onehot.sum(axis=(1, 2), keepdims=True))
 
     def project_out(self, h: jax.Array) -> jax.Array:
-        """`h` minus its orthogonal projection on the null space (each component's mean removed)."""
-        labels = jnp.asarray(self.labels)
-        sums = jax.ops.segment_sum(h.reshape(-1), labels.reshape(-1), self.dimension)
-        counts = np.bincount(self.labels.reshape(-1), minlength=self.dimension)
-        return h - (sums / counts)[labels]
+        """`h` minus its orthogonal projection on the null space (each component's mean removed),
+        on any leading batch axes."""
+        return h - component_means(h, self.labels, self.dimension)
+
+
+#: Up to this many components, masked sums replace a scatter and a gather (slow on CPU).
+FEW_COMPONENTS = 4
+
+
+def component_means(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
+    """Each pixel's mean of `h` over its component: `labels` ``(H, W)`` names components
+    ``0 … count-1``, or -1 for a pixel in none, which gets 0. `h` may have leading batch axes."""
+    pixels = (-2, -1)
+    if count == 1 and (labels == 0).all():
+        return jnp.broadcast_to(jnp.mean(h, axis=pixels, keepdims=True), h.shape)
+    if count <= FEW_COMPONENTS:
+        out = None
+        for c in range(count):
+            member = labels == c
+            mean = jnp.sum(jnp.where(member, h, 0), axis=pixels, keepdims=True) / int(member.sum())
+            term = jnp.where(member, mean, 0)
+            out = term if out is None else out + term
+        return out
+    # Pixels in no component are summed into an extra segment, whose mean is then read as 0.
+    ids = np.where(labels >= 0, labels, count).reshape(-1)
+    flat = jnp.moveaxis(h.reshape(h.shape[:-2] + (-1,)), -1, 0)
+    sizes = np.maximum(np.bincount(ids, minlength=count + 1)[:count], 1)
+    sums = jax.ops.segment_sum(flat, ids, count + 1)[:count]
+    means = sums / jnp.asarray(sizes, h.dtype).reshape((count,) + (1,) * (h.ndim - 2))
+    means = jnp.concatenate([means, jnp.zeros_like(means[:1])])
+    return jnp.moveaxis(means[ids], 0, -1).reshape(h.shape)
 
 
 @functools.lru_cache(maxsize=128)

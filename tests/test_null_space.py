@@ -3,6 +3,7 @@ boundary, y axis and shape from 3×3 to 9×9."""
 
 import itertools
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -83,3 +84,34 @@ def test_project_out():
     np.testing.assert_allclose(a.ravel(), h.ravel() - z @ (z.T @ h.ravel()), atol=1e-12)
     np.testing.assert_allclose(hr.error_modulo_null_space(shifted, h, disc), 0.0, atol=1e-12)
     assert float(hr.rmse_modulo_null_space(h + 1.0, h, disc)) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("count", (1, 3, 7), ids=lambda c: f"{c}-components")
+def test_component_means_against_numpy(count):
+    """Each pixel gets its component's mean and pixels in none get 0, on a batch as on one grid,
+    by the masked sums (few components) and by the segment sums (many)."""
+    from heightrecon._operators import component_means
+
+    shape = (5, 6)
+    rng = np.random.default_rng(count)
+    labels = rng.integers(-1, count, size=shape)
+    labels.flat[:count] = np.arange(count)  # every component has a pixel
+    h = rng.standard_normal((2, 3) + shape)
+    expected = np.zeros_like(h)
+    for c in range(count):
+        member = labels == c
+        expected[..., member] = h[..., member].mean(axis=-1, keepdims=True)
+    np.testing.assert_allclose(np.asarray(component_means(jnp.asarray(h), labels, count)), expected,
+                               rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(component_means(jnp.asarray(h[1, 2]), labels, count)),
+                               expected[1, 2], rtol=0, atol=1e-14)
+
+
+def test_error_modulo_null_space_on_a_batch():
+    disc = hr.Discretization("centred", "wrap")
+    rng = np.random.default_rng(3)
+    truth, estimates = rng.standard_normal((6, 8)), rng.standard_normal((3, 6, 8))
+    batched = hr.rmse_modulo_null_space(estimates, truth, disc)
+    assert batched.shape == (3,)
+    for estimate, value in zip(estimates, np.asarray(batched)):
+        assert float(hr.rmse_modulo_null_space(estimate, truth, disc)) == pytest.approx(value, rel=1e-12)

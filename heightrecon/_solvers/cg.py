@@ -14,7 +14,8 @@ import scipy.sparse.csgraph
 
 from .._discretization import Discretization
 from .._circulant import SquaresTerm, circulant_taps, normal_operator
-from .._operators import axis_stencils, divergence, gradient, image_stencils, null_space, valid_mask
+from .._operators import (axis_stencils, component_means, divergence, gradient, image_stencils, null_space,
+                          valid_mask)
 from .._regularization import (SECOND_DIFFERENCE, curvature, curvature_transpose, curvature_weights,
                                default_weight)
 from .._solution import AbstractMethod, Problem, Reconstruction
@@ -148,7 +149,7 @@ class CG(AbstractMethod):
             # The gauge, μ Σ_c u_c u_cᵀ h over the objective's null space, makes the system
             # positive definite and its solution the minimum-norm one (mean 0 on each component).
             # Neither term reads a pixel outside the mask, where the operator is the identity.
-            gauge = gauge_strength * _component_means(h, labels, count)
+            gauge = gauge_strength * component_means(h, labels, count)
             return keep_outside(normal(h) + gauge, h)
 
         rhs = restrict(divergence(problem.p, problem.q, disc, weights=(wp, wq)))
@@ -261,26 +262,3 @@ def _equation_weights(valid: np.ndarray, weights, dtype):
 def _rms(x: jax.Array) -> jax.Array:
     """Root-mean-square over the pixels (the reported residual)."""
     return jnp.sqrt(jnp.mean(jnp.square(x)))
-
-
-#: Up to this many components, masked sums replace a scatter and a gather (slow on CPU).
-FEW_COMPONENTS = 4
-
-
-def _component_means(h, labels: np.ndarray, count: int):
-    """Each pixel's component mean of `h` (0 where `labels` is -1, outside every component)."""
-    if count == 1 and (labels == 0).all():
-        return jnp.broadcast_to(jnp.mean(h), h.shape)
-    if count <= FEW_COMPONENTS:
-        out = jnp.zeros_like(h)
-        for c in range(count):
-            member = labels == c
-            inside = jnp.asarray(member)
-            mean = jnp.sum(jnp.where(inside, h, 0)) / int(member.sum())
-            out = out + jnp.where(inside, mean, 0)
-        return out
-    flat_labels = np.maximum(labels, 0).reshape(-1)
-    keep = jnp.asarray((labels >= 0).reshape(-1), h.dtype)
-    sums = jax.ops.segment_sum(h.reshape(-1) * keep, flat_labels, count)
-    counts = np.maximum(np.bincount(flat_labels[(labels >= 0).reshape(-1)], minlength=count), 1)
-    return jnp.where(labels >= 0, (sums / counts)[np.maximum(labels, 0)], 0)
