@@ -255,41 +255,45 @@ def test_curvature_normal_operator_matches_reference():
                                        rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("scheme", ("one-sided", "centred"))
-def test_circulant_normal_operator_matches_dense_matrix(scheme):
-    """The one-pass operator CG uses under wrap-around is ``Dᵀ W D + λ Rᵀ R`` over the equations
-    inside the mask, assembled densely from the ghost-sample matrix and the curvature reference,
-    for both y axes, with and without a mask and weights, on odd, even and tiny grids."""
-    from heightrecon._circulant import SquaresTerm, circulant_taps, normal_operator
-    from heightrecon._operators import image_stencils
-    from heightrecon._regularization import SECOND_DIFFERENCE
+@pytest.mark.parametrize("rule", [(scheme, boundary) for scheme in ("one-sided", "centred")
+                                  for boundary in ("wrap", "extrapolate", "duplicate", "free")],
+                         ids=lambda rule: "-".join(rule))
+def test_normal_operator_matches_dense_matrix(rule):
+    """The one-pass operator CG uses is ``Dᵀ W D + λ Rᵀ R`` over the equations inside the mask,
+    assembled densely from the ghost-sample matrix and the curvature reference: every rule, both
+    y axes, with and without a mask and weights, on odd, even and tiny grids."""
+    from heightrecon._normal import difference_term, normal_operator, second_difference_term
+    from heightrecon._operators import image_stencils, valid_mask
+    from heightrecon._regularization import curvature_weights
 
+    scheme, boundary = rule
+    smallest = (3, 4) if scheme == "centred" else (2, 3)
     for shape, y_axis, masked, weighted in (((5, 6), "up", True, True), ((6, 4), "down", True, False),
-                                            ((3, 3), "down", False, True), ((4, 7), "up", False, False)):
-        disc = hr.Discretization(scheme, "wrap", SCALE, y_axis=y_axis)
+                                            (smallest, "down", False, True), ((4, 7), "up", False, False)):
+        disc = hr.Discretization(scheme, boundary, SCALE, y_axis=y_axis)
         size = shape[0] * shape[1]
         inside = random_mask(shape, seed=size) if masked else np.ones(shape, bool)
         weights = random_weights(shape, seed=size) if weighted else None
-        d = ghost_matrix(scheme, "wrap", disc.scale, y_axis, shape)
+        d = ghost_matrix(scheme, boundary, disc.scale, y_axis, shape)
         r = curvature_reference(disc, shape)
         w = np.ones(size) if weights is None else weights.ravel()
         w = np.concatenate([w, w]) * rows_inside(d, inside)
         expected = d.T @ (w[:, None] * d) + LAMBDA * r.T @ (rows_inside(r, inside)[:, None] * r)
 
         # The library decides what counts on its own: the equations whose samples are all inside.
-        taps = [circulant_taps(st) for st in image_stencils(disc, shape)]
-        valid = hr._operators.valid_mask(disc, shape, inside if masked else None)
-        counts = hr._regularization.curvature_weights(disc, inside if masked else None)
-        terms = tuple(SquaresTerm(axis, t, s**2, None if v.all() else v, weights)
-                      for axis, t, s, v in zip((-1, -2), taps, disc.scale, valid))
-        terms += tuple(SquaresTerm(axis, SECOND_DIFFERENCE, LAMBDA, c) for axis, c in zip((-1, -2), counts))
+        mask = inside if masked else None
+        valid = valid_mask(disc, shape, mask)
+        terms = tuple(difference_term(st, axis, s**2, None if v.all() else v, weights)
+                      for st, axis, s, v in zip(image_stencils(disc, shape), (-1, -2), disc.scale, valid))
+        terms += tuple(second_difference_term(n, axis, disc.periodic, LAMBDA, c)
+                       for n, axis, c in zip(shape[::-1], (-1, -2), curvature_weights(disc, mask)))
         apply = jax.jit(jax.vmap(normal_operator(terms, shape)))
         columns = apply(jnp.eye(size).reshape(size, *shape)).reshape(size, size).T
-        np.testing.assert_allclose(np.asarray(columns), expected, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(np.asarray(columns), expected, rtol=0, atol=1e-11, err_msg=str(shape))
 
 
 def test_circulant_taps_only_for_wrap_around():
-    from heightrecon._circulant import circulant_taps
+    from heightrecon._normal import circulant_taps
     from heightrecon._operators import axis_stencils
 
     for scheme in ("one-sided", "centred"):

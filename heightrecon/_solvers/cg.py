@@ -13,11 +13,10 @@ import scipy.sparse
 import scipy.sparse.csgraph
 
 from .._discretization import Discretization
-from .._circulant import SquaresTerm, circulant_taps, normal_operator
-from .._operators import (axis_stencils, component_means, divergence, gradient, image_stencils, null_space,
+from .._normal import difference_term, normal_operator, second_difference_term
+from .._operators import (axis_stencils, component_means, divergence, image_stencils, null_space,
                           valid_mask)
-from .._regularization import (SECOND_DIFFERENCE, curvature, curvature_transpose, curvature_weights,
-                               default_weight)
+from .._regularization import curvature_weights, default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import SeparableInverse, cosine_solve, dct_eigenvalues, fourier_solve
 from ._common import default_rtol, finish
@@ -73,8 +72,8 @@ class CG(AbstractMethod):
     For every rule, mask and weighting: the normal equations ``(Dᵀ W D + λ Rᵀ R) h = Dᵀ W g`` are
     solved matrix-free by `PreconditionedCG` through `lineax.linear_solve`, preconditioned by the
     exact FFT (wrap-around) or DCT (otherwise) solve of the nearest unmasked, unweighted problem:
-    one operator and one transform pair per step. Under wrap-around the operator is one fused
-    stencil pass (`heightrecon._circulant`). Gradients flow through lineax's implicit
+    one operator and one transform pair per step. The operator is one fused stencil pass
+    (`heightrecon._normal`). Gradients flow through lineax's implicit
     differentiation of the linear solve, not through the iterations.
 
     With a mask, only differences whose samples all lie inside count; pixels outside get height
@@ -143,7 +142,7 @@ class CG(AbstractMethod):
         wq = _equation_weights(my, problem.weights_q, dtype)
         labels, count = objective_components(disc, shape, mask, weight)
         gauge_strength = sum(s**2 for s in disc.scale)
-        normal = self._normal_operator(problem, weight, mask, (mx, my), (wp, wq))
+        normal = self._normal_operator(problem, weight, mask, (mx, my))
 
         def normal_matvec(h):
             # The gauge, μ Σ_c u_c u_cᵀ h over the objective's null space, makes the system
@@ -182,32 +181,21 @@ class CG(AbstractMethod):
                       iterations=solution.stats["num_steps"], solver_residual=residual)
 
     @staticmethod
-    def _normal_operator(problem: Problem, weight: float, mask, valid, equation_weights):
-        """``h ↦ (Dᵀ W D + λ Rᵀ U R) h`` over the equations that count: one fused stencil pass
-        under wrap-around (`_circulant`), otherwise the gradient, the regularizer and their
-        transposes applied in turn."""
+    def _normal_operator(problem: Problem, weight: float, mask, valid):
+        """``h ↦ (Dᵀ W D + λ Rᵀ U R) h`` over the equations that count (`valid`), in one fused
+        pass over the grid (see `heightrecon._normal`)."""
         disc, shape = problem.disc, problem.shape
-        counts = curvature_weights(disc, mask)
-        taps = [circulant_taps(st) for st in image_stencils(disc, shape)]
-        if None not in taps:
-            sx, sy = disc.scale
-            terms = [
-                SquaresTerm(-1, taps[0], sx**2, None if valid[0].all() else valid[0], problem.weights_p),
-                SquaresTerm(-2, taps[1], sy**2, None if valid[1].all() else valid[1], problem.weights_q),
-            ]
-            if weight:
-                terms += [SquaresTerm(axis, SECOND_DIFFERENCE, weight, c) for axis, c in zip((-1, -2), counts)]
-            return normal_operator(tuple(terms), shape)
-        restrict, _ = _mask_functions(mask)
-
-        def normal(h):
-            hm = restrict(h)
-            out = divergence(*gradient(hm, disc), disc, weights=equation_weights)
-            if weight:
-                out = out + weight * curvature_transpose(*curvature(hm, disc, counts), disc, counts)
-            return out
-
-        return normal
+        sx, sy = disc.scale
+        st_x, st_y = image_stencils(disc, shape)
+        terms = [
+            difference_term(st_x, -1, sx**2, None if valid[0].all() else valid[0], problem.weights_p),
+            difference_term(st_y, -2, sy**2, None if valid[1].all() else valid[1], problem.weights_q),
+        ]
+        if weight:
+            counts = curvature_weights(disc, mask)
+            terms += [second_difference_term(n, axis, disc.periodic, weight, c)
+                      for n, axis, c in zip((shape[1], shape[0]), (-1, -2), counts)]
+        return normal_operator(tuple(terms), shape)
 
     def _preconditioner(self, problem: Problem, weight: float, restrict, keep_outside):
         """``M``, the exact inverse of the nearest problem a transform diagonalizes, restricted to

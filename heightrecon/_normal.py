@@ -1,0 +1,196 @@
+"""The normal operator of the least-squares objective, applied in one pass over the grid.
+
+A difference table (`_stencil`) is a run of rows that read the same offsets,
+``(K h)[e] = Σ_l a_l h[e + o_l]`` for ``lo <= e < hi``, and a few boundary rows outside it; under
+wrap-around the run is every row, its offsets taken modulo the grid. The curvature regularizer's
+second difference (`_regularization.SECOND_DIFFERENCE`) is a run alone. A weighted sum of squares
+``Σ_e u[e] (K h)[e]²`` then has the normal operator
+
+    (Kᵀ U K h)[j] = Σ_k a_k u[j − o_k] Σ_l a_l h[j − o_k + o_l]   over the run,
+
+a stencil over offsets ``o_l − o_k`` whose coefficients are the weights shifted by the taps, plus
+for each boundary row its contribution to the few samples it reads. CG's operator
+``σx² Dxᵀ Wp Dx + σy² Dyᵀ Wq Dy + λ Rᵀ U R`` is four such terms. Written so, the height is read
+once, through a halo (wrapped around, or zeros), XLA fuses the runs of every term into one loop,
+and the boundary rows are small updates in place: at 1024² with a disk mask under wrap-around,
+0.7 ms against 3.0 ms for the gradient, the regularizer and their transposes applied one after
+another (each a pass over the grid, and each a grid to hold).
+
+The taps and boundary rows of ``D`` are read off the difference tables, those of ``R`` off
+`SECOND_DIFFERENCE`: nothing here restates a difference.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._operators import add_rows, row_at
+from ._regularization import SECOND_DIFFERENCE
+from ._stencil import Stencil1D
+
+Taps = tuple[tuple[int, float], ...]
+
+
+def circulant_taps(st: Stencil1D) -> Taps | None:
+    """The taps ``((o₊, c), (o₋, −c))`` of a table whose every row is
+    ``c (h[e + o₊] − h[e + o₋])``, with the same offsets modulo ``n`` and the same coefficient: a
+    wrap-around rule. `None` for any other table."""
+    e = np.arange(st.n)
+    plus, minus = (st.plus - e) % st.n, (st.minus - e) % st.n
+    regular = (st.valid.all() and (plus == plus[0]).all() and (minus == minus[0]).all()
+               and (st.coef == st.coef[0]).all())
+    if not regular:
+        return None
+
+    def signed(offset) -> int:
+        offset = int(offset)
+        return offset if offset <= st.n // 2 else offset - st.n
+
+    coef = float(st.coef[0])
+    return (signed(plus[0]), coef), (signed(minus[0]), -coef)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SquaresTerm:
+    """``scale · Σ_e u[e] (K h)[e]²`` along one pixel axis.
+
+    Equation ``e`` of ``K`` is the run ``Σ_l a_l h[e + o_l]`` for ``run[0] <= e < run[1]``, and
+    otherwise the boundary row listed for it in `rows`, if any.
+
+    - `axis`: -1 (along rows, x) or -2 (along columns, y).
+    - `taps`: the run's ``(o_l, a_l)``.
+    - `run`: ``(lo, hi)``, the equations of the run.
+    - `periodic`: the run's offsets wrap around the grid.
+    - `rows`: the boundary rows, ``(e, ((sample, coefficient), ...))``.
+    - `counts`: which equations count, a boolean NumPy ``(H, W)`` array; `None`: all of them.
+    - `weights`: a per-equation weight ``(H, W)`` (NumPy or JAX); `None`: 1. Read only where an
+      equation counts, so its values elsewhere (NaN included) never matter.
+    """
+
+    axis: int
+    taps: Taps
+    run: tuple[int, int]
+    periodic: bool
+    rows: tuple[tuple[int, Taps], ...]
+    scale: float
+    counts: np.ndarray | None = None
+    weights: jax.Array | np.ndarray | None = None
+
+
+def difference_term(st: Stencil1D, axis: int, scale: float, counts=None, weights=None) -> SquaresTerm:
+    """The term ``scale · Σ u (D h)²`` of the table `st` along `axis` (in the image frame)."""
+    taps = circulant_taps(st)
+    if taps is not None:
+        return SquaresTerm(axis, taps, (0, st.n), True, (), scale, counts, weights)
+    lo, hi, plus, minus = st.interior()
+    rows = tuple(
+        (e, ((int(st.plus[e]), float(st.coef[e])), (int(st.minus[e]), -float(st.coef[e]))))
+        for e in range(st.n) if st.valid[e] and not lo <= e < hi
+    )
+    return SquaresTerm(axis, ((plus, 1.0), (minus, -1.0)), (lo, hi), False, rows, scale, counts, weights)
+
+
+def second_difference_term(n: int, axis: int, periodic: bool, scale: float, counts=None) -> SquaresTerm:
+    """The curvature regularizer's term along `axis` on `n` samples: every row when `periodic`,
+    else the interior rows ``1 <= e <= n - 2``."""
+    run = (0, n) if periodic else (1, n - 1)
+    return SquaresTerm(axis, SECOND_DIFFERENCE, run, periodic, (), scale, counts)
+
+
+def _shift(field, offset: int, axis: int, periodic: bool):
+    """``field[j − offset]`` along `axis`: wrapped around, or filled with zeros (NumPy on the
+    host, JAX otherwise)."""
+    if field is None or offset == 0:
+        return field
+    if isinstance(field, np.ndarray):
+        shifted = np.roll(field, offset, axis)
+        if not periodic:
+            ends = [slice(None)] * field.ndim
+            ends[axis] = slice(0, offset) if offset > 0 else slice(offset, None)
+            shifted[tuple(ends)] = 0
+        return shifted
+    # Traced weights wrap around: they are read only where an equation counts, and the counts
+    # of a term that does not wrap are zero where the shift would wrap.
+    return jnp.roll(field, offset, axis)
+
+
+def _run_counts(term: SquaresTerm, shape) -> np.ndarray | None:
+    """`counts` restricted to the run's equations (`None` where that is every equation)."""
+    n = shape[term.axis]
+    lo, hi = term.run
+    in_run = np.zeros(n, bool)
+    in_run[lo:hi] = True
+    in_run = in_run[None, :] if term.axis == -1 else in_run[:, None]
+    if term.counts is None:
+        return None if in_run.all() and term.periodic else np.broadcast_to(in_run, shape).copy()
+    return term.counts & in_run
+
+
+def _row_of(field, e: int, axis: int):
+    if field is None:
+        return None
+    return field[:, e:e + 1] if axis == -1 else field[e:e + 1, :]
+
+
+def normal_operator(terms: tuple[SquaresTerm, ...], shape: tuple[int, int]):
+    """``h ↦ Σ_terms Kᵀ U K h`` on ``(..., H, W)`` grids, the runs in one fused pass and the
+    boundary rows as updates in place (see the module docstring).
+
+    The counts and weights are shifted here, once, so that the returned function only reads them.
+    """
+    height, width = shape
+    halo = max(abs(o_l - o_k) for term in terms for o_k, _ in term.taps for o_l, _ in term.taps)
+    runs, boundary = [], []
+    for term in terms:
+        counts = _run_counts(term, shape)
+        for o_k, a_k in term.taps:
+            weights = _shift(term.weights, o_k, term.axis, term.periodic)
+            runs.append((term, o_k, term.scale * a_k, _shift(counts, o_k, term.axis, term.periodic),
+                         None if weights is None else jnp.asarray(weights)))
+        for e, samples in term.rows:
+            weights = _row_of(term.weights, e, term.axis)
+            boundary.append((term, samples, _row_of(term.counts, e, term.axis),
+                             None if weights is None else jnp.asarray(weights)))
+
+    def weigh(difference, counts, weights, dtype):
+        if weights is not None:
+            difference = weights.astype(dtype) * difference
+        return difference if counts is None else jnp.where(counts, difference, 0)
+
+    def apply(h: jax.Array) -> jax.Array:
+        widths = [(0, 0)] * (h.ndim - 2) + [(halo, halo)] * 2
+        padded = {}
+
+        def shifted(offset: int, axis: int, periodic: bool) -> jax.Array:
+            # h[j + offset] along `axis`: a window of the padded grid. The barrier keeps that grid
+            # an array of its own, which the stencil loop reads by plain windows. Left to itself,
+            # XLA splits the padding into pieces of different shapes and fuses them into that loop
+            # (1.2 ms against 0.7 ms at 1024²).
+            if periodic not in padded:
+                mode = "wrap" if periodic else "constant"
+                padded[periodic] = jax.lax.optimization_barrier(jnp.pad(h, widths, mode=mode))
+            rows = slice(halo + offset, halo + offset + height) if axis == -2 else slice(halo, halo + height)
+            cols = slice(halo + offset, halo + offset + width) if axis == -1 else slice(halo, halo + width)
+            return padded[periodic][..., rows, cols]
+
+        total = None
+        for term, o_k, coef, counts, weights in runs:
+            difference = sum(a_l * shifted(o_l - o_k, term.axis, term.periodic) for o_l, a_l in term.taps)
+            difference = coef * weigh(difference, counts, weights, h.dtype)
+            total = difference if total is None else total + difference
+        updates = {-1: {}, -2: {}}
+        for term, samples, counts, weights in boundary:
+            axis = term.axis % h.ndim
+            value = weigh(sum(a * row_at(h, s, axis) for s, a in samples), counts, weights, h.dtype)
+            for s, a in samples:
+                updates[term.axis].setdefault(s, []).append(term.scale * a * value)
+        for axis, rows in updates.items():
+            if rows:
+                total = add_rows(total, rows, axis % h.ndim)
+        return total
+
+    return apply
