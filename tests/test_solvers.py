@@ -222,39 +222,6 @@ def fft_method(lam):
 # --------------------------------------------------------------------------------------------
 
 
-def test_curvature_reference_matches_library_regularizer():
-    """The reference ``R`` is the library's regularizer: ``RᵀR`` of the library's second
-    differences, applied to every basis vector, equals the reference's."""
-    for boundary, shape in (("wrap", (4, 5)), ("free", (5, 3))):
-        disc = hr.Discretization("centred", boundary)
-        mine = curvature_reference(disc, shape)
-        basis = jnp.eye(shape[0] * shape[1]).reshape(-1, *shape)
-        rx, ry = jax.jit(jax.vmap(lambda e: hr._regularization.curvature(e, disc)))(basis)
-        theirs = np.concatenate([np.asarray(rx).reshape(len(basis), -1),
-                                 np.asarray(ry).reshape(len(basis), -1)], axis=1).T
-        np.testing.assert_allclose(theirs.T @ theirs, mine.T @ mine, rtol=0, atol=1e-12)
-
-
-def test_curvature_normal_operator_matches_reference():
-    """``Rᵀ R`` applied by `curvature_transpose` after `curvature`, with and without a mask, is the
-    reference's ``RᵀR`` over the second differences whose samples all lie inside."""
-    from heightrecon._regularization import curvature, curvature_transpose, curvature_weights
-    for boundary, shape in (("wrap", (4, 5)), ("free", (5, 3)), ("wrap", (5, 6))):
-        disc = hr.Discretization("centred", boundary)
-        size = shape[0] * shape[1]
-        reference = curvature_reference(disc, shape)
-        mask = np.ones(shape, bool)
-        mask[0, 0] = mask[-1, 2] = False
-        for inside in (None, mask):
-            weights = curvature_weights(disc, inside)
-            basis = jnp.eye(size).reshape(size, *shape)
-            normal = jax.jit(jax.vmap(
-                lambda e: curvature_transpose(*curvature(e, disc, weights), disc, weights)))(basis)
-            kept = reference if inside is None else reference[rows_inside(reference, inside)]
-            np.testing.assert_allclose(np.asarray(normal).reshape(size, size), kept.T @ kept,
-                                       rtol=0, atol=1e-12)
-
-
 @pytest.mark.parametrize("rule", [(scheme, boundary) for scheme in ("one-sided", "centred")
                                   for boundary in ("wrap", "extrapolate", "duplicate", "free")],
                          ids=lambda rule: "-".join(rule))
@@ -264,7 +231,7 @@ def test_normal_operator_matches_dense_matrix(rule):
     y axes, with and without a mask and weights, on odd, even and tiny grids."""
     from heightrecon._normal import difference_term, normal_operator, second_difference_term
     from heightrecon._operators import image_stencils, valid_mask
-    from heightrecon._regularization import curvature_weights
+    from heightrecon._regularization import curvature_counts
 
     scheme, boundary = rule
     smallest = (3, 4) if scheme == "centred" else (2, 3)
@@ -286,7 +253,7 @@ def test_normal_operator_matches_dense_matrix(rule):
         terms = tuple(difference_term(st, axis, s**2, None if v.all() else v, weights)
                       for st, axis, s, v in zip(image_stencils(disc, shape), (-1, -2), disc.scale, valid))
         terms += tuple(second_difference_term(n, axis, disc.periodic, LAMBDA, c)
-                       for n, axis, c in zip(shape[::-1], (-1, -2), curvature_weights(disc, mask)))
+                       for n, axis, c in zip(shape[::-1], (-1, -2), curvature_counts(disc, mask)))
         apply = jax.jit(jax.vmap(normal_operator(terms, shape)))
         columns = apply(jnp.eye(size).reshape(size, *shape)).reshape(size, size).T
         np.testing.assert_allclose(np.asarray(columns), expected, rtol=0, atol=1e-11, err_msg=str(shape))

@@ -16,7 +16,7 @@ from .._discretization import Discretization
 from .._normal import difference_term, normal_operator, second_difference_term
 from .._operators import (axis_stencils, component_means, divergence, image_stencils, null_space,
                           valid_mask)
-from .._regularization import curvature_weights, default_weight
+from .._regularization import SECOND_DIFFERENCE, curvature_counts, default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import SeparableInverse, cosine_solve, dct_eigenvalues, fourier_solve
 from ._common import default_rtol, finish
@@ -50,12 +50,11 @@ def objective_components(disc: Discretization, shape, mask: np.ndarray | None, w
     a = [index[:, st_x.plus][mx], rows_y[st_y.plus, :][my_frame]]
     b = [index[:, st_x.minus][mx], rows_y[st_y.minus, :][my_frame]]
     if weight > 0:
-        wx, wy = curvature_weights(disc, m)
-        for axis, w in ((1, wx), (0, wy)):
-            on = w > 0
-            for shift in (1, -1):
-                a.append(index[on])
-                b.append(np.roll(index, shift, axis)[on])
+        for axis, counts in zip((1, 0), curvature_counts(disc, m)):
+            for offset, _ in SECOND_DIFFERENCE:
+                if offset:  # joins sample e to sample e + offset
+                    a.append(index[counts])
+                    b.append(np.roll(index, -offset, axis)[counts])
     a, b = np.concatenate(a), np.concatenate(b)
     graph = scipy.sparse.coo_matrix((np.ones(a.size), (a, b)), shape=(height * width,) * 2)
     _, labels = scipy.sparse.csgraph.connected_components(graph, directed=False)
@@ -192,7 +191,7 @@ class CG(AbstractMethod):
             difference_term(st_y, -2, sy**2, None if valid[1].all() else valid[1], problem.weights_q),
         ]
         if weight:
-            counts = curvature_weights(disc, mask)
+            counts = curvature_counts(disc, mask)
             terms += [second_difference_term(n, axis, disc.periodic, weight, c)
                       for n, axis, c in zip((shape[1], shape[0]), (-1, -2), counts)]
         return normal_operator(tuple(terms), shape)
