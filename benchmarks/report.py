@@ -100,11 +100,27 @@ def surfaces_table(rows: list[dict], bits: str) -> str:
     chosen = [r for r in rows if r["study"] == "surfaces" and r["bits"] == bits]
     if not chosen:
         return ""
-    methods, body = _pivot(chosen, lambda r: (r["surface"], f"{r['height']}×{r['width']}"))
+    key_of = lambda r: (r["surface"], f"{r['height']}×{r['width']}")
+    methods, body = _pivot(chosen, key_of)
     what = "float (unquantized)" if bits == "0" else "8-bit, truncating encoder"
     note = (f"RMSE modulo the null space, height range 1; the seed's discretization "
-            f"(centred, wrap-around, scale 4); {what}; no added noise.\n\n")
-    return note + _markdown(["surface", "size"] + methods, body)
+            f"(centred, wrap-around, scale 4); {what}; no added noise.")
+    header = ["surface", "size"] + methods
+    if bits != "0" and {"telescoping", "fft"} <= set(methods):
+        # The least-squares target: at least 5× telescoping's accuracy on analytic surfaces, better
+        # on the textures.
+        header += ["telescoping ÷ least squares", "target", "met"]
+        by_key = defaultdict(dict)
+        for r in chosen:
+            by_key[key_of(r)][r["method"]] = r
+        for cells in body:
+            rows = by_key[tuple(cells[:2])]
+            ratio = _number(rows["telescoping"]["rmse"]) / _number(rows["fft"]["rmse"])
+            target = 5.0 if rows["fft"]["kind"] == "analytic" else 1.0
+            met = ratio >= target if target > 1 else ratio > target
+            cells += [f"{ratio:.1f} ×", f"≥ {target:g} ×" if target > 1 else "> 1 ×", "yes" if met else "no"]
+        note += " Least squares: the FFT solve."
+    return note + "\n\n" + _markdown(header, body)
 
 
 def discretization_table(rows: list[dict]) -> str:
