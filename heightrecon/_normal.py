@@ -28,8 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._operators import add_rows, row_at
-from ._regularization import SECOND_DIFFERENCE
+from ._discretization import Discretization
+from ._operators import add_rows, image_stencils, row_at, valid_mask
+from ._regularization import SECOND_DIFFERENCE, curvature_counts
 from ._stencil import Stencil1D
 
 Taps = tuple[tuple[int, float], ...]
@@ -96,9 +97,26 @@ def difference_term(st: Stencil1D, axis: int, scale: float, counts=None, weights
 
 def second_difference_term(n: int, axis: int, periodic: bool, scale: float, counts=None) -> SquaresTerm:
     """The curvature regularizer's term along `axis` on `n` samples: every row when `periodic`,
-    else the interior rows ``1 <= e <= n - 2``."""
-    run = (0, n) if periodic else (1, n - 1)
+    else the rows whose samples all lie on the grid."""
+    offsets = [o for o, _ in SECOND_DIFFERENCE]
+    run = (0, n) if periodic else (-min(offsets), n - max(offsets))
     return SquaresTerm(axis, SECOND_DIFFERENCE, run, periodic, (), scale, counts)
+
+
+def objective_operator(disc: Discretization, shape: tuple[int, int], *, mask=None, weights=(None, None),
+                       weight: float = 0.0):
+    """``h ↦ (σx² Dxᵀ Wp Dx + σy² Dyᵀ Wq Dy + λ Rᵀ U R) h`` of the least-squares objective: the
+    equations that count under `mask` (`valid_mask`, `curvature_counts`), the per-equation
+    `weights` ``(wp, wq)`` and the regularizer's weight ``λ``, in one fused pass."""
+    height, width = shape
+    sx, sy = disc.scale
+    terms = [difference_term(st, axis, s**2, None if v.all() else v, w)
+             for st, axis, s, v, w in zip(image_stencils(disc, shape), (-1, -2), (sx, sy),
+                                          valid_mask(disc, shape, mask), weights)]
+    if weight:
+        terms += [second_difference_term(n, axis, disc.periodic, weight, c)
+                  for n, axis, c in zip((width, height), (-1, -2), curvature_counts(disc, mask))]
+    return normal_operator(tuple(terms), shape)
 
 
 def _shift(field, offset: int, axis: int, periodic: bool):

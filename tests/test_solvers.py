@@ -229,9 +229,7 @@ def test_normal_operator_matches_dense_matrix(rule):
     """The one-pass operator CG uses is ``Dᵀ W D + λ Rᵀ R`` over the equations inside the mask,
     assembled densely from the ghost-sample matrix and the curvature reference: every rule, both
     y axes, with and without a mask and weights, on odd, even and tiny grids."""
-    from heightrecon._normal import difference_term, normal_operator, second_difference_term
-    from heightrecon._operators import image_stencils, valid_mask
-    from heightrecon._regularization import curvature_counts
+    from heightrecon._normal import objective_operator
 
     scheme, boundary = rule
     smallest = (3, 4) if scheme == "centred" else (2, 3)
@@ -248,13 +246,9 @@ def test_normal_operator_matches_dense_matrix(rule):
         expected = d.T @ (w[:, None] * d) + LAMBDA * r.T @ (rows_inside(r, inside)[:, None] * r)
 
         # The library decides what counts on its own: the equations whose samples are all inside.
-        mask = inside if masked else None
-        valid = valid_mask(disc, shape, mask)
-        terms = tuple(difference_term(st, axis, s**2, None if v.all() else v, weights)
-                      for st, axis, s, v in zip(image_stencils(disc, shape), (-1, -2), disc.scale, valid))
-        terms += tuple(second_difference_term(n, axis, disc.periodic, LAMBDA, c)
-                       for n, axis, c in zip(shape[::-1], (-1, -2), curvature_counts(disc, mask)))
-        apply = jax.jit(jax.vmap(normal_operator(terms, shape)))
+        operator = objective_operator(disc, shape, mask=inside if masked else None, weights=(weights, weights),
+                                      weight=LAMBDA)
+        apply = jax.jit(jax.vmap(operator))
         columns = apply(jnp.eye(size).reshape(size, *shape)).reshape(size, size).T
         np.testing.assert_allclose(np.asarray(columns), expected, rtol=0, atol=1e-11, err_msg=str(shape))
 

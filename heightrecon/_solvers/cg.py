@@ -13,9 +13,8 @@ import scipy.sparse
 import scipy.sparse.csgraph
 
 from .._discretization import Discretization
-from .._normal import difference_term, normal_operator, second_difference_term
-from .._operators import (axis_stencils, component_means, divergence, image_stencils, null_space,
-                          valid_mask)
+from .._normal import objective_operator
+from .._operators import axis_stencils, component_means, divergence, null_space, valid_mask
 from .._regularization import SECOND_DIFFERENCE, curvature_counts, default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
 from .._spectral import SeparableInverse, cosine_solve, dct_eigenvalues, fourier_solve
@@ -141,7 +140,8 @@ class CG(AbstractMethod):
         wq = _equation_weights(my, problem.weights_q, dtype)
         labels, count = objective_components(disc, shape, mask, weight)
         gauge_strength = sum(s**2 for s in disc.scale)
-        normal = self._normal_operator(problem, weight, mask, (mx, my))
+        normal = objective_operator(disc, shape, mask=mask, weights=(problem.weights_p, problem.weights_q),
+                                    weight=weight)
 
         def normal_matvec(h):
             # The gauge, μ Σ_c u_c u_cᵀ h over the objective's null space, makes the system
@@ -178,23 +178,6 @@ class CG(AbstractMethod):
             gauge_text += f"; checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"
         return finish(h, problem, method=self.name, gauge=gauge_text, converged=converged,
                       iterations=solution.stats["num_steps"], solver_residual=residual)
-
-    @staticmethod
-    def _normal_operator(problem: Problem, weight: float, mask, valid):
-        """``h ↦ (Dᵀ W D + λ Rᵀ U R) h`` over the equations that count (`valid`), in one fused
-        pass over the grid (see `heightrecon._normal`)."""
-        disc, shape = problem.disc, problem.shape
-        sx, sy = disc.scale
-        st_x, st_y = image_stencils(disc, shape)
-        terms = [
-            difference_term(st_x, -1, sx**2, None if valid[0].all() else valid[0], problem.weights_p),
-            difference_term(st_y, -2, sy**2, None if valid[1].all() else valid[1], problem.weights_q),
-        ]
-        if weight:
-            counts = curvature_counts(disc, mask)
-            terms += [second_difference_term(n, axis, disc.periodic, weight, c)
-                      for n, axis, c in zip((shape[1], shape[0]), (-1, -2), counts)]
-        return normal_operator(tuple(terms), shape)
 
     def _preconditioner(self, problem: Problem, weight: float, restrict, keep_outside):
         """``M``, the exact inverse of the nearest problem a transform diagonalizes, restricted to
