@@ -370,3 +370,19 @@ def speed_figure(speed: dict, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
+
+
+def precision_table(rows: list[dict]) -> str:
+    """The default call in float32: error as the user sees it beside the error modulo the null
+    space, and the checkerboard energy, per rule, storage and mask."""
+    note = ("The default call of each rule in float32 on 8- and 16-bit codes (`precision.py`): "
+            "`user` is the RMSE after removing only the mean (height range 1), `null` the RMSE "
+            "modulo the null space (unmasked only), `checker` the RMS offset of the parity classes "
+            "and `limit` the most the slopes justify; `warned`: a `CheckerboardWarning`.\n\n")
+    header = ["surface", "discretization", "storage", "mask", "method", "user", "null", "checker",
+              "limit", "warned", "iterations"]
+    body = [[r["surface"], r["disc"], f"{r['bits']}-bit", "disk" if r["masked"] == "True" else "—",
+             r["method"], _sci(_number(r["rmse_user"])), _sci(_number(r["rmse_null"])),
+             _sci(_number(r["checkerboard"])), _sci(_number(r["checkerboard_limit"])),
+             "yes" if r["warned"] == "True" else "no", r["iterations"]] for r in rows]
+    return note + _markdown(header, body)

@@ -84,6 +84,9 @@ def machine() -> dict:
     }
 
 
+SUITES = ("accuracy", "precision", "speed")
+
+
 def _suite(name: str, mode: str, out: Path) -> tuple[float, float]:
     """Run one suite in its own process: (wall seconds, CPU seconds of it and its children)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -101,6 +104,8 @@ def regenerate(out: Path) -> dict[str, str]:
         rows = report.read_csv(out / "accuracy.csv")
         tables.update(report.accuracy_tables(rows))
         report.accuracy_figures(rows, out / "figures")
+    if (out / "precision.csv").exists():
+        tables["precision"] = report.precision_table(report.read_csv(out / "precision.csv"))
     if (out / "speed.json").exists():
         speed = json.loads((out / "speed.json").read_text())
         tables.update(report.speed_tables(speed))
@@ -143,7 +148,7 @@ def main(argv=None) -> None:
     group.add_argument("--report", type=Path, metavar="FOLDER",
                        help="regenerate tables and figures of FOLDER from its CSV and JSON")
     parser.add_argument("--out", type=Path, help="results folder (default results/quick or results/full)")
-    parser.add_argument("--only", choices=("accuracy", "speed"), help="run one suite")
+    parser.add_argument("--only", choices=SUITES, help="run one suite")
     args = parser.parse_args(argv)
 
     if args.report:
@@ -155,7 +160,7 @@ def main(argv=None) -> None:
     out = (args.out or HERE / "results" / mode).resolve()
     out.mkdir(parents=True, exist_ok=True)
     meta = {"mode": mode, **machine(), "seconds": {}, "cpu_seconds": {}}
-    for suite in ("accuracy", "speed"):
+    for suite in SUITES:
         if args.only in (None, suite):
             print(f"== {suite} ({mode})", flush=True)
             wall, cpu = _suite(suite, mode, out)

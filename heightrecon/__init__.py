@@ -2,66 +2,74 @@
 
 The normal map and its inverse share one `Discretization` (D. Eberly, "Reconstructing a Height
 Field from a Normal Map", Sections 2–3): the forward model makes maps, `reconstruct` inverts them.
+
+The public names are imported on first use (PEP 562), so that ``import heightrecon`` and the
+command line start without loading JAX until a name that needs it is used.
 """
 
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
-
-from . import conventions, io, surfaces
-
-from ._discretization import Discretization, seed_example
-from ._encoding import compress, decode, decompress, encode, quantization_step
-from ._forward import height_gradient, intensity, normals_from_height, normals_from_slopes
-from ._metrics import error_modulo_null_space, rmse_modulo_null_space
-from ._operators import (
-    NullSpace,
-    divergence,
-    gradient_matrix,
-    gradient_operator,
-    null_space,
-)
-from ._reconstruct import METHODS, choose_method, reconstruct, slopes_from_normals
-from ._regularization import default_weight
-from ._solvers import CG, DCT, FFT, NotConvergedError, Telescoping
-from ._solution import AbstractMethod, Problem, Reconstruction
 
 try:
     __version__ = version("heightrecon")
 except PackageNotFoundError:  # running from a source tree that was never installed
     __version__ = "0.0.0"
 
-__all__ = [
-    "AbstractMethod",
-    "CG",
-    "DCT",
-    "FFT",
-    "METHODS",
-    "NotConvergedError",
-    "Discretization",
-    "NullSpace",
-    "Problem",
-    "Reconstruction",
-    "Telescoping",
-    "choose_method",
-    "conventions",
-    "compress",
-    "decode",
-    "decompress",
-    "default_weight",
-    "divergence",
-    "encode",
-    "error_modulo_null_space",
-    "gradient_matrix",
-    "gradient_operator",
-    "height_gradient",
-    "intensity",
-    "io",
-    "normals_from_height",
-    "normals_from_slopes",
-    "null_space",
-    "quantization_step",
-    "reconstruct",
-    "rmse_modulo_null_space",
-    "seed_example",
-    "slopes_from_normals",
-    "surfaces",
-]
+#: Each public name and the submodule that defines it; a submodule maps to itself.
+_SOURCES = {
+    "conventions": "conventions",
+    "io": "io",
+    "surfaces": "surfaces",
+    "Discretization": "_discretization",
+    "seed_example": "_discretization",
+    "compress": "_encoding",
+    "decode": "_encoding",
+    "decompress": "_encoding",
+    "encode": "_encoding",
+    "quantization_step": "_encoding",
+    "height_gradient": "_forward",
+    "intensity": "_forward",
+    "normals_from_height": "_forward",
+    "normals_from_slopes": "_forward",
+    "error_modulo_null_space": "_metrics",
+    "rmse_modulo_null_space": "_metrics",
+    "NullSpace": "_operators",
+    "divergence": "_operators",
+    "gradient_matrix": "_operators",
+    "gradient_operator": "_operators",
+    "null_space": "_operators",
+    "METHODS": "_reconstruct",
+    "choose_method": "_reconstruct",
+    "reconstruct": "_reconstruct",
+    "slopes_from_normals": "_reconstruct",
+    "default_weight": "_regularization",
+    "CG": "_solvers",
+    "DCT": "_solvers",
+    "FFT": "_solvers",
+    "NotConvergedError": "_solvers",
+    "NumericalPrecisionWarning": "_solvers",
+    "Telescoping": "_solvers",
+    "AbstractMethod": "_solution",
+    "CheckerboardWarning": "_solution",
+    "Problem": "_solution",
+    "Reconstruction": "_solution",
+    "HalfPrecisionWarning": "_validate",
+    "SteepNormalsWarning": "_validate",
+}
+
+__all__ = sorted(_SOURCES)
+
+
+def __getattr__(name: str):
+    """Import the submodule that defines public `name` on first use, and keep the value."""
+    source = _SOURCES.get(name)
+    if source is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module = import_module(f"{__name__}.{source}")
+    value = module if source == name else getattr(module, name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

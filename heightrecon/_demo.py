@@ -1,4 +1,9 @@
-"""The main job on built-in data: make an 8-bit normal map the seed's way and invert it."""
+"""The main job on built-in data: make an 8-bit normal map the seed's way and invert it.
+
+The map records its convention, discretization and rounding (as `heightrecon normals` does), so
+``heightrecon height heightrecon-demo/normal_map.png -o h.png`` reads it with the settings that
+made it.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +17,8 @@ from ._encoding import encode
 from ._forward import normals_from_height
 from ._metrics import error_modulo_null_space
 from ._reconstruct import reconstruct
-from .io import write_image
+from .conventions import Convention
+from .io import write_image, write_normal_map
 from .surfaces import bricks
 
 
@@ -27,19 +33,23 @@ def run_demo(out: Path, *, size: int = 256, methods=("telescoping", "fft"), over
              echo=print) -> dict:
     """Procedural bricks → 8-bit normal map (seed's example settings) → heights; writes PNGs.
 
-    Each method is timed on its second call, after compiling on the first.
+    The normal map records the seed's convention, discretization and truncation. Each method is
+    timed on its second call, after compiling on the first.
     """
     out = Path(out)
     disc = seed_example()
     truth = bricks((size, size))
     echo(f"heightrecon demo: procedural bricks {size}x{size}, {_describe(disc)}, 8-bit truncation")
-    codes = np.asarray(encode(normals_from_height(truth, disc), bits=8, rounding="truncate"))
+    normals = np.asarray(normals_from_height(truth, disc))
+    codes = np.asarray(encode(normals, bits=8, rounding="truncate"))
     paths = {"normal_map": out / "normal_map.png"}
     planned = [paths["normal_map"]] + [out / f"height_{m}.png" for m in methods]
     existing = [str(p) for p in planned if p.exists()]
     if existing and not overwrite:
         raise ValueError(f"{existing[0]}: file exists; pass --overwrite to replace the demo's outputs.")
-    write_image(paths["normal_map"], codes, overwrite=overwrite)
+    write_normal_map(paths["normal_map"], normals, bits=8, rounding="truncate",
+                     convention=Convention.from_discretization(disc), disc=disc,
+                     overwrite=overwrite)
     results = {}
     for method in methods:
         reconstruct(codes, disc, method=method, rounding="truncate").height.block_until_ready()

@@ -104,10 +104,13 @@ def second_difference_term(n: int, axis: int, periodic: bool, scale: float, coun
 
 
 def objective_operator(disc: Discretization, shape: tuple[int, int], *, mask=None, weights=(None, None),
-                       weight: float = 0.0):
+                       weight: float = 0.0, split: bool = False):
     """``h ↦ (σx² Dxᵀ Wp Dx + σy² Dyᵀ Wq Dy + λ Rᵀ U R) h`` of the least-squares objective: the
     equations that count under `mask` (`valid_mask`, `curvature_counts`), the per-equation
-    `weights` ``(wp, wq)`` and the regularizer's weight ``λ``, in one fused pass."""
+    `weights` ``(wp, wq)`` and the regularizer's weight ``λ``, in one fused pass.
+
+    With `split`, the pass returns the data part ``Dᵀ W D h`` and the regularizer's part
+    ``λ Rᵀ U R h`` apart (two outputs of the same loop)."""
     height, width = shape
     sx, sy = disc.scale
     terms = [difference_term(st, axis, s**2, None if v.all() else v, w)
@@ -116,7 +119,8 @@ def objective_operator(disc: Discretization, shape: tuple[int, int], *, mask=Non
     if weight:
         terms += [second_difference_term(n, axis, disc.periodic, weight, c)
                   for n, axis, c in zip((width, height), (-1, -2), curvature_counts(disc, mask))]
-    return normal_operator(tuple(terms), shape)
+    groups = (0, 0, 1, 1)[:len(terms)] if split else None
+    return normal_operator(tuple(terms), shape, groups)
 
 
 def _shift(field, offset: int, axis: int, periodic: bool):
@@ -154,13 +158,17 @@ def _row_of(field, e: int, axis: int):
     return field[:, e:e + 1] if axis == -1 else field[e:e + 1, :]
 
 
-def normal_operator(terms: tuple[SquaresTerm, ...], shape: tuple[int, int]):
+def normal_operator(terms: tuple[SquaresTerm, ...], shape: tuple[int, int], groups=None):
     """``h ↦ Σ_terms Kᵀ U K h`` on ``(..., H, W)`` grids, the runs in one fused pass and the
     boundary rows as updates in place (see the module docstring).
+
+    `groups`, one integer per term: the sums over the terms of each group, returned as a tuple
+    in group order, instead of one sum.
 
     The counts and weights are shifted here, once, so that the returned function only reads them.
     """
     height, width = shape
+    group_of = {id(term): 0 if groups is None else group for term, group in zip(terms, groups or terms)}
     halo = max(abs(o_l - o_k) for term in terms for o_k, _ in term.taps for o_l, _ in term.taps)
     runs, boundary = [], []
     for term in terms:
@@ -195,20 +203,23 @@ def normal_operator(terms: tuple[SquaresTerm, ...], shape: tuple[int, int]):
             cols = slice(halo + offset, halo + offset + width) if axis == -1 else slice(halo, halo + width)
             return padded[periodic][..., rows, cols]
 
-        total = None
+        totals = {}
         for term, o_k, coef, counts, weights in runs:
             difference = sum(a_l * shifted(o_l - o_k, term.axis, term.periodic) for o_l, a_l in term.taps)
             difference = coef * weigh(difference, counts, weights, h.dtype)
-            total = difference if total is None else total + difference
-        updates = {-1: {}, -2: {}}
+            group = group_of[id(term)]
+            totals[group] = difference if group not in totals else totals[group] + difference
+        updates = {}
         for term, samples, counts, weights in boundary:
             axis = term.axis % h.ndim
             value = weigh(sum(a * row_at(h, s, axis) for s, a in samples), counts, weights, h.dtype)
+            rows = updates.setdefault((group_of[id(term)], term.axis), {})
             for s, a in samples:
-                updates[term.axis].setdefault(s, []).append(term.scale * a * value)
-        for axis, rows in updates.items():
-            if rows:
-                total = add_rows(total, rows, axis % h.ndim)
-        return total
+                rows.setdefault(s, []).append(term.scale * a * value)
+        for (group, axis), rows in updates.items():
+            totals[group] = add_rows(totals[group], rows, axis % h.ndim)
+        if groups is None:
+            return totals[0]
+        return tuple(totals[group] for group in sorted(totals))
 
     return apply

@@ -15,8 +15,11 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
 
 from ._discretization import Discretization
+from ._regularization import SECOND_DIFFERENCE, curvature_counts
 from ._stencil import Stencil1D, components_1d, stencil_1d
 
 
@@ -387,28 +390,38 @@ class NullSpace:
 FEW_COMPONENTS = 4
 
 
-def component_means(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
-    """Each pixel's mean of `h` over its component: `labels` ``(H, W)`` names components
-    ``0 … count-1``, or -1 for a pixel in none, which gets 0. `h` may have leading batch axes."""
+def component_sums(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
+    """``Uᵀ h``: the sum of `h` over each component, shape ``(..., count)``. `labels` ``(H, W)``
+    names components ``0 … count-1``, or -1 for a pixel in none. `h` may have leading batch axes."""
     pixels = (-2, -1)
-    if count == 1 and (labels == 0).all():
-        return jnp.broadcast_to(jnp.mean(h, axis=pixels, keepdims=True), h.shape)
+    if count <= FEW_COMPONENTS:
+        return jnp.stack([jnp.sum(jnp.where(labels == c, h, 0), axis=pixels) for c in range(count)], axis=-1)
+    # Pixels in no component are summed into an extra segment, which is dropped.
+    ids = np.where(labels >= 0, labels, count).reshape(-1)
+    flat = jnp.moveaxis(h.reshape(h.shape[:-2] + (-1,)), -1, 0)
+    return jnp.moveaxis(jax.ops.segment_sum(flat, ids, count + 1)[:count], 0, -1)
+
+
+def spread_components(values: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
+    """``U c``: each pixel gets its component's entry of `values` ``(..., count)``; 0 in none."""
     if count <= FEW_COMPONENTS:
         out = None
         for c in range(count):
-            member = labels == c
-            mean = jnp.sum(jnp.where(member, h, 0), axis=pixels, keepdims=True) / int(member.sum())
-            term = jnp.where(member, mean, 0)
+            term = jnp.where(labels == c, values[..., c, None, None], 0)
             out = term if out is None else out + term
         return out
-    # Pixels in no component are summed into an extra segment, whose mean is then read as 0.
-    ids = np.where(labels >= 0, labels, count).reshape(-1)
-    flat = jnp.moveaxis(h.reshape(h.shape[:-2] + (-1,)), -1, 0)
-    sizes = np.maximum(np.bincount(ids, minlength=count + 1)[:count], 1)
-    sums = jax.ops.segment_sum(flat, ids, count + 1)[:count]
-    means = sums / jnp.asarray(sizes, h.dtype).reshape((count,) + (1,) * (h.ndim - 2))
-    means = jnp.concatenate([means, jnp.zeros_like(means[:1])])
-    return jnp.moveaxis(means[ids], 0, -1).reshape(h.shape)
+    padded = jnp.concatenate([values, jnp.zeros_like(values[..., :1])], axis=-1)
+    return padded[..., np.where(labels >= 0, labels, count)]
+
+
+def component_means(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
+    """Each pixel's mean of `h` over its component: `labels` ``(H, W)`` names components
+    ``0 … count-1``, or -1 for a pixel in none, which gets 0. `h` may have leading batch axes."""
+    if count == 1 and (labels == 0).all():
+        return jnp.broadcast_to(jnp.mean(h, axis=(-2, -1), keepdims=True), h.shape)
+    sizes = np.maximum(np.bincount(labels[labels >= 0], minlength=count), 1)
+    means = component_sums(h, labels, count) / jnp.asarray(sizes, h.dtype)
+    return spread_components(means, labels, count)
 
 
 @functools.lru_cache(maxsize=128)
@@ -432,3 +445,44 @@ def null_space(disc: Discretization, shape: tuple[int, int]) -> NullSpace:
     labels.setflags(write=False)
     roots = tuple((ry, rx) for ry in roots_y for rx in roots_x)
     return NullSpace(labels, roots)
+
+
+def objective_components(disc: Discretization, shape, mask: np.ndarray | None, weight: float):
+    """Label each pixel inside `mask` by the connected component of the objective's graph.
+
+    The graph joins the two samples of every counted slope equation and, when ``λ > 0``, the three
+    samples of every counted second difference. Its components span the null space of the normal
+    equations; the gauge gives each one mean height 0. Pixels outside the mask get label -1.
+    Unmasked wrap-around rules take the gradient's own components (see below).
+    """
+    height, width = shape
+    if mask is None and (weight == 0 or disc.periodic):
+        # Under wrap-around the regularizer is circulant: it maps the complement of the
+        # gradient's null space to itself, so the exact solution has no component in that null
+        # space (the centred checkerboards), and the gauge sets each one to 0 exactly.
+        ns = null_space(disc, shape)
+        return np.asarray(ns.labels), ns.dimension
+    if mask is None:
+        return np.zeros(shape, int), 1
+    m = np.asarray(mask, bool)
+    index = np.arange(height * width).reshape(shape)
+    st_x, st_y = axis_stencils(disc, shape)
+    mx, my = valid_mask(disc, shape, m)
+    rows_y = index[::-1] if disc.y_axis == "up" else index
+    my_frame = my[::-1] if disc.y_axis == "up" else my
+    a = [index[:, st_x.plus][mx], rows_y[st_y.plus, :][my_frame]]
+    b = [index[:, st_x.minus][mx], rows_y[st_y.minus, :][my_frame]]
+    if weight > 0:
+        for axis, counts in zip((1, 0), curvature_counts(disc, m)):
+            for offset, _ in SECOND_DIFFERENCE:
+                if offset:  # joins sample e to sample e + offset
+                    a.append(index[counts])
+                    b.append(np.roll(index, -offset, axis)[counts])
+    a, b = np.concatenate(a), np.concatenate(b)
+    graph = scipy.sparse.coo_matrix((np.ones(a.size), (a, b)), shape=(height * width,) * 2)
+    _, labels = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    labels = labels.reshape(shape)
+    inside = np.unique(labels[m])
+    relabel = np.full(labels.max() + 1, -1)
+    relabel[inside] = np.arange(inside.size)
+    return np.where(m, relabel[labels], -1), inside.size

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 
 import equinox as eqx
 import jax
@@ -14,7 +15,7 @@ from ._discretization import Discretization
 from ._encoding import decode_codes, quantization_step, storage_bits
 from ._forward import slopes_of_normals
 from ._operators import null_space, pixels_read
-from ._solution import AbstractMethod, Problem, Reconstruction, StaticMask
+from ._solution import AbstractMethod, CheckerboardWarning, Problem, Reconstruction, StaticMask
 from ._solvers import CG, DCT, FFT, NotConvergedError, Telescoping
 from ._validate import (
     as_float_array,
@@ -175,7 +176,24 @@ def reconstruct(
             f"residual {float(np.max(result.solver_residual)):.2e}). Raise max_steps, loosen rtol, "
             f"or pass {type(solver).__name__}(throw=False) to get the unconverged result."
         )
+    _warn_of_checkerboard(result)
     return result
+
+
+def _warn_of_checkerboard(result: Reconstruction) -> None:
+    """Warn when the result's checkerboard offsets exceed what the slopes justify (eager calls)."""
+    if not is_concrete(result.checkerboard):
+        return
+    offsets, limits = np.asarray(result.checkerboard), np.asarray(result.checkerboard_limit)
+    if np.any(offsets > limits):
+        worst = int(np.argmax(offsets - limits))
+        warnings.warn(
+            f"the {result.method} reconstruction carries checkerboard offsets of "
+            f"{offsets.flat[worst]:.3g} between the centred parity classes, more than the "
+            f"{limits.flat[worst]:.3g} the map's slopes justify: they are an artefact, not the map's "
+            "height. Enable float64 (jax.config.update('jax_enable_x64', True)), raise the "
+            "regularization, or use method='telescoping' with known free_constants.",
+            CheckerboardWarning, stacklevel=3)
 
 
 def _static_mask(mask, shape: tuple[int, int]) -> StaticMask | None:

@@ -13,7 +13,15 @@ import numpy as np
 
 from ._discretization import Discretization
 from ._forward import slopes_of_normals
-from ._operators import divergence, divergence_of, gradient, padded_divergence, valid_mask
+from ._operators import (
+    component_means,
+    divergence,
+    divergence_of,
+    gradient,
+    objective_components,
+    padded_divergence,
+    valid_mask,
+)
 
 
 class Reconstruction(eqx.Module):
@@ -33,6 +41,13 @@ class Reconstruction(eqx.Module):
     - `gradient_residual`: root-mean-square of ``D h - g`` over the equations, in slope units.
     - `converged`, `iterations`, `solver_residual`: the state of an iterative solve (direct methods
       report `True`, 0 and 0).
+    - `checkerboard`: the root-mean-square offset of the gradient's null-space components from
+      their region's mean — for centred differences, the parity classes (Section 3.2's
+      checkerboards), which the slopes cannot see; 0 where the null space is the mean alone.
+    - `checkerboard_limit`: the largest such offset the map's slopes can justify,
+      ``mean |p| / σx + mean |q| / σy``: neighbouring parity classes of a height field differ
+      by at most a one-pixel step on average, about half the centred difference. A larger
+      `checkerboard` is not the map's height (see `heightrecon.CheckerboardWarning`).
     - `method`: the name of the method that produced it.
     """
 
@@ -44,6 +59,8 @@ class Reconstruction(eqx.Module):
     converged: jax.Array
     iterations: jax.Array
     solver_residual: jax.Array
+    checkerboard: jax.Array
+    checkerboard_limit: jax.Array
     method: str = eqx.field(static=True)
     gauge: str = eqx.field(static=True)
     root_pixels: tuple[tuple[int, int], ...] = eqx.field(static=True)
@@ -142,6 +159,35 @@ class AbstractMethod(eqx.Module):
 
     def check(self, problem: Problem) -> None:
         """Raise `ValueError` if this method cannot solve `problem` (wrong rule, mask, weights)."""
+
+
+class CheckerboardWarning(UserWarning):
+    """A reconstruction carries more energy in the centred checkerboard modes than the map's
+    slopes can justify: an artefact of the solve, not the map's height."""
+
+
+def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
+    """`Reconstruction.checkerboard` and `Reconstruction.checkerboard_limit` of `h`."""
+    disc, shape = problem.disc, problem.shape
+    mask = None if problem.mask is None else problem.mask.array
+    null_labels, null_count = objective_components(disc, shape, mask, 0.0)
+    if mask is None:
+        region_labels, region_count = np.zeros(shape, int), 1
+    else:
+        region_labels, region_count = objective_components(disc, shape, mask, 1.0)
+    batch = h.shape[:-2]
+    if null_count == region_count:
+        zero = jnp.zeros(batch, h.dtype)
+        return zero, zero
+    offsets = (component_means(h, null_labels, null_count)
+               - component_means(h, region_labels, region_count))
+    inside = null_labels >= 0
+    energy = jnp.sum(jnp.where(inside, offsets, 0) ** 2, axis=(-2, -1)) / int(inside.sum())
+    valid_p, valid_q = valid_mask(disc, shape, mask)
+    sx, sy = disc.scale
+    steps = [jnp.sum(jnp.where(valid, jnp.abs(slope), 0), axis=(-2, -1)) / (s * max(int(valid.sum()), 1))
+             for slope, valid, s in ((problem.p, valid_p, sx), (problem.q, valid_q, sy))]
+    return jnp.sqrt(energy), (steps[0] + steps[1]).astype(h.dtype)
 
 
 def gradient_rms(h: jax.Array, problem: Problem) -> jax.Array:

@@ -98,15 +98,31 @@ class SeparableInverse:
     x_part: np.ndarray
     y_part: np.ndarray
     null_value: float = 0.0
+    x_null: np.ndarray | None = None
+    y_null: np.ndarray | None = None
 
     @classmethod
-    def pseudo_inverse(cls, x_part, y_part) -> "SeparableInverse":
-        """The inverse on the range, 0 on the null space: frequencies where both parts are at
-        most `NULL_THRESHOLD` of the largest symbol (the parts are eigenvalues of positive
-        semi-definite operators, so a vanishing sum means both parts vanish)."""
+    def pseudo_inverse(cls, x_part, y_part, *, data_parts=None) -> "SeparableInverse":
+        """The inverse on the range, `null_value` (0) on the null space: frequencies where both
+        parts are at most `NULL_THRESHOLD` of the largest symbol (the parts are eigenvalues of
+        positive semi-definite operators, so a vanishing sum means both parts vanish).
+
+        `data_parts`, the parts of ``DᵀD`` alone when the symbol adds a regularizer: where both
+        of those vanish, the frequency is a null mode of the gradient, and the inverse there is
+        `null_value` whatever the regularizer adds. The right-hand side ``Dᵀ g`` is exactly 0 at
+        those frequencies, so the exact solution is too; dividing its rounding residue by ``λ R̂``
+        instead would put ``ε / λ`` into the centred checkerboards (at 16 bits in float32, more
+        than the height range).
+        """
         x_part, y_part = np.asarray(x_part, np.float64), np.asarray(y_part, np.float64)
         threshold = NULL_THRESHOLD * (x_part.max() + y_part.max())
-        return cls(np.where(x_part > threshold, x_part, 0.0), np.where(y_part > threshold, y_part, 0.0))
+        x_null = y_null = None
+        if data_parts is not None:
+            x_data, y_data = (np.asarray(part, np.float64) for part in data_parts)
+            data_threshold = NULL_THRESHOLD * (x_data.max() + y_data.max())
+            x_null, y_null = x_data <= data_threshold, y_data <= data_threshold
+        return cls(np.where(x_part > threshold, x_part, 0.0), np.where(y_part > threshold, y_part, 0.0),
+                   x_null=x_null, y_null=y_null)
 
     def definite(self) -> "SeparableInverse":
         """The same inverse with the largest value on the null space, so that it is definite."""
@@ -126,6 +142,8 @@ class SeparableInverse:
         y, x = jnp.asarray(self.y_part[rows], dtype), jnp.asarray(self.x_part[cols], dtype)
         symbol = y[:, None] + x[None, :]
         positive = symbol > 0
+        if self.x_null is not None:
+            positive &= ~(self.y_null[rows][:, None] & self.x_null[cols][None, :])
         return jnp.where(positive, 1 / jnp.where(positive, symbol, 1), jnp.asarray(self.null_value, dtype))
 
 

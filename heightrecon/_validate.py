@@ -6,9 +6,23 @@ shapes are checked, so check inputs once outside the compiled function.
 
 from __future__ import annotations
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+
+class HalfPrecisionWarning(UserWarning):
+    """Half-precision input (float16, bfloat16) is computed in float32."""
+
+
+class SteepNormalsWarning(UserWarning):
+    """Normals so close to horizontal that their slopes are not to be trusted."""
+
+
+#: Normals with ``z`` below this (slopes above ~100) are reported as near-horizontal.
+STEEP_Z = 0.01
 
 
 def is_concrete(x) -> bool:
@@ -25,8 +39,14 @@ def as_float_array(x, name: str) -> jax.Array:
     dtype = np.dtype(x.dtype)
     if dtype.kind in "iub":
         return jnp.asarray(x, dtype=jnp.result_type(float))
-    if dtype.kind != "f":
+    if dtype.kind != "f" and dtype != jnp.bfloat16:
         raise ValueError(f"{name} must be real-valued; got dtype {dtype}.")
+    if jnp.finfo(dtype).bits < 32:
+        # Half precision has 3 significant digits: a 16-bit map does not fit it, and neither
+        # JAX's FFT nor a tolerance of CG is defined for it.
+        warnings.warn(f"{name} of dtype {dtype} are computed in float32 (half precision holds three "
+                      "digits, too few for the solve).", HalfPrecisionWarning, stacklevel=3)
+        return jnp.asarray(x, dtype=jnp.float32)
     return jnp.asarray(x)
 
 
@@ -79,6 +99,14 @@ def check_facing(z: np.ndarray, name: str, mask=None) -> None:
             f"{name} has {int(np.count_nonzero(z <= 0))} pixel(s) with z <= 0{where}, which no "
             f"height field produces (Eq 1). {fix}"
         )
+    steep = int(np.count_nonzero(z < STEEP_Z)) if np.size(z) else 0
+    if steep:
+        warnings.warn(
+            f"{name} has {steep} near-horizontal normal(s) (z < {STEEP_Z}, slopes up to "
+            f"{float(np.sqrt(1 - z.min() ** 2) / z.min()):.3g}): a slope that steep is seldom "
+            "measured, and each one can dominate the height. Leave them out with "
+            f"mask=normals[..., 2] >= {STEEP_Z}, or down-weight them with weights=normals[..., 2] ** 2.",
+            SteepNormalsWarning, stacklevel=4)
 
 
 def _where_and_fix(mask, first: str) -> tuple[str, str]:

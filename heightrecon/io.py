@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import os
 import tempfile
 import warnings
@@ -19,8 +20,6 @@ from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
-
-from ._encoding import decode, encode, storage_bits
 
 #: File suffixes the readers and writers accept.
 SUFFIXES = (".png", ".tif", ".tiff", ".exr", ".npy")
@@ -141,6 +140,15 @@ def _read_npy(path: Path) -> tuple[np.ndarray, dict]:
     return pixels, {"channels": names.get(pixels.shape[2], tuple(f"c{k}" for k in range(pixels.shape[2])))}
 
 
+def check_readable(path) -> Path:
+    """Raise `ValueError` naming `path` unless it is a non-empty file of a supported type;
+    returns `path`. A cheap check before any work; `read_pixels` makes it too."""
+    path = Path(path)
+    _suffix(path)
+    _check_file(path)
+    return path
+
+
 def read_pixels(path) -> tuple[np.ndarray, dict]:
     """Pixels of `path` at the file's native type, shape ``(H, W, C)``, and its metadata.
 
@@ -205,15 +213,18 @@ def _check_storable(path: Path, suffix: str, dtype: np.dtype) -> None:
 
 
 def _write_oiio(tmp: str, spec: oiio.ImageSpec, pixels: np.ndarray, path: Path) -> None:
+    def detail(message: str) -> str:  # OpenImageIO names the temporary file: name the user's
+        return _clean(message).replace(tmp, str(path)).replace(os.path.basename(tmp), path.name)
+
     out = oiio.ImageOutput.create(tmp)
     if out is None:
-        raise ValueError(f"{path}: cannot write this format ({_clean(oiio.geterror())}).")
+        raise ValueError(f"{path}: cannot write this format ({detail(oiio.geterror())}).")
     if not out.open(tmp, spec):
-        raise ValueError(f"{path}: cannot open for writing ({_clean(out.geterror())}).")
+        raise ValueError(f"{path}: cannot open for writing ({detail(out.geterror())}).")
     ok = out.write_image(pixels)
     error = out.geterror()
     if not out.close() or not ok:
-        raise ValueError(f"{path}: write failed ({_clean(error or out.geterror())}).")
+        raise ValueError(f"{path}: write failed ({detail(error or out.geterror())}).")
 
 
 def _write_npy(tmp: str, pixels: np.ndarray) -> None:
@@ -247,52 +258,144 @@ def _umask() -> int:
     return mask
 
 
-def write_image(path, pixels: np.ndarray, *, overwrite: bool = False,
-                attributes: dict | None = None) -> Path:
-    """Write `pixels` ``(H, W)`` or ``(H, W, C)`` to `path` at their own type, atomically.
+#: What `os.link` raises where the file system has no hard links.
+_NO_HARD_LINKS = {errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EMLINK, errno.ENOSYS,
+                  errno.EXDEV}
 
-    The image goes to a temporary file in the same folder, renamed into place once complete, so an
-    interrupted write never leaves a half-written file and an old file stays intact until then.
-    An existing file is kept unless `overwrite`. PNG takes `uint8`/`uint16`, TIFF also `float32`,
-    EXR `float16`/`float32`, `.npy` any numeric array. `attributes` become file metadata (PNG text
-    chunks, EXR header attributes); they are not stored in `.npy` files.
+
+def _existing_ancestor(path: Path) -> Path:
+    """The nearest folder above `path` that exists (`path`'s own folder if it does)."""
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return folder
+
+
+def check_writable(path, *, overwrite: bool = False) -> Path:
+    """Raise `ValueError` naming `path` unless `write_image` can create it; returns `path`.
+
+    Checks what can go wrong before any work is done: an unsupported suffix, a folder of that name,
+    an existing file (unless `overwrite`), and a folder that cannot be written into or created (a
+    read-only folder or file system, or a file where a folder should be). Missing folders are
+    created by `write_image`; here the nearest existing one is tried with a temporary file.
     """
     path = Path(path)
-    suffix = _suffix(path)
-    if path.exists() and not overwrite:
-        raise ValueError(f"{path}: file exists; pass overwrite=True (--overwrite) to replace it.")
+    _suffix(path)
     if path.is_dir():
         raise ValueError(f"{path}: is a folder, not a file name.")
+    if (path.exists() or path.is_symlink()) and not overwrite:
+        raise ValueError(f"{path}: file exists; pass overwrite=True to replace it.")
+    folder = _existing_ancestor(path)
+    if not folder.is_dir():
+        raise ValueError(f"{path}: {folder} is a file, not a folder; choose another path.")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{path.stem}-", dir=folder)
+    except OSError as error:
+        raise ValueError(f"{path}: cannot write into the folder {folder} "
+                         f"({error.strerror or error}); choose another path.") from None
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
+def _publish(tmp: str, path: Path, overwrite: bool) -> None:
+    """Move the finished file `tmp` to `path`; without `overwrite`, never replace a file there.
+
+    The name is taken atomically: a hard link fails if `path` exists, even if another program
+    created it since `check_writable`. Where hard links are not supported, an empty placeholder
+    made with ``O_EXCL`` claims the name and the file then replaces it.
+    """
+    if overwrite:
+        os.replace(tmp, path)
+        return
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise _lost_race(path) from None
+    except OSError as error:
+        if error.errno not in _NO_HARD_LINKS:
+            raise
+        _publish_by_placeholder(tmp, path)
+
+
+def _publish_by_placeholder(tmp: str, path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise _lost_race(path) from None
+    os.close(fd)
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(path)
+        raise
+
+
+def _lost_race(path: Path) -> ValueError:
+    return ValueError(f"{path}: file exists (another program created it while this one was "
+                      "working; it was kept); pass overwrite=True to replace it.")
+
+
+def _storable(path: Path, suffix: str, pixels) -> np.ndarray:
+    """`pixels` as an array the format of `suffix` stores, or `ValueError`."""
     pixels = np.ascontiguousarray(pixels)
     if suffix == ".npy":
         if pixels.dtype.kind not in "uif" or pixels.ndim not in (2, 3):
             raise ValueError(f"{path}: expected a numeric (H, W) or (H, W, C) array; got "
                              f"{pixels.dtype} {pixels.shape}.")
-    else:
-        if pixels.ndim == 2:
-            pixels = pixels[:, :, None]  # OpenImageIO writes a 2-D array wrongly
-        if pixels.ndim != 3:
-            raise ValueError(f"pixels must have shape (H, W) or (H, W, C); got {pixels.shape}.")
-        _check_storable(path, suffix, pixels.dtype)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
+        return pixels
+    if pixels.ndim == 2:
+        pixels = pixels[:, :, None]  # OpenImageIO writes a 2-D array wrongly
+    if pixels.ndim != 3:
+        raise ValueError(f"pixels must have shape (H, W) or (H, W, C); got {pixels.shape}.")
+    _check_storable(path, suffix, pixels.dtype)
+    return pixels
+
+
+def _image_spec(suffix: str, pixels: np.ndarray, attributes: dict | None) -> oiio.ImageSpec:
+    height, width, channels = pixels.shape
+    spec = oiio.ImageSpec(width, height, channels, _OIIO_TYPES[pixels.dtype])
+    spec.attribute("oiio:ColorSpace", "Raw")  # no sRGB/gamma chunks: the values are data
+    spec.attribute("oiio:UnassociatedAlpha", 1)
+    attributes = dict(attributes or {})
+    if suffix in (".tif", ".tiff"):
+        attributes = _tiff_attributes(attributes)
+    for key, value in attributes.items():
+        spec.attribute(key, value)
+    return spec
+
+
+def write_image(path, pixels: np.ndarray, *, overwrite: bool = False,
+                attributes: dict | None = None) -> Path:
+    """Write `pixels` ``(H, W)`` or ``(H, W, C)`` to `path` at their own type, atomically.
+
+    The image goes to a temporary file in the same folder, moved into place once complete, so an
+    interrupted write never leaves a half-written file and an old file stays intact until then.
+    An existing file is kept unless `overwrite`, also one that another program creates while this
+    one writes. Missing folders are created. PNG takes `uint8`/`uint16`, TIFF also `float32`, EXR
+    `float16`/`float32`, `.npy` any numeric array. `attributes` become file metadata (PNG text
+    chunks, EXR header attributes); they are not stored in `.npy` files. Every failure is a
+    `ValueError` naming `path`.
+    """
+    path = Path(path)
+    suffix = _suffix(path)
+    pixels = _storable(path, suffix, pixels)
+    check_writable(path, overwrite=overwrite)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
+    except OSError as error:
+        raise ValueError(f"{path}: cannot write ({error.strerror or error}).") from None
     os.close(fd)
     try:
         if suffix == ".npy":
             _write_npy(tmp, pixels)
         else:
-            height, width, channels = pixels.shape
-            spec = oiio.ImageSpec(width, height, channels, _OIIO_TYPES[pixels.dtype])
-            spec.attribute("oiio:ColorSpace", "Raw")  # no sRGB/gamma chunks: the values are data
-            spec.attribute("oiio:UnassociatedAlpha", 1)
-            attributes = dict(attributes or {})
-            if suffix in (".tif", ".tiff"):
-                attributes = _tiff_attributes(attributes)
-            for key, value in attributes.items():
-                spec.attribute(key, value)
-            _write_oiio(tmp, spec, pixels, path)
+            _write_oiio(tmp, _image_spec(suffix, pixels, attributes), pixels, path)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes files private; give the usual mode
-        os.replace(tmp, path)
+        _publish(tmp, path, overwrite)
+    except OSError as error:
+        raise ValueError(f"{path}: cannot write ({error.strerror or error}).") from None
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -454,7 +557,8 @@ class NormalMap:
 
     - `normals`: float64 ``(H, W, 3)`` in ``[-1, 1]``, channels as stored (for two-channel maps the
       two stored channels then the rebuilt z). No convention is applied yet: see `arranged`.
-    - `valid`: ``(H, W)`` pixels that can be used: finite, and opaque if alpha was used as a mask.
+    - `valid`: ``(H, W)`` pixels that can be used: finite, inside the mask if one was given, and
+      opaque if alpha was used as a mask.
     - `bits`: 8 or 16 for integer codes, `None` for float maps.
     - `layout`: ``"rgb"``, ``"rg"`` (BC5: x, y) or ``"ag"`` (DXT5nm: x in alpha, y in green).
     - `value_range`: ``"codes"`` (integers), ``"unit"`` (float colour ``0..1``, Eq 2) or
@@ -513,40 +617,177 @@ def _choice(value, allowed, name):
     return value
 
 
+def _length(n: np.ndarray) -> np.ndarray:
+    """Length of the vectors ``(..., 3)``, without overflow for huge components."""
+    return np.hypot(np.hypot(n[..., 0], n[..., 1]), n[..., 2])
+
+
 def _unit_error(n: np.ndarray) -> float:
     """Median distance of the vectors' length from 1."""
-    length = np.sqrt(np.sum(np.nan_to_num(n) ** 2, axis=-1))
-    return float(np.median(np.abs(length - 1)))
+    return float(np.median(np.abs(_length(n) - 1)))
 
 
 def _plausible(n: np.ndarray) -> bool:
     """Whether decoded vectors look like a normal map: near unit length, z mostly positive."""
-    return _unit_error(n) < 0.2 and float(np.median(np.nan_to_num(n[..., 2]))) > 0
+    return _unit_error(n) < 0.2 and float(np.median(n[..., 2])) > 0
+
+
+def _plausible_xy(xy: np.ndarray) -> bool:
+    """Whether two decoded channels look like the x, y of a two-channel map: varying, and mostly
+    inside the unit disc (a flat colour or a black or white image is not)."""
+    varying = np.ptp(xy, axis=0).max() > 0
+    return bool(varying) and float(np.median(np.hypot(xy[..., 0], xy[..., 1]))) < 1
 
 
 def _decode_channels(values: np.ndarray, value_range: str, rounding: str) -> np.ndarray:
+    from ._encoding import decode
+
     if value_range == "codes":
         return np.asarray(decode(values, rounding=rounding), np.float64)
     v = values.astype(np.float64)
     return 2 * v - 1 if value_range == "unit" else v
 
 
-def _rebuild_z(xy: np.ndarray) -> tuple[np.ndarray, int]:
-    """``z = sqrt(1 - x² - y²)``; where that is below `Z_MIN`, (x, y) shrink so that ``z = Z_MIN``."""
-    r2 = np.sum(xy**2, axis=-1)
-    low = r2 > 1 - Z_MIN**2
-    shrink = np.where(low, np.sqrt((1 - Z_MIN**2) / np.where(low, r2, 1)), 1.0)
-    xy = xy * shrink[..., None]
+def _rebuild_z(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``z = sqrt(1 - x² - y²)``; where that is below `Z_MIN`, (x, y) shrink so that ``z = Z_MIN``.
+
+    Returns the normals and where z was clamped."""
+    radius = np.hypot(xy[..., 0], xy[..., 1])
+    limit = np.sqrt(1 - Z_MIN**2)
+    low = radius > limit
+    xy = xy * np.where(low, limit / np.where(low, radius, 1), 1.0)[..., None]
     z = np.sqrt(np.maximum(1 - np.sum(xy**2, axis=-1), Z_MIN**2))
-    return np.concatenate([xy, z[..., None]], axis=-1), int(np.count_nonzero(low))
+    return np.concatenate([xy, z[..., None]], axis=-1), low
 
 
 def _srgb_encode(linear: float) -> float:
     return 12.92 * linear if linear <= 0.0031308 else 1.055 * linear ** (1 / 2.4) - 0.055
 
 
+def _stored_encoding(dtype: np.dtype, value_range: str, rounding, metadata: dict, name: str,
+                     notes: list) -> tuple[int | None, str, str | None]:
+    """``(bits, value_range, rounding)`` of stored pixels of `dtype`; `value_range` may stay auto."""
+    from ._encoding import storage_bits
+
+    if dtype.kind == "f":
+        return None, value_range, None
+    if dtype.kind not in "ui":
+        raise ValueError(f"{name}: pixels of type {dtype} are not supported.")
+    bits = storage_bits(dtype)
+    if bits is None:
+        raise ValueError(f"{name}: integer pixels of type {dtype} are not supported; normal maps "
+                         "are 8- or 16-bit codes or float.")
+    if value_range != "auto":
+        notes.append(f"value range {value_range} ignored: integer codes are decoded by their "
+                     "rounding rule")
+    if rounding is None:
+        rounding = str(metadata.get(ROUNDING_KEY, "truncate"))
+        source = ("recorded in the file" if ROUNDING_KEY in metadata else
+                  "assumed: the seed default; pass rounding='round' if the maker rounded")
+        notes.append(f"rounding {rounding!r} ({source})")
+    if rounding not in ("truncate", "round"):
+        raise ValueError(f"{name}: unknown rounding {rounding!r}; use 'truncate' or 'round'.")
+    return bits, "codes", rounding
+
+
+def _pixels_that_count(pixels: np.ndarray, alpha: str, mask, name: str, notes: list):
+    """``(inside, finite)``: the pixels whose values decide layout, range and plausibility (finite,
+    in `mask`, opaque if alpha is the mask), and those with every channel finite."""
+    height, width, channels = pixels.shape
+    finite = (np.all(np.isfinite(pixels), axis=-1) if pixels.dtype.kind == "f"
+              else np.ones((height, width), bool))
+    inside = finite.copy()
+    if not finite.any():
+        raise ValueError(f"{name}: no pixel is finite (each has a NaN or infinite channel); there "
+                         "is nothing to read.")
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.dtype != bool or mask.shape != (height, width):
+            raise ValueError(f"{name}: the mask must be a boolean array of shape {(height, width)} "
+                             f"like the map; got {mask.dtype} {mask.shape}.")
+        if not mask.any():
+            raise ValueError(f"{name}: the mask selects no pixel; there is nothing to read.")
+        inside &= mask
+    if alpha == "mask":
+        if channels != 4:
+            raise ValueError(f"{name}: alpha as a mask needs a fourth channel; this map has "
+                             f"{channels} (pass alpha='ignore').")
+        opaque = pixels[..., 3] > 0
+        if not opaque.any():
+            raise ValueError(f"{name}: every pixel is transparent (alpha 0), so alpha='mask' leaves "
+                             "nothing to read; pass alpha='ignore' if alpha is not a mask.")
+        inside &= opaque
+        notes.append(f"alpha as mask: {int(np.count_nonzero(~opaque))} transparent pixel(s)")
+    if not inside.any():
+        raise ValueError(f"{name}: no pixel is finite, inside the mask and opaque; there is "
+                         "nothing to read.")
+    return inside, finite
+
+
+def _detect_range(sample: np.ndarray, decoded, notes: list) -> str:
+    """Value range of float pixels `sample` ``(N, C)``: negative values, or the reading of three
+    channels closer to unit length."""
+    if float(sample.min()) < -1e-3:
+        notes.append("float values below 0: raw -1..1 normals (detected)")
+        return "signed"
+    if sample.shape[1] >= 3 and _unit_error(decoded((0, 1, 2), "signed")) < _unit_error(
+            decoded((0, 1, 2), "unit")):
+        notes.append("float values 0..1 that are unit vectors as they stand: raw -1..1 normals (detected)")
+        return "signed"
+    notes.append("float values 0..1: colour, decoded as 2C - 1 (detected)")
+    return "unit"
+
+
+def _detect_layout(sample: np.ndarray, decoded) -> str:
+    """Layout of pixels `sample` ``(N, C)`` whose channel count leaves a choice."""
+    channels = sample.shape[1]
+    if channels == 2:
+        return "rg"
+    if _plausible(decoded((0, 1, 2))):
+        return "rgb"
+    if (channels == 4 and np.ptp(sample[:, 3]) > 0 and np.ptp(sample[:, 0]) == 0
+            and _plausible_xy(decoded((3, 1)))):
+        return "ag"
+    if np.ptp(sample[:, 2]) == 0 and _plausible_xy(decoded((0, 1))):
+        return "rg"
+    return "rgb"
+
+
+def _not_unit_note(normals: np.ndarray, channels: int, bits) -> str:
+    hints = ["layout='rg'"] + (["layout='ag'"] if channels == 4 else [])
+    if bits is None:
+        hints.append("another value_range=")
+    return (f"the vectors are not unit vectors with z > 0 (median length error "
+            f"{_unit_error(normals):.2f}): is this a normal map? (try {', '.join(hints[:-1])}"
+            f"{' or ' if len(hints) > 1 else ''}{hints[-1]})")
+
+
+def _srgb_check(sample: np.ndarray, bits, layout: str, normals: np.ndarray, tags, name: str) -> bool:
+    """Whether the map looks saved as sRGB, and if so a `NormalMapWarning`: the neutral value of
+    the stored x, y is sRGB's 188 instead of 128, and linearizing brings the vectors closer to
+    unit length. `sample` are the pixels that count, `normals` their decoded vectors."""
+    top = 2**bits - 1 if bits else 1.0
+    stored_xy = (1,) if layout == "ag" else (0, 1)
+    medians = [float(np.median(sample[:, k].astype(np.float64))) / top for k in stored_xy]
+    neutral = _srgb_encode(0.5)
+    looks = all(abs(m - neutral) < 0.04 for m in medians)
+    if looks and layout == "rgb":
+        colour = sample[:, :3].astype(np.float64) / top
+        linear = np.where(colour <= 0.04045, colour / 12.92, ((colour + 0.055) / 1.055) ** 2.4)
+        looks = _unit_error(2 * linear - 1) < _unit_error(normals)
+    if not looks:
+        return False
+    shown = ", ".join(f"{m * 255:.0f}" for m in medians)
+    warnings.warn(
+        f"{name}: the neutral value is {shown} of 255 instead of 128: the map looks saved as "
+        f"sRGB by mistake{' (the file is tagged sRGB)' if tags else ''}. Re-export it as "
+        "linear (raw) data; the heights read from it will be wrong.",
+        NormalMapWarning, stacklevel=4)
+    return True
+
+
 def normal_map_from_pixels(pixels, *, layout: str = "auto", value_range: str = "auto",
-                           rounding: str | None = None, alpha: str = "ignore",
+                           rounding: str | None = None, alpha: str = "ignore", mask=None,
                            info: dict | None = None, path=None) -> NormalMap:
     """Decode stored pixels ``(H, W, C)`` into a `NormalMap` (see `read_normal_map`)."""
     name = str(path) if path is not None else "normal map"
@@ -559,63 +800,28 @@ def normal_map_from_pixels(pixels, *, layout: str = "auto", value_range: str = "
     _choice(alpha, _ALPHA, "alpha")
     metadata = {k: v for k, v in info.items() if str(k).startswith("heightrecon:")}
     notes = []
-    height, width, channels = pixels.shape
+    channels = pixels.shape[2]
     if channels == 1:
         raise ValueError(f"{name}: one channel is a height image, not a normal map; make a normal "
                          "map from it with `heightrecon normals` (normals_from_height).")
     if channels > 4:
         raise ValueError(f"{name}: a normal map has 2 to 4 channels; this one has {channels}.")
-    dtype = pixels.dtype
-    if dtype.kind in "ui":
-        bits = storage_bits(dtype)
-        if bits is None:
-            raise ValueError(f"{name}: integer pixels of type {dtype} are not supported; normal maps "
-                             "are 8- or 16-bit codes or float.")
-        if value_range != "auto":
-            notes.append(f"value range {value_range!r} ignored: integer codes are decoded by "
-                         "their rounding rule")
-        value_range = "codes"
-        if rounding is None:
-            rounding = str(metadata.get(ROUNDING_KEY, "truncate"))
-            source = ("recorded in the file" if ROUNDING_KEY in metadata else
-                      "assumed: the seed default; pass rounding= if the maker rounded")
-            notes.append(f"rounding {rounding!r} ({source})")
-        if rounding not in ("truncate", "round"):
-            raise ValueError(f"{name}: unknown rounding {rounding!r}; use 'truncate' or 'round'.")
-    elif dtype.kind == "f":
-        bits = None
-        rounding = None
-    else:
-        raise ValueError(f"{name}: pixels of type {dtype} are not supported.")
+    if layout == "ag" and alpha == "mask":
+        raise ValueError(f"{name}: alpha holds x in the 'ag' (DXT5nm) layout, so it cannot be a mask.")
+    bits, value_range, rounding = _stored_encoding(pixels.dtype, value_range, rounding, metadata,
+                                                   name, notes)
+    inside, finite = _pixels_that_count(pixels, alpha, mask, name, notes)
+    stored = np.where(finite[..., None], pixels, 0) if not finite.all() else pixels
+    sample = stored[inside]
 
-    def decoded(idx, rng):
-        return _decode_channels(pixels[..., list(idx)], rng, rounding)
+    def decoded(idx, rng=None):
+        return _decode_channels(sample[:, list(idx)], rng or value_range, rounding)
 
-    # Value range of float maps: negative values mean raw -1..1; otherwise the reading whose
-    # three-channel vectors are closer to unit length.
     if value_range == "auto":
-        finite = pixels[np.isfinite(pixels)] if dtype.kind == "f" else pixels
-        if finite.size and float(finite.min()) < -1e-3:
-            value_range = "signed"
-            notes.append("float values below 0: raw -1..1 normals (detected)")
-        elif channels >= 3 and _unit_error(decoded((0, 1, 2), "signed")) < _unit_error(
-                decoded((0, 1, 2), "unit")):
-            value_range = "signed"
-            notes.append("float values 0..1 that are unit vectors as they stand: raw -1..1 normals (detected)")
-        else:
-            value_range = "unit"
-            notes.append("float values 0..1: colour, decoded as 2C - 1 (detected)")
-
+        value_range = _detect_range(sample, decoded, notes)
     detected = layout == "auto"
     if detected:
-        layout = "rgb"
-        if channels == 2:
-            layout = "rg"
-        elif not _plausible(decoded((0, 1, 2), value_range)):
-            if channels == 4 and np.ptp(pixels[..., 3]) > 0 and np.ptp(pixels[..., 0]) == 0:
-                layout = "ag"
-            elif channels >= 3 and np.ptp(pixels[..., 2]) == 0:
-                layout = "rg"
+        layout = _detect_layout(sample, decoded)
     if layout != "rgb":
         what = "x in alpha, y in green, as DXT5nm" if layout == "ag" else "x, y as in BC5"
         notes.append(f"layout {layout!r} ({what}{', detected' if detected else ''}): z rebuilt")
@@ -623,86 +829,72 @@ def normal_map_from_pixels(pixels, *, layout: str = "auto", value_range: str = "
         raise ValueError(f"{name}: layout 'ag' needs four channels (x in alpha); this map has {channels}.")
     if layout == "rgb" and channels < 3:
         raise ValueError(f"{name}: layout 'rgb' needs three channels; this map has {channels}.")
-    if layout == "ag" and alpha == "mask":
+    if detected and layout == "ag" and alpha == "mask":
         raise ValueError(f"{name}: alpha holds x in the 'ag' (DXT5nm) layout, so it cannot be a mask.")
 
     if layout == "rgb":
-        normals = decoded((0, 1, 2), value_range)
-        plausible = _plausible(normals)
+        normals = _decode_channels(stored[..., :3], value_range, rounding)
+        plausible = _plausible(normals[inside])
         if not plausible:
-            notes.append(f"the vectors are not unit vectors with z > 0 (median length error "
-                         f"{_unit_error(normals):.2f}): is this a normal map? (try layout='rg' or "
-                         "'ag', or value_range=)")
+            notes.append(_not_unit_note(normals[inside], channels, bits))
     else:
-        normals, clipped = _rebuild_z(decoded((0, 1) if layout == "rg" else (3, 1), value_range))
+        xy = _decode_channels(stored[..., [0, 1] if layout == "rg" else [3, 1]], value_range, rounding)
+        normals, clamped = _rebuild_z(xy)
+        clipped = int(np.count_nonzero(clamped & inside))
         plausible = True
         if clipped:
             notes.append(f"{clipped} pixel(s) with x² + y² ≥ 1: z clamped to {Z_MIN:g}")
-
-    valid = np.all(np.isfinite(normals), axis=-1)
-    if alpha == "mask":
-        if channels != 4:
-            raise ValueError(f"{name}: alpha as a mask needs a fourth channel; this map has {channels}.")
-        valid &= pixels[..., 3] > 0
-        notes.append(f"alpha as mask: {int(np.count_nonzero(pixels[..., 3] == 0))} transparent pixel(s)")
-    elif channels == 4 and layout != "ag":
+    if not finite.all():
+        normals = np.where(finite[..., None], normals, np.nan)
+    if channels == 4 and alpha == "ignore" and layout != "ag":
         notes.append("alpha ignored" + ("" if np.ptp(pixels[..., 3]) == 0 else
                                         " (it varies: pass alpha='mask' to use it as a mask)"))
 
     srgb = None
     tags = tuple(c for c in info.get("png:colour_chunks", ()) if c in ("sRGB", "iCCP", "gAMA=1/2.2"))
     if value_range in ("codes", "unit"):
-        top = 2**bits - 1 if bits else 1.0
-        stored_xy = (1,) if layout == "ag" else (0, 1)
-        medians = [float(np.nanmedian(pixels[..., k].astype(np.float64))) / top for k in stored_xy]
-        neutral = _srgb_encode(0.5)
-        looks = all(abs(m - neutral) < 0.04 for m in medians)
-        if looks and layout == "rgb":  # and linearizing the colour makes them unit vectors
-            colour = pixels[..., :3].astype(np.float64) / top
-            linear = np.where(colour <= 0.04045, colour / 12.92, ((colour + 0.055) / 1.055) ** 2.4)
-            looks = _unit_error(2 * linear - 1) < _unit_error(normals)
-        if looks:
+        if _srgb_check(sample, bits, layout, normals[inside], tags, name):
             srgb = "looks"
             if not plausible:  # a normal map after all, only wrongly encoded
                 plausible = True
                 notes = [n for n in notes if not n.startswith("the vectors are not unit vectors")]
-            shown = ", ".join(f"{m * 255:.0f}" for m in medians)
-            warnings.warn(
-                f"{name}: the neutral value is {shown} of 255 instead of 128: the map looks saved as "
-                f"sRGB by mistake{' (the file is tagged sRGB)' if tags else ''}. Re-export it as "
-                "linear (raw) data; the heights read from it will be wrong.",
-                NormalMapWarning, stacklevel=3)
         elif tags:
             srgb = "tagged"
             notes.append(f"the file is tagged sRGB ({', '.join(tags)}) but its values look linear "
                          "(neutral ≈ 128): read as linear data")
-    return NormalMap(normals=normals, valid=valid, bits=bits, layout=layout,
-                     value_range=value_range, rounding=rounding, srgb=srgb, dtype=str(dtype),
+    return NormalMap(normals=normals, valid=inside, bits=bits, layout=layout,
+                     value_range=value_range, rounding=rounding, srgb=srgb, dtype=str(pixels.dtype),
                      channels=tuple(info.get("channels", ())), metadata=metadata,
                      notes=tuple(notes), plausible=plausible,
                      path=Path(path) if path is not None else None)
 
 
 def read_normal_map(path, *, layout: str = "auto", value_range: str = "auto",
-                    rounding: str | None = None, alpha: str = "ignore") -> NormalMap:
+                    rounding: str | None = None, alpha: str = "ignore", mask=None) -> NormalMap:
     """Read and decode a normal map file: PNG, TIFF, EXR or `.npy`.
 
     - `layout`: ``"auto"``, ``"rgb"``, ``"rg"`` (two channels x, y as in BC5; z rebuilt as
       ``sqrt(1 - x² - y²)``) or ``"ag"`` (x in alpha, y in green as in DXT5nm). Auto picks ``"rg"``
       for two channels and for maps whose RGB are not unit vectors but whose blue is constant, and
-      ``"ag"`` for four channels whose RGB are not unit vectors, red constant and alpha varying.
+      ``"ag"`` for four channels whose RGB are not unit vectors, red constant and alpha varying;
+      either only where the two channels vary and mostly lie in the unit disc.
     - `value_range` of float maps: ``"unit"`` (colour ``0..1``, decoded ``2C - 1``), ``"signed"``
       (raw ``-1..1``) or ``"auto"`` (negative values, or the reading closer to unit length).
     - `rounding` of integer codes: ``"truncate"`` or ``"round"`` (see `heightrecon.decode`); by
       default the rule recorded in the file by `write_normal_map`, else ``"truncate"``.
     - `alpha`: ``"ignore"``, or ``"mask"`` to treat transparent pixels as outside the map.
+    - `mask`: boolean ``(H, W)``, the pixels that belong to the map (a photometric-stereo map's
+      object, say); the background outside is left out of `valid`.
 
+    Layout, value range, plausibility and sRGB are judged on the pixels that count only: finite,
+    inside `mask` and opaque if alpha is the mask, so a white or black background does not make
+    a map implausible. Pixels with a non-finite channel decode to NaN and are not `valid`.
     A map whose neutral value looks sRGB-encoded (≈ 188 instead of 128) raises a
     `NormalMapWarning`. Bad files raise `ValueError` naming the file.
     """
     pixels, info = read_pixels(path)
     return normal_map_from_pixels(pixels, layout=layout, value_range=value_range,
-                                  rounding=rounding, alpha=alpha, info=info, path=path)
+                                  rounding=rounding, alpha=alpha, mask=mask, info=info, path=path)
 
 
 def write_normal_map(path, normals, *, bits: int = 8, rounding: str = "truncate",
@@ -720,6 +912,7 @@ def write_normal_map(path, normals, *, bits: int = 8, rounding: str = "truncate"
     convention and `disc` are recorded as ``heightrecon:*`` metadata so that `read_normal_map` and
     the command line use them by default.
     """
+    from ._encoding import encode
     from .conventions import as_convention
 
     path = Path(path)

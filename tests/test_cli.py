@@ -224,7 +224,7 @@ def test_existing_output_is_not_overwritten(tmp_path, capsys, command):
     before = (tmp_path / target).read_bytes()
     args = [command, str(tmp_path / source), "-o", str(tmp_path / target), "--scale", "4"]
     assert main(args) == 2
-    assert "file exists; pass overwrite=True (--overwrite)" in _one_error_line(capsys.readouterr().err)
+    assert f"{target}: file exists; pass --overwrite to replace it." in _one_error_line(capsys.readouterr().err)
     assert (tmp_path / target).read_bytes() == before
     assert main(args + ["--overwrite"]) == 0
     assert (tmp_path / target).read_bytes() != before
@@ -315,12 +315,186 @@ def test_readme_session_runs(tmp_path, monkeypatch, capsys):
     shutil.copy(bricks_paths()[0], "bricks.png")
     for line in commands[1:]:
         argv = shlex.split(line)
-        assert argv[0] == "heightrecon"
+        assert argv[0] == ".venv/bin/heightrecon"
         assert main(argv[1:]) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "recorded convention: seed (x-y-z+)" in out
+    # Every line the README shows as printed is printed (numbers to four significant digits).
+    shown = re.findall(r"```text\n(.*?)```", section, re.S)
+    assert len(shown) == 2
+
+    def digits(text):
+        return re.sub(r"-?\d+\.\d+(e-?\d+)?", lambda m: f"{float(m.group(0)):.4g}", text.strip())
+
+    printed = {digits(line) for line in out.splitlines()}
+    for line in "".join(shown).splitlines():
+        assert digits(line) in printed, line
     np.testing.assert_array_equal(io.read_image("bricks_normal.png"),
                                   io.read_image(bricks_paths()[1])[..., :3])
     height = io.read_height("bricks_height.png").height
     assert float(hr.rmse_modulo_null_space(height, io.read_height("bricks.png").height,
                                            hr.seed_example())) < 1e-3
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue #14: words, checks before work, pipes, races and start-up time
+
+
+@pytest.mark.parametrize("library, flags", [
+    ("a.png: file exists; pass overwrite=True to replace it.",
+     "a.png: file exists; pass --overwrite to replace it."),
+    ("rounding 'truncate' (assumed: pass rounding='round' if the maker rounded)",
+     "rounding 'truncate' (assumed: pass --rounding round if the maker rounded)"),
+    ("alpha ignored (it varies: pass alpha='mask' to use it as a mask)",
+     "alpha ignored (it varies: pass --mask alpha to use it as a mask)"),
+    ("pass alpha='ignore' if alpha is not a mask", "pass --mask none if alpha is not a mask"),
+    ("(try layout='rg', layout='ag' or another value_range=)",
+     "(try --layout rg, --layout ag or another --range)"),
+    ("use method='cg' (or 'auto').", "use --method cg (or 'auto')."),
+    ("Use a larger image or scheme='one-sided'.", "Use a larger image or --scheme one-sided."),
+    ("Pass a positive number such as scale=1.0.", "Pass a positive number such as --scale 1.0."),
+    ("/maps/layout=rg.png: no such file.", "/maps/layout=rg.png: no such file."),
+])
+def test_library_keywords_become_flags(library, flags):
+    from heightrecon.cli import _in_flags
+
+    assert _in_flags(library) == flags
+
+
+def test_usage_errors_are_one_line(capsys):
+    assert main(["height", "n.png", "-o", "h.png", "--rounding", "rund"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "argument --rounding: invalid choice: 'rund'" in line
+    assert line.endswith("see 'heightrecon height --help'.")
+
+
+def test_output_is_checked_before_the_map_is_read(tmp_path, capsys, monkeypatch):
+    """A folder that takes no files (read-only, say) is found before the solve, and the message
+    names the user's file, not the temporary one (issue #14, item 8)."""
+    import errno
+    import tempfile
+
+    _raw_map(tmp_path / "n.png")
+
+    def read_only(prefix="", suffix="", dir=None):
+        raise OSError(errno.EROFS, "Read-only file system", f"{dir}/{prefix}k3j_x9ab{suffix}")
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.png")]) == 2
+    captured = capsys.readouterr()
+    line = _one_error_line(captured.err)
+    assert f"{tmp_path / 'h.png'}: cannot write into the folder {tmp_path} (Read-only file system)" in line
+    assert ".h-" not in line and "Errno" not in line
+    assert captured.out == ""  # nothing was read, let alone solved
+
+
+@pytest.mark.parametrize("output", ["same", "dotted", "linked"])
+def test_output_equal_to_the_input_is_refused(tmp_path, capsys, output):
+    path = _raw_map(tmp_path / "n.png")
+    before = path.read_bytes()
+    target = {"same": path, "dotted": tmp_path / "." / "n.png", "linked": tmp_path / "l.png"}[output]
+    if output == "linked":
+        import os
+
+        os.link(path, target)
+    assert main(["height", str(path), "-o", str(target), "--overwrite"]) == 2
+    assert "the output would replace the input" in _one_error_line(capsys.readouterr().err)
+    assert path.read_bytes() == before
+
+
+def test_info_takes_a_mask(tmp_path, capsys):
+    codes = np.array(io.read_image(_raw_map(tmp_path / "n.png")))
+    codes[:, :20] = 255  # a white background around the object, most of the map
+    io.write_image(tmp_path / "w.png", codes)
+    mask = np.full(SHAPE, 255, np.uint8)
+    mask[:, :20] = 0
+    io.write_image(tmp_path / "m.png", mask)
+    assert main(["info", str(tmp_path / "w.png")]) == 0
+    assert "kind: not a normal map" in capsys.readouterr().out
+    assert main(["info", str(tmp_path / "w.png"), "--mask", str(tmp_path / "m.png")]) == 0
+    out = capsys.readouterr().out
+    assert "kind: normal map, 8-bit codes, layout rgb" in out
+    assert "detected convention (centred, wrap): opengl (x+y+z+)" in out
+    assert "invalid pixels: 640 of 896" in out
+
+
+def test_public_names_load_on_first_use():
+    import heightrecon
+
+    names = {"AbstractMethod", "CG", "DCT", "FFT", "METHODS", "NotConvergedError", "Discretization",
+             "NullSpace", "Problem", "Reconstruction", "Telescoping", "choose_method", "conventions",
+             "compress", "decode", "decompress", "default_weight", "divergence", "encode",
+             "error_modulo_null_space", "gradient_matrix", "gradient_operator", "height_gradient",
+             "intensity", "io", "normals_from_height", "normals_from_slopes", "null_space",
+             "quantization_step", "reconstruct", "rmse_modulo_null_space", "seed_example",
+             "slopes_from_normals", "surfaces"}
+    assert set(heightrecon.__all__) == names
+    assert names <= set(dir(heightrecon))
+    from heightrecon import CG, io as io_module, reconstruct
+    from heightrecon._reconstruct import reconstruct as defined
+    from heightrecon._solvers import CG as cg_class
+
+    assert reconstruct is defined and CG is cg_class and io_module is io
+    with pytest.raises(AttributeError, match="has no attribute 'nonsense'"):
+        heightrecon.nonsense  # noqa: B018
+    with pytest.raises(ImportError):
+        exec("from heightrecon import nonsense")
+
+
+_NO_JAX = """
+import sys
+from heightrecon.cli import main
+for argv in (["--help"], ["height", "--help"]):
+    try:
+        main(argv)
+    except SystemExit as exit_:
+        assert exit_.code == 0
+assert main(["height", sys.argv[1], "-o", sys.argv[2]]) == 2
+import heightrecon
+import heightrecon.io
+heightrecon.io.read_pixels(sys.argv[3])
+jax = sorted(name for name in sys.modules if name.split(".")[0] in ("jax", "jaxlib"))
+assert not jax, jax
+"""
+
+
+def test_help_and_file_errors_do_not_import_jax(tmp_path):
+    """`heightrecon --help` and a missing file answer at once (issue #14, item 13)."""
+    io.write_image(tmp_path / "n.png", np.zeros((2, 2, 3), np.uint8))
+    done = subprocess.run([sys.executable, "-c", _NO_JAX, str(tmp_path / "missing.png"),
+                           str(tmp_path / "h.png"), str(tmp_path / "n.png")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "usage: heightrecon height" in done.stdout
+    assert _one_error_line(done.stderr).endswith("missing.png: no such file.")
+
+
+def test_a_closed_stdout_ends_quietly(tmp_path):
+    """`heightrecon info map.png | head -1`: no 'Broken pipe' message (issue #14, item 10)."""
+    _raw_map(tmp_path / "n.png")
+    argv = [sys.executable, "-m", "heightrecon.cli", "info", str(tmp_path / "n.png")]
+    with subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE) as process:
+        assert process.stdout.readline().startswith(b"file: ")
+        process.stdout.close()  # the reader goes away while info is still detecting the convention
+        err = process.stderr.read()
+        assert process.wait(timeout=300) == 141
+    assert err == b""
+
+
+def test_two_processes_writing_one_output(tmp_path):
+    """Both start before either has written: one writes, the other fails and says so; nothing is
+    silently replaced (issue #14, item 3)."""
+    _raw_map(tmp_path / "n.png")
+    argv = [sys.executable, "-m", "heightrecon.cli", "height", str(tmp_path / "n.png"), "-o",
+            str(tmp_path / "same.png"), "--scale", "4"]
+    processes = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                 for _ in range(2)]
+    outputs = [p.communicate(timeout=300) for p in processes]
+    results = sorted((p.returncode, *output) for p, output in zip(processes, outputs))
+    (won, out, _), (lost, _, err) = results
+    assert (won, lost) == (0, 2), results
+    assert f"wrote {tmp_path / 'same.png'}" in out
+    line = _one_error_line(err)
+    assert f"{tmp_path / 'same.png'}: file exists" in line and "--overwrite" in line
+    assert _rmse(io.read_height(tmp_path / "same.png").height, _truth()) < 0.01
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["n.png", "same.png"]

@@ -48,3 +48,17 @@ def test_demo_overwrites_when_asked(demo_folder, capsys):
     assert main(["demo", "--size", str(SIZE), "--out", str(demo_folder), "--overwrite"]) == 0
     out = capsys.readouterr().out
     assert "RMSE" in out and "normal_map.png" in out
+
+
+def test_demo_map_reconstructs_with_no_options(demo_folder, tmp_path, capsys):
+    """The map records the seed's convention, discretization and rounding, so the plain command
+    reads it as it was made (it used to read it as opengl, scale 1: correlation -1)."""
+    out = tmp_path / "h.npy"
+    assert main(["height", str(demo_folder / "normal_map.png"), "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "convention seed (x-y-z+) (recorded in the file)" in text
+    assert "rounding 'truncate' (recorded in the file)" in text
+    assert "scheme recorded in the file, boundary recorded in the file, scale recorded in the file" in text
+    height = np.asarray(read_image(out))[..., 0]
+    correlation = np.corrcoef(height.ravel(), np.asarray(bricks((SIZE, SIZE))).ravel())[0, 1]
+    assert correlation > 0.99

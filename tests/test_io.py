@@ -415,7 +415,7 @@ def test_existing_file_is_not_overwritten(tmp_path, suffix):
     path = tmp_path / f"h{suffix}"
     io.write_height(path, np.zeros((4, 4)))
     before = path.read_bytes()
-    with pytest.raises(ValueError, match=r"file exists; pass overwrite=True \(--overwrite\)"):
+    with pytest.raises(ValueError, match=r"h\.[a-z]+: file exists; pass overwrite=True to replace it"):
         io.write_height(path, np.ones((4, 4)))
     assert path.read_bytes() == before
     io.write_height(path, np.ones((4, 4)) * 2, overwrite=True)
@@ -449,3 +449,145 @@ def test_failed_write_leaves_no_file(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="disk full"):
         io.write_height(tmp_path / "h.png", _heights())
     assert _files(tmp_path) == []
+
+
+@pytest.mark.parametrize("hard_links", [True, False])
+def test_a_file_created_during_the_write_is_kept(tmp_path, monkeypatch, hard_links):
+    """Another program creates the file between the existence check and the move into place: its
+    file stays, this write fails and says so (issue #14, item 3)."""
+    import errno
+
+    path = tmp_path / "h.png"
+    theirs = b"another program's heights"
+    write = io._write_oiio
+
+    def write_then_lose_the_race(tmp, spec, pixels, target):
+        write(tmp, spec, pixels, target)
+        path.write_bytes(theirs)
+
+    monkeypatch.setattr(io, "_write_oiio", write_then_lose_the_race)
+    if not hard_links:
+        def no_links(source, target):
+            raise OSError(errno.EPERM, "Operation not permitted")
+
+        monkeypatch.setattr(os, "link", no_links)
+    with pytest.raises(ValueError, match=r"h\.png: file exists \(another program created it"):
+        io.write_height(path, _heights())
+    assert path.read_bytes() == theirs
+    assert _files(tmp_path) == ["h.png"]
+
+
+def test_write_without_hard_links_still_writes(tmp_path, monkeypatch):
+    import errno
+
+    def no_links(source, target):
+        raise OSError(errno.EOPNOTSUPP, "Operation not supported")
+
+    monkeypatch.setattr(os, "link", no_links)
+    io.write_height(tmp_path / "h.png", _heights())
+    np.testing.assert_allclose(io.read_height(tmp_path / "h.png").height, _heights(), atol=1e-4)
+    assert _files(tmp_path) == ["h.png"]
+    assert os.stat(tmp_path / "h.png").st_mode & 0o777 == 0o666 & ~io._umask()
+
+
+@pytest.mark.parametrize("overwrite", [False, True])
+def test_write_errors_name_the_path_not_the_temporary_file(tmp_path, monkeypatch, overwrite):
+    import errno
+
+    def read_only(source, target):
+        raise OSError(errno.EROFS, "Read-only file system", source)
+
+    monkeypatch.setattr(os, "replace" if overwrite else "link", read_only)
+    with pytest.raises(ValueError) as error:
+        io.write_height(tmp_path / "h.npy", _heights(), overwrite=overwrite)
+    assert str(error.value) == f"{tmp_path / 'h.npy'}: cannot write (Read-only file system)."
+    assert _files(tmp_path) == []
+
+
+def test_check_writable(tmp_path):
+    (tmp_path / "taken.png").write_bytes(b"x")
+    (tmp_path / "notes.txt").write_text("x")
+    (tmp_path / "folder.png").mkdir()
+    assert io.check_writable(tmp_path / "new" / "deeper" / "h.png") == tmp_path / "new" / "deeper" / "h.png"
+    assert io.check_writable(tmp_path / "taken.png", overwrite=True) == tmp_path / "taken.png"
+    for name, message in [("taken.png", r"taken\.png: file exists; pass overwrite=True"),
+                          ("folder.png", r"folder\.png: is a folder"),
+                          ("notes.txt/h.png", r"notes\.txt is a file, not a folder"),
+                          ("h.bmp", r"unsupported file type '\.bmp'")]:
+        with pytest.raises(ValueError, match=message):
+            io.check_writable(tmp_path / name)
+    assert _files(tmp_path) == ["folder.png", "notes.txt", "taken.png"]  # no probe left behind
+
+
+@pytest.mark.parametrize("background", [0, 255])
+def test_a_mask_keeps_the_background_out_of_every_decision(background):
+    """A photometric-stereo map: a white or black background around the object (issue #14,
+    item 2). Unmasked it reads as no normal map; with a mask, or alpha as the mask, it does."""
+    n = _normals()
+    inside = np.zeros(n.shape[:2], bool)
+    inside[4:16, 6:18] = True
+    codes = np.array(hr.encode(n))
+    codes[~inside] = background
+    assert not io.normal_map_from_pixels(codes).plausible
+    masked = io.normal_map_from_pixels(codes, mask=inside)
+    assert masked.plausible and masked.layout == "rgb"
+    np.testing.assert_array_equal(masked.valid, inside)
+    np.testing.assert_allclose(masked.normals[inside], n[inside], atol=0.01)
+    rgba = np.concatenate([codes, np.where(inside, 255, 0).astype(np.uint8)[..., None]], -1)
+    alpha = io.normal_map_from_pixels(rgba, alpha="mask")
+    assert alpha.plausible
+    np.testing.assert_array_equal(alpha.valid, inside)
+    with pytest.raises(ValueError, match="the mask selects no pixel"):
+        io.normal_map_from_pixels(codes, mask=np.zeros_like(inside))
+    with pytest.raises(ValueError, match=r"boolean array of shape \(20, 24\)"):
+        io.normal_map_from_pixels(codes, mask=inside[:4])
+
+
+def test_float_range_is_judged_inside_the_mask():
+    n = _normals()
+    inside = np.ones(n.shape[:2], bool)
+    inside[:, :10] = False
+    colour = ((n + 1) / 2).astype(np.float32)
+    colour[~inside] = -5.0  # a background below 0 would make the map read as raw -1..1
+    assert io.normal_map_from_pixels(colour).value_range == "signed"
+    masked = io.normal_map_from_pixels(colour, mask=inside)
+    assert masked.value_range == "unit" and masked.plausible
+
+
+def test_non_finite_pixels_are_invalid_without_warnings():
+    """Inf and NaN pixels of a float map are invalid pixels, and no NumPy warning escapes
+    (issue #14, item 7; the suite turns warnings into errors)."""
+    colour = ((_normals() + 1) / 2).astype(np.float32)
+    colour[0, 0, 0] = np.inf
+    colour[1, 2, 1] = -np.inf
+    colour[3, 4] = np.nan
+    for layout, pixels in [("rgb", colour), ("rg", colour[..., :2])]:
+        nm = io.normal_map_from_pixels(pixels, layout=layout)
+        assert nm.plausible
+        assert np.count_nonzero(~nm.valid) == 3
+        assert np.isnan(nm.normals[~nm.valid]).all()
+        assert np.isfinite(nm.normals[nm.valid]).all()
+        _, valid = nm.arranged("opengl")
+        np.testing.assert_array_equal(valid, nm.valid)
+    with pytest.raises(ValueError, match="no pixel is finite"):
+        io.normal_map_from_pixels(np.full((4, 4, 3), np.inf, np.float32))
+    huge = np.full((4, 4, 3), 1e300)
+    assert not io.normal_map_from_pixels(huge).plausible
+    np.testing.assert_allclose(io.normal_map_from_pixels(huge[..., :2]).normals[..., 2], io.Z_MIN)
+
+
+@pytest.mark.parametrize("value", [0, 128, 255])
+def test_a_flat_colour_is_not_read_as_a_two_channel_map(value):
+    nm = io.normal_map_from_pixels(np.full((8, 8, 3), value, np.uint8))
+    assert nm.layout == "rgb" and not nm.plausible
+    flat = io.normal_map_from_pixels(np.full((8, 8, 3), value, np.uint8), layout="rg")
+    assert flat.layout == "rg"  # still readable when asked for
+
+
+def test_library_messages_name_its_keywords():
+    """The library names its own keywords; the command line translates them into flags."""
+    nm = io.normal_map_from_pixels(np.asarray(hr.encode(_normals())))
+    assert ("rounding 'truncate' (assumed: the seed default; pass rounding='round' if the maker "
+            "rounded)") in nm.notes
+    with pytest.raises(ValueError, match=r"pass alpha='ignore'"):
+        io.normal_map_from_pixels(np.zeros((4, 4, 4), np.uint8), alpha="mask")

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._operators import null_space
-from .._solution import Problem, Reconstruction, gradient_rms
+from .._solution import Problem, Reconstruction, checkerboard_offsets, gradient_rms
 
 
 def default_rtol(dtype, size: int = 1, *, near_singular: bool = False) -> float:
@@ -41,6 +41,7 @@ def finish(h: jax.Array, problem: Problem, *, method: str, gauge: str, converged
     ns = null_space(problem.disc, problem.shape)
     rows, cols = np.asarray(ns.root_pixels).T
     batch = h.shape[:-2]
+    checkerboard, checkerboard_limit = checkerboard_offsets(h, problem)
     return Reconstruction(
         height=h,
         free_constants=h[..., rows, cols],
@@ -50,6 +51,8 @@ def finish(h: jax.Array, problem: Problem, *, method: str, gauge: str, converged
         converged=jnp.ones(batch, bool) if converged is None else converged,
         iterations=jnp.zeros(batch, jnp.int32) if iterations is None else iterations,
         solver_residual=jnp.zeros(batch, h.dtype) if solver_residual is None else solver_residual,
+        checkerboard=checkerboard,
+        checkerboard_limit=checkerboard_limit,
         method=method,
         gauge=gauge,
         root_pixels=ns.root_pixels,

@@ -3,21 +3,33 @@
 from __future__ import annotations
 
 import functools
+import warnings
 from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
 
 from .._discretization import Discretization
 from .._normal import objective_operator
-from .._operators import axis_stencils, component_means, divergence, null_space, valid_mask
-from .._regularization import SECOND_DIFFERENCE, curvature_counts, default_weight
+from .._operators import (
+    component_means,
+    component_sums,
+    divergence,
+    objective_components,
+    spread_components,
+    valid_mask,
+)
+from .._regularization import default_weight
 from .._solution import AbstractMethod, Problem, Reconstruction
-from .._spectral import SeparableInverse, cosine_solve, dct_eigenvalues, fourier_solve
+from .._spectral import (
+    SeparableInverse,
+    cosine_solve,
+    dct_eigenvalues,
+    fourier_solve,
+    fourier_symbols,
+)
 from ._common import default_rtol, finish
 from .fft import check_weight, inverse_symbol
 from .pcg import PreconditionedCG
@@ -27,41 +39,8 @@ class NotConvergedError(ValueError):
     """An iterative solve stopped before meeting its tolerance."""
 
 
-def objective_components(disc: Discretization, shape, mask: np.ndarray | None, weight: float):
-    """Label each pixel inside `mask` by the connected component of the objective's graph.
-
-    The graph joins the two samples of every counted slope equation and, when ``λ > 0``, the three
-    samples of every counted second difference. Its components span the null space of the normal
-    equations; the gauge gives each one mean height 0. Pixels outside the mask get label -1.
-    """
-    height, width = shape
-    if mask is None and weight == 0:
-        ns = null_space(disc, shape)
-        return np.asarray(ns.labels), ns.dimension
-    if mask is None:
-        return np.zeros(shape, int), 1
-    m = np.asarray(mask, bool)
-    index = np.arange(height * width).reshape(shape)
-    st_x, st_y = axis_stencils(disc, shape)
-    mx, my = valid_mask(disc, shape, m)
-    rows_y = index[::-1] if disc.y_axis == "up" else index
-    my_frame = my[::-1] if disc.y_axis == "up" else my
-    a = [index[:, st_x.plus][mx], rows_y[st_y.plus, :][my_frame]]
-    b = [index[:, st_x.minus][mx], rows_y[st_y.minus, :][my_frame]]
-    if weight > 0:
-        for axis, counts in zip((1, 0), curvature_counts(disc, m)):
-            for offset, _ in SECOND_DIFFERENCE:
-                if offset:  # joins sample e to sample e + offset
-                    a.append(index[counts])
-                    b.append(np.roll(index, -offset, axis)[counts])
-    a, b = np.concatenate(a), np.concatenate(b)
-    graph = scipy.sparse.coo_matrix((np.ones(a.size), (a, b)), shape=(height * width,) * 2)
-    _, labels = scipy.sparse.csgraph.connected_components(graph, directed=False)
-    labels = labels.reshape(shape)
-    inside = np.unique(labels[m])
-    relabel = np.full(labels.max() + 1, -1)
-    relabel[inside] = np.arange(inside.size)
-    return np.where(m, relabel[labels], -1), inside.size
+class NumericalPrecisionWarning(UserWarning):
+    """A setting asks for more than the working precision can resolve."""
 
 
 class CG(AbstractMethod):
@@ -125,9 +104,43 @@ class CG(AbstractMethod):
                 )
 
     def weight(self, problem: Problem) -> float:
+        """``λ``: the given `regularization`, else `default_weight` raised to `weight_floor`."""
         if self.regularization is not None:
-            return float(self.regularization)
-        return default_weight(problem.disc, problem.quantization_step)
+            weight = float(self.regularization)
+            floor = self.weight_floor(problem)
+            if 0 < weight < floor and problem.disc.scheme == "centred":
+                warnings.warn(
+                    f"CG(regularization={weight:.3g}) is below the smallest weight conjugate gradients "
+                    f"resolve in {jnp.dtype(problem.p.dtype).name} ({floor:.3g}): the centred "
+                    "checkerboard modes may come out wrong. Raise it, or enable float64 "
+                    "(jax.config.update('jax_enable_x64', True)).", NumericalPrecisionWarning, stacklevel=2)
+            return weight
+        weight = default_weight(problem.disc, problem.quantization_step)
+        return max(weight, self.weight_floor(problem)) if weight > 0 else 0.0
+
+    def weight_floor(self, problem: Problem) -> float:
+        """The smallest regularizer weight this solve resolves in its working precision.
+
+        Where the regularizer fixes the centred checkerboard modes (a mask, or a boundary that
+        does not wrap around), their eigenvalues are ``λ`` times the second difference's symbol,
+        16 per axis at the checkerboard frequency, while the largest eigenvalue of ``DᵀD`` is
+        ``4 (σx² + σy²)``. Conjugate gradients stopped at a relative residual `rtol` do not
+        resolve eigenvalues below `rtol` times the largest; so ``16 λ ≥ rtol · 4 (σx² + σy²)``,
+        with a margin of 4, as measured on masked maps (the modulated checkerboards near those
+        modes converge slower there): ``λ ≥ rtol (σx² + σy²)``, 3.2e-4 at σ = 4 in float32,
+        4e-11 in float64. The default 8-bit weight at σ = 4 is 8.2e-5; the float64 solutions at
+        both weights differ by 1e-3 of their error. Below the floor, a 16-bit map in float32 came
+        out as a checkerboard.
+        """
+        sx, sy = problem.disc.scale
+        return self._rtol(problem, regularized=True) * (sx**2 + sy**2)
+
+    def _rtol(self, problem: Problem, *, regularized: bool) -> float:
+        if self.rtol is not None:
+            return self.rtol
+        size = problem.shape[0] * problem.shape[1]
+        near_singular = problem.disc.scheme == "centred" and not regularized
+        return default_rtol(problem.p.dtype, size, near_singular=near_singular)
 
     def solve(self, problem: Problem) -> Reconstruction:
         disc, shape = problem.disc, problem.shape
@@ -140,8 +153,20 @@ class CG(AbstractMethod):
         wq = _equation_weights(my, problem.weights_q, dtype)
         labels, count = objective_components(disc, shape, mask, weight)
         gauge_strength = sum(s**2 for s in disc.scale)
+        # Where the regularizer alone fixes modes in the gradient's null space (the centred
+        # checkerboards, on a mask or a boundary that does not wrap around), the data part of
+        # the operator is projected off that null space: it has no component there, and the
+        # rounding residue it would leave is what the solve would otherwise fit, at ``ε / λ``.
+        null_labels, null_count = objective_components(disc, shape, mask, 0.0)
+        fixed_by_regularizer = weight > 0 and null_count > count
         normal = objective_operator(disc, shape, mask=mask, weights=(problem.weights_p, problem.weights_q),
-                                    weight=weight)
+                                    weight=weight, split=fixed_by_regularizer)
+        if fixed_by_regularizer:
+            split_normal = normal
+
+            def normal(h):
+                data, regularizer = split_normal(h)
+                return data - component_means(data, null_labels, null_count) + regularizer
 
         def normal_matvec(h):
             # The gauge, μ Σ_c u_c u_cᵀ h over the objective's null space, makes the system
@@ -150,17 +175,21 @@ class CG(AbstractMethod):
             gauge = gauge_strength * component_means(h, labels, count)
             return keep_outside(normal(h) + gauge, h)
 
+        # ``Dᵀ W g`` has no component in the gradient's null space; removing the rounding residue
+        # that float arithmetic leaves there keeps it out of the modes only the regularizer sees.
         rhs = restrict(divergence(problem.p, problem.q, disc, weights=(wp, wq)))
+        rhs = rhs - component_means(rhs, null_labels, null_count)
         structure = jax.ShapeDtypeStruct(shape, dtype)
         operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
         if self.precondition:
             precondition = self._preconditioner(problem, weight, restrict, keep_outside)
         else:
             precondition = lambda r: r / min(disc.scale) ** 2
+        if fixed_by_regularizer and null_count <= MAX_COARSE_MODES:
+            precondition = _with_coarse_correction(precondition, lambda h: split_normal(h)[1], null_labels,
+                                                   null_count, dtype)
         preconditioner = lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
-        size = shape[0] * shape[1]
-        near_singular = disc.scheme == "centred" and weight == 0
-        rtol = default_rtol(dtype, size, near_singular=near_singular) if self.rtol is None else self.rtol
+        rtol = self._rtol(problem, regularized=weight > 0)
         solution = lx.linear_solve(operator, rhs, PreconditionedCG(rtol=rtol, max_steps=self.max_steps),
                                    options={"preconditioner": preconditioner}, throw=False)
         y = solution.value
@@ -185,8 +214,11 @@ class CG(AbstractMethod):
         M's largest eigenvalue so that M is definite."""
         disc, shape = problem.disc, problem.shape
         dtype = problem.p.dtype
-        if disc.boundary == "wrap":
-            inverse = inverse_symbol(problem, weight)
+        if disc.boundary == "wrap" and problem.mask is None:
+            inverse = inverse_symbol(problem, weight)  # the gauge lifts the gradient's null modes
+            solve = functools.partial(fourier_solve, shape=shape)
+        elif disc.boundary == "wrap":
+            inverse = SeparableInverse.pseudo_inverse(*fourier_symbols(disc, shape, weight))
             solve = functools.partial(fourier_solve, shape=shape)
         else:
             # The DCT-II diagonalizes each axis' operator on the half-sample-symmetric extension:
@@ -210,6 +242,32 @@ class CG(AbstractMethod):
             return keep_outside(solve(restrict(r), inverse).astype(dtype), r)
 
         return precondition
+
+
+#: The most gradient null modes the coarse correction solves for densely.
+MAX_COARSE_MODES = 256
+
+
+def _with_coarse_correction(precondition, regularizer, labels: np.ndarray, count: int, dtype):
+    """``M r + U (Uᵀ λR U)⁺ Uᵀ r``: the preconditioner with an exact solve on the span of `U`, the
+    indicators of the gradient's null-space components (the centred checkerboards).
+
+    On that span the operator is the regularizer ``λR`` alone (``D U = 0``), ``λ`` times smaller
+    than elsewhere, and no transform preconditioner of the nearest problem sees it (the
+    indicators are not its modes): left to `M`, those modes converge last and are still wrong
+    when the tolerance is met (in float32 at 16 bits, by more than the map's own error). The
+    ``count × count`` matrix costs `count` applications of the regularizer, once; it is formed
+    from the regularizer alone, since the gauge would swamp it in float32, and its
+    pseudo-inverse leaves the constant, which the regularizer does not see, to `M` and the gauge.
+    """
+    basis = jnp.asarray(labels[None] == np.arange(count)[:, None, None], dtype)
+    coarse = component_sums(regularizer(basis), labels, count)  # row k: Uᵀ λR u_k
+    inverse = jnp.linalg.pinv((coarse + coarse.T) / 2, hermitian=True)
+
+    def corrected(r):
+        return precondition(r) + spread_components(inverse @ component_sums(r, labels, count), labels, count)
+
+    return corrected
 
 
 # Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic

@@ -24,9 +24,11 @@ def require_plain(problem: Problem, name: str) -> None:
 
 
 def inverse_symbol(problem: Problem, weight: float) -> SeparableInverse:
-    """``1 / (|Ŝ|² + λ R̂)`` on the rfft2 grid, zero on the null frequencies (the gauge)."""
+    """``1 / (|Ŝ|² + λ R̂)`` on the rfft2 grid, zero on the null frequencies of ``D`` (the gauge),
+    whatever the regularizer adds there."""
     x_part, y_part = fourier_symbols(problem.disc, problem.shape, float(weight))
-    return SeparableInverse.pseudo_inverse(x_part, y_part)
+    data_parts = fourier_symbols(problem.disc, problem.shape, 0.0)
+    return SeparableInverse.pseudo_inverse(x_part, y_part, data_parts=data_parts)
 
 
 class FFT(AbstractMethod):

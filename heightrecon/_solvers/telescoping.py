@@ -7,7 +7,7 @@ from typing import ClassVar
 import jax.numpy as jnp
 
 from .._operators import null_space
-from .._solution import AbstractMethod, Problem, Reconstruction, gradient_rms
+from .._solution import AbstractMethod, Problem, Reconstruction, checkerboard_offsets, gradient_rms
 from .._telescoping import telescope
 
 
@@ -39,6 +39,7 @@ class Telescoping(AbstractMethod):
             f"h00 = {self.h00:g}; other constants by the seed's one-sided rule (Section 3.2)"
         )
         zero = jnp.zeros(h.shape[:-2], h.dtype)
+        checkerboard, checkerboard_limit = checkerboard_offsets(h, problem)
         return Reconstruction(
             height=h,
             free_constants=constants,
@@ -48,6 +49,8 @@ class Telescoping(AbstractMethod):
             converged=jnp.ones(h.shape[:-2], bool),
             iterations=jnp.zeros(h.shape[:-2], jnp.int32),
             solver_residual=zero,
+            checkerboard=checkerboard,
+            checkerboard_limit=checkerboard_limit,
             method=self.name,
             gauge=gauge,
             root_pixels=null_space(disc, problem.shape).root_pixels,

@@ -1,0 +1,129 @@
+"""The default call in float32, the dtype users run, compared with the truth as the user sees it.
+
+Errors here are taken after removing only what the gauge leaves free: the mean of each region
+(the whole grid without a mask), never the centred checkerboards, which a reconstruction must get
+right and an error taken modulo the null space would hide. Two independent yardsticks:
+
+- a 16-bit map holds 256 times finer slopes than an 8-bit one, so its reconstruction must be
+  clearly better (here: at least 4 times); a checkerboard left to rounding makes it worse;
+- at 8 bits the quantization error dominates, so the error the user sees must be the one modulo
+  the null space, within 25 %.
+
+Every warning is an error in this suite, so none of these calls may warn of a checkerboard.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+import heightrecon as hr
+from heightrecon.surfaces import sinusoid
+
+from conftest import BOUNDARIES, SCHEMES
+
+#: Odd and even sizes; the centred rules' null space depends on the parity, the one-sided rules'
+#: does not, so they take the odd, non-square size only.
+SHAPES = {"one-sided": ((13, 11),), "centred": ((12, 12), (13, 11))}
+#: Masked maps need a disc large enough that its parity classes stay connected around it; on a
+#: disc of radius 5 the regularizer's offsets are off by 1 % of the range in float64 as well.
+MASKED_SHAPES = {"one-sided": ((25, 23),), "centred": ((24, 22), (25, 23))}
+#: What users call: the default method for the rule, the exact inverse, and a masked solve.
+METHODS = ("auto", "telescoping", "masked")
+
+
+def _disk(shape):
+    rows, cols = np.indices(shape)
+    return (rows - shape[0] / 2) ** 2 + (cols - shape[1] / 2) ** 2 < (0.45 * min(shape)) ** 2
+
+
+def user_visible_error(height: np.ndarray, truth: np.ndarray, mask=None) -> float:
+    """RMSE after removing the mean error over `mask` (the only constant a user may drop)."""
+    inside = np.ones(truth.shape, bool) if mask is None else mask
+    error = (np.asarray(height, np.float64) - truth)[inside]
+    return float(np.sqrt(np.mean((error - error.mean()) ** 2)))
+
+
+def _reconstruct(truth, disc, method, bits):
+    codes = hr.encode(hr.normals_from_height(truth, disc), bits=bits)
+    mask = _disk(truth.shape) if method == "masked" else None
+    kwargs = {}
+    if method == "telescoping":
+        roots = hr.null_space(disc, truth.shape).root_pixels
+        kwargs["free_constants"] = np.array([truth[r] for r in roots], np.float32)
+    result = hr.reconstruct(codes, disc, "auto" if method == "masked" else method, mask=mask, **kwargs)
+    assert result.height.dtype == np.float32
+    return np.asarray(result.height), mask, result
+
+
+CASES = [(m, s, b, shape) for m, s, b in itertools.product(METHODS, SCHEMES, BOUNDARIES)
+         for shape in (MASKED_SHAPES if m == "masked" else SHAPES)[s]]
+
+
+@pytest.mark.parametrize("method, scheme, boundary, shape", CASES,
+                         ids=[f"{m}-{s}-{b}-{h}x{w}" for m, s, b, (h, w) in CASES])
+def test_float32_maps_reconstruct_as_the_user_sees_them(method, scheme, boundary, shape):
+    disc = hr.Discretization(scheme, boundary, scale=4.0)
+    truth = np.asarray(sinusoid(shape), np.float64)
+    errors, heights = {}, {}
+    for bits in (8, 16):
+        heights[bits], mask, result = _reconstruct(truth, disc, method, bits)
+        errors[bits] = user_visible_error(heights[bits], truth, mask)
+        assert np.all(np.asarray(result.checkerboard) <= np.asarray(result.checkerboard_limit))
+    assert errors[16] <= errors[8] / 4, errors
+    if mask is None and method != "telescoping":
+        modulo = float(hr.rmse_modulo_null_space(heights[8], truth, disc))
+        assert errors[8] <= 1.25 * modulo, (errors[8], modulo)
+
+
+@pytest.mark.parametrize("method", ["auto", "cg"])
+def test_16_bit_bricks_in_float32_are_not_a_checkerboard(method):
+    """The reported case: the seed's discretization, a 16-bit map, the default call."""
+    disc = hr.seed_example()
+    truth = np.asarray(hr.surfaces.bricks((64, 64)), np.float64)
+    codes = hr.encode(hr.normals_from_height(truth, disc), bits=16)
+    result = hr.reconstruct(codes, disc, method)
+    height = np.asarray(result.height, np.float64)
+    assert np.corrcoef(height.ravel(), truth.ravel())[0, 1] > 0.99999
+    parity = [float((height - truth)[i::2, j::2].mean() - (height - truth).mean())
+              for i in (0, 1) for j in (0, 1)]
+    assert max(abs(p) for p in parity) < 1e-4, parity
+    assert float(result.checkerboard) < 1e-4
+
+
+def test_a_checkerboard_is_reported_and_warned_of():
+    """A weight CG cannot resolve in float32 on a 16-bit map: the result's checkerboard exceeds
+    what the slopes justify, and `reconstruct` says so, twice (precision, then the result)."""
+    disc = hr.Discretization("centred", "duplicate", scale=4.0)
+    truth = np.asarray(sinusoid((33, 31)), np.float64)
+    codes = hr.encode(hr.normals_from_height(truth, disc), bits=16)
+    with pytest.warns(hr.NumericalPrecisionWarning, match="below the smallest weight"):
+        with pytest.warns(hr.CheckerboardWarning, match="artefact"):
+            result = hr.reconstruct(codes, disc, hr.CG(regularization=1e-9, throw=False))
+    assert float(result.checkerboard) > float(result.checkerboard_limit)
+
+
+def test_half_precision_normals_are_computed_in_float32():
+    disc = hr.Discretization("one-sided", "wrap")
+    truth = np.asarray(sinusoid((16, 16)), np.float64)
+    normals = np.asarray(hr.normals_from_height(truth, disc), np.float16)
+    for method in ("fft", "telescoping"):
+        with pytest.warns(hr.HalfPrecisionWarning, match="float16 are computed in float32"):
+            result = hr.reconstruct(normals, disc, method)
+        assert result.height.dtype == np.float32
+        assert user_visible_error(np.asarray(result.height), truth) < 0.05
+
+
+def test_near_horizontal_normals_are_reported_with_the_fix():
+    disc = hr.Discretization("one-sided", "free")
+    truth = np.asarray(sinusoid((16, 16)), np.float64)
+    normals = np.array(hr.normals_from_height(truth, disc), np.float64)
+    normals[5, 5] = [0.99999, 0.0, 0.001]
+    with pytest.warns(hr.SteepNormalsWarning, match=r"1 near-horizontal.*mask=normals\[\.\.\., 2\] >= 0\.01"):
+        hr.reconstruct(normals.astype(np.float32), disc)
+    # The offered fix works: masked out, the pixel no longer spoils the height.
+    mask = normals[..., 2] >= 0.01
+    result = hr.reconstruct(normals.astype(np.float32), disc, mask=mask)
+    assert user_visible_error(np.asarray(result.height), truth, mask) < 1e-3
