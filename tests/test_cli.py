@@ -427,7 +427,8 @@ def test_public_names_load_on_first_use():
              "error_modulo_null_space", "gradient_matrix", "gradient_operator", "height_gradient",
              "intensity", "io", "normals_from_height", "normals_from_slopes", "null_space",
              "quantization_step", "reconstruct", "rmse_modulo_null_space", "seed_example",
-             "slopes_from_normals", "surfaces"}
+             "slopes_from_normals", "surfaces", "CheckerboardWarning", "HalfPrecisionWarning",
+             "NumericalPrecisionWarning", "SteepNormalsWarning"}
     assert set(heightrecon.__all__) == names
     assert names <= set(dir(heightrecon))
     from heightrecon import CG, io as io_module, reconstruct

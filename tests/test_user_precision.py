@@ -18,18 +18,18 @@ import itertools
 
 import numpy as np
 import pytest
+from conftest import BOUNDARIES, SCHEMES
 
 import heightrecon as hr
 from heightrecon.surfaces import sinusoid
-
-from conftest import BOUNDARIES, SCHEMES
 
 #: Odd and even sizes; the centred rules' null space depends on the parity, the one-sided rules'
 #: does not, so they take the odd, non-square size only.
 SHAPES = {"one-sided": ((13, 11),), "centred": ((12, 12), (13, 11))}
 #: Masked maps need a disc large enough that its parity classes stay connected around it; on a
 #: disc of radius 5 the regularizer's offsets are off by 1 % of the range in float64 as well.
-MASKED_SHAPES = {"one-sided": ((25, 23),), "centred": ((24, 22), (25, 23))}
+#: (A mask breaks the parity symmetry of the grid, so one odd, non-square size serves every rule.)
+MASKED_SHAPES = {"one-sided": ((25, 23),), "centred": ((25, 23),)}
 #: What users call: the default method for the rule, the exact inverse, and a masked solve.
 METHODS = ("auto", "telescoping", "masked")
 
@@ -99,9 +99,9 @@ def test_a_checkerboard_is_reported_and_warned_of():
     disc = hr.Discretization("centred", "duplicate", scale=4.0)
     truth = np.asarray(sinusoid((33, 31)), np.float64)
     codes = hr.encode(hr.normals_from_height(truth, disc), bits=16)
-    with pytest.warns(hr.NumericalPrecisionWarning, match="below the smallest weight"):
-        with pytest.warns(hr.CheckerboardWarning, match="artefact"):
-            result = hr.reconstruct(codes, disc, hr.CG(regularization=1e-9, throw=False))
+    with (pytest.warns(hr.NumericalPrecisionWarning, match="below the smallest weight"),
+          pytest.warns(hr.CheckerboardWarning, match="artefact")):
+        result = hr.reconstruct(codes, disc, hr.CG(regularization=1e-9, throw=False))
     assert float(result.checkerboard) > float(result.checkerboard_limit)
 
 
@@ -127,3 +127,25 @@ def test_near_horizontal_normals_are_reported_with_the_fix():
     mask = normals[..., 2] >= 0.01
     result = hr.reconstruct(normals.astype(np.float32), disc, mask=mask)
     assert user_visible_error(np.asarray(result.height), truth, mask) < 1e-3
+
+
+_RUN_TWICE = """
+import hashlib, numpy as np, heightrecon as hr
+disc = hr.Discretization("centred", "free", 1.0)
+truth = np.asarray(hr.surfaces.gaussian_bumps((96, 80), seed=1)) * 30
+rows, cols = np.indices(truth.shape)
+mask = (rows - 48) ** 2 + (cols - 40) ** 2 < 36 ** 2
+result = hr.reconstruct(hr.encode(hr.normals_from_height(truth, disc), bits=16), disc, mask=mask)
+print(hashlib.sha256(np.asarray(result.height).tobytes()).hexdigest(), int(result.iterations))
+"""
+
+
+def test_identical_runs_give_identical_bytes():
+    """Same input, same machine: same heights and the same iteration count in two processes (a
+    rounding residue divided by a 16-bit map's weight once made them differ)."""
+    import subprocess
+    import sys
+
+    runs = [subprocess.run([sys.executable, "-c", _RUN_TWICE], capture_output=True, text=True, check=True).stdout
+            for _ in range(2)]
+    assert runs[0] == runs[1] and runs[0].strip()
