@@ -453,9 +453,19 @@ def objective_components(disc: Discretization, shape, mask: np.ndarray | None, w
     The graph joins the two samples of every counted slope equation and, when ``λ > 0``, the three
     samples of every counted second difference. Its components span the null space of the normal
     equations; the gauge gives each one mean height 0. Pixels outside the mask get label -1.
-    Unmasked wrap-around rules take the gradient's own components (see below).
+    Unmasked wrap-around rules take the gradient's own components (see below). Computed once per
+    (discretization, shape, mask, ``λ > 0``); the labels are read-only.
     """
+    key = None if mask is None else np.packbits(np.asarray(mask, bool)).tobytes()
+    return _objective_components(disc, tuple(shape), key, weight > 0)
+
+
+@functools.lru_cache(maxsize=64)
+def _objective_components(disc: Discretization, shape, packed_mask: bytes | None, regularized: bool):
     height, width = shape
+    mask = None if packed_mask is None else np.unpackbits(
+        np.frombuffer(packed_mask, np.uint8), count=height * width).reshape(shape).astype(bool)
+    weight = 1.0 if regularized else 0.0
     if mask is None and (weight == 0 or disc.periodic):
         # Under wrap-around the regularizer is circulant: it maps the complement of the
         # gradient's null space to itself, so the exact solution has no component in that null
@@ -463,7 +473,9 @@ def objective_components(disc: Discretization, shape, mask: np.ndarray | None, w
         ns = null_space(disc, shape)
         return np.asarray(ns.labels), ns.dimension
     if mask is None:
-        return np.zeros(shape, int), 1
+        one = np.zeros(shape, int)
+        one.setflags(write=False)
+        return one, 1
     m = np.asarray(mask, bool)
     index = np.arange(height * width).reshape(shape)
     st_x, st_y = axis_stencils(disc, shape)
@@ -485,4 +497,6 @@ def objective_components(disc: Discretization, shape, mask: np.ndarray | None, w
     inside = np.unique(labels[m])
     relabel = np.full(labels.max() + 1, -1)
     relabel[inside] = np.arange(inside.size)
-    return np.where(m, relabel[labels], -1), inside.size
+    labels = np.where(m, relabel[labels], -1)
+    labels.setflags(write=False)
+    return labels, inside.size

@@ -14,7 +14,7 @@ import numpy as np
 from ._discretization import Discretization
 from ._forward import slopes_of_normals
 from ._operators import (
-    component_means,
+    component_sums,
     divergence,
     divergence_of,
     gradient,
@@ -167,22 +167,29 @@ class CheckerboardWarning(UserWarning):
 
 
 def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
-    """`Reconstruction.checkerboard` and `Reconstruction.checkerboard_limit` of `h`."""
+    """`Reconstruction.checkerboard` and `Reconstruction.checkerboard_limit` of `h`.
+
+    Each null-space component of the gradient lies in one region of the objective, so the
+    offsets come from the component sums alone (one reduction over the grid): component ``k`` of
+    ``n_k`` pixels and mean ``m_k`` in region ``r`` contributes ``n_k (m_k − M_r)²``.
+    """
     disc, shape = problem.disc, problem.shape
     mask = None if problem.mask is None else problem.mask.array
     null_labels, null_count = objective_components(disc, shape, mask, 0.0)
-    if mask is None:
+    region_labels, region_count = objective_components(disc, shape, mask, 1.0)
+    if mask is None:  # one region, whatever the gauge of an unmasked wrap-around rule takes
         region_labels, region_count = np.zeros(shape, int), 1
-    else:
-        region_labels, region_count = objective_components(disc, shape, mask, 1.0)
-    batch = h.shape[:-2]
     if null_count == region_count:
-        zero = jnp.zeros(batch, h.dtype)
+        zero = jnp.zeros(h.shape[:-2], h.dtype)
         return zero, zero
-    offsets = (component_means(h, null_labels, null_count)
-               - component_means(h, region_labels, region_count))
-    inside = null_labels >= 0
-    energy = jnp.sum(jnp.where(inside, offsets, 0) ** 2, axis=(-2, -1)) / int(inside.sum())
+    sizes = np.bincount(null_labels[null_labels >= 0], minlength=null_count)
+    first_pixel = np.unique(null_labels.ravel(), return_index=True)[1][-null_count:]
+    region_of = region_labels.ravel()[first_pixel]  # (count,)
+    region_sizes = np.bincount(region_of, weights=sizes, minlength=region_count)
+    sums = component_sums(h, null_labels, null_count)
+    region_sums = jnp.zeros(h.shape[:-2] + (region_count,), h.dtype).at[..., region_of].add(sums)
+    offsets = sums / sizes - (region_sums / region_sizes)[..., region_of]
+    energy = jnp.sum(jnp.asarray(sizes, h.dtype) * offsets**2, axis=-1) / int(sizes.sum())
     valid_p, valid_q = valid_mask(disc, shape, mask)
     sx, sy = disc.scale
     steps = [jnp.sum(jnp.where(valid, jnp.abs(slope), 0), axis=(-2, -1)) / (s * max(int(valid.sum()), 1))

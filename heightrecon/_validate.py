@@ -99,11 +99,11 @@ def check_facing(z: np.ndarray, name: str, mask=None) -> None:
             f"{name} has {int(np.count_nonzero(z <= 0))} pixel(s) with z <= 0{where}, which no "
             f"height field produces (Eq 1). {fix}"
         )
-    steep = int(np.count_nonzero(z < STEEP_Z)) if np.size(z) else 0
-    if steep:
+    lowest = float(z.min()) if np.size(z) else 1.0
+    if lowest < STEEP_Z:
         warnings.warn(
-            f"{name} has {steep} near-horizontal normal(s) (z < {STEEP_Z}, slopes up to "
-            f"{float(np.sqrt(1 - z.min() ** 2) / z.min()):.3g}): a slope that steep is seldom "
+            f"{name} has {int(np.count_nonzero(z < STEEP_Z))} near-horizontal normal(s) (z < "
+            f"{STEEP_Z}, slopes up to {np.sqrt(1 - lowest**2) / lowest:.3g}): a slope that steep is seldom "
             "measured, and each one can dominate the height. Leave them out with "
             f"mask=normals[..., 2] >= {STEEP_Z}, or down-weight them with weights=normals[..., 2] ** 2.",
             SteepNormalsWarning, stacklevel=4)

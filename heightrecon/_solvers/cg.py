@@ -154,9 +154,10 @@ class CG(AbstractMethod):
         labels, count = objective_components(disc, shape, mask, weight)
         gauge_strength = sum(s**2 for s in disc.scale)
         # Where the regularizer alone fixes modes in the gradient's null space (the centred
-        # checkerboards, on a mask or a boundary that does not wrap around), the data part of
-        # the operator is projected off that null space: it has no component there, and the
-        # rounding residue it would leave is what the solve would otherwise fit, at ``ε / λ``.
+        # checkerboards, on a mask or a boundary that does not wrap around), the right-hand side
+        # and the data part of the operator are projected off that null space: neither has a
+        # component there, and the rounding residue they would leave is what the solve would
+        # otherwise fit, at ``ε / λ``.
         null_labels, null_count = objective_components(disc, shape, mask, 0.0)
         fixed_by_regularizer = weight > 0 and null_count > count
         normal = objective_operator(disc, shape, mask=mask, weights=(problem.weights_p, problem.weights_q),
@@ -175,10 +176,9 @@ class CG(AbstractMethod):
             gauge = gauge_strength * component_means(h, labels, count)
             return keep_outside(normal(h) + gauge, h)
 
-        # ``Dᵀ W g`` has no component in the gradient's null space; removing the rounding residue
-        # that float arithmetic leaves there keeps it out of the modes only the regularizer sees.
         rhs = restrict(divergence(problem.p, problem.q, disc, weights=(wp, wq)))
-        rhs = rhs - component_means(rhs, null_labels, null_count)
+        if fixed_by_regularizer:
+            rhs = rhs - component_means(rhs, null_labels, null_count)
         structure = jax.ShapeDtypeStruct(shape, dtype)
         operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
         if self.precondition:
@@ -214,11 +214,11 @@ class CG(AbstractMethod):
         M's largest eigenvalue so that M is definite."""
         disc, shape = problem.disc, problem.shape
         dtype = problem.p.dtype
-        if disc.boundary == "wrap" and problem.mask is None:
-            inverse = inverse_symbol(problem, weight)  # the gauge lifts the gradient's null modes
-            solve = functools.partial(fourier_solve, shape=shape)
-        elif disc.boundary == "wrap":
-            inverse = SeparableInverse.pseudo_inverse(*fourier_symbols(disc, shape, weight))
+        if disc.boundary == "wrap":
+            # Without a mask the gauge lifts the gradient's null modes, as the FFT method's
+            # inverse leaves them; with one, the regularizer fixes them and its symbol is kept.
+            inverse = (inverse_symbol(problem, weight) if problem.mask is None
+                       else SeparableInverse.pseudo_inverse(*fourier_symbols(disc, shape, weight)))
             solve = functools.partial(fourier_solve, shape=shape)
         else:
             # The DCT-II diagonalizes each axis' operator on the half-sample-symmetric extension:
@@ -260,7 +260,7 @@ def _with_coarse_correction(precondition, regularizer, labels: np.ndarray, count
     from the regularizer alone, since the gauge would swamp it in float32, and its
     pseudo-inverse leaves the constant, which the regularizer does not see, to `M` and the gauge.
     """
-    basis = jnp.asarray(labels[None] == np.arange(count)[:, None, None], dtype)
+    basis = spread_components(jnp.eye(count, dtype=dtype), labels, count)  # u_k, (count, H, W)
     coarse = component_sums(regularizer(basis), labels, count)  # row k: Uᵀ λR u_k
     inverse = jnp.linalg.pinv((coarse + coarse.T) / 2, hermitian=True)
 
