@@ -57,6 +57,8 @@ def run_demo(out: Path, *, size: int = 256, methods=("telescoping", "fft"), over
         result = reconstruct(codes, disc, method=method, rounding="truncate")
         result.height.block_until_ready()
         elapsed = time.perf_counter() - start
+        seen = np.asarray(result.height, np.float64) - np.asarray(truth, np.float64)
+        rmse_seen = float(np.sqrt(np.mean((seen - seen.mean()) ** 2)))
         error = np.asarray(error_modulo_null_space(result.height, truth, disc))
         rmse = float(np.sqrt(np.mean(error**2)))
         worst = float(np.abs(error).max())
@@ -65,13 +67,15 @@ def run_demo(out: Path, *, size: int = 256, methods=("telescoping", "fft"), over
         write_image(path, height16, overwrite=overwrite,
                     attributes={"heightrecon:offset": str(offset), "heightrecon:scale": str(scale)})
         paths[f"height_{method}"] = path
-        line = f"  {method:<12} RMSE {rmse:.3e}  max error {worst:.3e}  ({elapsed:.2f} s)"
+        line = (f"  {method:<12} RMSE {rmse_seen:.3e} as seen, {rmse:.3e} modulo the free constants  "
+                f"max error {worst:.3e}  ({elapsed:.2f} s)")
         if result.row_residuals is not None:
             line += f"  max consistency residual {float(result.max_consistency_residual):.3e}"
         echo(line)
-        results[method] = {"rmse": rmse, "max_error": worst, "seconds": elapsed}
-    echo("  (errors in height units, range 0..1, after removing the free constants)")
-    for name, path in paths.items():
+        results[method] = {"rmse": rmse, "rmse_seen": rmse_seen, "max_error": worst, "seconds": elapsed}
+    echo("  (errors in height units, range 0..1: as seen, after removing only the mean; and after "
+         "removing the free constants, which telescoping takes from the seed's rule)")
+    for path in paths.values():
         echo(f"  wrote {path}")
     return {"paths": paths, "results": results}
 

@@ -62,3 +62,19 @@ def test_demo_map_reconstructs_with_no_options(demo_folder, tmp_path, capsys):
     height = np.asarray(read_image(out))[..., 0]
     correlation = np.corrcoef(height.ravel(), np.asarray(bricks((SIZE, SIZE))).ravel())[0, 1]
     assert correlation > 0.99
+
+
+def test_demo_heights_match_the_bricks_as_seen(demo_folder):
+    """The least-squares height the demo writes is the bricks' height, with only the mean and the
+    truth's own checkerboard component removed from the truth (the three Nyquist modes, which no
+    centred map can see and the solve sets to 0; 3.5e-3 at this size): no other offset hides in
+    the free constants."""
+    from heightrecon.io import read_height
+
+    height = np.asarray(read_height(demo_folder / "height_fft.png").height, np.float64)
+    truth = np.asarray(bricks((SIZE, SIZE)), np.float64)
+    sign = (-1.0) ** np.arange(SIZE)
+    for mode in (sign[None, :] * np.ones((SIZE, 1)), sign[:, None] * np.ones((1, SIZE)), np.outer(sign, sign)):
+        truth = truth - np.mean(truth * mode) * mode
+    error = height - truth
+    assert np.sqrt(np.mean((error - error.mean()) ** 2)) < 1e-3
