@@ -390,10 +390,35 @@ class NullSpace:
 FEW_COMPONENTS = 4
 
 
+def separable_labels(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(row_labels, column_labels)`` with ``labels = row_labels[:, None] · n + column_labels``,
+    ``n = column_labels.max() + 1``, if `labels` has that form (the null space of an unmasked
+    grid is the product of its axes' components); else `None`."""
+    if labels.min() < 0:
+        return None
+    width_count = int(labels[0].max() - labels[0].min()) + 1
+    columns, rows = labels[0] % width_count, labels[:, 0] // width_count
+    if not np.array_equal(labels, rows[:, None] * width_count + columns[None, :]):
+        return None
+    return rows, columns
+
+
+def _one_hot(labels: np.ndarray, dtype) -> jax.Array:
+    return jnp.asarray(labels[:, None] == np.arange(int(labels.max()) + 1)[None, :], dtype)
+
+
 def component_sums(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     """``Uᵀ h``: the sum of `h` over each component, shape ``(..., count)``. `labels` ``(H, W)``
-    names components ``0 … count-1``, or -1 for a pixel in none. `h` may have leading batch axes."""
+    names components ``0 … count-1``, or -1 for a pixel in none. `h` may have leading batch axes.
+
+    Separable labels (`separable_labels`) are summed along each axis by its one-hot matrix: one
+    read of `h`, where masked sums read it once per component."""
     pixels = (-2, -1)
+    separable = separable_labels(labels) if count > 1 else None
+    if separable is not None:
+        rows, columns = (_one_hot(axis, h.dtype) for axis in separable)
+        sums = jnp.einsum("...hw,wb,ha->...ab", h, columns, rows)
+        return sums.reshape(h.shape[:-2] + (count,))
     if count <= FEW_COMPONENTS:
         return jnp.stack([jnp.sum(jnp.where(labels == c, h, 0), axis=pixels) for c in range(count)], axis=-1)
     # Pixels in no component are summed into an extra segment, which is dropped.
@@ -404,6 +429,11 @@ def component_sums(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
 
 def spread_components(values: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     """``U c``: each pixel gets its component's entry of `values` ``(..., count)``; 0 in none."""
+    separable = separable_labels(labels) if count > 1 else None
+    if separable is not None:
+        rows, columns = separable
+        table = values.reshape(values.shape[:-1] + (int(rows.max()) + 1, int(columns.max()) + 1))
+        return jnp.take(jnp.take(table, rows, axis=-2), columns, axis=-1)
     if count <= FEW_COMPONENTS:
         out = None
         for c in range(count):
