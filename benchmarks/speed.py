@@ -193,6 +193,7 @@ def ratios(plan: Plan, echo) -> list[dict]:
         for label, method, disc, mask in (
             ("fft", "fft", SEED, None),
             ("fft-codes", "fft", SEED, None),
+            ("fft-codes-eager", "fft", SEED, None),
             ("dct", "dct", HOME["dct"], None),
             ("cg-masked", "cg", SEED, disk_mask(size)),
             ("cg-extrapolate", "cg", HOME["cg"], None),
@@ -203,11 +204,14 @@ def ratios(plan: Plan, echo) -> list[dict]:
                 rows.append({"quantity": label, "size": size, "status": "n/a"})
                 continue
             maps = normals if disc is SEED else make_normals(size, disc)
+            solve = solve_function(method, disc, mask)
             if label == "fft-codes":
                 maps = make_codes(size, disc)
+            if label == "fft-codes-eager":  # the call users make: NumPy codes, every field computed
+                maps = np.asarray(make_codes(size, disc))
+                solve = lambda c, disc=disc: hr.reconstruct(c, disc).height  # noqa: E731
             rows.append({"quantity": label, "size": size})
-            comparisons.append((rows[-1], pair_function, normals[..., 0], solve_function(method, disc, mask),
-                                maps))
+            comparisons.append((rows[-1], pair_function, normals[..., 0], solve, maps))
         if available("fft", SEED):
             rows.append({"quantity": "grad-fft", "size": size})
             comparisons.append((rows[-1], solve_function("fft", SEED), normals, fft_gradient(size), normals))

@@ -155,19 +155,12 @@ class CG(AbstractMethod):
         gauge_strength = sum(s**2 for s in disc.scale)
         # Where the regularizer alone fixes modes in the gradient's null space (the centred
         # checkerboards, on a mask or a boundary that does not wrap around), the right-hand side
-        # and the data part of the operator are projected off that null space: neither has a
-        # component there, and the rounding residue they would leave is what the solve would
-        # otherwise fit, at ``ε / λ``.
+        # is projected off that null space, where it has no component: the rounding residue it
+        # would leave there is what the solve would otherwise fit, at ``ε / λ``.
         null_labels, null_count = objective_components(disc, shape, mask, 0.0)
         fixed_by_regularizer = weight > 0 and null_count > count
-        normal = objective_operator(disc, shape, mask=mask, weights=(problem.weights_p, problem.weights_q),
-                                    weight=weight, split=fixed_by_regularizer)
-        if fixed_by_regularizer:
-            split_normal = normal
-
-            def normal(h):
-                data, regularizer = split_normal(h)
-                return data - component_means(data, null_labels, null_count) + regularizer
+        weights = (problem.weights_p, problem.weights_q)
+        normal = objective_operator(disc, shape, mask=mask, weights=weights, weight=weight)
 
         def normal_matvec(h):
             # The gauge, μ Σ_c u_c u_cᵀ h over the objective's null space, makes the system
@@ -186,7 +179,8 @@ class CG(AbstractMethod):
         else:
             precondition = lambda r: r / min(disc.scale) ** 2
         if fixed_by_regularizer and null_count <= MAX_COARSE_MODES:
-            precondition = _with_coarse_correction(precondition, lambda h: split_normal(h)[1], null_labels,
+            split = objective_operator(disc, shape, mask=mask, weights=weights, weight=weight, split=True)
+            precondition = _with_coarse_correction(precondition, lambda h: split(h)[1], null_labels,
                                                    null_count, dtype)
         preconditioner = lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
         rtol = self._rtol(problem, regularized=weight > 0)
