@@ -34,6 +34,16 @@ _Y_AXES = ("down", "up")
 #: two samples would make every difference ``h[1] - h[1] = 0``.
 MIN_SAMPLES = {"one-sided": 2, "centred": 3}
 
+#: Boundaries whose rules also hold on a single sample, so that a strip one pixel across can be
+#: reconstructed along its length: wrap-around differences across it vanish (Eq 8, 11) and free
+#: ones do not exist. The other rules extrapolate from neighbours (Eq 7, 9, 10) a strip lacks.
+STRIP_BOUNDARIES = ("wrap", "free")
+
+
+def fits_axis(scheme: str, boundary: str, n: int) -> bool:
+    """Whether the rule of `scheme` and `boundary` is defined on an axis of `n` samples."""
+    return n >= MIN_SAMPLES[scheme] or (n == 1 and boundary in STRIP_BOUNDARIES)
+
 
 def _pair(value, name: str) -> tuple[float, float]:
     if isinstance(value, (tuple, list)):
@@ -174,12 +184,24 @@ class Discretization:
         need = MIN_SAMPLES[self.scheme]
         height, width = (int(s) for s in shape)
         for name, n in (("width", width), ("height", height)):
-            if n < need:
+            if fits_axis(self.scheme, self.boundary, n):
+                continue
+            if n == 1:
                 raise ValueError(
-                    f"Image too small for {self.scheme} differences: {name} is {n} but the rule "
-                    f"needs at least {need} samples along each axis. Use a larger image"
-                    + (" or scheme='one-sided'." if self.scheme == "centred" else ".")
+                    f"Image too small for boundary={self.boundary!r}: its {name} is 1 sample, and "
+                    "that rule extrapolates from neighbours a strip does not have. Use "
+                    "boundary='free' (no differences across the strip) or a larger image."
                 )
+            raise ValueError(
+                f"Image too small for {self.scheme} differences: {name} is {n} but the rule "
+                f"needs at least {need} samples along each axis (or exactly 1 with boundary='free' "
+                "or 'wrap'). Use a larger image"
+                + (" or scheme='one-sided'." if self.scheme == "centred" else ".")
+            )
+        if max(height, width) == 1:
+            raise ValueError("A single sample has no differences to reconstruct a height from; "
+                             f"use an image of at least {MIN_SAMPLES['one-sided']} samples along "
+                             "one axis.")
         return height, width
 
 

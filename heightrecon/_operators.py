@@ -288,7 +288,7 @@ def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ..
         return scaled(*slopes_of(*(_run(f, ndim, start, stop) for f in fields)))
 
     (x0, x1), (y0, y1) = transpose_core(st_x), transpose_core(st_y)
-    if x0 >= x1 or y0 >= y1:
+    if x0 >= x1 or y0 >= y1 or min(height, width) < 3:  # no core to fuse (a strip)
         return padded_divergence(*slopes_of(*fields), disc)
     _, _, px, mx = st_x.interior()
     _, _, py, my = st_y.interior()

@@ -17,7 +17,7 @@ import functools
 
 import numpy as np
 
-from ._discretization import MIN_SAMPLES
+from ._discretization import MIN_SAMPLES, fits_axis
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -49,6 +49,8 @@ class Stencil1D:
         mid = self.n // 2
         pattern = (plus[mid], minus[mid])
         regular = (plus == pattern[0]) & (minus == pattern[1]) & (self.coef == 1) & self.valid
+        if not regular[mid]:  # one sample under a free boundary: no rows at all
+            return 0, 0, 0, 0
         lo = hi = mid
         while lo > 0 and regular[lo - 1]:
             lo -= 1
@@ -72,15 +74,19 @@ class Stencil1D:
 @functools.lru_cache(maxsize=256)
 def stencil_1d(scheme: str, boundary: str, n: int) -> Stencil1D:
     """The difference table of `scheme` and `boundary` on `n` samples (Eq 3, 5, 7–11)."""
-    if n < MIN_SAMPLES[scheme]:
+    if not fits_axis(scheme, boundary, n):
         raise ValueError(
-            f"{scheme} differences need at least {MIN_SAMPLES[scheme]} samples; got {n}."
+            f"{scheme} differences with boundary={boundary!r} need at least "
+            f"{MIN_SAMPLES[scheme]} samples; got {n}."
         )
     e = np.arange(n)
     coef = np.ones(n)
     valid = np.ones(n, dtype=bool)
     fill = e.copy()
-    if scheme == "one-sided":  # d[e] = h[e+1] - h[e], Eq 3
+    if n == 1:  # no neighbour: wrap-around differences vanish (Eq 8, 11), free ones do not exist
+        plus, minus = e.copy(), e.copy()
+        valid[0] = boundary == "wrap"
+    elif scheme == "one-sided":  # d[e] = h[e+1] - h[e], Eq 3
         plus, minus = e + 1, e.copy()
         if boundary == "wrap":  # Eq 8: h[n] = h[0]
             plus[-1] = 0

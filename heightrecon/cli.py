@@ -190,23 +190,31 @@ def _min_samples(scheme: str) -> int:
     return MIN_SAMPLES[scheme]
 
 
-def _check_size(path, shape, scheme: str, what: str = "map") -> None:
+def _check_size(path, shape, scheme: str, boundary: str, what: str = "map") -> None:
     """Raise, saying why and what to do, if an image of `shape` ``(H, W)`` is too small for
-    `scheme` (`what` is "map" or "height image")."""
+    `scheme` and `boundary` (`what` is "map" or "height image")."""
+    from ._discretization import STRIP_BOUNDARIES, fits_axis
+
     height, width = shape
-    need, least = _min_samples(scheme), _min_samples("one-sided")
-    if min(height, width) >= need:
+    if all(fits_axis(scheme, boundary, n) for n in shape) and max(shape) > 1:
         return
-    text = (f"{path}: the {what} is {width} x {height} pixels, but {scheme} differences need at "
-            f"least {need} pixels along each axis")
-    if min(height, width) >= least:
+    need, least = _min_samples(scheme), _min_samples("one-sided")
+    size = f"{path}: the {what} is {width} x {height} pixels"
+    if min(height, width) == 1:
+        if max(height, width) == 1:
+            raise ValueError(f"{size}, a single sample with no differences to reconstruct from; "
+                             f"use a {what} of at least {least} x {least} pixels.")
+        axis = "high" if height == 1 else "wide"
+        if boundary not in STRIP_BOUNDARIES:
+            raise ValueError(f"{size}: a {what} 1 pixel {axis} has no neighbours for --boundary "
+                             f"{boundary} to extrapolate from; pass --boundary free (no "
+                             "differences across the strip).")
+    text = (f"{size}, but {scheme} differences need at least {need} pixels along each axis "
+            "(or exactly 1 with --boundary free or wrap)")
+    if min(height, width) >= least or min(height, width) == 1:
         made = " if the map was made by one-sided differences" if what == "map" else ""
         raise ValueError(f"{text}; pass --scheme one-sided{made}.")
-    axis = "high" if height < width else "wide"
-    also = f" (one-sided ones {least})" if scheme != "one-sided" else ""
-    raise ValueError(f"{text}{also}: a {what} 1 pixel {axis} has no differences across it, which "
-                     f"heightrecon does not handle; use a {what} of at least {least} x {least} "
-                     "pixels.")
+    raise ValueError(f"{text}; use a {what} of at least {least} x {least} pixels.")
 
 
 def _read_mask(spec: str, map_path, shape) -> np.ndarray | None:
@@ -242,7 +250,7 @@ def _normals(args) -> int:
     heights = io.read_height(args.height)
     shape = heights.height.shape
     _echo(f"read {args.height}: {shape[1]} x {shape[0]}, {heights.source}")
-    _check_size(args.height, shape, args.scheme, "height image")
+    _check_size(args.height, shape, args.scheme, args.boundary, "height image")
     unknown = int(np.count_nonzero(~np.isfinite(heights.height)))
     if unknown:
         raise ValueError(f"{args.height}: {unknown} height value(s) are unknown (NaN); a normal map "
@@ -396,7 +404,7 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo) -> dict:
         boundary, boundary_from = _setting(args, "boundary", md, io.BOUNDARY_KEY)
         scale, scale_from = _setting(args, "scale", md, io.SIGMA_KEY,
                                      lambda v: _scale_arg(v.replace(" ", ",")))
-    _check_size(map_path, pixels.shape[:2], scheme)
+    _check_size(map_path, pixels.shape[:2], scheme, boundary)
     nm = _decode(map_path, pixels, info, args, _read_mask(args.mask, map_path, pixels.shape[:2]))
     encoding = f"{nm.bits}-bit codes" if nm.bits else f"{nm.dtype} {nm.value_range}"
     echo(f"read {map_path}: {_size(pixels)} {pixels.dtype}, {encoding}, layout {nm.layout}")
@@ -476,7 +484,8 @@ def _info_convention(path, nm, md, args):
     need = _min_samples(scheme) if scheme in _SCHEMES else None
     if need is not None and min(nm.shape) < need:
         _echo(f"detected convention: none: detection with {scheme} differences needs a map of at "
-              f"least {need} x {need} pixels (this one is {nm.shape[1]} x {nm.shape[0]})")
+              f"least {need} x {need} pixels (this one is {nm.shape[1]} x {nm.shape[0]}): the "
+              "handedness and the y axis show only in how x and y slopes agree")
     else:
         with _about(path):
             found = detect_convention(nm.normals, scheme=scheme, boundary=boundary, valid=nm.valid)

@@ -65,6 +65,8 @@ def ghost_difference(h: np.ndarray, scheme: str, boundary: str, *, fill: bool) -
     """
     h = np.asarray(h, dtype=np.float64)
     n = h.shape[-1]
+    if n == 1:  # a strip: the wrap-around ghost is the sample itself (Eq 8, 11); free has none
+        return np.zeros_like(h)
     first, second, third = h[..., 0], h[..., 1], h[..., 2] if n > 2 else None
     last, last2 = h[..., n - 1], h[..., n - 2]
     last3 = h[..., n - 3] if n > 2 else None
@@ -100,6 +102,8 @@ def ghost_difference(h: np.ndarray, scheme: str, boundary: str, *, fill: bool) -
 def ghost_defined(n: int, scheme: str, boundary: str) -> np.ndarray:
     """Which of the ``n`` differences along an axis are equations (all but a free boundary's)."""
     defined = np.ones(n, dtype=bool)
+    if n == 1:
+        return defined if boundary == "wrap" else ~defined
     if boundary == "free":
         defined[-1] = False
         if scheme == "centred":

@@ -181,30 +181,57 @@ def npy_of_booleans(tmp):
 # Sizes
 
 
+#: A strip one pixel high: a periodic profile, so that every strip rule holds on it exactly.
+STRIP = 0.5 * np.sin(2 * np.pi * np.arange(96) / 96)[None, :] + 0.2 * np.cos(6 * np.pi * np.arange(96) / 96)[None, :]
+
+
+def _strip_map(path: Path, disc, strip=STRIP) -> str:
+    return _png(path, np.asarray(hr.encode(hr.normals_from_height(strip, disc), bits=8)))
+
+
 @case
 def one_pixel(tmp):
     return Error(_height(_png(tmp / "one.png", CODES[:1, :1]), tmp / "h.png"), "one.png",
-                 ("1 x 1 pixels", "use a map of at least 2 x 2 pixels"))
+                 ("1 x 1 pixels", "a single sample", "use a map of at least 2 x 2 pixels"))
 
 
 @case
 def one_row_strip(tmp):
-    return Error(_height(_png(tmp / "s.png", CODES[:1]), tmp / "h.png"), "s.png",
-                 ("24 x 1 pixels", "1 pixel high"))
+    """The default rule (centred, wrap-around) holds on a strip: nothing differs across it."""
+    source = _strip_map(tmp / "s.png", DISC)
+    argv = _height(source, tmp / "h.npy", "--convention", "opengl")
+    return Result(argv, output=tmp / "h.npy", truth=STRIP)
 
 
 @case
 def one_row_strip_one_sided_free(tmp):
-    argv = _height(_png(tmp / "s.png", CODES[:1]), tmp / "h.png", "--scheme", "one-sided",
-                   "--boundary", "free")
-    return Error(argv, "s.png", ("one-sided differences need at least 2 pixels along each axis",
-                                 "1 pixel high"))
+    disc = OPENGL.discretization("one-sided", "free", 4.0)
+    source = _strip_map(tmp / "s.png", disc, STRIP[:, :80])  # not periodic: free ends
+    argv = _height(source, tmp / "h.npy", "--scheme", "one-sided", "--boundary", "free",
+                   "--convention", "opengl")
+    return Result(argv, output=tmp / "h.npy", truth=STRIP[:, :80])
 
 
 @case
-def one_column_strip(tmp):
-    return Error(_height(_png(tmp / "s.png", CODES[:, :1]), tmp / "h.png"), "s.png",
-                 ("1 x 24 pixels", "1 pixel wide"))
+def one_column_strip_one_sided_free(tmp):
+    disc = OPENGL.discretization("one-sided", "free", 4.0)
+    source = _strip_map(tmp / "s.png", disc, STRIP.T[:80])
+    argv = _height(source, tmp / "h.npy", "--scheme", "one-sided", "--boundary", "free")
+    # Only y slopes: which way y points cannot be measured, and the command says so.
+    return Result(argv, output=tmp / "h.npy", truth=STRIP.T[:80],
+                  warns=("the convention cannot be told from this map",))
+
+
+@case
+def one_column_strip_duplicate(tmp):
+    argv = _height(_png(tmp / "s.png", CODES[:, :1]), tmp / "h.png", "--boundary", "duplicate")
+    return Error(argv, "s.png", ("1 x 24 pixels", "1 pixel wide", "pass --boundary free"))
+
+
+@case
+def two_row_strip_centred(tmp):
+    return Error(_height(_png(tmp / "s.png", CODES[:2]), tmp / "h.png"), "s.png",
+                 ("24 x 2 pixels", "centred differences need at least 3", "--scheme one-sided"))
 
 
 @case
@@ -694,8 +721,9 @@ def normals_output_is_the_input(tmp):
 @case
 def normals_of_a_one_row_height_image(tmp):
     io.write_height(tmp / "h.png", TRUTH[:1])
-    return Error(["normals", str(tmp / "h.png"), "-o", str(tmp / "n.png")], "h.png",
-                 ("the height image is 24 x 1 pixels", "1 pixel high"))
+    return Error(["normals", str(tmp / "h.png"), "-o", str(tmp / "n.png"), "--boundary",
+                  "extrapolate"], "h.png",
+                 ("the height image is 24 x 1 pixels", "1 pixel high", "pass --boundary free"))
 
 
 @case
@@ -814,7 +842,7 @@ def _check_result(expected: Result, code, out, err):
     _assert_cli_words(out)
     if expected.output is not None:
         heights = io.read_height(expected.output).height
-        assert heights.shape == SHAPE
+        assert heights.shape == (SHAPE if expected.truth is None else expected.truth.shape)
         if expected.truth is not None:
             assert _correlation(heights, expected.truth, expected.where) > 0.99
 

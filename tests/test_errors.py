@@ -72,24 +72,37 @@ def test_left_handed_must_be_bool():
 
 @pytest.mark.parametrize("boundary", ["duplicate", "wrap", "extrapolate", "free"])
 def test_centred_needs_three_samples(boundary):
-    """Eq 9 reads h[n-3]; every centred rule needs 3 samples along each axis."""
+    """Eq 9 reads h[n-3]; every centred rule needs 3 samples along an axis (or just 1, a strip,
+    where the rule holds there: wrap-around and free)."""
     disc = hr.Discretization("centred", boundary)
     with pytest.raises(ValueError, match=r"Image too small for centred differences: width is 2 "
-                                         r"but the rule needs at least 3 samples along each axis\. "
+                                         r"but the rule needs at least 3 samples along each axis "
+                                         r"\(or exactly 1 with boundary='free' or 'wrap'\)\. "
                                          r"Use a larger image or scheme='one-sided'\."):
         hr.normals_from_height(np.zeros((5, 2)), disc)
     with pytest.raises(ValueError, match=r"height is 2 but the rule needs at least 3"):
         hr.reconstruct(_flat_normals((2, 5)), disc, method="telescoping")
     with pytest.raises(ValueError, match="width is 2"):
         hr.null_space(disc, (4, 2))
-    with pytest.raises(ValueError, match="height is 1"):
-        hr.gradient_matrix(disc, (1, 4))
+
+
+@pytest.mark.parametrize("scheme", ["one-sided", "centred"])
+@pytest.mark.parametrize("boundary", ["duplicate", "extrapolate"])
+def test_strips_need_a_rule_that_holds_on_one_sample(scheme, boundary):
+    """Eq 7, 9 and 10 extrapolate from neighbours a strip one sample across does not have."""
+    with pytest.raises(ValueError, match=r"Image too small for boundary='\w+': its height "
+                                         r"is 1 sample.*Use boundary='free'"):
+        hr.gradient_matrix(hr.Discretization(scheme, boundary), (1, 4))
+
+
+def test_a_single_sample_is_refused():
+    with pytest.raises(ValueError, match="A single sample has no differences"):
+        hr.reconstruct(_flat_normals((1, 1)), hr.Discretization("one-sided", "free"))
 
 
 def test_one_sided_needs_two_samples():
-    with pytest.raises(ValueError, match=r"Image too small for one-sided differences: width is 1 "
-                                         r"but the rule needs at least 2 samples along each axis\. "
-                                         r"Use a larger image\."):
+    with pytest.raises(ValueError, match=r"Image too small for boundary='extrapolate': its width is "
+                                         r"1 sample"):
         hr.normals_from_height(np.zeros((3, 1)), hr.Discretization("one-sided", "extrapolate"))
 
 

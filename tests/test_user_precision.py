@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import itertools
 
+import jax
+
 import numpy as np
 import pytest
 from conftest import BOUNDARIES, SCHEMES
@@ -149,3 +151,36 @@ def test_identical_runs_give_identical_bytes():
     runs = [subprocess.run([sys.executable, "-c", _RUN_TWICE], capture_output=True, text=True, check=True).stdout
             for _ in range(2)]
     assert runs[0] == runs[1] and runs[0].strip()
+
+
+def _strip_reference(normals: np.ndarray, boundary: str, scale: float) -> np.ndarray:
+    """The least-squares height of a one-sided strip in float64, by hand: Eq 4 read backwards
+    gives the differences ``d = -n_x / (σ n_z)``; on a free strip the last has no equation and
+    the rest telescope (Eq 12); on a wrap-around strip the cycle's misclosure is shared evenly
+    (the least-squares solution on a cycle graph)."""
+    n = np.asarray(normals, np.float64)[0]
+    d = -n[:, 0] / (scale * n[:, 2])
+    d = d[:-1] if boundary == "free" else d - d.mean()
+    height = np.concatenate([[0.0], np.cumsum(d)])[: n.shape[0]]
+    return height - height.mean()
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+@pytest.mark.parametrize("boundary", ["wrap", "free"])
+def test_long_one_sided_strip_in_float32_as_seen(boundary, bits):
+    """The 1 × 4096 strip, from 8- and 16-bit codes, at the default precision: the float32
+    height is the float64 least-squares height of the same codes; 16-bit codes also give the
+    truth."""
+    assert not jax.config.jax_enable_x64
+    t = np.arange(4096) / 4096
+    truth = 0.4 * np.sin(2 * np.pi * t) + 0.1 * np.cos(4 * np.pi * t)
+    truth = (truth if boundary == "wrap" else truth + 0.3 * t**2)[None, :]
+    disc = hr.Discretization("one-sided", boundary, 64.0)
+    codes = hr.encode(hr.normals_from_height(truth, disc), bits=bits)
+    height = np.asarray(hr.reconstruct(codes, disc).height)
+    assert height.dtype == np.float32 and height.shape == truth.shape
+    seen = height[0] - height.mean()
+    reference = _strip_reference(hr.decode(codes, bits=bits), boundary, 64.0)
+    assert np.abs(seen - reference).max() < 1e-4 * np.ptp(truth)
+    if bits == 16:
+        assert np.abs(seen - (truth[0] - truth.mean())).max() < 1e-3 * np.ptp(truth)
