@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Literal
+from typing import Literal, get_args
 
 Scheme = Literal["one-sided", "centred"]
 Boundary = Literal["wrap", "extrapolate", "duplicate", "free"]
@@ -27,7 +27,7 @@ _BOUNDARY_ALIASES = {
     "duplicate": "duplicate",
     "free": "free",
 }
-_Y_AXES = ("down", "up")
+_Y_AXES = get_args(YAxis)
 
 #: Fewest samples along an axis for which each scheme's differences are defined (Section 2.4):
 #: one-sided rules read ``h[n-2]`` (Eq 7), centred ones ``h[n-3]`` (Eq 9); a centred wrap-around on
@@ -160,6 +160,12 @@ class Discretization:
     def normal_sign(self) -> float:
         """The sign of ``σ`` in the first two normal components: -1 (Eq 4, 6) or +1 (Section 2.3)."""
         return 1.0 if self.left_handed else -1.0
+
+    @property
+    def y_up(self) -> bool:
+        """Whether y grows up the image (``y_axis="up"``): row 0 is then the largest y, and the y
+        differences run against the row index."""
+        return self.y_axis == "up"
 
     @property
     def periodic(self) -> bool:

@@ -15,7 +15,7 @@ is the seed's ``"truncate"``.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +24,7 @@ import numpy as np
 from ._validate import as_float_array, check_codes, check_finite
 
 Rounding = Literal["truncate", "round"]
-_ROUNDINGS = ("truncate", "round")
+_ROUNDINGS = get_args(Rounding)
 _STORAGE = {8: jnp.uint8, 16: jnp.uint16}
 
 

@@ -1,13 +1,19 @@
-"""The forward model: height field → slopes → unit normals (Eq 1, 4, 6); RGB → intensity."""
+"""The forward model: height field → slopes → unit normals (Eq 1, 4, 6); RGB → intensity.
+
+And the way back to the normal equations' right-hand side: `normals_divergence`, ``Dᵀ (p, q)`` of
+the slopes that normals (or their colour codes) encode, decoded window by window where the
+divergence reads them."""
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._discretization import Discretization
-from ._operators import gradient
+from ._gradient import divergence_of, gradient, padded_divergence
 from ._validate import as_float_array, check_finite
 
 #: The seed's luminance weights for R, G and B (Section 2.5).
@@ -41,6 +47,26 @@ def slopes_of_normals(n: jax.Array, disc: Discretization) -> tuple[jax.Array, ja
     unit normals already checked. `heightrecon.slopes_from_normals` is the checked public form."""
     s = disc.normal_sign
     return s * n[..., 0] / n[..., 2], s * n[..., 1] / n[..., 2]
+
+
+def _decoded_slopes(normals: jax.Array, disc: Discretization, decode) -> tuple[jax.Array, jax.Array]:
+    return slopes_of_normals(normals if decode is None else decode(normals), disc)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))
+def normals_divergence(normals: jax.Array, disc: Discretization, decode=None) -> jax.Array:
+    """``Dᵀ (p, q)`` of the slopes that `normals` encode, decoded window by window where the
+    divergence reads them (see `divergence_of`). With `decode`, `normals` are colour codes and
+    each window is decoded from them where it is read: decoded whole first, the normals would be
+    stored, as XLA stores a division that several loops read."""
+    return divergence_of(lambda n: _decoded_slopes(n, disc, decode), (normals,), normals.shape[:-1], disc)
+
+
+@normals_divergence.defjvp
+def _normals_divergence_jvp(disc, decode, primals, tangents):
+    (normals,), (tangent,) = primals, tangents
+    _, (dp, dq) = jax.jvp(lambda n: _decoded_slopes(n, disc, decode), (normals,), (tangent,))
+    return normals_divergence(normals, disc, decode), padded_divergence(dp, dq, disc)
 
 
 def normals_from_height(height, disc: Discretization) -> jax.Array:

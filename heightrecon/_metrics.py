@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 
 from ._discretization import Discretization
-from ._operators import null_space
+from ._null_space import null_space
 from ._validate import as_float_array
 
 

@@ -14,9 +14,16 @@ import numpy as np
 from ._discretization import Discretization
 from ._encoding import decode_codes, quantization_step, storage_bits
 from ._forward import slopes_of_normals
-from ._operators import null_space, pixels_read
-from ._solution import AbstractMethod, CheckerboardWarning, Problem, Reconstruction, StaticMask
-from ._solvers import CG, DCT, FFT, NotConvergedError, Telescoping
+from ._gradient import pixels_read
+from ._null_space import null_space
+from ._problem import Problem, StaticMask
+from ._solution import (
+    AbstractMethod,
+    CheckerboardWarning,
+    NotConvergedError,
+    Reconstruction,
+)
+from ._solvers import CG, DCT, FFT, Telescoping
 from ._validate import (
     as_float_array,
     check_codes,

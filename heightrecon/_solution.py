@@ -1,27 +1,18 @@
-"""What every reconstruction method returns, and the interface methods implement."""
+"""What every reconstruction method returns, the interface methods implement, and what is
+measured of a result against its problem: the gradient residual and the checkerboard offsets."""
 
 from __future__ import annotations
 
 import abc
-import functools
-from collections.abc import Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._discretization import Discretization
-from ._forward import slopes_of_normals
-from ._operators import (
-    component_sums,
-    divergence,
-    divergence_of,
-    gradient,
-    objective_components,
-    padded_divergence,
-    valid_mask,
-)
+from ._gradient import gradient, valid_mask
+from ._null_space import component_sums, objective_components
+from ._problem import Problem
 
 
 class Reconstruction(eqx.Module):
@@ -74,80 +65,6 @@ class Reconstruction(eqx.Module):
         return jnp.maximum(*parts)
 
 
-class StaticMask:
-    """A boolean mask held as static (hashable) data: the structure of the problem, not a value
-    to differentiate, so compiled solves are reused for the same mask."""
-
-    def __init__(self, mask):
-        self.array = np.array(mask, dtype=bool)
-        self.array.setflags(write=False)
-        self._key = (self.array.shape, self.array.tobytes())
-
-    def __hash__(self):
-        return hash(self._key)
-
-    def __eq__(self, other):
-        return isinstance(other, StaticMask) and self._key == other._key
-
-
-class Problem(eqx.Module):
-    """The inverse problem handed to a method: slopes, weights and the discretization.
-
-    - `p`, `q`: measured slopes ``σx dx h`` and ``σy dy h`` (Section 3: ``p = σx A``, ``q = σy B``).
-    - `weights_p`, `weights_q`: the user's per-equation weights; `None` means all ones. Equations
-      a free boundary leaves undefined are zero rows of ``D`` and never count, whatever the weight.
-    - `mask`: a `StaticMask`; pixels whose height is unknown are False. `None` means all pixels.
-    - `free_constants`: user-given heights at the root pixels, or `None`.
-    - `quantization_step`: width of one colour code in normal units (0 for float maps).
-    - `normals`: the unit normals `p` and `q` were decoded from, shape ``(..., H, W, 3)``, or `None`;
-      or the colour codes they were decoded from, when `decode` is given.
-    - `decode`: maps codes (any window of them) to unit normals, or `None` if `normals` are normals.
-    """
-
-    p: jax.Array
-    q: jax.Array
-    weights_p: jax.Array | None
-    weights_q: jax.Array | None
-    free_constants: jax.Array | None
-    mask: StaticMask | None = eqx.field(static=True)
-    quantization_step: float = eqx.field(static=True)
-    disc: Discretization = eqx.field(static=True)
-    normals: jax.Array | None = None
-    decode: Callable[[jax.Array], jax.Array] | None = eqx.field(static=True, default=None)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return tuple(self.p.shape[-2:])
-
-    def slope_divergence(self) -> jax.Array:
-        """``Dᵀ (p, q)``, the unweighted right-hand side of the normal equations. From `normals`
-        when given, decoded window by window where the divergence reads them (one pass over the
-        map, no stored slopes)."""
-        if self.normals is None:
-            return divergence(self.p, self.q, self.disc)
-        return normals_divergence(self.normals, self.disc, self.decode)
-
-
-def _decoded_slopes(normals: jax.Array, disc: Discretization, decode) -> tuple[jax.Array, jax.Array]:
-    return slopes_of_normals(normals if decode is None else decode(normals), disc)
-
-
-@functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))
-def normals_divergence(normals: jax.Array, disc: Discretization, decode=None) -> jax.Array:
-    """``Dᵀ (p, q)`` of the slopes that `normals` encode, decoded window by window where the
-    divergence reads them (see `divergence_of`). With `decode`, `normals` are colour codes and
-    each window is decoded from them where it is read: decoded whole first, the normals would be
-    stored, as XLA stores a division that several loops read."""
-    return divergence_of(lambda n: _decoded_slopes(n, disc, decode), (normals,), normals.shape[:-1], disc)
-
-
-@normals_divergence.defjvp
-def _normals_divergence_jvp(disc, decode, primals, tangents):
-    (normals,), (tangent,) = primals, tangents
-    _, (dp, dq) = jax.jvp(lambda n: _decoded_slopes(n, disc, decode), (normals,), (tangent,))
-    return normals_divergence(normals, disc, decode), padded_divergence(dp, dq, disc)
-
-
 class AbstractMethod(eqx.Module):
     """A way to turn slopes into heights. Subclasses are small immutable configuration objects."""
 
@@ -159,6 +76,10 @@ class AbstractMethod(eqx.Module):
 
     def check(self, problem: Problem) -> None:
         """Raise `ValueError` if this method cannot solve `problem` (wrong rule, mask, weights)."""
+
+
+class NotConvergedError(ValueError):
+    """An iterative solve stopped before meeting its tolerance."""
 
 
 class CheckerboardWarning(UserWarning):

@@ -35,7 +35,7 @@ def pixel_gradients(normals, disc: Discretization) -> tuple[jax.Array, jax.Array
     """
     p, q = slopes_from_normals(normals, disc)
     dx, dy = disc.spacing
-    row_sign = -1.0 if disc.y_axis == "up" else 1.0
+    row_sign = -1.0 if disc.y_up else 1.0
     return p * dx, row_sign * q * dy
 
 

@@ -7,6 +7,10 @@ before any work (folder, existing file, output equal to an input) and never repl
 without ``--overwrite``. A closed stdout (``heightrecon info map.png | head -2``) ends the run
 quietly with status 141, as a shell reports a program stopped by SIGPIPE.
 
+This module is the arguments and the printing only: what a map's pixels mean and every setting
+it is read with (given here, recorded in the file, detected or the default) are decided by
+`heightrecon._normal_map`, files are read and written by `heightrecon.io`.
+
 JAX is imported only by the commands that compute, so ``--help`` and errors about files answer at
 once.
 """
@@ -21,18 +25,54 @@ import sys
 import traceback
 import warnings
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
+
+from . import _normal_map, io
+from ._discretization import Boundary, Scheme
 
 EXIT_USER_ERROR = 2
 EXIT_SOME_FAILED = 1
 EXIT_INTERNAL_ERROR = 70  # sysexits' EX_SOFTWARE: a bug, not the user's input
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
-_SCHEMES = ("one-sided", "centred")
-_BOUNDARIES = ("wrap", "extrapolate", "duplicate", "free")
-_METHODS = ("auto", "telescoping", "fft", "dct", "cg")
-_DEFAULTS = {"scheme": "centred", "boundary": "wrap", "scale": (1.0, 1.0)}
+#: --prior: the sign of x that `detect_convention` assumes (its `x_sign`).
+_PRIORS = {"x+": 1, "x-": -1}
+
+
+def _later_choice(load, *first):
+    """An argparse type for a vocabulary that a module importing JAX defines: `first`, then the
+    values `load()` returns. They are read only to check a value other than `first`, so that
+    building the parser and ``--help`` import no JAX (argparse's `choices` would read them for
+    every help text); options of this type give a metavar instead."""
+
+    def check(text: str) -> str:
+        if text in first:
+            return text
+        allowed = (*first, *load())
+        if text not in allowed:
+            raise argparse.ArgumentTypeError(
+                f"invalid choice: {text!r} (choose from {', '.join(map(repr, allowed))})")
+        return text
+
+    return check
+
+
+def _roundings() -> tuple[str, ...]:
+    from ._encoding import Rounding
+
+    return get_args(Rounding)
+
+
+def _methods() -> tuple[str, ...]:
+    from ._reconstruct import METHODS
+
+    return tuple(METHODS)
+
+
+_ROUNDING = _later_choice(_roundings)
+_METHOD = _later_choice(_methods, "auto")
 
 
 def _echo(*parts) -> None:
@@ -49,6 +89,7 @@ _FLAG_OF_KEYWORD = {
     "boundary": "--boundary",
     "convention": "--convention",
     "layout": "--layout",
+    "mask": "--mask",
     "method": "--method",
     "overwrite": "--overwrite",
     "rounding": "--rounding",
@@ -58,7 +99,8 @@ _FLAG_OF_KEYWORD = {
 }
 #: Keyword values that the flag spells differently; an empty spelling is the bare flag.
 _FLAG_VALUE = {("alpha", "mask"): "alpha", ("alpha", "ignore"): "none", ("overwrite", "True"): ""}
-_KEYWORD = re.compile(r"(?<![\w/.-])(%s)=('[^']*'|\"[^\"]*\"|[\w+-]+(?:\.\d+)?)?"
+#: ``keyword=value``, not inside a file name, nor a Python expression (``mask=normals[..., 2]``).
+_KEYWORD = re.compile(r"(?<![\w/.-])(%s)=('[^']*'|\"[^\"]*\"|[\w+-]+(?:\.\d+)?)?(?![\w\[(])"
                       % "|".join(_FLAG_OF_KEYWORD))
 
 
@@ -73,20 +115,6 @@ def _in_flags(message: str) -> str:
         return f"{_FLAG_OF_KEYWORD[keyword]} {value}".rstrip()
 
     return _KEYWORD.sub(flag, message)
-
-
-@contextlib.contextmanager
-def _about(path):
-    """Name `path` in the `ValueError`s raised inside that do not name it yet."""
-    try:
-        yield
-    except ValueError as error:
-        message = str(error)
-        if str(path) in message:
-            raise
-        if message[1:2].islower():
-            message = message[0].lower() + message[1:]
-        raise ValueError(f"{path}: {message}") from error
 
 
 class _UsageError(Exception):
@@ -150,8 +178,8 @@ def _describe_disc(disc) -> str:
             f" ({'left' if disc.left_handed else 'right'}-handed, y {disc.y_axis} the image)")
 
 
-def _size(pixels) -> str:
-    height, width, channels = pixels.shape
+def _size(shape) -> str:
+    height, width, channels = shape
     return f"{width} x {height}, {channels} channel{'s' if channels > 1 else ''}"
 
 
@@ -171,8 +199,6 @@ def _same_file(a: Path, b: Path) -> bool:
 def _check_output(output, inputs, overwrite: bool) -> Path:
     """Raise unless `output` can be written: none of `inputs`, in an existing folder that takes
     files, and replacing no file unless --overwrite."""
-    from .io import check_writable
-
     out = Path(output)
     for source in inputs:
         if _same_file(out, Path(source)):
@@ -181,61 +207,23 @@ def _check_output(output, inputs, overwrite: bool) -> Path:
     if not out.parent.exists():
         raise ValueError(f"{out}: the folder {out.parent} does not exist; create it first or "
                          "choose another output name with -o.")
-    return check_writable(out, overwrite=overwrite)
-
-
-def _min_samples(scheme: str) -> int:
-    from ._discretization import MIN_SAMPLES
-
-    return MIN_SAMPLES[scheme]
-
-
-def _check_size(path, shape, scheme: str, boundary: str, what: str = "map") -> None:
-    """Raise, saying why and what to do, if an image of `shape` ``(H, W)`` is too small for
-    `scheme` and `boundary` (`what` is "map" or "height image")."""
-    from ._discretization import STRIP_BOUNDARIES, fits_axis
-
-    height, width = shape
-    if all(fits_axis(scheme, boundary, n) for n in shape) and max(shape) > 1:
-        return
-    need, least = _min_samples(scheme), _min_samples("one-sided")
-    size = f"{path}: the {what} is {width} x {height} pixels"
-    if min(height, width) == 1:
-        if max(height, width) == 1:
-            raise ValueError(f"{size}, a single sample with no differences to reconstruct from; "
-                             f"use a {what} of at least {least} x {least} pixels.")
-        axis = "high" if height == 1 else "wide"
-        if boundary not in STRIP_BOUNDARIES:
-            raise ValueError(f"{size}: a {what} 1 pixel {axis} has no neighbours for --boundary "
-                             f"{boundary} to extrapolate from; pass --boundary free (no "
-                             "differences across the strip).")
-    text = (f"{size}, but {scheme} differences need at least {need} pixels along each axis "
-            "(or exactly 1 with --boundary free or wrap)")
-    if min(height, width) >= least or min(height, width) == 1:
-        made = " if the map was made by one-sided differences" if what == "map" else ""
-        raise ValueError(f"{text}; pass --scheme one-sided{made}.")
-    raise ValueError(f"{text}; use a {what} of at least {least} x {least} pixels.")
-
-
-def _read_mask(spec: str, map_path, shape) -> np.ndarray | None:
-    """The pixels of --mask FILE whose first channel is nonzero; `None` for none and alpha."""
-    if spec in ("none", "alpha"):
-        return None
-    from .io import read_image
-
-    pixels = read_image(spec)
-    if pixels.shape[:2] != tuple(shape):
-        raise ValueError(f"{spec}: the mask is {pixels.shape[1]} x {pixels.shape[0]} but the map is "
-                         f"{shape[1]} x {shape[0]} ({map_path}); pass a mask of the map's size.")
-    inside = pixels[..., 0] > 0
-    if not inside.any():
-        raise ValueError(f"{spec}: the mask selects no pixel (every pixel is 0); its nonzero pixels "
-                         "are the ones reconstructed.")
-    return inside
+    return io.check_writable(out, overwrite=overwrite)
 
 
 def _mask_inputs(args) -> list:
     return [] if args.mask in ("none", "alpha") else [args.mask]
+
+
+def _request(args) -> _normal_map.Request:
+    """The settings the command line gives; the rest is the file's, the data's or the default."""
+    convention = getattr(args, "convention", "auto")
+    return _normal_map.Request(
+        scheme=args.scheme, boundary=args.boundary, scale=getattr(args, "scale", None),
+        convention=None if convention == "auto" else convention,
+        x_sign=_PRIORS[getattr(args, "prior", "x+")], layout=args.layout,
+        value_range=args.range, rounding=getattr(args, "rounding", None),
+        alpha="mask" if args.mask == "alpha" else "ignore",
+        mask=None if args.mask in ("none", "alpha") else args.mask)
 
 
 # --------------------------------------------------------------------------------------------
@@ -243,27 +231,18 @@ def _mask_inputs(args) -> list:
 
 
 def _normals(args) -> int:
-    from . import io
-
     io.check_readable(args.height)
     path = _check_output(args.output, [args.height], args.overwrite)
-    heights = io.read_height(args.height)
+    heights = _normal_map.read_height(args.height)
     shape = heights.height.shape
     _echo(f"read {args.height}: {shape[1]} x {shape[0]}, {heights.source}")
-    _check_size(args.height, shape, args.scheme, args.boundary, "height image")
-    unknown = int(np.count_nonzero(~np.isfinite(heights.height)))
-    if unknown:
-        raise ValueError(f"{args.height}: {unknown} height value(s) are unknown (NaN); a normal map "
-                         "needs a height at every pixel, so fill them first.")
-    from ._forward import normals_from_height
-
     conv = args.convention
-    disc = conv.discretization(args.scheme, args.boundary, args.scale)
-    with _about(args.height):
-        normals = np.asarray(normals_from_height(heights.height, disc))
+    normals, disc = _normal_map.normals_of_height(heights, conv, args.scheme, args.boundary,
+                                                  args.scale, name=args.height)
     _echo(f"normal map: {_describe_disc(disc)}, convention {conv}")
-    io.write_normal_map(path, normals, bits=args.bits, rounding=args.rounding, convention=conv,
-                        value_range=args.range, disc=disc, overwrite=args.overwrite)
+    _normal_map.write_normal_map(path, normals, bits=args.bits, rounding=args.rounding,
+                                 convention=conv, value_range=args.range, disc=disc,
+                                 overwrite=args.overwrite)
     suffix = path.suffix.lower()
     if suffix in (".png", ".tif", ".tiff"):
         stored = f"{args.bits}-bit codes, rounding {args.rounding!r}"
@@ -279,154 +258,54 @@ def _normals(args) -> int:
 # height (and batch)
 
 
-def _damaged(key: str, value, flag: str) -> ValueError:
-    return ValueError(f"the file's {key} metadata {value!r} is damaged; pass --{flag}.")
+def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo) -> dict:
+    """Read one normal map, reconstruct it with the settings `_normal_map` decides, write the
+    heights, and print what was read, decided and solved.
 
-
-def _setting(args, name, metadata, key, parse=str):
-    """A discretization setting: given on the command line, recorded in the file, or the default."""
-    value = getattr(args, name)
-    if value is not None:
-        return value, "given"
-    if key in metadata:
-        allowed = {"scheme": _SCHEMES, "boundary": _BOUNDARIES}.get(name)
-        try:
-            recorded = parse(metadata[key])
-            if allowed is not None and recorded not in allowed:
-                raise ValueError(recorded)
-        except (ValueError, argparse.ArgumentTypeError):
-            raise _damaged(key, metadata[key], name) from None
-        return recorded, "recorded in the file"
-    return _DEFAULTS[name], "default"
-
-
-def _metadata(info: dict) -> dict:
-    return {k: v for k, v in info.items() if str(k).startswith("heightrecon:")}
-
-
-def _decode(map_path, pixels, info, args, mask):
-    """The `NormalMap` of `pixels` read as the options say; an implausible one is an error."""
-    from . import io
-
-    alpha = "mask" if args.mask == "alpha" else "ignore"
-    with _about(map_path):
-        return io.normal_map_from_pixels(pixels, layout=args.layout, value_range=args.range,
-                                         rounding=getattr(args, "rounding", None), alpha=alpha,
-                                         mask=mask, info=info, path=map_path)
-
-
-def _not_a_normal_map(map_path, nm, args) -> ValueError:
-    options = "--layout" + (" and --range" if nm.bits is None else "")
-    masks = "--mask alpha or --mask FILE" if len(nm.channels) == 4 else "--mask FILE"
-    background = "" if args.mask != "none" else f", or pass {masks} if only a background is not"
-    return ValueError(f"{map_path}: the pixels do not decode to unit normals with z > 0 (is this a "
-                      f"normal map?); check {options}{background}.")
-
-
-def _convention(map_path, nm, args, scheme, boundary, scale, echo):
-    """The convention given, recorded in the file, or detected; and where it came from."""
-    from . import io
-    from .conventions import as_convention, detect_convention
-
-    if args.convention != "auto":
-        return args.convention, "given"
-    if io.CONVENTION_KEY in nm.metadata:
-        with _about(map_path):
-            try:
-                return as_convention(nm.metadata[io.CONVENTION_KEY]), "recorded in the file"
-            except ValueError:
-                raise _damaged(io.CONVENTION_KEY, nm.metadata[io.CONVENTION_KEY], "convention") from None
-    with _about(map_path):
-        found = detect_convention(nm.normals, scheme=scheme, boundary=boundary, scale=scale,
-                                  valid=nm.valid, x_sign=1 if args.prior == "x+" else -1)
-    echo(f"  detected convention: {found.describe()}")
-    if not np.isfinite(found.curl) or found.confidence < 0.5:
-        warnings.warn(f"{map_path}: the convention cannot be told from this map (confidence "
-                      f"{found.confidence:.2f}); pass --convention.", UserWarning, stacklevel=2)
-    return found.convention, "detected"
-
-
-def _solve(map_path, normals, valid, disc, args, bits, echo):
-    from ._reconstruct import reconstruct
-
-    invalid = int(np.count_nonzero(~valid))
-    if invalid == valid.size:
-        raise ValueError(f"{map_path}: no pixel is usable (each is masked, transparent, has z <= 0 "
-                         "or is not finite); check --convention and --mask.")
-    if invalid:
-        echo(f"  {invalid} of {valid.size} pixels unusable (masked, transparent, z <= 0 or not finite): "
-             "reconstructing with a mask")
-    with _about(map_path):
-        result = reconstruct(normals, disc, method=args.method, mask=valid if invalid else None,
-                             bits=bits)
-    converged = bool(np.all(np.asarray(result.converged)))
-    echo(f"  method {result.method}: {'converged' if converged else 'NOT converged'}, "
+    `output` is checked before anything is read; `inputs` are further files it must not be.
+    """
+    io.check_readable(map_path)
+    output = _check_output(output, [map_path, *_mask_inputs(args), *inputs], args.overwrite)
+    request = _request(args)
+    reading = _normal_map.read_map(map_path, request)
+    nm = reading.normal_map
+    encoding = f"{nm.bits}-bit codes" if nm.bits else f"{nm.dtype} {nm.value_range}"
+    echo(f"read {map_path}: {_size(reading.pixel_shape)} {reading.dtype}, {encoding}, "
+         f"layout {nm.layout}")
+    for note in nm.notes:
+        echo(f"  {_in_flags(note)}")
+    settings = _normal_map.decide_convention(reading, request)
+    if settings.detection is not None:
+        echo(f"  detected convention: {settings.detection.describe()}")
+    conv = settings.convention
+    echo(f"  convention {conv.value} ({conv.source}); {_describe_disc(settings.discretization)} "
+         f"(scheme {settings.scheme.source}, boundary {settings.boundary.source}, "
+         f"scale {settings.scale.source})")
+    solved = _normal_map.reconstruct_map(reading, settings, args.method)
+    result = solved.result
+    if solved.unusable:
+        echo(f"  {solved.unusable} of {solved.pixels} pixels unusable (masked, transparent, z <= 0 "
+             "or not finite): reconstructing with a mask")
+    echo(f"  method {result.method}: {'converged' if solved.converged else 'NOT converged'}, "
          f"{int(np.max(np.asarray(result.iterations)))} iterations, solver residual "
          f"{float(np.max(np.asarray(result.solver_residual))):.3g}")
-    line = f"  residuals: gradient RMS {float(np.max(np.asarray(result.gradient_residual))):.3g} (slope units)"
+    line = f"  residuals: gradient RMS {solved.gradient_residual:.3g} (slope units)"
     if result.row_residuals is not None:
         line += f", max consistency residual {float(result.max_consistency_residual):.3g} (height units)"
     echo(line)
     echo(f"  free constants: {len(result.root_pixels)}; {result.gauge}")
-    if not converged:
-        warnings.warn(f"{map_path}: the solver did not converge; the heights are approximate.",
-                      UserWarning, stacklevel=2)
-    return result, converged
-
-
-def _heights_to_write(result, output, normalize: bool, echo) -> np.ndarray:
-    height = np.asarray(result.height, np.float64)
-    unknown = np.isnan(height)
-    if normalize and not unknown.all():
-        lo, hi = float(np.nanmin(height)), float(np.nanmax(height))
-        height = (height - lo) / (hi - lo) if hi > lo else np.where(unknown, np.nan, 0.0)
-    if unknown.any() and Path(output).suffix.lower() == ".png":
-        fill = float(np.nanmin(height)) if not unknown.all() else 0.0
-        height = np.where(unknown, fill, height)
-        echo(f"  {int(np.count_nonzero(unknown))} pixel(s) of unknown height written as the lowest "
-             "height (a PNG has no NaN; .exr, .tif and .npy keep NaN)")
-    return height
-
-
-def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo) -> dict:
-    """Read one normal map, pick its convention, reconstruct and write the heights.
-
-    `output` is checked before anything is read; `inputs` are further files it must not be.
-    """
-    from . import io
-
-    io.check_readable(map_path)
-    output = _check_output(output, [map_path, *_mask_inputs(args), *inputs], args.overwrite)
-    pixels, info = io.read_pixels(map_path)
-    md = _metadata(info)
-    with _about(map_path):
-        scheme, scheme_from = _setting(args, "scheme", md, io.SCHEME_KEY)
-        boundary, boundary_from = _setting(args, "boundary", md, io.BOUNDARY_KEY)
-        scale, scale_from = _setting(args, "scale", md, io.SIGMA_KEY,
-                                     lambda v: _scale_arg(v.replace(" ", ",")))
-    _check_size(map_path, pixels.shape[:2], scheme, boundary)
-    nm = _decode(map_path, pixels, info, args, _read_mask(args.mask, map_path, pixels.shape[:2]))
-    encoding = f"{nm.bits}-bit codes" if nm.bits else f"{nm.dtype} {nm.value_range}"
-    echo(f"read {map_path}: {_size(pixels)} {pixels.dtype}, {encoding}, layout {nm.layout}")
-    for note in nm.notes:
-        echo(f"  {_in_flags(note)}")
-    if not nm.plausible:
-        raise _not_a_normal_map(map_path, nm, args)
-    conv, conv_from = _convention(map_path, nm, args, scheme, boundary, scale, echo)
-    disc = conv.discretization(scheme, boundary, scale)
-    echo(f"  convention {conv} ({conv_from}); {_describe_disc(disc)} (scheme {scheme_from}, "
-         f"boundary {boundary_from}, scale {scale_from})")
-    normals, valid = nm.arranged(conv)
-    result, converged = _solve(map_path, normals, valid, disc, args, nm.bits, echo)
-    height = _heights_to_write(result, output, args.normalize, echo)
-    written = io.write_height(output, height, bits=args.bits, overwrite=args.overwrite)
+    written, filled = _normal_map.write_reconstruction(
+        solved, output, normalize=args.normalize, bits=args.bits, overwrite=args.overwrite)
+    if filled:
+        echo(f"  {filled} pixel(s) of unknown height written as the lowest height (a PNG has no "
+             "NaN; .exr, .tif and .npy keep NaN)")
     if written.offset is not None:
         echo(f"wrote {written.path}: {args.bits}-bit PNG, height = offset + scale * code with "
              f"offset {written.offset!r}, scale {written.scale!r} (recorded in the file)")
     else:
         echo(f"wrote {written.path}: {written.source}")
-    return {"convention": conv, "method": result.method, "converged": converged,
-            "gradient_residual": float(np.max(np.asarray(result.gradient_residual)))}
+    return {"convention": conv.value, "method": result.method, "converged": solved.converged,
+            "gradient_residual": solved.gradient_residual}
 
 
 def _height(args) -> int:
@@ -438,18 +317,11 @@ def _height(args) -> int:
 # info
 
 
-def _info_height(path, pixels) -> int:
+def _info_height(path, pixels, info) -> int:
     """Describe a height image; non-finite pixels are counted, not an error."""
-    from . import io
-
-    values = pixels[..., 0]
-    if values.dtype.kind == "f" and np.isinf(values).any():
-        heights = values.astype(np.float64)
-        source = f"{pixels.shape[2]}-channel {pixels.dtype}: heights as stored"
-    else:
-        read = io.read_height(path)
-        heights, source = read.height, read.source
-    _echo(f"kind: height image; {source}")
+    read = _normal_map.height_from_pixels(pixels, info, path, allow_infinite=True)
+    heights = read.height
+    _echo(f"kind: height image; {read.source}")
     finite = np.isfinite(heights)
     if finite.any():
         _echo(f"heights: {heights[finite].min():.6g} .. {heights[finite].max():.6g}")
@@ -461,11 +333,9 @@ def _info_height(path, pixels) -> int:
     return 0
 
 
-def _info_not_normal(path, args) -> int:
-    from . import io
-
+def _info_not_normal(path, pixels, info, args) -> int:
     try:
-        source = f"; as a height image: {io.read_height(path).source}"
+        source = f"; as a height image: {_normal_map.height_from_pixels(pixels, info, path).source}"
     except ValueError:
         source = ""
     hint = "" if args.mask != "none" else "; if only a background is not, pass --mask"
@@ -473,61 +343,42 @@ def _info_not_normal(path, args) -> int:
     return 0
 
 
-def _info_convention(path, nm, md, args):
-    """Print the detected and recorded conventions; return the one that arranges the map."""
-    from . import io
-    from .conventions import PRESETS, as_convention, detect_convention
-
-    scheme = args.scheme or md.get(io.SCHEME_KEY, _DEFAULTS["scheme"])
-    boundary = args.boundary or md.get(io.BOUNDARY_KEY, _DEFAULTS["boundary"])
-    conv = PRESETS["opengl"]
-    need = _min_samples(scheme) if scheme in _SCHEMES else None
-    if need is not None and min(nm.shape) < need:
-        _echo(f"detected convention: none: detection with {scheme} differences needs a map of at "
-              f"least {need} x {need} pixels (this one is {nm.shape[1]} x {nm.shape[0]}): the "
-              "handedness and the y axis show only in how x and y slopes agree")
-    else:
-        with _about(path):
-            found = detect_convention(nm.normals, scheme=scheme, boundary=boundary, valid=nm.valid)
-        _echo(f"detected convention ({scheme}, {boundary}): {found.describe()}")
-        conv = found.convention
-    if io.CONVENTION_KEY in md:
-        with _about(path):
-            conv = as_convention(md[io.CONVENTION_KEY])
-        _echo(f"recorded convention: {conv}")
-    return conv
-
-
 def _info(args) -> int:
-    from . import io
-
     path = Path(args.file)
     pixels, info = io.read_pixels(path)
     channels = ", ".join(info.get("channels", ())) or "?"
     _echo(f"file: {path}")
-    _echo(f"size: {_size(pixels)} ({channels}), {pixels.dtype}")
-    md = _metadata(info)
+    _echo(f"size: {_size(pixels.shape)} ({channels}), {pixels.dtype}")
     chunks = info.get("png:colour_chunks")
     if chunks is not None:
         _echo(f"colour tags: {', '.join(chunks) if chunks else 'none'}")
-    if pixels.shape[2] == 1 or io.OFFSET_KEY in md:
-        return _info_height(path, pixels)
-    nm = _decode(path, pixels, info, args, _read_mask(args.mask, path, pixels.shape[:2]))
+    if _normal_map.is_height_image(pixels, info):
+        return _info_height(path, pixels, info)
+    request = _request(args)
+    nm = _normal_map.decode_pixels(path, pixels, info, request)
     if not nm.plausible:
-        return _info_not_normal(path, args)
+        return _info_not_normal(path, pixels, info, args)
     encoding = f"{nm.bits}-bit codes" if nm.bits else f"{nm.dtype}, range {nm.value_range}"
     _echo(f"kind: normal map, {encoding}, layout {nm.layout}")
     for note in nm.notes:
         _echo(f"  {_in_flags(note)}")
     if nm.srgb == "looks":
         _echo("  looks sRGB-encoded (neutral ≈ 188): re-export as linear data")
-    conv = _info_convention(path, nm, md, args)
+    found = _normal_map.inspect_map(path, nm, request)
+    scheme, boundary = found.settings.scheme.value, found.settings.boundary.value
+    if found.detection is None:
+        _echo(f"detected convention: none: detection with {scheme} differences needs a map of at "
+              f"least {found.need} x {found.need} pixels (this one is {nm.shape[1]} x "
+              f"{nm.shape[0]}): the handedness and the y axis show only in how x and y slopes agree")
+    else:
+        _echo(f"detected convention ({scheme}, {boundary}): {found.detection.describe()}")
+    if found.recorded is not None:
+        _echo(f"recorded convention: {found.recorded}")
     for key in (io.SCHEME_KEY, io.BOUNDARY_KEY, io.SIGMA_KEY, io.ROUNDING_KEY):
-        if key in md:
-            _echo(f"recorded {key.split(':')[1]}: {md[key]}")
-    _, valid = nm.arranged(conv)
-    invalid = int(np.count_nonzero(~valid))
-    _echo(f"invalid pixels: {invalid} of {valid.size} ({100 * invalid / valid.size:.2f} %)")
+        if key in nm.metadata:
+            _echo(f"recorded {key.split(':')[1]}: {nm.metadata[key]}")
+    _echo(f"invalid pixels: {found.invalid} of {nm.valid.size} "
+          f"({100 * found.invalid / nm.valid.size:.2f} %)")
     return 0
 
 
@@ -535,28 +386,15 @@ def _info(args) -> int:
 # batch
 
 
-class _Progress:
-    """A one-line progress bar on a terminal; one line per step elsewhere (logs, pipes)."""
+@contextlib.contextmanager
+def _progress(total: int, *, quiet: bool):
+    """A tqdm progress bar on stderr while it is a terminal; none when it is piped or logged, or
+    with --quiet."""
+    from tqdm import tqdm
 
-    def __init__(self, total: int, stream=None, width: int = 28):
-        self.total, self.width = total, width
-        self.stream = stream or sys.stderr
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-
-    def show(self, done: int, label: str) -> None:
-        filled = self.width * done // max(self.total, 1)
-        bar = "#" * filled + "-" * (self.width - filled)
-        text = f"[{bar}] {done}/{self.total} {label}"
-        if self.tty:
-            self.stream.write("\r\033[K" + text)
-        else:
-            self.stream.write(text + "\n")
-        self.stream.flush()
-
-    def clear(self) -> None:
-        if self.tty:
-            self.stream.write("\r\033[K")
-            self.stream.flush()
+    with tqdm(total=total, file=sys.stderr, disable=True if quiet else None, unit="map",
+              leave=False, dynamic_ncols=True) as bar:
+        yield bar
 
 
 def _output_folder(out: Path, flag: str) -> Path:
@@ -572,43 +410,46 @@ def _output_folder(out: Path, flag: str) -> Path:
 
 
 def _batch(args) -> int:
-    from .io import SUFFIXES
-
     folder, out = Path(args.in_dir), Path(args.output)
     if not folder.is_dir():
         raise ValueError(f"{folder}: not a folder; pass the folder that holds the normal maps.")
     maps = sorted(p for p in folder.iterdir()
-                  if p.is_file() and p.suffix.lower() in SUFFIXES and not p.name.startswith("."))
+                  if p.is_file() and p.suffix.lower() in io.SUFFIXES and not p.name.startswith("."))
     if not maps:
-        raise ValueError(f"{folder}: no normal maps ({', '.join(SUFFIXES)}) in this folder.")
+        raise ValueError(f"{folder}: no normal maps ({', '.join(io.SUFFIXES)}) in this folder.")
     _output_folder(out, "-o")
     suffix = "." + args.format
-    progress = _Progress(len(maps))
     failed = []
     written = 0
-    for k, path in enumerate(maps):
-        progress.show(k, path.name)
-        target = out / f"{path.stem}_height{suffix}"
-        lines = []
-        try:
-            summary = _reconstruct_file(path, target, args, inputs=maps, echo=lines.append)
-        except BrokenPipeError:
-            raise
-        except (ValueError, OSError) as error:
-            progress.clear()
-            failed.append((path.name, str(error)))
-            print(f"heightrecon: error: {_in_flags(str(error))}", file=sys.stderr, flush=True)
-            continue
-        progress.clear()
-        written += 1
-        _echo(f"{path.name} -> {target}: convention {summary['convention']}, method "
-              f"{summary['method']}, gradient RMS {summary['gradient_residual']:.3g}"
-              + ("" if summary["converged"] else ", NOT converged"))
-        if args.verbose:
-            for line in lines:
-                _echo("  " + line)
-    progress.show(len(maps), "done")
-    progress.clear()
+    with _progress(len(maps), quiet=args.quiet) as bar, warnings.catch_warnings():
+
+        def say(text: str, file=None) -> None:  # above the bar, which is drawn again below
+            file = file or sys.stdout
+            with bar.external_write_mode(file=file):
+                print(text, file=file, flush=True)
+
+        warnings.showwarning = lambda message, *_, **__: say(_warning_line(message), sys.stderr)
+        for path in maps:
+            bar.set_postfix_str(path.name)
+            target = out / f"{path.stem}_height{suffix}"
+            lines = []
+            try:
+                summary = _reconstruct_file(path, target, args, inputs=maps, echo=lines.append)
+            except BrokenPipeError:
+                raise
+            except (ValueError, OSError) as error:
+                failed.append((path.name, str(error)))
+                say(_error_line(error), sys.stderr)
+                continue
+            finally:
+                bar.update()
+            written += 1
+            say(f"{path.name} -> {target}: convention {summary['convention']}, method "
+                f"{summary['method']}, gradient RMS {summary['gradient_residual']:.3g}"
+                + ("" if summary["converged"] else ", NOT converged"))
+            if args.verbose:
+                for line in lines:
+                    say("  " + line)
     _echo(f"batch: {written} of {len(maps)} map(s) written to {out}"
           + (f"; {len(failed)} failed: {', '.join(name for name, _ in failed)}" if failed else ""))
     return EXIT_SOME_FAILED if failed else 0
@@ -629,26 +470,33 @@ def _demo(args) -> int:
 # Parser
 
 
+_SCHEMES, _BOUNDARIES = get_args(Scheme), get_args(Boundary)
+_LAYOUTS, _RANGES = get_args(_normal_map.Layout), get_args(_normal_map.ValueRange)
+#: File types of height images that batch writes.
+_FORMATS = tuple(suffix.lstrip(".") for suffix in io.SUFFIXES)
+
+
 def _add_discretization(parser, *, defaults: bool) -> None:
-    hint = "" if defaults else " (default: recorded in the file, else %s)"
-    parser.add_argument("--scheme", choices=_SCHEMES, default=_DEFAULTS["scheme"] if defaults else None,
+    scheme, boundary = _normal_map.DEFAULT_SCHEME, _normal_map.DEFAULT_BOUNDARY
+    scale = _normal_map.DEFAULT_SCALE
+    hint = " (default: %(default)s)" if defaults else " (default: recorded in the file, else %s)"
+    parser.add_argument("--scheme", choices=_SCHEMES, default=scheme if defaults else None,
                         help="finite differences: one-sided (Eq 3) or centred (Eq 5)"
-                        + (" (default: %(default)s)" if defaults else hint % "centred"))
-    parser.add_argument("--boundary", choices=_BOUNDARIES,
-                        default=_DEFAULTS["boundary"] if defaults else None,
+                        + (hint if defaults else hint % scheme))
+    parser.add_argument("--boundary", choices=_BOUNDARIES, default=boundary if defaults else None,
                         help="boundary rule: wrap (Eq 8/11), extrapolate (Eq 7/10), duplicate (Eq 9), free"
-                        + (" (default: %(default)s)" if defaults else hint % "wrap"))
-    parser.add_argument("--scale", type=_scale_arg, default=_DEFAULTS["scale"] if defaults else None,
+                        + (hint if defaults else hint % boundary))
+    parser.add_argument("--scale", type=_scale_arg, default=scale if defaults else None,
                         metavar="S[,SY]",
                         help="the scales σx, σy multiplying the differences (Eq 4, 6); the seed's "
-                        "example uses 4" + (" (default: 1)" if defaults else hint % "1"))
+                        "example uses 4" + (" (default: %s)" if defaults else hint) % _format_scale(scale))
 
 
 def _add_reading(parser) -> None:
-    parser.add_argument("--layout", choices=("auto", "rgb", "rg", "ag"), default="auto",
+    parser.add_argument("--layout", choices=_LAYOUTS, default="auto",
                         help="channels: rgb, rg (x, y as in BC5) or ag (x in alpha, y in green as in "
                         "DXT5nm); z is rebuilt for two-channel maps (default: %(default)s)")
-    parser.add_argument("--range", choices=("auto", "unit", "signed"), default="auto",
+    parser.add_argument("--range", choices=_RANGES, default="auto",
                         help="float maps: unit (colour 0..1) or signed (raw -1..1) (default: %(default)s)")
     parser.add_argument("--mask", default="none", metavar="none|alpha|FILE",
                         help="pixels that belong to the map: alpha (opaque pixels) or an image whose "
@@ -658,20 +506,21 @@ def _add_reading(parser) -> None:
 
 def _add_height_options(parser) -> None:
     _add_reading(parser)
-    parser.add_argument("--rounding", choices=("truncate", "round"), default=None,
+    parser.add_argument("--rounding", type=_ROUNDING, default=None, metavar="RULE",
                         help="how the maker quantized 8/16-bit maps: truncate (the seed's) or round "
                         "(glTF, Blender, Unity) (default: recorded in the file, else truncate)")
     parser.add_argument("--convention", type=_convention_or_auto, default="auto",
                         metavar="NAME|SPEC|auto",
                         help="opengl, directx, seed, a spec such as y-x+z+, or auto: recorded in the "
                         "file, else detected from the map (default: %(default)s)")
-    parser.add_argument("--prior", choices=("x+", "x-"), default="x+",
+    parser.add_argument("--prior", choices=tuple(_PRIORS), default="x+",
                         help="for auto: flipping both x and y gives the map of -h, which no data can "
                         "tell apart; x+ picks opengl/directx, x- the seed's left-handed reading "
                         "(default: %(default)s)")
     _add_discretization(parser, defaults=False)
-    parser.add_argument("--method", choices=_METHODS, default="auto",
-                        help="reconstruction method (default: %(default)s)")
+    parser.add_argument("--method", type=_METHOD, default="auto", metavar="METHOD",
+                        help="reconstruction method: auto (the exact transform where one solves the "
+                        "problem, else cg) or a name of heightrecon.METHODS (default: %(default)s)")
     parser.add_argument("--normalize", action="store_true",
                         help="rescale the heights to 0..1 before writing")
     parser.add_argument("--bits", type=int, choices=(8, 16), default=16,
@@ -705,10 +554,10 @@ def build_parser() -> argparse.ArgumentParser:
                          help="opengl, directx, seed or a spec such as y-x+z+ (default: %(default)s)")
     normals.add_argument("--bits", type=int, choices=(8, 16), default=8,
                          help="bits per channel of PNG/TIFF maps (default: %(default)s)")
-    normals.add_argument("--rounding", choices=("truncate", "round"), default="truncate",
+    normals.add_argument("--rounding", type=_ROUNDING, default="truncate", metavar="RULE",
                          help="quantization: truncate (the seed's) or round (glTF, Blender, Unity) "
                          "(default: %(default)s)")
-    normals.add_argument("--range", choices=("unit", "signed"), default="unit",
+    normals.add_argument("--range", choices=tuple(r for r in _RANGES if r != "auto"), default="unit",
                          help="EXR maps: colour 0..1 or raw -1..1 (default: %(default)s)")
     normals.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     normals.set_defaults(run=_normals)
@@ -730,9 +579,11 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("file", help="image (.png, .tif, .exr, .npy)")
     _add_reading(info)
     info.add_argument("--scheme", choices=_SCHEMES, default=None,
-                      help="scheme assumed by the detection (default: recorded in the file, else centred)")
+                      help="scheme assumed by the detection (default: recorded in the file, else "
+                      f"{_normal_map.DEFAULT_SCHEME})")
     info.add_argument("--boundary", choices=_BOUNDARIES, default=None,
-                      help="boundary assumed by the detection (default: recorded in the file, else wrap)")
+                      help="boundary assumed by the detection (default: recorded in the file, else "
+                      f"{_normal_map.DEFAULT_BOUNDARY})")
     info.set_defaults(run=_info)
 
     batch = sub.add_parser(
@@ -742,9 +593,11 @@ def build_parser() -> argparse.ArgumentParser:
         "if any failed.")
     batch.add_argument("in_dir", metavar="IN_DIR", help="folder of normal maps")
     batch.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="folder for the heights")
-    batch.add_argument("--format", choices=("png", "exr", "tif", "npy"), default="png",
+    batch.add_argument("--format", choices=_FORMATS, default="png",
                        help="height file format (default: %(default)s)")
     batch.add_argument("-v", "--verbose", action="store_true", help="print the full report of each map")
+    batch.add_argument("-q", "--quiet", action="store_true",
+                       help="no progress bar (there is none either when stderr is not a terminal)")
     _add_height_options(batch)
     batch.set_defaults(run=_batch)
 
@@ -765,12 +618,20 @@ def build_parser() -> argparse.ArgumentParser:
 # Running
 
 
+def _warning_line(message) -> str:
+    return f"heightrecon: warning: {_in_flags(str(message))}"
+
+
+def _error_line(error) -> str:
+    return f"heightrecon: error: {_in_flags(str(error))}"
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None):
-    print(f"heightrecon: warning: {_in_flags(str(message))}", file=sys.stderr, flush=True)
+    print(_warning_line(message), file=sys.stderr, flush=True)
 
 
 def _fail(error) -> int:
-    print(f"heightrecon: error: {_in_flags(str(error))}", file=sys.stderr, flush=True)
+    print(_error_line(error), file=sys.stderr, flush=True)
     return EXIT_USER_ERROR
 
 

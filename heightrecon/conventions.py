@@ -99,7 +99,7 @@ class Convention:
     def from_discretization(cls, disc: Discretization, axes=(0, 1, 2)) -> "Convention":
         """The convention whose `discretization` has `disc`'s handedness and y axis."""
         sx = -1 if disc.left_handed else 1
-        sy = sx if disc.y_axis == "up" else -sx
+        sy = sx if disc.y_up else -sx
         by_axis = (sx, sy, 1)
         return cls(tuple(axes), tuple(by_axis[a] for a in axes))
 
@@ -212,7 +212,7 @@ def curl_ratio(normals: np.ndarray, disc: Discretization, valid: np.ndarray | No
     z = np.where(ok, n[..., 2], 1.0)
     p = np.where(ok, s * n[..., 0] / z, 0.0)
     q = np.where(ok, s * n[..., 1] / z, 0.0)
-    up = disc.y_axis == "up"
+    up = disc.y_up
     # Dy(p) at (r, c) reads p down column c; Dx(q) reads q along row r.
     good = _reads_usable(ok, st_y, 0, up) & _reads_usable(ok, st_x, 1, False)
     sx, sy = disc.scale

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+from io import StringIO
 
 import numpy as np
 import pytest
@@ -247,7 +248,7 @@ def test_batch_skips_a_bad_file_and_reports_it(tmp_path, capsys):
     assert "batch: 2 of 3 map(s) written to" in captured.out and "1 failed: b.png" in captured.out
     errors = [line for line in captured.err.splitlines() if line.startswith("heightrecon: error:")]
     assert len(errors) == 1 and "b.png" in errors[0]
-    assert "[----------------------------] 0/3 a.png" in captured.err  # the progress bar
+    assert captured.err.strip().splitlines() == errors  # piped: no progress bar, only the error
     assert "Traceback" not in captured.err
     # Run again: the outputs exist, so every map fails without --overwrite; with it, all but b.png.
     assert main(["batch", str(maps), "-o", str(out), "--scale", "4"]) == 1
@@ -262,26 +263,32 @@ def test_batch_on_a_folder_without_maps(tmp_path, capsys):
     assert "no normal maps" in _one_error_line(capsys.readouterr().err)
 
 
-def test_progress_bar_redraws_on_a_terminal():
-    from heightrecon.cli import _Progress
+class _Terminal(StringIO):
+    """A stderr that says it is a terminal."""
 
-    class Terminal:
-        text = ""
+    def isatty(self):
+        return True
 
-        def isatty(self):
-            return True
 
-        def write(self, s):
-            self.text += s
-
-        def flush(self):
-            pass
-
-    stream = Terminal()
-    bar = _Progress(4, stream=stream, width=8)
-    bar.show(2, "x.png")
-    bar.clear()
-    assert stream.text == "\r\033[K[####----] 2/4 x.png\r\033[K"
+@pytest.mark.parametrize("quiet", [False, True])
+def test_batch_progress_bar_on_a_terminal_only(tmp_path, capsys, monkeypatch, quiet):
+    """A progress bar on a terminal, drawn over by tqdm; none with --quiet (nor when piped, see
+    test_batch_skips_a_bad_file_and_reports_it)."""
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    _raw_map(maps / "a.png")
+    _raw_map(maps / "b.png", "directx")
+    terminal = _Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    argv = ["batch", str(maps), "-o", str(tmp_path / "out"), "--scale", "4"]
+    assert main(argv + (["--quiet"] if quiet else [])) == 0
+    out, drawn = capsys.readouterr().out, terminal.getvalue()
+    assert "a.png -> " in out and "b.png -> " in out and "batch: 2 of 2 map(s)" in out
+    assert "/2" not in out and "\r" not in out  # the bar stays on stderr
+    if quiet:
+        assert drawn == ""
+    else:
+        assert "\r" in drawn and "0/2" in drawn and "2/2" in drawn and "a.png" in drawn
 
 
 def _run(*args):

@@ -90,7 +90,7 @@ def test_project_out():
 def test_component_means_against_numpy(count):
     """Each pixel gets its component's mean and pixels in none get 0, on a batch as on one grid,
     by the masked sums (few components) and by the segment sums (many)."""
-    from heightrecon._operators import component_means
+    from heightrecon._null_space import component_means
 
     shape = (5, 6)
     rng = np.random.default_rng(count)

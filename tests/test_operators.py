@@ -11,8 +11,8 @@ import pytest
 
 import heightrecon as hr
 from heightrecon._encoding import decode_codes
-from heightrecon._operators import gradient
-from heightrecon._solution import Problem
+from heightrecon._gradient import gradient
+from heightrecon._problem import Problem
 from conftest import (
     BOUNDARIES,
     apply_each,

@@ -229,7 +229,7 @@ def test_normal_operator_matches_dense_matrix(rule):
     """The one-pass operator CG uses is ``Dᵀ W D + λ Rᵀ R`` over the equations inside the mask,
     assembled densely from the ghost-sample matrix and the curvature reference: every rule, both
     y axes, with and without a mask and weights, on odd, even and tiny grids."""
-    from heightrecon._normal import objective_operator
+    from heightrecon._objective import objective_operator
 
     scheme, boundary = rule
     smallest = (3, 4) if scheme == "centred" else (2, 3)
@@ -254,8 +254,8 @@ def test_normal_operator_matches_dense_matrix(rule):
 
 
 def test_circulant_taps_only_for_wrap_around():
-    from heightrecon._normal import circulant_taps
-    from heightrecon._operators import axis_stencils
+    from heightrecon._gradient import axis_stencils
+    from heightrecon._objective import circulant_taps
 
     for scheme in ("one-sided", "centred"):
         for boundary in ("wrap", "extrapolate", "duplicate", "free"):
@@ -595,7 +595,7 @@ def test_dct_transform_matches_scipy(shape):
     over the last two axes, and `idct2` inverts it, on odd, even, one-wide and batched shapes."""
     import scipy.fft
 
-    from heightrecon._dct import dct2, idct2
+    from heightrecon._spectral import dct2, idct2
 
     x = np.random.default_rng(sum(shape)).normal(size=shape)
     expected = scipy.fft.dctn(x, type=2, axes=(-2, -1)) / 4
@@ -610,7 +610,7 @@ def test_cosine_diagonal_solve_matches_scipy(shape):
     ``Λ`` read at index arrays, on odd, even, one-wide and batched shapes."""
     import scipy.fft
 
-    from heightrecon._dct import diagonal_solve
+    from heightrecon._spectral import diagonal_solve
 
     rng = np.random.default_rng(sum(shape) + 1)
     x = rng.normal(size=shape)

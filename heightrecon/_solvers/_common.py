@@ -1,4 +1,6 @@
-"""Pieces the least-squares methods share: the gauge, tolerances and the result."""
+"""What several methods share: the checks of their settings and problems, the regularizer's
+weight, the inverse symbol of the wrap-around normal equations, tolerances, the gauge of user-given
+free constants and the packaging of the result (`finish`)."""
 
 from __future__ import annotations
 
@@ -6,8 +8,39 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._operators import null_space
-from .._solution import Problem, Reconstruction, checkerboard_offsets, gradient_rms
+from .._null_space import null_space
+from .._objective import default_weight
+from .._problem import Problem
+from .._solution import Reconstruction, checkerboard_offsets, gradient_rms
+from .._spectral import SeparableInverse, fourier_symbols
+
+
+def check_weight(weight) -> None:
+    """A method's `regularization`: `None` or a finite non-negative number."""
+    if weight is not None and not (np.isfinite(weight) and weight >= 0):
+        raise ValueError(f"regularization must be a non-negative number or None; got {weight!r}.")
+
+
+def require_plain(problem: Problem, name: str) -> None:
+    """Transform solvers need the whole grid with equal weights."""
+    if problem.mask is not None or problem.weights_p is not None:
+        raise ValueError(f"method {name!r} takes no mask or weights; use method='cg' (or 'auto').")
+
+
+def inverse_symbol(problem: Problem, weight: float) -> SeparableInverse:
+    """``1 / (|Ŝ|² + λ R̂)`` on the rfft2 grid, zero on the null frequencies of ``D`` (the gauge),
+    whatever the regularizer adds there."""
+    x_part, y_part = fourier_symbols(problem.disc, problem.shape, float(weight))
+    data_parts = fourier_symbols(problem.disc, problem.shape, 0.0)
+    return SeparableInverse.pseudo_inverse(x_part, y_part, data_parts=data_parts)
+
+
+def regularization_weight(regularization: float | None, problem: Problem) -> float:
+    """``λ``: the method's `regularization` if given, else `default_weight` from the map's
+    quantization step (0 for one-sided schemes and float maps)."""
+    if regularization is not None:
+        return float(regularization)
+    return default_weight(problem.disc, problem.quantization_step)
 
 
 def default_rtol(dtype, size: int = 1, *, near_singular: bool = False) -> float:
@@ -33,21 +66,32 @@ def match_free_constants(h: jax.Array, problem: Problem) -> jax.Array:
 
 
 def finish(h: jax.Array, problem: Problem, *, method: str, gauge: str, converged=None,
-           iterations=None, solver_residual=None) -> Reconstruction:
-    """Apply user-given free constants and package the result."""
+           iterations=None, solver_residual=None, free_constants=None, row_residuals=None,
+           column_residuals=None) -> Reconstruction:
+    """Package heights `h` as the `Reconstruction` of `problem`.
+
+    A least-squares method passes its own gauge's heights: user-given free constants are applied
+    here (`match_free_constants`), and the result's free constants are read at the root pixels.
+    The telescoping inverse passes the `free_constants` it integrated from (the user's, if given)
+    and its consistency residuals. Direct methods leave `converged`, `iterations` and
+    `solver_residual` out: `True`, 0 and 0.
+    """
     if problem.free_constants is not None:
-        h = match_free_constants(h, problem)
         gauge = "user-given heights at the root pixels"
     ns = null_space(problem.disc, problem.shape)
-    rows, cols = np.asarray(ns.root_pixels).T
+    if free_constants is None:
+        if problem.free_constants is not None:
+            h = match_free_constants(h, problem)
+        rows, cols = np.asarray(ns.root_pixels).T
+        free_constants = h[..., rows, cols]
     batch = h.shape[:-2]
     checkerboard, checkerboard_limit = checkerboard_offsets(h, problem)
     return Reconstruction(
         height=h,
-        free_constants=h[..., rows, cols],
+        free_constants=free_constants,
         gradient_residual=gradient_rms(h, problem),
-        row_residuals=None,
-        column_residuals=None,
+        row_residuals=row_residuals,
+        column_residuals=column_residuals,
         converged=jnp.ones(batch, bool) if converged is None else converged,
         iterations=jnp.zeros(batch, jnp.int32) if iterations is None else iterations,
         solver_residual=jnp.zeros(batch, h.dtype) if solver_residual is None else solver_residual,

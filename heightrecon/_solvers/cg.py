@@ -12,17 +12,16 @@ import lineax as lx
 import numpy as np
 
 from .._discretization import Discretization
-from .._normal import objective_operator
-from .._operators import (
+from .._gradient import divergence, valid_mask
+from .._null_space import (
     component_means,
     component_sums,
-    divergence,
     objective_components,
     spread_components,
-    valid_mask,
 )
-from .._regularization import default_weight
-from .._solution import AbstractMethod, Problem, Reconstruction
+from .._objective import objective_operator
+from .._problem import Problem
+from .._solution import AbstractMethod, Reconstruction
 from .._spectral import (
     SeparableInverse,
     cosine_solve,
@@ -30,13 +29,14 @@ from .._spectral import (
     fourier_solve,
     fourier_symbols,
 )
-from ._common import default_rtol, finish
-from .fft import check_weight, inverse_symbol
+from ._common import (
+    check_weight,
+    default_rtol,
+    finish,
+    inverse_symbol,
+    regularization_weight,
+)
 from .pcg import PreconditionedCG
-
-
-class NotConvergedError(ValueError):
-    """An iterative solve stopped before meeting its tolerance."""
 
 
 class NumericalPrecisionWarning(UserWarning):
@@ -50,7 +50,7 @@ class CG(AbstractMethod):
     solved matrix-free by `PreconditionedCG` through `lineax.linear_solve`, preconditioned by the
     exact FFT (wrap-around) or DCT (otherwise) solve of the nearest unmasked, unweighted problem:
     one operator and one transform pair per step. The operator is one fused stencil pass
-    (`heightrecon._normal`). Gradients flow through lineax's implicit
+    (`heightrecon._objective`). Gradients flow through lineax's implicit
     differentiation of the linear solve, not through the iterations.
 
     With a mask, only differences whose samples all lie inside count; pixels outside get height
@@ -105,8 +105,8 @@ class CG(AbstractMethod):
 
     def weight(self, problem: Problem) -> float:
         """``λ``: the given `regularization`, else `default_weight` raised to `weight_floor`."""
+        weight = regularization_weight(self.regularization, problem)
         if self.regularization is not None:
-            weight = float(self.regularization)
             floor = self.weight_floor(problem)
             if 0 < weight < floor and problem.disc.scheme == "centred":
                 warnings.warn(
@@ -115,7 +115,6 @@ class CG(AbstractMethod):
                     "checkerboard modes may come out wrong. Raise it, or enable float64 "
                     "(jax.config.update('jax_enable_x64', True)).", NumericalPrecisionWarning, stacklevel=2)
             return weight
-        weight = default_weight(problem.disc, problem.quantization_step)
         return max(weight, self.weight_floor(problem)) if weight > 0 else 0.0
 
     def weight_floor(self, problem: Problem) -> float:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from .._solution import AbstractMethod, Problem, Reconstruction
+from .._problem import Problem
+from .._solution import AbstractMethod, Reconstruction
 from .._spectral import SeparableInverse, cosine_solve, dct_eigenvalues
-from ._common import finish
-from .fft import require_plain
+from ._common import finish, require_plain
 
 
 class DCT(AbstractMethod):

@@ -4,37 +4,22 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-import numpy as np
-
-from .._regularization import default_weight
-from .._solution import AbstractMethod, Problem, Reconstruction
-from .._spectral import SeparableInverse, fourier_solve, fourier_symbols
-from ._common import finish
-
-
-def check_weight(weight) -> None:
-    if weight is not None and not (np.isfinite(weight) and weight >= 0):
-        raise ValueError(f"regularization must be a non-negative number or None; got {weight!r}.")
-
-
-def require_plain(problem: Problem, name: str) -> None:
-    """Transform solvers need the whole grid with equal weights."""
-    if problem.mask is not None or problem.weights_p is not None:
-        raise ValueError(f"method {name!r} takes no mask or weights; use method='cg' (or 'auto').")
-
-
-def inverse_symbol(problem: Problem, weight: float) -> SeparableInverse:
-    """``1 / (|Ŝ|² + λ R̂)`` on the rfft2 grid, zero on the null frequencies of ``D`` (the gauge),
-    whatever the regularizer adds there."""
-    x_part, y_part = fourier_symbols(problem.disc, problem.shape, float(weight))
-    data_parts = fourier_symbols(problem.disc, problem.shape, 0.0)
-    return SeparableInverse.pseudo_inverse(x_part, y_part, data_parts=data_parts)
+from .._problem import Problem
+from .._solution import AbstractMethod, Reconstruction
+from .._spectral import fourier_solve
+from ._common import (
+    check_weight,
+    finish,
+    inverse_symbol,
+    regularization_weight,
+    require_plain,
+)
 
 
 class FFT(AbstractMethod):
     """Least squares ``min ‖D h − g‖² + λ R(h)`` for wrap-around rules (Eq 8, 11), solved exactly.
 
-    ``DᵀD`` and the regularizer ``R`` (see `heightrecon._regularization`) are circulant, so the
+    ``DᵀD`` and the regularizer ``R`` (see `heightrecon._objective`) are circulant, so the
     normal equations are diagonal in Fourier space: ``ĥ = FFT(Dᵀ g) / (|Ŝ|² + λ R̂)``, with ``Dᵀ g``
     computed by the stencil and one rfft2/irfft2 pair. Frequencies where the symbol vanishes get
     ``ĥ = 0``: the mean height is 0, and with ``λ = 0`` each of the centred scheme's four parity
@@ -60,9 +45,7 @@ class FFT(AbstractMethod):
         require_plain(problem, self.name)
 
     def weight(self, problem: Problem) -> float:
-        if self.regularization is not None:
-            return float(self.regularization)
-        return default_weight(problem.disc, problem.quantization_step)
+        return regularization_weight(self.regularization, problem)
 
     def solve(self, problem: Problem) -> Reconstruction:
         weight = self.weight(problem)

@@ -1,0 +1,67 @@
+"""The inverse problem handed to a method: measured slopes, weights, mask and discretization."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from ._discretization import Discretization
+from ._forward import normals_divergence
+from ._gradient import divergence
+
+
+class StaticMask:
+    """A boolean mask held as static (hashable) data: the structure of the problem, not a value
+    to differentiate, so compiled solves are reused for the same mask."""
+
+    def __init__(self, mask):
+        self.array = np.array(mask, dtype=bool)
+        self.array.setflags(write=False)
+        self._key = (self.array.shape, self.array.tobytes())
+
+    def __hash__(self):
+        return hash(self._key)
+
+    def __eq__(self, other):
+        return isinstance(other, StaticMask) and self._key == other._key
+
+
+class Problem(eqx.Module):
+    """The inverse problem handed to a method: slopes, weights and the discretization.
+
+    - `p`, `q`: measured slopes ``σx dx h`` and ``σy dy h`` (Section 3: ``p = σx A``, ``q = σy B``).
+    - `weights_p`, `weights_q`: the user's per-equation weights; `None` means all ones. Equations
+      a free boundary leaves undefined are zero rows of ``D`` and never count, whatever the weight.
+    - `mask`: a `StaticMask`; pixels whose height is unknown are False. `None` means all pixels.
+    - `free_constants`: user-given heights at the root pixels, or `None`.
+    - `quantization_step`: width of one colour code in normal units (0 for float maps).
+    - `normals`: the unit normals `p` and `q` were decoded from, shape ``(..., H, W, 3)``, or `None`;
+      or the colour codes they were decoded from, when `decode` is given.
+    - `decode`: maps codes (any window of them) to unit normals, or `None` if `normals` are normals.
+    """
+
+    p: jax.Array
+    q: jax.Array
+    weights_p: jax.Array | None
+    weights_q: jax.Array | None
+    free_constants: jax.Array | None
+    mask: StaticMask | None = eqx.field(static=True)
+    quantization_step: float = eqx.field(static=True)
+    disc: Discretization = eqx.field(static=True)
+    normals: jax.Array | None = None
+    decode: Callable[[jax.Array], jax.Array] | None = eqx.field(static=True, default=None)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.p.shape[-2:])
+
+    def slope_divergence(self) -> jax.Array:
+        """``Dᵀ (p, q)``, the unweighted right-hand side of the normal equations. From `normals`
+        when given, decoded window by window where the divergence reads them (one pass over the
+        map, no stored slopes)."""
+        if self.normals is None:
+            return divergence(self.p, self.q, self.disc)
+        return normals_divergence(self.normals, self.disc, self.decode)
