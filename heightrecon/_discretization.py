@@ -9,6 +9,10 @@ from typing import Literal, get_args
 Scheme = Literal["one-sided", "centred"]
 Boundary = Literal["wrap", "extrapolate", "duplicate", "free"]
 YAxis = Literal["down", "up"]
+#: How a maker turned a normal component into a code (Section 2.5): the seed truncates, glTF and
+#: most bakers round. Named here, beside the rules of the differences, so that the command line
+#: can list it without loading the array code of `heightrecon._encoding`.
+Rounding = Literal["truncate", "round"]
 
 _SCHEME_ALIASES = {
     "one-sided": "one-sided",

@@ -15,15 +15,15 @@ is the seed's ``"truncate"``.
 
 from __future__ import annotations
 
-from typing import Literal, get_args
+from typing import get_args
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._discretization import Rounding
 from ._validate import as_float_array, check_codes, check_finite
 
-Rounding = Literal["truncate", "round"]
 _ROUNDINGS = get_args(Rounding)
 _STORAGE = {8: jnp.uint8, 16: jnp.uint16}
 

@@ -35,6 +35,7 @@ from ._discretization import (
     STRIP_BOUNDARIES,
     Boundary,
     Discretization,
+    Rounding,
     Scheme,
     fits_axis,
 )
@@ -228,15 +229,21 @@ def check_size(path, shape, scheme: str, boundary: str, what: str = "map") -> No
 def read_mask(path, shape, map_path=None) -> np.ndarray:
     """The pixels of the image `path` whose first channel is nonzero: the pixels of a map of
     `shape` ``(H, W)`` (the map `map_path`) that belong to it."""
-    pixels = io.read_image(path)
-    if pixels.shape[:2] != tuple(shape):
-        of = f" ({map_path})" if map_path is not None else ""
-        raise ValueError(f"{path}: the mask is {pixels.shape[1]} x {pixels.shape[0]} but the map is "
-                         f"{shape[1]} x {shape[0]}{of}; pass a mask of the map's size.")
-    inside = pixels[..., 0] > 0
+    inside = io.read_image(path)[..., 0] > 0
+    of = f" ({map_path})" if map_path is not None else ""
+    return _checked_mask(inside, shape, path, f"but the map is {shape[1]} x {shape[0]}{of}; pass a "
+                         "mask of the map's size")
+
+
+def _checked_mask(inside: np.ndarray, shape, name, mismatch: str) -> np.ndarray:
+    """`inside` if it is ``(H, W)`` like `shape` and selects some pixel; else a `ValueError` that
+    names `name` and, for a wrong shape, says `mismatch`."""
+    if inside.shape != tuple(shape):
+        raise ValueError(f"{name}: the mask is {inside.shape[1] if inside.ndim > 1 else 1} x "
+                         f"{inside.shape[0] if inside.ndim else 1} {mismatch}.")
     if not inside.any():
-        raise ValueError(f"{path}: the mask selects no pixel (every pixel is 0); its nonzero pixels "
-                         "are the ones reconstructed.")
+        raise ValueError(f"{name}: the mask selects no pixel (every one is 0 or False); its "
+                         "nonzero pixels are the ones read and reconstructed.")
     return inside
 
 
@@ -734,7 +741,7 @@ def _srgb_encode(linear: float) -> float:
 def _stored_encoding(dtype: np.dtype, value_range: str, rounding, metadata: dict, name: str,
                      notes: list) -> tuple[int | None, str, str | None]:
     """``(bits, value_range, rounding)`` of stored pixels of `dtype`; `value_range` may stay auto."""
-    from ._encoding import Rounding, storage_bits
+    from ._encoding import storage_bits
 
     if dtype.kind == "f":
         return None, value_range, None
@@ -770,12 +777,11 @@ def _pixels_that_count(pixels: np.ndarray, alpha: str, mask, name: str, notes: l
                          "is nothing to read.")
     if mask is not None:
         mask = np.asarray(mask)
-        if mask.dtype != bool or mask.shape != (height, width):
+        if mask.dtype != bool:
             raise ValueError(f"{name}: the mask must be a boolean array of shape {(height, width)} "
                              f"like the map; got {mask.dtype} {mask.shape}.")
-        if not mask.any():
-            raise ValueError(f"{name}: the mask selects no pixel; there is nothing to read.")
-        inside &= mask
+        inside &= _checked_mask(mask, (height, width), name, "but must be a boolean array of shape "
+                                f"{(height, width)} like the map")
     if alpha == "mask":
         if channels != 4:
             raise ValueError(f"{name}: alpha as a mask needs a fourth channel; this map has "

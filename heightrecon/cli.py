@@ -30,7 +30,7 @@ from typing import get_args
 import numpy as np
 
 from . import _normal_map, io
-from ._discretization import Boundary, Scheme
+from ._discretization import Boundary, Rounding, Scheme
 
 EXIT_USER_ERROR = 2
 EXIT_SOME_FAILED = 1
@@ -59,19 +59,12 @@ def _later_choice(load, *first):
     return check
 
 
-def _roundings() -> tuple[str, ...]:
-    from ._encoding import Rounding
-
-    return get_args(Rounding)
-
-
 def _methods() -> tuple[str, ...]:
     from ._reconstruct import METHODS
 
     return tuple(METHODS)
 
 
-_ROUNDING = _later_choice(_roundings)
 _METHOD = _later_choice(_methods, "auto")
 
 
@@ -470,7 +463,7 @@ def _demo(args) -> int:
 # Parser
 
 
-_SCHEMES, _BOUNDARIES = get_args(Scheme), get_args(Boundary)
+_SCHEMES, _BOUNDARIES, _ROUNDINGS = get_args(Scheme), get_args(Boundary), get_args(Rounding)
 _LAYOUTS, _RANGES = get_args(_normal_map.Layout), get_args(_normal_map.ValueRange)
 #: File types of height images that batch writes.
 _FORMATS = tuple(suffix.lstrip(".") for suffix in io.SUFFIXES)
@@ -506,7 +499,7 @@ def _add_reading(parser) -> None:
 
 def _add_height_options(parser) -> None:
     _add_reading(parser)
-    parser.add_argument("--rounding", type=_ROUNDING, default=None, metavar="RULE",
+    parser.add_argument("--rounding", choices=_ROUNDINGS, default=None,
                         help="how the maker quantized 8/16-bit maps: truncate (the seed's) or round "
                         "(glTF, Blender, Unity) (default: recorded in the file, else truncate)")
     parser.add_argument("--convention", type=_convention_or_auto, default="auto",
@@ -542,41 +535,47 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"heightrecon {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    normals = sub.add_parser(
-        "normals", parents=[debug], help="height image -> normal map",
-        description="Make a normal map from a height image (one channel; a colour image is turned "
+    def command(name: str, run, summary: str, description: str, reads: tuple[str, str] | None = None,
+                writes: str | None = None, metavars: tuple[str | None, str | None] = (None, None)
+                ) -> argparse.ArgumentParser:
+        """A subcommand that reads the positional `reads` (name, help) and, given `writes`, the
+        file or folder named by -o; `metavars` names the two in the usage line."""
+        made = sub.add_parser(name, parents=[debug], help=summary, description=description)
+        if reads is not None:
+            made.add_argument(reads[0], help=reads[1], metavar=metavars[0])
+        if writes is not None:
+            made.add_argument("-o", "--output", required=True, help=writes, metavar=metavars[1])
+        made.set_defaults(run=run)
+        return made
+
+    normals = command("normals", _normals, "height image -> normal map",
+        "Make a normal map from a height image (one channel; a colour image is turned "
         "into its intensity, as in the seed's example). Heights of 16-bit PNGs written by "
-        "heightrecon are read with their recorded offset and scale.")
-    normals.add_argument("height", help="height image (.png, .tif, .exr, .npy)")
-    normals.add_argument("-o", "--output", required=True, help="normal map to write (.png, .tif, .exr, .npy)")
+        "heightrecon are read with their recorded offset and scale.",
+        ("height", "height image (.png, .tif, .exr, .npy)"), "normal map to write (.png, .tif, .exr, .npy)")
     _add_discretization(normals, defaults=True)
     normals.add_argument("--convention", type=_convention_arg, default="opengl", metavar="NAME|SPEC",
                          help="opengl, directx, seed or a spec such as y-x+z+ (default: %(default)s)")
     normals.add_argument("--bits", type=int, choices=(8, 16), default=8,
                          help="bits per channel of PNG/TIFF maps (default: %(default)s)")
-    normals.add_argument("--rounding", type=_ROUNDING, default="truncate", metavar="RULE",
+    normals.add_argument("--rounding", choices=_ROUNDINGS, default="truncate",
                          help="quantization: truncate (the seed's) or round (glTF, Blender, Unity) "
                          "(default: %(default)s)")
     normals.add_argument("--range", choices=tuple(r for r in _RANGES if r != "auto"), default="unit",
                          help="EXR maps: colour 0..1 or raw -1..1 (default: %(default)s)")
     normals.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    normals.set_defaults(run=_normals)
 
-    height = sub.add_parser(
-        "height", parents=[debug], help="normal map -> height image",
-        description="Reconstruct the height field of a normal map and write it as a 16-bit PNG "
+    height = command("height", _height, "normal map -> height image",
+        "Reconstruct the height field of a normal map and write it as a 16-bit PNG "
         "(offset and scale recorded), float EXR/TIFF or .npy. Prints what was detected, the "
-        "solver status and the residuals.")
-    height.add_argument("map", help="normal map (.png, .tif, .exr, .npy)")
-    height.add_argument("-o", "--output", required=True, help="height image to write")
+        "solver status and the residuals.",
+        ("map", "normal map (.png, .tif, .exr, .npy)"), "height image to write")
     _add_height_options(height)
-    height.set_defaults(run=_height)
 
-    info = sub.add_parser(
-        "info", parents=[debug], help="describe an image file",
-        description="Size, channels, type, encoding guess, detected convention and fraction of "
-        "invalid pixels of a normal map; range and scaling of a height image.")
-    info.add_argument("file", help="image (.png, .tif, .exr, .npy)")
+    info = command("info", _info, "describe an image file",
+        "Size, channels, type, encoding guess, detected convention and fraction of "
+        "invalid pixels of a normal map; range and scaling of a height image.",
+        ("file", "image (.png, .tif, .exr, .npy)"))
     _add_reading(info)
     info.add_argument("--scheme", choices=_SCHEMES, default=None,
                       help="scheme assumed by the detection (default: recorded in the file, else "
@@ -584,33 +583,27 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--boundary", choices=_BOUNDARIES, default=None,
                       help="boundary assumed by the detection (default: recorded in the file, else "
                       f"{_normal_map.DEFAULT_BOUNDARY})")
-    info.set_defaults(run=_info)
 
-    batch = sub.add_parser(
-        "batch", parents=[debug], help="every normal map in a folder -> height images",
-        description="Reconstruct every normal map in IN_DIR into OUT_DIR/<name>_height.<format> "
+    batch = command("batch", _batch, "every normal map in a folder -> height images",
+        "Reconstruct every normal map in IN_DIR into OUT_DIR/<name>_height.<format> "
         "(OUT_DIR is created if missing). A bad file is reported and skipped; the exit status is 1 "
-        "if any failed.")
-    batch.add_argument("in_dir", metavar="IN_DIR", help="folder of normal maps")
-    batch.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="folder for the heights")
+        "if any failed.",
+        ("in_dir", "folder of normal maps"), "folder for the heights", ("IN_DIR", "OUT_DIR"))
     batch.add_argument("--format", choices=_FORMATS, default="png",
                        help="height file format (default: %(default)s)")
     batch.add_argument("-v", "--verbose", action="store_true", help="print the full report of each map")
     batch.add_argument("-q", "--quiet", action="store_true",
                        help="no progress bar (there is none either when stderr is not a terminal)")
     _add_height_options(batch)
-    batch.set_defaults(run=_batch)
 
-    demo = sub.add_parser(
-        "demo", parents=[debug], help="run the main job on built-in procedural bricks",
-        description="Make an 8-bit normal map of procedural bricks the seed's way, reconstruct it, "
+    demo = command("demo", _demo, "run the main job on built-in procedural bricks",
+        "Make an 8-bit normal map of procedural bricks the seed's way, reconstruct it, "
         "print the errors and write the normal map (with its settings recorded) and 16-bit height "
         "PNGs.")
     demo.add_argument("--out", default="heightrecon-demo", help="output folder (default: %(default)s)")
     demo.add_argument("--size", type=_size_arg, default=256,
                       help="image size in pixels, at least 3 (default: %(default)s)")
     demo.add_argument("--overwrite", action="store_true", help="replace existing output files")
-    demo.set_defaults(run=_demo)
     return parser
 
 
