@@ -33,13 +33,6 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-
-import heightrecon as hr  # noqa: E402
-from heightrecon._reconstruct import METHODS  # noqa: E402
-from heightrecon.baselines import frankot_chellappa, pixel_gradients, simchony  # noqa: E402
-from heightrecon.data import bricks_paths  # noqa: E402
-from heightrecon.io import read_image  # noqa: E402
-
 from cases import (  # noqa: E402
     DISCRETIZATIONS,
     ENCODINGS,
@@ -52,13 +45,37 @@ from cases import (  # noqa: E402
 )
 from report import error_map_figure  # noqa: E402
 
+import heightrecon as hr  # noqa: E402
+from heightrecon._reconstruct import METHODS  # noqa: E402
+from heightrecon.baselines import frankot_chellappa, pixel_gradients, simchony  # noqa: E402
+from heightrecon.data import bricks_paths  # noqa: E402
+from heightrecon.io import read_image  # noqa: E402
+
 NOT_CONVERGED = getattr(hr, "NotConvergedError", ())
 BASELINES = {"frankot-chellappa": frankot_chellappa, "simchony": simchony}
 
 COLUMNS = (
-    "study", "surface", "kind", "height", "width", "disc", "bits", "rounding", "noise", "method",
-    "status", "rmse", "max_error", "exact_fraction", "angular_error_deg", "consistency_residual",
-    "slope_residual", "converged", "iterations", "seconds", "note",
+    "study",
+    "surface",
+    "kind",
+    "height",
+    "width",
+    "disc",
+    "bits",
+    "rounding",
+    "noise",
+    "method",
+    "status",
+    "rmse",
+    "max_error",
+    "exact_fraction",
+    "angular_error_deg",
+    "consistency_residual",
+    "slope_residual",
+    "converged",
+    "iterations",
+    "seconds",
+    "note",
 )
 
 
@@ -185,8 +202,12 @@ def run(plan: Plan, echo=print) -> tuple[list[dict], dict[str, np.ndarray]]:
             continue
         made = _seed_map(case, truth) if case.study == "seed" else make_map(case, truth)
         normals = jnp.asarray(made.normals)
-        base = {**dataclasses.asdict(case), "kind": SURFACES[case.surface][0],
-                "height": truth.shape[0], "width": truth.shape[1]}
+        base = {
+            **dataclasses.asdict(case),
+            "kind": SURFACES[case.surface][0],
+            "height": truth.shape[0],
+            "width": truth.shape[1],
+        }
         consistency = math.nan
         results = []
         for method in method_names():
@@ -207,21 +228,24 @@ def run(plan: Plan, echo=print) -> tuple[list[dict], dict[str, np.ndarray]]:
                 continue
             row.update(measure(case, made, out["height"]), seconds=seconds)
             if case.study == "seed":
-                seed_errors[method] = np.asarray(hr.error_modulo_null_space(
-                    out["height"], jnp.asarray(truth), DISCRETIZATIONS[case.disc]))
+                seed_errors[method] = np.asarray(
+                    hr.error_modulo_null_space(out["height"], jnp.asarray(truth), DISCRETIZATIONS[case.disc])
+                )
             if "converged" in out:
-                row.update(converged=bool(np.all(out["converged"])),
-                           iterations=int(np.max(out["iterations"])))
+                row.update(converged=bool(np.all(out["converged"])), iterations=int(np.max(out["iterations"])))
             if "consistency" in out:
                 consistency = float(out["consistency"])
             results.append(row)
         for row in results:
             row["consistency_residual"] = consistency
         rows.extend(results)
-        summary = "  ".join(f"{r['method']}={r['rmse']:.2e}" if r["status"] == "ok" else
-                            f"{r['method']}={r['status']}" for r in results)
-        echo(f"  {case.study:<8} {case.surface:<15} {case.disc:<21} {case.bits:>2} "
-             f"{case.rounding:<8} noise={case.noise:<5g} {summary}")
+        summary = "  ".join(
+            f"{r['method']}={r['rmse']:.2e}" if r["status"] == "ok" else f"{r['method']}={r['status']}" for r in results
+        )
+        echo(
+            f"  {case.study:<8} {case.surface:<15} {case.disc:<21} {case.bits:>2} "
+            f"{case.rounding:<8} noise={case.noise:<5g} {summary}"
+        )
     return rows, seed_errors
 
 
@@ -249,12 +273,12 @@ def main(argv=None):
     args = parser.parse_args(argv)
     rows, seed_errors = run(PLANS[args.mode], echo=lambda s: print(s, file=sys.stderr, flush=True))
     write_csv(rows, args.out / "accuracy.csv")
-    title = ("Error modulo the null space on the author's BricksNormal.png (8-bit, seed discretization): "
-             "whole map")
+    title = "Error modulo the null space on the author's BricksNormal.png (8-bit, seed discretization): whole map"
     error_map_figure(seed_errors, args.out / "figures" / "error_maps.png", title)
     crops = {name: e[:64, :64] for name, e in seed_errors.items()}
-    error_map_figure(crops, args.out / "figures" / "error_maps_detail.png",
-                     title.replace("whole map", "top-left 64 × 64 pixels"))
+    error_map_figure(
+        crops, args.out / "figures" / "error_maps_detail.png", title.replace("whole map", "top-left 64 × 64 pixels")
+    )
 
 
 if __name__ == "__main__":

@@ -30,9 +30,24 @@ import heightrecon as hr
 
 PLANS = {"quick": (64, ("sinusoid", "author-bricks")), "full": (256, ("sinusoid", "gaussian-bumps", "author-bricks"))}
 RULES = [("one-sided", b) for b in ("wrap", "extrapolate", "free")] + [
-    ("centred", b) for b in ("wrap", "extrapolate", "duplicate", "free")]
-COLUMNS = ("surface", "size", "disc", "bits", "method", "masked", "rmse_user", "rmse_null", "checkerboard",
-           "checkerboard_limit", "warned", "converged", "iterations", "seconds")
+    ("centred", b) for b in ("wrap", "extrapolate", "duplicate", "free")
+]
+COLUMNS = (
+    "surface",
+    "size",
+    "disc",
+    "bits",
+    "method",
+    "masked",
+    "rmse_user",
+    "rmse_null",
+    "checkerboard",
+    "checkerboard_limit",
+    "warned",
+    "converged",
+    "iterations",
+    "seconds",
+)
 
 
 def surface(name: str, size: int) -> np.ndarray:
@@ -64,7 +79,7 @@ def measure(truth, disc, bits, masked) -> dict:
     height = np.asarray(result.height, np.float64)
     inside = np.ones(truth.shape, bool) if mask is None else mask
     error = (height - truth)[inside]
-    null = (float(hr.rmse_modulo_null_space(height, truth, disc)) if mask is None else float("nan"))
+    null = float(hr.rmse_modulo_null_space(height, truth, disc)) if mask is None else float("nan")
     return {
         "method": result.method,
         "rmse_user": float(np.sqrt(np.mean((error - error.mean()) ** 2))),
@@ -84,12 +99,21 @@ def main(mode: str, out: Path) -> None:
     for name, (scheme, boundary), bits, masked in itertools.product(surfaces, RULES, (8, 16), (False, True)):
         truth = surface(name, size)
         disc = hr.Discretization(scheme, boundary, scale=4.0, left_handed=True, y_axis="up")
-        row = {"surface": name, "size": f"{truth.shape[0]}x{truth.shape[1]}", "disc": f"{scheme} {boundary}",
-               "bits": bits, "masked": masked, **measure(truth, disc, bits, masked)}
+        row = {
+            "surface": name,
+            "size": f"{truth.shape[0]}x{truth.shape[1]}",
+            "disc": f"{scheme} {boundary}",
+            "bits": bits,
+            "masked": masked,
+            **measure(truth, disc, bits, masked),
+        }
         rows.append(row)
-        print(f"  {name:14s} {row['disc']:21s} {bits:2d}-bit {'masked' if masked else '      '} "
-              f"{row['method']:4s} user {row['rmse_user']:.2e}  null {row['rmse_null']:.2e}  "
-              f"checkerboard {row['checkerboard']:.1e}", flush=True)
+        print(
+            f"  {name:14s} {row['disc']:21s} {bits:2d}-bit {'masked' if masked else '      '} "
+            f"{row['method']:4s} user {row['rmse_user']:.2e}  null {row['rmse_null']:.2e}  "
+            f"checkerboard {row['checkerboard']:.1e}",
+            flush=True,
+        )
     with open(out / "precision.csv", "w", newline="") as file:
         writer = csv.DictWriter(file, COLUMNS)
         writer.writeheader()

@@ -10,10 +10,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from heightrecon import quantization_step  # noqa: E402
+from heightrecon import quantization_step
 
 DPI = 90
 SEED_DISC = "centred/wrap"
@@ -76,23 +76,41 @@ def seed_table(rows: list[dict]) -> str:
     seed = [r for r in rows if r["study"] == "seed"]
     if not seed:
         return ""
-    header = ["method", "RMSE", "RMSE (grey levels)", "max error", "re-encoded exact",
-              "angular error (°)", "slope residual", "time (s)"]
+    header = [
+        "method",
+        "RMSE",
+        "RMSE (grey levels)",
+        "max error",
+        "re-encoded exact",
+        "angular error (°)",
+        "slope residual",
+        "time (s)",
+    ]
     body = []
     for r in seed:
         if r["status"] != "ok":
             body.append([r["method"], r["status"]] + [""] * (len(header) - 2))
             continue
         rmse = _number(r["rmse"])
-        body.append([r["method"], _sci(rmse), f"{rmse * 255:.3g}", _sci(_number(r["max_error"])),
-                     f"{100 * _number(r['exact_fraction']):.1f} %",
-                     f"{_number(r['angular_error_deg']):.3g}", _sci(_number(r["slope_residual"])),
-                     f"{_number(r['seconds']):.3g}"])
+        body.append(
+            [
+                r["method"],
+                _sci(rmse),
+                f"{rmse * 255:.3g}",
+                _sci(_number(r["max_error"])),
+                f"{100 * _number(r['exact_fraction']):.1f} %",
+                f"{_number(r['angular_error_deg']):.3g}",
+                _sci(_number(r["slope_residual"])),
+                f"{_number(r['seconds']):.3g}",
+            ]
+        )
     residual = _number(seed[0]["consistency_residual"])
-    note = (f"The author's `BricksNormal.png` ({seed[0]['height']}×{seed[0]['width']}, 8-bit, "
-            f"truncating encoder), read from the file; centred differences, wrap-around, scale 4, "
-            f"left-handed, y up (Section 2.5). Largest consistency residual of the map "
-            f"(Eq 18–24): {_sci(residual)}.\n\n")
+    note = (
+        f"The author's `BricksNormal.png` ({seed[0]['height']}×{seed[0]['width']}, 8-bit, "
+        f"truncating encoder), read from the file; centred differences, wrap-around, scale 4, "
+        f"left-handed, y up (Section 2.5). Largest consistency residual of the map "
+        f"(Eq 18–24): {_sci(residual)}.\n\n"
+    )
     return note + _markdown(header, body)
 
 
@@ -100,12 +118,17 @@ def surfaces_table(rows: list[dict], bits: str) -> str:
     chosen = [r for r in rows if r["study"] == "surfaces" and r["bits"] == bits]
     if not chosen:
         return ""
-    key_of = lambda r: (r["surface"], f"{r['height']}×{r['width']}")
+
+    def key_of(r):
+        return r["surface"], f"{r['height']}×{r['width']}"
+
     methods, body = _pivot(chosen, key_of)
     what = "float (unquantized)" if bits == "0" else "8-bit, truncating encoder"
-    note = (f"RMSE modulo the null space, height range 1; the seed's discretization "
-            f"(centred, wrap-around, scale 4); {what}; no added noise.")
-    header = ["surface", "size"] + methods
+    note = (
+        f"RMSE modulo the null space, height range 1; the seed's discretization "
+        f"(centred, wrap-around, scale 4); {what}; no added noise."
+    )
+    header = ["surface", "size", *methods]
     if bits != "0" and {"telescoping", "fft"} <= set(methods):
         # The least-squares target: at least 5× telescoping's accuracy on analytic surfaces, better
         # on the textures.
@@ -124,45 +147,52 @@ def surfaces_table(rows: list[dict], bits: str) -> str:
 
 
 def discretization_table(rows: list[dict]) -> str:
-    chosen = [r for r in rows if r["study"] == "grid" and r["bits"] == "8"
-              and r["rounding"] == "truncate" and _number(r["noise"]) == 0]
+    chosen = [
+        r
+        for r in rows
+        if r["study"] == "grid" and r["bits"] == "8" and r["rounding"] == "truncate" and _number(r["noise"]) == 0
+    ]
     if not chosen:
         return ""
     methods, body = _pivot(chosen, lambda r: (r["surface"], r["disc"]))
     size = f"{chosen[0]['height']}×{chosen[0]['width']}"
-    note = (f"RMSE by scheme and boundary rule (scale 4), 8-bit truncating encoder, no added noise, "
-            f"{size} (elevation model: its top-left crop). `n/a`: the method does not solve that rule.\n\n")
-    return note + _markdown(["surface", "discretization"] + methods, body)
+    note = (
+        f"RMSE by scheme and boundary rule (scale 4), 8-bit truncating encoder, no added noise, "
+        f"{size} (elevation model: its top-left crop). `n/a`: the method does not solve that rule.\n\n"
+    )
+    return note + _markdown(["surface", "discretization", *methods], body)
 
 
 STORAGE_DISCS = (SEED_DISC, "one-sided/free")
 
 
 def storage_table(rows: list[dict], value: str) -> str:
-    chosen = [r for r in rows if r["study"] == "grid" and r["disc"] in STORAGE_DISCS
-              and _number(r["noise"]) == 0]
+    chosen = [r for r in rows if r["study"] == "grid" and r["disc"] in STORAGE_DISCS and _number(r["noise"]) == 0]
     if not chosen:
         return ""
     fmt = _sci if value == "rmse" else (lambda v: "—" if math.isnan(v) else f"{100 * v:.1f} %")
     chosen.sort(key=lambda r: (r["surface"], STORAGE_DISCS.index(r["disc"])))
     methods, body = _pivot(chosen, lambda r: (r["surface"], r["disc"], _encoding(r)), value, fmt)
-    what = ("RMSE" if value == "rmse" else
-            "Fraction of pixels whose re-encoded normal equals the input byte for byte")
-    note = (f"{what} by bit depth and encoder rounding, for the seed's rule and a non-periodic one; "
-            "no added noise.\n\n")
-    return note + _markdown(["surface", "discretization", "storage"] + methods, body)
+    what = "RMSE" if value == "rmse" else "Fraction of pixels whose re-encoded normal equals the input byte for byte"
+    note = f"{what} by bit depth and encoder rounding, for the seed's rule and a non-periodic one; no added noise.\n\n"
+    return note + _markdown(["surface", "discretization", "storage", *methods], body)
 
 
 def noise_table(rows: list[dict]) -> str:
-    chosen = [r for r in rows if r["study"] == "grid" and r["disc"] == SEED_DISC
-              and r["bits"] == "8" and r["rounding"] == "truncate"]
+    chosen = [
+        r
+        for r in rows
+        if r["study"] == "grid" and r["disc"] == SEED_DISC and r["bits"] == "8" and r["rounding"] == "truncate"
+    ]
     if not chosen:
         return ""
     methods, body = _pivot(chosen, lambda r: (r["surface"], r["noise"]))
-    note = ("RMSE against Gaussian noise added to each normal component before 8-bit truncating "
-            f"storage (std in normal units; one 8-bit code is {quantization_step(8):.4f}); seed "
-            "discretization.\n\n")
-    return note + _markdown(["surface", "noise std"] + methods, body)
+    note = (
+        "RMSE against Gaussian noise added to each normal component before 8-bit truncating "
+        f"storage (std in normal units; one 8-bit code is {quantization_step(8):.4f}); seed "
+        "discretization.\n\n"
+    )
+    return note + _markdown(["surface", "noise std", *methods], body)
 
 
 ACCURACY_TABLES = {
@@ -179,8 +209,7 @@ ACCURACY_TABLES = {
 def _series(rows, x_of, methods):
     out = {}
     for m in methods:
-        points = sorted((x_of(r), _number(r["rmse"])) for r in rows
-                        if r["method"] == m and r["status"] == "ok")
+        points = sorted((x_of(r), _number(r["rmse"])) for r in rows if r["method"] == m and r["status"] == "ok")
         if points:
             out[m] = points
     return out
@@ -193,17 +222,16 @@ def _by_surface_figure(rows, x_of, xlabel, path: Path, xscale="linear", xticks=N
     methods = _methods(rows)
     styles = [("o", "-"), ("s", "--"), ("^", "-."), ("v", ":"), ("D", "-"), ("x", "--"), ("*", "-.")]
     fig, axes = plt.subplots(1, len(surfaces), figsize=(4 * len(surfaces), 3.4), squeeze=False)
-    for ax, surface in zip(axes[0], surfaces):
-        for k, (m, points) in enumerate(
-                _series([r for r in rows if r["surface"] == surface], x_of, methods).items()):
-            xs, ys = zip(*points)
+    for ax, surface in zip(axes[0], surfaces, strict=True):
+        for k, (m, points) in enumerate(_series([r for r in rows if r["surface"] == surface], x_of, methods).items()):
+            xs, ys = zip(*points, strict=True)
             marker, line = styles[k % len(styles)]
             ax.plot(xs, np.maximum(ys, 1e-17), marker=marker, linestyle=line, label=m, alpha=0.85)
         ax.set_yscale("log")
         if xscale == "symlog":
             positive = sorted({x_of(r) for r in rows if x_of(r) > 0})
             ax.set_xscale("symlog", linthresh=positive[0] if positive else 1.0)
-            ax.set_xticks([0.0] + positive, ["0"] + [f"{x:g}" for x in positive])
+            ax.set_xticks([0.0, *positive], ["0"] + [f"{x:g}" for x in positive])
         else:
             ax.set_xscale(xscale)
         if xticks:
@@ -223,11 +251,21 @@ def accuracy_figures(rows: list[dict], folder: Path) -> list[Path]:
     grid = [r for r in rows if r["study"] == "grid" and r["disc"] == SEED_DISC]
     bits_rows = [r for r in grid if _number(r["noise"]) == 0 and r["rounding"] in ("truncate", "none")]
     position = {"8": 8, "16": 16, "0": 24}
-    _by_surface_figure(bits_rows, lambda r: position[r["bits"]], "bits per channel",
-                       folder / "error_vs_bits.png", xticks=([8, 16, 24], ["8", "16", "float"]))
+    _by_surface_figure(
+        bits_rows,
+        lambda r: position[r["bits"]],
+        "bits per channel",
+        folder / "error_vs_bits.png",
+        xticks=([8, 16, 24], ["8", "16", "float"]),
+    )
     noise_rows = [r for r in grid if r["bits"] == "8" and r["rounding"] == "truncate"]
-    _by_surface_figure(noise_rows, lambda r: _number(r["noise"]), "noise std (normal units)",
-                       folder / "error_vs_noise.png", xscale="symlog")
+    _by_surface_figure(
+        noise_rows,
+        lambda r: _number(r["noise"]),
+        "noise std (normal units)",
+        folder / "error_vs_noise.png",
+        xscale="symlog",
+    )
     return [folder / "error_vs_bits.png", folder / "error_vs_noise.png"]
 
 
@@ -236,7 +274,7 @@ def error_map_figure(maps: dict[str, np.ndarray], path: Path, title: str) -> Non
     path.parent.mkdir(parents=True, exist_ok=True)
     names = list(maps)
     fig, axes = plt.subplots(1, len(names), figsize=(2.6 * len(names), 2.9), squeeze=False)
-    for ax, name in zip(axes[0], names):
+    for ax, name in zip(axes[0], names, strict=True):
         error = maps[name]
         limit = max(float(np.abs(error).max()), 1e-300)
         image = ax.imshow(error, cmap="RdBu", vmin=-limit, vmax=limit, interpolation="nearest")
@@ -291,18 +329,32 @@ def speed_tables(speed: dict) -> dict[str, str]:
         base = "forward solve" if r["quantity"] == "grad-fft" else "FFT pair"
         ok = "" if target is None else ("yes" if r["ratio"] <= target else "no")
         faults = f"{r['faults']:.0f} / {r['base_faults']:.0f}" if "faults" in r else ""
-        body.append([r["quantity"], f"{r['size']}²", _seconds(r["seconds"]),
-                     f"{r['ratio']:.2f} × {base}", f"≤ {target:g}" if target else "", ok, faults])
+        body.append(
+            [
+                r["quantity"],
+                f"{r['size']}²",
+                _seconds(r["seconds"]),
+                f"{r['ratio']:.2f} × {base}",
+                f"≤ {target:g}" if target else "",
+                ok,
+                faults,
+            ]
+        )
     passes = speed.get("passes", 1)
     spread = "" if passes == 1 else f", in {passes} passes through the table"
-    ratio_note = ("float32, best of several calls of a jitted solve, in one process, each ratio's two "
-                  f"functions called alternately{spread}. The FFT pair alone: "
-                  + ", ".join(f"{size}² {_seconds(s)} s" for size, s in sorted(pairs.items()))
-                  + ". Page faults: the median minor page faults of one call, against those of the "
-                  "ratio's baseline (fresh pages mapped for temporaries)."
-                  + _steal_note(speed.get("steal", {}).get("ratios"), "these calls") + "\n\n")
-    tables = {"speed-ratios": ratio_note + _markdown(
-        ["quantity", "size", "time (s)", "ratio", "target", "met", "page faults / baseline"], body)}
+    ratio_note = (
+        "float32, best of several calls of a jitted solve, in one process, each ratio's two "
+        f"functions called alternately{spread}. The FFT pair alone: "
+        + ", ".join(f"{size}² {_seconds(s)} s" for size, s in sorted(pairs.items()))
+        + ". Page faults: the median minor page faults of one call, against those of the "
+        "ratio's baseline (fresh pages mapped for temporaries)."
+        + _steal_note(speed.get("steal", {}).get("ratios"), "these calls")
+        + "\n\n"
+    )
+    tables = {
+        "speed-ratios": ratio_note
+        + _markdown(["quantity", "size", "time (s)", "ratio", "target", "met", "page faults / baseline"], body)
+    }
 
     sizes = sorted({r["size"] for r in speed["sizes"] if "seconds" in r})
     methods = list(dict.fromkeys(r["method"] for r in speed["sizes"]))
@@ -313,13 +365,15 @@ def speed_tables(speed: dict) -> dict[str, str]:
             body.append([m] + ["n/a"] * len(sizes) + [""])
             continue
         alpha = speed["exponents"].get(m, math.nan)
-        body.append([m] + [_seconds(times.get(s)) for s in sizes]
-                    + ["—" if math.isnan(alpha) else f"{alpha:.2f}"])
-    tables["speed-sizes"] = ("Seconds per solve (float32, jitted) against the side of a square map, and the "
-                             "exponent α of t ∝ n^α (n pixels) fitted on the three largest sizes; "
-                             "— where a method stopped growing."
-                             + _steal_note(speed.get("steal", {}).get("sizes"), "the study") + "\n\n"
-                             + _markdown(["method"] + [f"{s}²" for s in sizes] + ["α"], body))
+        body.append([m] + [_seconds(times.get(s)) for s in sizes] + ["—" if math.isnan(alpha) else f"{alpha:.2f}"])
+    tables["speed-sizes"] = (
+        "Seconds per solve (float32, jitted) against the side of a square map, and the "
+        "exponent α of t ∝ n^α (n pixels) fitted on the three largest sizes; "
+        "— where a method stopped growing."
+        + _steal_note(speed.get("steal", {}).get("sizes"), "the study")
+        + "\n\n"
+        + _markdown(["method"] + [f"{s}²" for s in sizes] + ["α"], body)
+    )
 
     body = []
     for r in speed["compile"]:
@@ -327,25 +381,43 @@ def speed_tables(speed: dict) -> dict[str, str]:
             body.append([r["method"], f"{r['size']}²", r.get("status", "?"), "", "", ""])
             continue
         target = targets.get("compile", math.inf)
-        body.append([r["method"], f"{r['size']}²", _seconds(r["first_call"]), _seconds(r["later_call"]),
-                     _seconds(r["compile"]), "yes" if r["compile"] <= target else "no"])
-    tables["speed-compile"] = (f"First call minus a later call, each method in a fresh process; target "
-                               f"≤ {targets.get('compile', math.nan):g} s.\n\n"
-                               + _markdown(["method", "size", "first call (s)", "later call (s)",
-                                            "compile (s)", "met"], body))
+        body.append(
+            [
+                r["method"],
+                f"{r['size']}²",
+                _seconds(r["first_call"]),
+                _seconds(r["later_call"]),
+                _seconds(r["compile"]),
+                "yes" if r["compile"] <= target else "no",
+            ]
+        )
+    tables["speed-compile"] = (
+        f"First call minus a later call, each method in a fresh process; target "
+        f"≤ {targets.get('compile', math.nan):g} s.\n\n"
+        + _markdown(["method", "size", "first call (s)", "later call (s)", "compile (s)", "met"], body)
+    )
     body = []
     for r in speed.get("memory", []):
         if "peak_rss" not in r:
-            body.append([f"{r['size']}²", f"{r['input_bytes'] / 2**30:.2f}", r.get("status", "?"),
-                         r.get("note", ""), ""])
+            body.append(
+                [f"{r['size']}²", f"{r['input_bytes'] / 2**30:.2f}", r.get("status", "?"), r.get("note", ""), ""]
+            )
             continue
-        body.append([f"{r['size']}²", f"{r['input_bytes'] / 2**30:.2f}", f"{r['peak_rss'] / 2**30:.2f}",
-                     _seconds(r["seconds"]), "yes" if r["finite"] else "no"])
+        body.append(
+            [
+                f"{r['size']}²",
+                f"{r['input_bytes'] / 2**30:.2f}",
+                f"{r['peak_rss'] / 2**30:.2f}",
+                _seconds(r["seconds"]),
+                "yes" if r["finite"] else "no",
+            ]
+        )
     if body:
-        tables["speed-memory"] = ("Peak resident memory (VmHWM) of a child process that makes one "
-                                  "float32 map on the fly and solves it with the FFT method.\n\n"
-                                  + _markdown(["size", "map (GiB)", "peak RSS (GiB)", "solve (s)",
-                                               "completed, finite"], body))
+        tables["speed-memory"] = (
+            "Peak resident memory (VmHWM) of a child process that makes one "
+            "float32 map on the fly and solves it with the FFT method.\n\n"
+            + _markdown(["size", "map (GiB)", "peak RSS (GiB)", "solve (s)", "completed, finite"], body)
+        )
     return tables
 
 
@@ -356,12 +428,12 @@ def speed_figure(speed: dict, path: Path) -> None:
     for m in methods:
         points = sorted((r["size"], r["seconds"]) for r in speed["sizes"] if r["method"] == m and "seconds" in r)
         if points:
-            xs, ys = zip(*points)
+            xs, ys = zip(*points, strict=True)
             alpha = speed["exponents"].get(m, math.nan)
             ax.loglog(np.square(xs), ys, marker="o", label=f"{m} (α = {alpha:.2f})")
     pair = sorted((r["size"], r["seconds"]) for r in speed["ratios"] if r["quantity"] == "rfft2+irfft2")
     if pair:
-        xs, ys = zip(*pair)
+        xs, ys = zip(*pair, strict=True)
         ax.loglog(np.square(xs), ys, "k--", label="rfft2 + irfft2")
     ax.set_xlabel("pixels")
     ax.set_ylabel("seconds per solve")
@@ -375,14 +447,39 @@ def speed_figure(speed: dict, path: Path) -> None:
 def precision_table(rows: list[dict]) -> str:
     """The default call in float32: error as the user sees it beside the error modulo the null
     space, and the checkerboard energy, per rule, storage and mask."""
-    note = ("The default call of each rule in float32 on 8- and 16-bit codes (`precision.py`): "
-            "`user` is the RMSE after removing only the mean (height range 1), `null` the RMSE "
-            "modulo the null space (unmasked only), `checker` the RMS offset of the parity classes "
-            "and `limit` the most the slopes justify; `warned`: a `CheckerboardWarning`.\n\n")
-    header = ["surface", "discretization", "storage", "mask", "method", "user", "null", "checker",
-              "limit", "warned", "iterations"]
-    body = [[r["surface"], r["disc"], f"{r['bits']}-bit", "disk" if r["masked"] == "True" else "—",
-             r["method"], _sci(_number(r["rmse_user"])), _sci(_number(r["rmse_null"])),
-             _sci(_number(r["checkerboard"])), _sci(_number(r["checkerboard_limit"])),
-             "yes" if r["warned"] == "True" else "no", r["iterations"]] for r in rows]
+    note = (
+        "The default call of each rule in float32 on 8- and 16-bit codes (`precision.py`): "
+        "`user` is the RMSE after removing only the mean (height range 1), `null` the RMSE "
+        "modulo the null space (unmasked only), `checker` the RMS offset of the parity classes "
+        "and `limit` the most the slopes justify; `warned`: a `CheckerboardWarning`.\n\n"
+    )
+    header = [
+        "surface",
+        "discretization",
+        "storage",
+        "mask",
+        "method",
+        "user",
+        "null",
+        "checker",
+        "limit",
+        "warned",
+        "iterations",
+    ]
+    body = [
+        [
+            r["surface"],
+            r["disc"],
+            f"{r['bits']}-bit",
+            "disk" if r["masked"] == "True" else "—",
+            r["method"],
+            _sci(_number(r["rmse_user"])),
+            _sci(_number(r["rmse_null"])),
+            _sci(_number(r["checkerboard"])),
+            _sci(_number(r["checkerboard_limit"])),
+            "yes" if r["warned"] == "True" else "no",
+            r["iterations"],
+        ]
+        for r in rows
+    ]
     return note + _markdown(header, body)

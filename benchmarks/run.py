@@ -31,8 +31,7 @@ sys.path.insert(0, str(HERE))
 import report  # noqa: E402
 
 #: Figures the paper includes, copied next to it by a full run.
-PAPER_FIGURE_NAMES = ("error_maps_detail.png", "error_vs_bits.png", "error_vs_noise.png",
-                      "time_vs_size.png")
+PAPER_FIGURE_NAMES = ("error_maps_detail.png", "error_vs_bits.png", "error_vs_noise.png", "time_vs_size.png")
 
 
 def _cpu_model() -> str:
@@ -63,12 +62,11 @@ def machine() -> dict:
     from heightrecon._reconstruct import METHODS
 
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
-                                text=True).stdout.strip()
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     except OSError:
         commit = ""
     return {
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "cpu": _cpu_model(),
         "cores": os.cpu_count(),
         "memory_gib": _memory_gib(),
@@ -145,8 +143,9 @@ def main(argv=None) -> None:
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--quick", action="store_true", help="small sizes, a few minutes")
     group.add_argument("--full", action="store_true", help="paper sizes; updates the paper")
-    group.add_argument("--report", type=Path, metavar="FOLDER",
-                       help="regenerate tables and figures of FOLDER from its CSV and JSON")
+    group.add_argument(
+        "--report", type=Path, metavar="FOLDER", help="regenerate tables and figures of FOLDER from its CSV and JSON"
+    )
     parser.add_argument("--out", type=Path, help="results folder (default results/quick or results/full)")
     parser.add_argument("--only", choices=SUITES, help="run one suite")
     args = parser.parse_args(argv)

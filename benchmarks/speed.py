@@ -54,8 +54,7 @@ HOME = {
     "frankot-chellappa": SEED,
     "simchony": SEED,
 }
-TARGETS = {"fft": 1.5, "dct": 3.0, "cg-masked": 40.0, "cg-extrapolate": 40.0, "grad-fft": 3.0,
-           "compile": 2.0}
+TARGETS = {"fft": 1.5, "dct": 3.0, "cg-masked": 40.0, "cg-extrapolate": 40.0, "grad-fft": 3.0, "compile": 2.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,8 +71,7 @@ class Plan:
 
 PLANS = {
     "quick": Plan((512, 1024), 512, (256, 512, 1024), 256, (2048,), 3, 20.0, 1024),
-    "full": Plan((1024, 2048, 4096), 1024, (256, 512, 1024, 2048, 4096, 8192), 1024, (8192, 16384),
-                 5, 120.0, 8192),
+    "full": Plan((1024, 2048, 4096), 1024, (256, 512, 1024, 2048, 4096, 8192), 1024, (8192, 16384), 5, 120.0, 8192),
 }
 
 
@@ -82,10 +80,12 @@ def make_codes(size: int, disc: hr.Discretization) -> jax.Array:
 
     @jax.jit
     def make():
-        y, x = jnp.meshgrid(jnp.arange(size, dtype=jnp.float32) / size,
-                            jnp.arange(size, dtype=jnp.float32) / size, indexing="ij")
+        y, x = jnp.meshgrid(
+            jnp.arange(size, dtype=jnp.float32) / size, jnp.arange(size, dtype=jnp.float32) / size, indexing="ij"
+        )
         h = 0.3 * jnp.sin(2 * jnp.pi * 3 * x) * jnp.cos(2 * jnp.pi * 2 * y) + 0.05 * jnp.sin(
-            2 * jnp.pi * 40 * x + 1) * jnp.sin(2 * jnp.pi * 37 * y)
+            2 * jnp.pi * 40 * x + 1
+        ) * jnp.sin(2 * jnp.pi * 37 * y)
         return hr.encode(hr.normals_from_height(h, disc))
 
     return jax.block_until_ready(make())
@@ -108,8 +108,7 @@ def solve_function(method: str, disc: hr.Discretization, mask=None):
 def fft_gradient(size: int):
     """A jitted ``jax.grad`` of a weighted sum of the FFT solve's height, over the normals."""
     weights = jnp.linspace(0, 1, size * size, dtype=jnp.float32).reshape(size, size)
-    return jax.jit(jax.grad(
-        lambda n: jnp.sum(weights * hr.reconstruct(n, SEED, method="fft", bits=8).height)))
+    return jax.jit(jax.grad(lambda n: jnp.sum(weights * hr.reconstruct(n, SEED, method="fft", bits=8).height)))
 
 
 def fft_pair():
@@ -218,20 +217,25 @@ def ratios(plan: Plan, echo) -> list[dict]:
     runs = [[] for _ in comparisons]
     for k in range(PASSES):
         echo(f"  pass {k + 1} of {PASSES} through the table")
-        for (_, first, a, second, b), row_runs in zip(comparisons, runs):
+        for (_, first, a, second, b), row_runs in zip(comparisons, runs, strict=True):
             row_runs.append(paired_times(first, a, second, b, plan.repeats))
-    for (row, *_), row_runs in zip(comparisons, runs):
+    for (row, *_), row_runs in zip(comparisons, runs, strict=True):
         base, seconds = min(r.first for r in row_runs), min(r.second for r in row_runs)
-        row.update(seconds=seconds, ratio=seconds / base,
-                   faults=float(np.median([r.second_faults for r in row_runs])),
-                   base_faults=float(np.median([r.first_faults for r in row_runs])))
+        row.update(
+            seconds=seconds,
+            ratio=seconds / base,
+            faults=float(np.median([r.second_faults for r in row_runs])),
+            base_faults=float(np.median([r.first_faults for r in row_runs])),
+        )
         label, size = row["quantity"], row["size"]
         if label == "grad-fft":
             echo(f"  grad of fft     {size:>5}²  {seconds:.4f} s  = {seconds / base:.2f} × forward")
         else:
             row["pair_seconds"] = base
-            echo(f"  {label:<15} {size:>5}²  {seconds:.4f} s  = {seconds / base:.2f} × FFT pair"
-                 f"  (page faults per call {row['faults']:.0f}, pair {row['base_faults']:.0f})")
+            echo(
+                f"  {label:<15} {size:>5}²  {seconds:.4f} s  = {seconds / base:.2f} × FFT pair"
+                f"  (page faults per call {row['faults']:.0f}, pair {row['base_faults']:.0f})"
+            )
     return rows
 
 
@@ -263,8 +267,7 @@ def fitted_exponent(points: list[tuple[int, float]], count: int = 3) -> float:
 
 
 def _child(argv: list[str], timeout: float) -> dict:
-    out = subprocess.run([sys.executable, __file__, *argv], capture_output=True, text=True,
-                         timeout=timeout)
+    out = subprocess.run([sys.executable, __file__, *argv], capture_output=True, text=True, timeout=timeout)
     if out.returncode != 0:
         return {"status": "failed", "note": (out.stderr.strip().splitlines() or ["?"])[-1][:200]}
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -272,7 +275,7 @@ def _child(argv: list[str], timeout: float) -> dict:
 
 def compile_times(plan: Plan, echo) -> list[dict]:
     rows = []
-    for method, disc in HOME.items():
+    for method in HOME:
         if method not in METHODS and method not in ("frankot-chellappa", "simchony"):
             continue
         result = _child(["compile", method, str(plan.compile_size)], timeout=600)
@@ -290,8 +293,7 @@ def memory(plan: Plan, echo) -> list[dict]:
         result.update(size=size, input_bytes=size * size * 3 * 4)
         rows.append(result)
         if "peak_rss" in result:
-            echo(f"  memory fft {size:>5}²  peak {result['peak_rss'] / 2**30:.2f} GiB, "
-                 f"solve {result['seconds']:.2f} s")
+            echo(f"  memory fft {size:>5}²  peak {result['peak_rss'] / 2**30:.2f} GiB, solve {result['seconds']:.2f} s")
         else:
             echo(f"  memory fft {size:>5}²  {result}")
     return rows
@@ -364,8 +366,7 @@ def run(plan: Plan, echo=print) -> dict:
     result["steal"]["sizes"] = steal_share(ticks, cpu_ticks())
     exponents = {}
     for method in HOME:
-        points = [(r["size"], r["seconds"]) for r in result["sizes"]
-                  if r["method"] == method and "seconds" in r]
+        points = [(r["size"], r["seconds"]) for r in result["sizes"] if r["method"] == method and "seconds" in r]
         if points:
             exponents[method] = fitted_exponent(points)
     result["exponents"] = exponents
@@ -390,8 +391,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("mode", choices=sorted(PLANS))
     parser.add_argument("out", type=Path)
-    parser.add_argument("--part", choices=("memory",),
-                        help="measure only this part again, into the existing speed.json")
+    parser.add_argument(
+        "--part", choices=("memory",), help="measure only this part again, into the existing speed.json"
+    )
     args = parser.parse_args(argv)
     echo = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     if args.part == "memory":

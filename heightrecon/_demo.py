@@ -29,8 +29,9 @@ def _to_uint16(h: np.ndarray) -> tuple[np.ndarray, float, float]:
     return np.round((h - lo) / scale).astype(np.uint16), lo, scale
 
 
-def run_demo(out: Path, *, size: int = 256, methods=("telescoping", "fft"), overwrite: bool = False,
-             echo=print) -> dict:
+def run_demo(
+    out: Path, *, size: int = 256, methods=("telescoping", "fft"), overwrite: bool = False, echo=print
+) -> dict:
     """Procedural bricks → 8-bit normal map (seed's example settings) → heights; writes PNGs.
 
     The normal map records the seed's convention, discretization and truncation. Each method is
@@ -47,9 +48,15 @@ def run_demo(out: Path, *, size: int = 256, methods=("telescoping", "fft"), over
     existing = [str(p) for p in planned if p.exists()]
     if existing and not overwrite:
         raise ValueError(f"{existing[0]}: file exists; pass --overwrite to replace the demo's outputs.")
-    write_normal_map(paths["normal_map"], normals, bits=8, rounding="truncate",
-                     convention=Convention.from_discretization(disc), disc=disc,
-                     overwrite=overwrite)
+    write_normal_map(
+        paths["normal_map"],
+        normals,
+        bits=8,
+        rounding="truncate",
+        convention=Convention.from_discretization(disc),
+        disc=disc,
+        overwrite=overwrite,
+    )
     results = {}
     for method in methods:
         reconstruct(codes, disc, method=method, rounding="truncate").height.block_until_ready()
@@ -64,22 +71,32 @@ def run_demo(out: Path, *, size: int = 256, methods=("telescoping", "fft"), over
         worst = float(np.abs(error).max())
         height16, offset, scale = _to_uint16(np.asarray(result.height))
         path = out / f"height_{method}.png"
-        write_image(path, height16, overwrite=overwrite,
-                    attributes={"heightrecon:offset": str(offset), "heightrecon:scale": str(scale)})
+        write_image(
+            path,
+            height16,
+            overwrite=overwrite,
+            attributes={"heightrecon:offset": str(offset), "heightrecon:scale": str(scale)},
+        )
         paths[f"height_{method}"] = path
-        line = (f"  {method:<12} RMSE {rmse_seen:.3e} as seen, {rmse:.3e} modulo the free constants  "
-                f"max error {worst:.3e}  ({elapsed:.2f} s)")
+        line = (
+            f"  {method:<12} RMSE {rmse_seen:.3e} as seen, {rmse:.3e} modulo the free constants  "
+            f"max error {worst:.3e}  ({elapsed:.2f} s)"
+        )
         if result.row_residuals is not None:
             line += f"  max consistency residual {float(result.max_consistency_residual):.3e}"
         echo(line)
         results[method] = {"rmse": rmse, "rmse_seen": rmse_seen, "max_error": worst, "seconds": elapsed}
-    echo("  (errors in height units, range 0..1: as seen, after removing only the mean; and after "
-         "removing the free constants, which telescoping takes from the seed's rule)")
+    echo(
+        "  (errors in height units, range 0..1: as seen, after removing only the mean; and after "
+        "removing the free constants, which telescoping takes from the seed's rule)"
+    )
     for path in paths.values():
         echo(f"  wrote {path}")
     return {"paths": paths, "results": results}
 
 
 def _describe(disc) -> str:
-    return (f"{disc.scheme} differences, {disc.boundary} boundary, scale {disc.scale[0]:g}, "
-            f"{'left' if disc.left_handed else 'right'}-handed, y {disc.y_axis}")
+    return (
+        f"{disc.scheme} differences, {disc.boundary} boundary, scale {disc.scale[0]:g}, "
+        f"{'left' if disc.left_handed else 'right'}-handed, y {disc.y_axis}"
+    )

@@ -59,8 +59,7 @@ def _pair(value, name: str) -> tuple[float, float]:
     for v in pair:
         if not (math.isfinite(v) and v > 0):
             raise ValueError(
-                f"{name} must be finite and positive; got {value!r}. "
-                f"Pass a positive number such as {name}=1.0."
+                f"{name} must be finite and positive; got {value!r}. Pass a positive number such as {name}=1.0."
             )
     return pair
 
@@ -120,8 +119,7 @@ class Discretization:
     ):
         if not isinstance(scheme, str) or scheme.lower() not in _SCHEME_ALIASES:
             raise ValueError(
-                f"Unknown scheme {scheme!r}. Use scheme='one-sided' (Eq 3-4) or "
-                f"scheme='centred' (Eq 5-6)."
+                f"Unknown scheme {scheme!r}. Use scheme='one-sided' (Eq 3-4) or scheme='centred' (Eq 5-6)."
             )
         scheme = _SCHEME_ALIASES[scheme.lower()]
         if not isinstance(boundary, str) or boundary.lower() not in _BOUNDARY_ALIASES:
@@ -133,8 +131,9 @@ class Discretization:
         if scheme == "one-sided" and boundary == "duplicate":
             boundary = "extrapolate"  # Eq 7 is both rules for one-sided differences.
         if scale is not None and spacing is not None:
-            raise ValueError("Give scale or spacing, not both: scale = 1/spacing (one-sided) "
-                             "or 1/(2*spacing) (centred).")
+            raise ValueError(
+                "Give scale or spacing, not both: scale = 1/spacing (one-sided) or 1/(2*spacing) (centred)."
+            )
         if spacing is not None:
             dx, dy = _pair(spacing, "spacing")
             factor = 1.0 if scheme == "one-sided" else 2.0
@@ -175,15 +174,15 @@ class Discretization:
     def periodic(self) -> bool:
         return self.boundary == "wrap"
 
-    def replace(self, **changes) -> "Discretization":
+    def replace(self, **changes) -> Discretization:
         """A copy with some fields changed, validated like a new one."""
-        fields = dict(
-            scheme=self.scheme,
-            boundary=self.boundary,
-            scale=self.scale,
-            left_handed=self.left_handed,
-            y_axis=self.y_axis,
-        )
+        fields = {
+            "scheme": self.scheme,
+            "boundary": self.boundary,
+            "scale": self.scale,
+            "left_handed": self.left_handed,
+            "y_axis": self.y_axis,
+        }
         fields.update(changes)
         return Discretization(**fields)
 
@@ -205,13 +204,14 @@ class Discretization:
             raise ValueError(
                 f"Image too small for {self.scheme} differences: {name} is {n} but the rule "
                 f"needs at least {need} samples along each axis (or exactly 1 with boundary='free' "
-                "or 'wrap'). Use a larger image"
-                + (" or scheme='one-sided'." if self.scheme == "centred" else ".")
+                "or 'wrap'). Use a larger image" + (" or scheme='one-sided'." if self.scheme == "centred" else ".")
             )
         if max(height, width) == 1:
-            raise ValueError("A single sample has no differences to reconstruct a height from; "
-                             f"use an image of at least {MIN_SAMPLES['one-sided']} samples along "
-                             "one axis.")
+            raise ValueError(
+                "A single sample has no differences to reconstruct a height from; "
+                f"use an image of at least {MIN_SAMPLES['one-sided']} samples along "
+                "one axis."
+            )
         return height, width
 
 

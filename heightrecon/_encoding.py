@@ -75,9 +75,7 @@ def encode(normals, *, bits: int = 8, rounding: Rounding = "truncate") -> jax.Ar
     return jnp.clip(code, 0, top).astype(_STORAGE[bits])
 
 
-def decode(
-    codes, *, bits: int | None = None, rounding: Rounding = "truncate", renormalize: bool = False
-) -> jax.Array:
+def decode(codes, *, bits: int | None = None, rounding: Rounding = "truncate", renormalize: bool = False) -> jax.Array:
     """Colour codes back to normals in ``[-1, 1]``, matching the encoder's `rounding` rule.
 
     `codes` are integers; the bit depth comes from the dtype (`uint8` → 8, `uint16` → 16) or from

@@ -172,7 +172,7 @@ def divergence(p: jax.Array, q: jax.Array, disc: Discretization, weights=(None, 
     of pixels reads through a reshape, which XLA does not vectorize (3–4× slower at 1024²).
     """
     present = tuple(w is not None for w in weights)
-    fields = (p, q) + tuple(w for w in weights if w is not None)
+    fields = (p, q, *tuple(w for w in weights if w is not None))
     return _divergence(fields, disc, present)
 
 
@@ -181,7 +181,7 @@ def _weighted_slopes(present: tuple[bool, bool]):
 
     def slopes(p, q, *weights):
         weights = iter(weights)
-        return tuple(next(weights) * x if on else x for x, on in zip((p, q), present))
+        return tuple(next(weights) * x if on else x for x, on in zip((p, q), present, strict=True))
 
     return slopes
 
@@ -214,8 +214,8 @@ def _window(field: jax.Array, ndim: int, rows: slice, cols: slice) -> jax.Array:
 
 def _run(field: jax.Array, ndim: int, start: int, stop: int) -> jax.Array:
     """The pixels ``start <= k < stop`` of `field` in row-major order, as one axis (a view)."""
-    height, width = field.shape[ndim - 2:ndim]
-    flat = field.reshape(field.shape[:ndim - 2] + (height * width,) + field.shape[ndim:])
+    height, width = field.shape[ndim - 2 : ndim]
+    flat = field.reshape((*field.shape[: ndim - 2], height * width, *field.shape[ndim:]))
     return jax.lax.slice_in_dim(flat, start, stop, axis=ndim - 2)
 
 
@@ -223,8 +223,7 @@ def _run(field: jax.Array, ndim: int, start: int, stop: int) -> jax.Array:
 # order: the x differences become shifts of that run by a pixel, so no sample needs a bounds
 # test, and the loop vectorizes and splits over threads. Its samples outside the core's columns
 # are overwritten in place by the frame's columns; the frame's rows are concatenated around it.
-def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ...],
-                  disc: Discretization) -> jax.Array:
+def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ...], disc: Discretization) -> jax.Array:
     """`divergence` of the slopes that per-pixel `fields` encode, read window by window:
     ``slopes_of(*windows)`` returns ``(p, q)`` on windows of `fields`, whose leading axes are
     `shape` ``(..., H, W)`` and whose trailing ones (channels) are kept.
@@ -261,18 +260,18 @@ def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ..
     assert start - max(px, mx) >= 0 and stop - min(px, mx) <= height * width
 
     def run_y(cols):
-        return (slopes_at(slice(y0 - py, y1 - py), cols)[1]
-                - slopes_at(slice(y0 - my, y1 - my), cols)[1])
+        return slopes_at(slice(y0 - py, y1 - py), cols)[1] - slopes_at(slice(y0 - my, y1 - my), cols)[1]
 
     def rows_of_core():
         plus, minus = slopes_along(start - px, stop - px)[0], slopes_along(start - mx, stop - mx)[0]
-        run_x = (plus - minus).reshape(plus.shape[:-1] + (y1 - y0, width))
+        run_x = (plus - minus).reshape((*plus.shape[:-1], y1 - y0, width))
         return run_x + run_y(whole)
 
     def frame_rows(first, last):
         rows = slice(first, last)
         return _transpose_1d(st_x, slopes_at(rows, whole)[0], x_axis) + _transpose_at(
-            st_y, lambda e: slopes_at(slice(e, e + 1), whole)[1], range(first, last), y_axis)
+            st_y, lambda e: slopes_at(slice(e, e + 1), whole)[1], range(first, last), y_axis
+        )
 
     parts = [frame_rows(0, y0)] if y0 > 0 else []
     parts.append(rows_of_core())
@@ -282,15 +281,14 @@ def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ..
     corner = (0,) * (ndim - 2)
     for first, last in ((0, x0), (x1, width)):
         if first < last:
-            strip = _transpose_at(st_x, lambda e: slopes_at(core_rows, slice(e, e + 1))[0],
-                                  range(first, last), x_axis) + run_y(slice(first, last))
-            out = jax.lax.dynamic_update_slice(out, strip, corner + (y0, first))
+            strip = _transpose_at(
+                st_x, lambda e: slopes_at(core_rows, slice(e, e + 1))[0], range(first, last), x_axis
+            ) + run_y(slice(first, last))
+            out = jax.lax.dynamic_update_slice(out, strip, (*corner, y0, first))
     return out
 
 
-def gradient_operator(
-    disc: Discretization, shape: tuple[int, int], dtype=None
-) -> lx.FunctionLinearOperator:
+def gradient_operator(disc: Discretization, shape: tuple[int, int], dtype=None) -> lx.FunctionLinearOperator:
     """``D`` as a matrix-free `lineax` operator from ``(H, W)`` heights to ``(p, q)``."""
     disc.check_shape(shape)
     dtype = jnp.result_type(float) if dtype is None else dtype

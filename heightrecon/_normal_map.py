@@ -150,8 +150,7 @@ class Settings:
         """The `Discretization` of these settings (the convention's signs applied through it)."""
         if self.convention is None:
             raise ValueError("the convention is not decided yet; call decide_convention first.")
-        return self.convention.value.discretization(self.scheme.value, self.boundary.value,
-                                                    self.scale.value)
+        return self.convention.value.discretization(self.scheme.value, self.boundary.value, self.scale.value)
 
 
 def _damaged(key: str, value, keyword: str) -> ValueError:
@@ -193,10 +192,8 @@ def discretization_settings(metadata: dict, request: Request = Request()) -> Set
     recorded in the file, or the defaults (centred, wrap, 1). A damaged recorded value raises
     `ValueError` saying which keyword to pass."""
     return Settings(
-        _setting(request.scheme, "scheme", metadata, io.SCHEME_KEY, _one_of(_SCHEMES),
-                 DEFAULT_SCHEME),
-        _setting(request.boundary, "boundary", metadata, io.BOUNDARY_KEY, _one_of(_BOUNDARIES),
-                 DEFAULT_BOUNDARY),
+        _setting(request.scheme, "scheme", metadata, io.SCHEME_KEY, _one_of(_SCHEMES), DEFAULT_SCHEME),
+        _setting(request.boundary, "boundary", metadata, io.BOUNDARY_KEY, _one_of(_BOUNDARIES), DEFAULT_BOUNDARY),
         _setting(request.scale, "scale", metadata, io.SIGMA_KEY, _recorded_scale, DEFAULT_SCALE),
     )
 
@@ -211,15 +208,21 @@ def check_size(path, shape, scheme: str, boundary: str, what: str = "map") -> No
     size = f"{path}: the {what} is {width} x {height} pixels"
     if min(height, width) == 1:
         if max(height, width) == 1:
-            raise ValueError(f"{size}, a single sample with no differences to reconstruct from; "
-                             f"use a {what} of at least {least} x {least} pixels.")
+            raise ValueError(
+                f"{size}, a single sample with no differences to reconstruct from; "
+                f"use a {what} of at least {least} x {least} pixels."
+            )
         axis = "high" if height == 1 else "wide"
         if boundary not in STRIP_BOUNDARIES:
-            raise ValueError(f"{size}: a {what} 1 pixel {axis} has no neighbours for "
-                             f"boundary={boundary} to extrapolate from; pass boundary='free' (no "
-                             "differences across the strip).")
-    text = (f"{size}, but {scheme} differences need at least {need} pixels along each axis "
-            "(or exactly 1 with boundary='free' or wrap)")
+            raise ValueError(
+                f"{size}: a {what} 1 pixel {axis} has no neighbours for "
+                f"boundary={boundary} to extrapolate from; pass boundary='free' (no "
+                "differences across the strip)."
+            )
+    text = (
+        f"{size}, but {scheme} differences need at least {need} pixels along each axis "
+        "(or exactly 1 with boundary='free' or wrap)"
+    )
     if min(height, width) >= least or min(height, width) == 1:
         made = " if the map was made by one-sided differences" if what == "map" else ""
         raise ValueError(f"{text}; pass scheme='one-sided'{made}.")
@@ -231,19 +234,24 @@ def read_mask(path, shape, map_path=None) -> np.ndarray:
     `shape` ``(H, W)`` (the map `map_path`) that belong to it."""
     inside = io.read_image(path)[..., 0] > 0
     of = f" ({map_path})" if map_path is not None else ""
-    return _checked_mask(inside, shape, path, f"but the map is {shape[1]} x {shape[0]}{of}; pass a "
-                         "mask of the map's size")
+    return _checked_mask(
+        inside, shape, path, f"but the map is {shape[1]} x {shape[0]}{of}; pass a mask of the map's size"
+    )
 
 
 def _checked_mask(inside: np.ndarray, shape, name, mismatch: str) -> np.ndarray:
     """`inside` if it is ``(H, W)`` like `shape` and selects some pixel; else a `ValueError` that
     names `name` and, for a wrong shape, says `mismatch`."""
     if inside.shape != tuple(shape):
-        raise ValueError(f"{name}: the mask is {inside.shape[1] if inside.ndim > 1 else 1} x "
-                         f"{inside.shape[0] if inside.ndim else 1} {mismatch}.")
+        raise ValueError(
+            f"{name}: the mask is {inside.shape[1] if inside.ndim > 1 else 1} x "
+            f"{inside.shape[0] if inside.ndim else 1} {mismatch}."
+        )
     if not inside.any():
-        raise ValueError(f"{name}: the mask selects no pixel (every one is 0 or False); its "
-                         "nonzero pixels are the ones read and reconstructed.")
+        raise ValueError(
+            f"{name}: the mask selects no pixel (every one is 0 or False); its "
+            "nonzero pixels are the ones read and reconstructed."
+        )
     return inside
 
 
@@ -273,9 +281,16 @@ def decode_pixels(path, pixels, info: dict, request: Request = Request()) -> Nor
     range, rounding, alpha and mask file)."""
     mask = None if request.mask is None else read_mask(request.mask, pixels.shape[:2], path)
     with _naming(path):
-        return normal_map_from_pixels(pixels, layout=request.layout,
-                                      value_range=request.value_range, rounding=request.rounding,
-                                      alpha=request.alpha, mask=mask, info=info, path=path)
+        return normal_map_from_pixels(
+            pixels,
+            layout=request.layout,
+            value_range=request.value_range,
+            rounding=request.rounding,
+            alpha=request.alpha,
+            mask=mask,
+            info=info,
+            path=path,
+        )
 
 
 def read_map(path, request: Request = Request()) -> MapReading:
@@ -295,8 +310,10 @@ def _not_a_normal_map(path, nm: NormalMap, request: Request) -> ValueError:
     masks = "alpha='mask' or mask=FILE" if len(nm.channels) == 4 else "mask=FILE"
     unmasked = request.mask is None and request.alpha == "ignore"
     background = f", or pass {masks} if only a background is not" if unmasked else ""
-    return ValueError(f"{path}: the pixels do not decode to unit normals with z > 0 (is this a "
-                      f"normal map?); check {options}{background}.")
+    return ValueError(
+        f"{path}: the pixels do not decode to unit normals with z > 0 (is this a "
+        f"normal map?); check {options}{background}."
+    )
 
 
 def decide_convention(reading: MapReading, request: Request = Request()) -> Settings:
@@ -320,12 +337,21 @@ def decide_convention(reading: MapReading, request: Request = Request()) -> Sett
             raise ValueError(f"{path}: {damaged}") from None
         return dataclasses.replace(settings, convention=convention)
     with _naming(path):
-        found = detect_convention(nm.normals, scheme=settings.scheme.value,
-                                  boundary=settings.boundary.value, scale=settings.scale.value,
-                                  valid=nm.valid, x_sign=request.x_sign)
+        found = detect_convention(
+            nm.normals,
+            scheme=settings.scheme.value,
+            boundary=settings.boundary.value,
+            scale=settings.scale.value,
+            valid=nm.valid,
+            x_sign=request.x_sign,
+        )
     if not np.isfinite(found.curl) or found.confidence < CONFIDENT:
-        warnings.warn(f"{path}: the convention cannot be told from this map (confidence "
-                      f"{found.confidence:.2f}); pass convention=.", UserWarning, stacklevel=2)
+        warnings.warn(
+            f"{path}: the convention cannot be told from this map (confidence "
+            f"{found.confidence:.2f}); pass convention=.",
+            UserWarning,
+            stacklevel=2,
+        )
     convention = Setting(found.convention, "detected", found.confidence)
     return dataclasses.replace(settings, convention=convention, detection=found)
 
@@ -357,15 +383,21 @@ def reconstruct_map(reading: MapReading, settings: Settings, method="auto") -> S
     normals, valid = reading.normal_map.arranged(settings.convention.value)
     unusable = int(np.count_nonzero(~valid))
     if unusable == valid.size:
-        raise ValueError(f"{path}: no pixel is usable (each is masked, transparent, has z <= 0 "
-                         "or is not finite); check convention= and mask=.")
+        raise ValueError(
+            f"{path}: no pixel is usable (each is masked, transparent, has z <= 0 "
+            "or is not finite); check convention= and mask=."
+        )
     with _naming(path):
-        result = reconstruct(normals, settings.discretization, method=method,
-                             mask=valid if unusable else None, bits=reading.normal_map.bits)
+        result = reconstruct(
+            normals,
+            settings.discretization,
+            method=method,
+            mask=valid if unusable else None,
+            bits=reading.normal_map.bits,
+        )
     converged = bool(np.all(np.asarray(result.converged)))
     if not converged:
-        warnings.warn(f"{path}: the solver did not converge; the heights are approximate.",
-                      UserWarning, stacklevel=2)
+        warnings.warn(f"{path}: the solver did not converge; the heights are approximate.", UserWarning, stacklevel=2)
     return Solved(result, converged, unusable, valid.size)
 
 
@@ -385,8 +417,9 @@ def heights_to_write(height, output, *, normalize: bool = False) -> tuple[np.nda
     return height, 0
 
 
-def write_reconstruction(solved: Solved, output, *, normalize: bool = False, bits: int = 16,
-                         overwrite: bool = False) -> tuple[HeightImage, int]:
+def write_reconstruction(
+    solved: Solved, output, *, normalize: bool = False, bits: int = 16, overwrite: bool = False
+) -> tuple[HeightImage, int]:
     """Write the heights of `solved` to `output` (see `heights_to_write`, `write_height`);
     returns what the file holds and how many unknown heights a PNG got as the lowest one."""
     height, filled = heights_to_write(solved.result.height, output, normalize=normalize)
@@ -435,8 +468,9 @@ def inspect_map(path, nm: NormalMap, request: Request = Request()) -> Inspection
     found = None
     if min(nm.shape) >= need:
         with _naming(path):
-            found = detect_convention(nm.normals, scheme=scheme, boundary=boundary, valid=nm.valid,
-                                      x_sign=request.x_sign)
+            found = detect_convention(
+                nm.normals, scheme=scheme, boundary=boundary, valid=nm.valid, x_sign=request.x_sign
+            )
     recorded = None
     if io.CONVENTION_KEY in nm.metadata:
         with _naming(path):
@@ -450,9 +484,15 @@ def inspect_map(path, nm: NormalMap, request: Request = Request()) -> Inspection
 # Height image -> normal map (`heightrecon normals`)
 
 
-def normals_of_height(heights: HeightImage, convention, scheme: str = DEFAULT_SCHEME,
-                      boundary: str = DEFAULT_BOUNDARY, scale=None, *,
-                      name=None) -> tuple[np.ndarray, Discretization]:
+def normals_of_height(
+    heights: HeightImage,
+    convention,
+    scheme: str = DEFAULT_SCHEME,
+    boundary: str = DEFAULT_BOUNDARY,
+    scale=None,
+    *,
+    name=None,
+) -> tuple[np.ndarray, Discretization]:
     """The normal map of the height image `heights` made by `scheme`, `boundary`, `scale` in
     `convention`, and its `Discretization`. Raises `ValueError` naming the file (`name`, else the
     image's path) if the image is too small for the rule or has unknown (NaN) heights."""
@@ -462,8 +502,10 @@ def normals_of_height(heights: HeightImage, convention, scheme: str = DEFAULT_SC
     check_size(path, heights.height.shape, scheme, boundary, "height image")
     unknown = int(np.count_nonzero(~np.isfinite(heights.height)))
     if unknown:
-        raise ValueError(f"{path}: {unknown} height value(s) are unknown (NaN); a normal map "
-                         "needs a height at every pixel, so fill them first.")
+        raise ValueError(
+            f"{path}: {unknown} height value(s) are unknown (NaN); a normal map "
+            "needs a height at every pixel, so fill them first."
+        )
     disc = as_convention(convention).discretization(scheme, boundary, scale)
     with _naming(path):
         return np.asarray(normals_from_height(heights.height, disc)), disc
@@ -511,8 +553,7 @@ def read_height(path) -> HeightImage:
     return height_from_pixels(pixels, info, path)
 
 
-def height_from_pixels(pixels, info: dict | None = None, path=None, *,
-                       allow_infinite: bool = False) -> HeightImage:
+def height_from_pixels(pixels, info: dict | None = None, path=None, *, allow_infinite: bool = False) -> HeightImage:
     """Heights from stored pixels ``(H, W, C)`` and the file's metadata `info` (see
     `read_height`); infinite heights raise `ValueError` unless `allow_infinite`."""
     pixels = np.asarray(pixels)
@@ -534,8 +575,9 @@ def height_from_pixels(pixels, info: dict | None = None, path=None, *,
     if dtype.kind in "ui":
         top = {np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}.get(dtype)
         if top is None:
-            raise ValueError(f"{name}: integer pixels of type {dtype} are not supported; use 8- or "
-                             "16-bit integers or float.")
+            raise ValueError(
+                f"{name}: integer pixels of type {dtype} are not supported; use 8- or 16-bit integers or float."
+            )
         if values is None:
             height = _intensity64(pixels) / top
             source = f"{kind}: intensity (0.2125 R + 0.7154 G + 0.0721 B) / {top}"
@@ -565,8 +607,9 @@ def _parse_float(value, path) -> float:
     try:
         return float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{path}: metadata value {value!r} is not a number; the file's "
-                         "heightrecon metadata is damaged.") from None
+        raise ValueError(
+            f"{path}: metadata value {value!r} is not a number; the file's heightrecon metadata is damaged."
+        ) from None
 
 
 def quantize_height(height, bits: int = 16) -> tuple[np.ndarray, float, float]:
@@ -585,8 +628,9 @@ def quantize_height(height, bits: int = 16) -> tuple[np.ndarray, float, float]:
     return codes, lo, scale
 
 
-def write_height(path, height, *, bits: int = 16, overwrite: bool = False,
-                 attributes: dict | None = None) -> HeightImage:
+def write_height(
+    path, height, *, bits: int = 16, overwrite: bool = False, attributes: dict | None = None
+) -> HeightImage:
     """Write heights ``(H, W)`` to `path`; returns what the file now holds.
 
     - `.png`: `bits` (16 by default, or 8) unsigned codes with ``heightrecon:offset`` and
@@ -610,11 +654,18 @@ def write_height(path, height, *, bits: int = 16, overwrite: bool = False,
     extra = dict(attributes or {})
     if suffix == ".png":
         if np.any(np.isnan(h)):
-            raise ValueError(f"{path}: a PNG cannot store unknown (NaN) heights; fill them first or "
-                             "write .exr, .tif or .npy, which keep NaN.")
+            raise ValueError(
+                f"{path}: a PNG cannot store unknown (NaN) heights; fill them first or "
+                "write .exr, .tif or .npy, which keep NaN."
+            )
         codes, offset, scale = quantize_height(h, bits)
-        extra.update({io.OFFSET_KEY: repr(offset), io.SCALE_KEY: repr(scale),
-                      "ImageDescription": f"heights = {io.OFFSET_KEY} + {io.SCALE_KEY} * code"})
+        extra.update(
+            {
+                io.OFFSET_KEY: repr(offset),
+                io.SCALE_KEY: repr(scale),
+                "ImageDescription": f"heights = {io.OFFSET_KEY} + {io.SCALE_KEY} * code",
+            }
+        )
         io.write_image(path, codes, overwrite=overwrite, attributes=extra)
         stored = offset + scale * codes.astype(np.float64)
         source = f"{bits}-bit codes, height = {offset!r} + {scale!r} * code"
@@ -738,8 +789,9 @@ def _srgb_encode(linear: float) -> float:
     return 12.92 * linear if linear <= 0.0031308 else 1.055 * linear ** (1 / 2.4) - 0.055
 
 
-def _stored_encoding(dtype: np.dtype, value_range: str, rounding, metadata: dict, name: str,
-                     notes: list) -> tuple[int | None, str, str | None]:
+def _stored_encoding(
+    dtype: np.dtype, value_range: str, rounding, metadata: dict, name: str, notes: list
+) -> tuple[int | None, str, str | None]:
     """``(bits, value_range, rounding)`` of stored pixels of `dtype`; `value_range` may stay auto."""
     from ._encoding import storage_bits
 
@@ -749,19 +801,21 @@ def _stored_encoding(dtype: np.dtype, value_range: str, rounding, metadata: dict
         raise ValueError(f"{name}: pixels of type {dtype} are not supported.")
     bits = storage_bits(dtype)
     if bits is None:
-        raise ValueError(f"{name}: integer pixels of type {dtype} are not supported; normal maps "
-                         "are 8- or 16-bit codes or float.")
+        raise ValueError(
+            f"{name}: integer pixels of type {dtype} are not supported; normal maps are 8- or 16-bit codes or float."
+        )
     if value_range != "auto":
-        notes.append(f"value range {value_range} ignored: integer codes are decoded by their "
-                     "rounding rule")
+        notes.append(f"value range {value_range} ignored: integer codes are decoded by their rounding rule")
     if rounding is None:
         rounding = str(metadata.get(io.ROUNDING_KEY, "truncate"))
-        source = ("recorded in the file" if io.ROUNDING_KEY in metadata else
-                  "assumed: the seed default; pass rounding='round' if the maker rounded")
+        source = (
+            "recorded in the file"
+            if io.ROUNDING_KEY in metadata
+            else "assumed: the seed default; pass rounding='round' if the maker rounded"
+        )
         notes.append(f"rounding {rounding!r} ({source})")
     if rounding not in get_args(Rounding):
-        raise ValueError(f"{name}: unknown rounding {rounding!r}; use "
-                         f"{' or '.join(map(repr, get_args(Rounding)))}.")
+        raise ValueError(f"{name}: unknown rounding {rounding!r}; use {' or '.join(map(repr, get_args(Rounding)))}.")
     return bits, "codes", rounding
 
 
@@ -769,32 +823,35 @@ def _pixels_that_count(pixels: np.ndarray, alpha: str, mask, name: str, notes: l
     """``(inside, finite)``: the pixels whose values decide layout, range and plausibility (finite,
     in `mask`, opaque if alpha is the mask), and those with every channel finite."""
     height, width, channels = pixels.shape
-    finite = (np.all(np.isfinite(pixels), axis=-1) if pixels.dtype.kind == "f"
-              else np.ones((height, width), bool))
+    finite = np.all(np.isfinite(pixels), axis=-1) if pixels.dtype.kind == "f" else np.ones((height, width), bool)
     inside = finite.copy()
     if not finite.any():
-        raise ValueError(f"{name}: no pixel is finite (each has a NaN or infinite channel); there "
-                         "is nothing to read.")
+        raise ValueError(f"{name}: no pixel is finite (each has a NaN or infinite channel); there is nothing to read.")
     if mask is not None:
         mask = np.asarray(mask)
         if mask.dtype != bool:
-            raise ValueError(f"{name}: the mask must be a boolean array of shape {(height, width)} "
-                             f"like the map; got {mask.dtype} {mask.shape}.")
-        inside &= _checked_mask(mask, (height, width), name, "but must be a boolean array of shape "
-                                f"{(height, width)} like the map")
+            raise ValueError(
+                f"{name}: the mask must be a boolean array of shape {(height, width)} "
+                f"like the map; got {mask.dtype} {mask.shape}."
+            )
+        inside &= _checked_mask(
+            mask, (height, width), name, f"but must be a boolean array of shape {(height, width)} like the map"
+        )
     if alpha == "mask":
         if channels != 4:
-            raise ValueError(f"{name}: alpha as a mask needs a fourth channel; this map has "
-                             f"{channels} (pass alpha='ignore').")
+            raise ValueError(
+                f"{name}: alpha as a mask needs a fourth channel; this map has {channels} (pass alpha='ignore')."
+            )
         opaque = pixels[..., 3] > 0
         if not opaque.any():
-            raise ValueError(f"{name}: every pixel is transparent (alpha 0), so alpha='mask' leaves "
-                             "nothing to read; pass alpha='ignore' if alpha is not a mask.")
+            raise ValueError(
+                f"{name}: every pixel is transparent (alpha 0), so alpha='mask' leaves "
+                "nothing to read; pass alpha='ignore' if alpha is not a mask."
+            )
         inside &= opaque
         notes.append(f"alpha as mask: {int(np.count_nonzero(~opaque))} transparent pixel(s)")
     if not inside.any():
-        raise ValueError(f"{name}: no pixel is finite, inside the mask and opaque; there is "
-                         "nothing to read.")
+        raise ValueError(f"{name}: no pixel is finite, inside the mask and opaque; there is nothing to read.")
     return inside, finite
 
 
@@ -804,8 +861,7 @@ def _detect_range(sample: np.ndarray, decoded, notes: list) -> str:
     if float(sample.min()) < -1e-3:
         notes.append("float values below 0: raw -1..1 normals (detected)")
         return "signed"
-    if sample.shape[1] >= 3 and _unit_error(decoded((0, 1, 2), "signed")) < _unit_error(
-            decoded((0, 1, 2), "unit")):
+    if sample.shape[1] >= 3 and _unit_error(decoded((0, 1, 2), "signed")) < _unit_error(decoded((0, 1, 2), "unit")):
         notes.append("float values 0..1 that are unit vectors as they stand: raw -1..1 normals (detected)")
         return "signed"
     notes.append("float values 0..1: colour, decoded as 2C - 1 (detected)")
@@ -819,8 +875,7 @@ def _detect_layout(sample: np.ndarray, decoded) -> str:
         return "rg"
     if _plausible(decoded((0, 1, 2))):
         return "rgb"
-    if (channels == 4 and np.ptp(sample[:, 3]) > 0 and np.ptp(sample[:, 0]) == 0
-            and _plausible_xy(decoded((3, 1)))):
+    if channels == 4 and np.ptp(sample[:, 3]) > 0 and np.ptp(sample[:, 0]) == 0 and _plausible_xy(decoded((3, 1))):
         return "ag"
     if np.ptp(sample[:, 2]) == 0 and _plausible_xy(decoded((0, 1))):
         return "rg"
@@ -831,9 +886,11 @@ def _not_unit_note(normals: np.ndarray, channels: int, bits) -> str:
     hints = ["layout='rg'"] + (["layout='ag'"] if channels == 4 else [])
     if bits is None:
         hints.append("another value_range=")
-    return (f"the vectors are not unit vectors with z > 0 (median length error "
-            f"{_unit_error(normals):.2f}): is this a normal map? (try {', '.join(hints[:-1])}"
-            f"{' or ' if len(hints) > 1 else ''}{hints[-1]})")
+    return (
+        f"the vectors are not unit vectors with z > 0 (median length error "
+        f"{_unit_error(normals):.2f}): is this a normal map? (try {', '.join(hints[:-1])}"
+        f"{' or ' if len(hints) > 1 else ''}{hints[-1]})"
+    )
 
 
 def _srgb_check(sample: np.ndarray, bits, layout: str, normals: np.ndarray, tags, name: str) -> bool:
@@ -856,13 +913,23 @@ def _srgb_check(sample: np.ndarray, bits, layout: str, normals: np.ndarray, tags
         f"{name}: the neutral value is {shown} of 255 instead of 128: the map looks saved as "
         f"sRGB by mistake{' (the file is tagged sRGB)' if tags else ''}. Re-export it as "
         "linear (raw) data; the heights read from it will be wrong.",
-        NormalMapWarning, stacklevel=4)
+        NormalMapWarning,
+        stacklevel=4,
+    )
     return True
 
 
-def normal_map_from_pixels(pixels, *, layout: Layout = "auto", value_range: ValueRange = "auto",
-                           rounding: str | None = None, alpha: Alpha = "ignore", mask=None,
-                           info: dict | None = None, path=None) -> NormalMap:
+def normal_map_from_pixels(
+    pixels,
+    *,
+    layout: Layout = "auto",
+    value_range: ValueRange = "auto",
+    rounding: str | None = None,
+    alpha: Alpha = "ignore",
+    mask=None,
+    info: dict | None = None,
+    path=None,
+) -> NormalMap:
     """Decode stored pixels ``(H, W, C)`` into a `NormalMap` (see `read_normal_map`)."""
     name = str(path) if path is not None else "normal map"
     pixels = np.asarray(pixels)
@@ -876,14 +943,15 @@ def normal_map_from_pixels(pixels, *, layout: Layout = "auto", value_range: Valu
     notes = []
     channels = pixels.shape[2]
     if channels == 1:
-        raise ValueError(f"{name}: one channel is a height image, not a normal map; make a normal "
-                         "map from it with `heightrecon normals` (normals_from_height).")
+        raise ValueError(
+            f"{name}: one channel is a height image, not a normal map; make a normal "
+            "map from it with `heightrecon normals` (normals_from_height)."
+        )
     if channels > 4:
         raise ValueError(f"{name}: a normal map has 2 to 4 channels; this one has {channels}.")
     if layout == "ag" and alpha == "mask":
         raise ValueError(f"{name}: alpha holds x in the 'ag' (DXT5nm) layout, so it cannot be a mask.")
-    bits, value_range, rounding = _stored_encoding(pixels.dtype, value_range, rounding, metadata,
-                                                   name, notes)
+    bits, value_range, rounding = _stored_encoding(pixels.dtype, value_range, rounding, metadata, name, notes)
     inside, finite = _pixels_that_count(pixels, alpha, mask, name, notes)
     stored = np.where(finite[..., None], pixels, 0) if not finite.all() else pixels
     sample = stored[inside]
@@ -921,8 +989,10 @@ def normal_map_from_pixels(pixels, *, layout: Layout = "auto", value_range: Valu
     if not finite.all():
         normals = np.where(finite[..., None], normals, np.nan)
     if channels == 4 and alpha == "ignore" and layout != "ag":
-        notes.append("alpha ignored" + ("" if np.ptp(pixels[..., 3]) == 0 else
-                                        " (it varies: pass alpha='mask' to use it as a mask)"))
+        notes.append(
+            "alpha ignored"
+            + ("" if np.ptp(pixels[..., 3]) == 0 else " (it varies: pass alpha='mask' to use it as a mask)")
+        )
 
     srgb = None
     tags = tuple(c for c in info.get("png:colour_chunks", ()) if c in ("sRGB", "iCCP", "gAMA=1/2.2"))
@@ -934,17 +1004,36 @@ def normal_map_from_pixels(pixels, *, layout: Layout = "auto", value_range: Valu
                 notes = [n for n in notes if not n.startswith("the vectors are not unit vectors")]
         elif tags:
             srgb = "tagged"
-            notes.append(f"the file is tagged sRGB ({', '.join(tags)}) but its values look linear "
-                         "(neutral ≈ 128): read as linear data")
-    return NormalMap(normals=normals, valid=inside, bits=bits, layout=layout,
-                     value_range=value_range, rounding=rounding, srgb=srgb, dtype=str(pixels.dtype),
-                     channels=tuple(info.get("channels", ())), metadata=metadata,
-                     notes=tuple(notes), plausible=plausible,
-                     path=Path(path) if path is not None else None)
+            notes.append(
+                f"the file is tagged sRGB ({', '.join(tags)}) but its values look linear "
+                "(neutral ≈ 128): read as linear data"
+            )
+    return NormalMap(
+        normals=normals,
+        valid=inside,
+        bits=bits,
+        layout=layout,
+        value_range=value_range,
+        rounding=rounding,
+        srgb=srgb,
+        dtype=str(pixels.dtype),
+        channels=tuple(info.get("channels", ())),
+        metadata=metadata,
+        notes=tuple(notes),
+        plausible=plausible,
+        path=Path(path) if path is not None else None,
+    )
 
 
-def read_normal_map(path, *, layout: Layout = "auto", value_range: ValueRange = "auto",
-                    rounding: str | None = None, alpha: Alpha = "ignore", mask=None) -> NormalMap:
+def read_normal_map(
+    path,
+    *,
+    layout: Layout = "auto",
+    value_range: ValueRange = "auto",
+    rounding: str | None = None,
+    alpha: Alpha = "ignore",
+    mask=None,
+) -> NormalMap:
     """Read and decode a normal map file: PNG, TIFF, EXR or `.npy`.
 
     - `layout`: ``"auto"``, ``"rgb"``, ``"rg"`` (two channels x, y as in BC5; z rebuilt as
@@ -967,13 +1056,22 @@ def read_normal_map(path, *, layout: Layout = "auto", value_range: ValueRange = 
     `NormalMapWarning`. Bad files raise `ValueError` naming the file.
     """
     pixels, info = io.read_pixels(path)
-    return normal_map_from_pixels(pixels, layout=layout, value_range=value_range,
-                                  rounding=rounding, alpha=alpha, mask=mask, info=info, path=path)
+    return normal_map_from_pixels(
+        pixels, layout=layout, value_range=value_range, rounding=rounding, alpha=alpha, mask=mask, info=info, path=path
+    )
 
 
-def write_normal_map(path, normals, *, bits: int = 8, rounding: str = "truncate",
-                     convention=None, value_range: str = "unit", disc=None,
-                     overwrite: bool = False) -> Path:
+def write_normal_map(
+    path,
+    normals,
+    *,
+    bits: int = 8,
+    rounding: str = "truncate",
+    convention=None,
+    value_range: str = "unit",
+    disc=None,
+    overwrite: bool = False,
+) -> Path:
     """Write unit normals ``(H, W, 3)`` (x, y, z as `normals_from_height` makes them).
 
     - `.png`, `.tif`: `bits`-bit codes (8 or 16) by `rounding` (``"truncate"``, the seed's, or
@@ -999,8 +1097,13 @@ def write_normal_map(path, normals, *, bits: int = 8, rounding: str = "truncate"
         n = conv.axes_to_channels(n)
         attributes[io.CONVENTION_KEY] = conv.spec
     if disc is not None:
-        attributes.update({io.SCHEME_KEY: disc.scheme, io.BOUNDARY_KEY: disc.boundary,
-                           io.SIGMA_KEY: f"{disc.scale[0]!r} {disc.scale[1]!r}"})
+        attributes.update(
+            {
+                io.SCHEME_KEY: disc.scheme,
+                io.BOUNDARY_KEY: disc.boundary,
+                io.SIGMA_KEY: f"{disc.scale[0]!r} {disc.scale[1]!r}",
+            }
+        )
     if suffix in (".png", ".tif", ".tiff"):
         pixels = np.asarray(encode(n, bits=bits, rounding=rounding))
     elif suffix == ".exr":

@@ -87,12 +87,12 @@ def component_sums(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     if separable is not None:
         rows, columns = (_one_hot(axis, h.dtype) for axis in separable)
         sums = jnp.einsum("...hw,wb,ha->...ab", h, columns, rows)
-        return sums.reshape(h.shape[:-2] + (count,))
+        return sums.reshape((*h.shape[:-2], count))
     if count <= FEW_COMPONENTS:
         return jnp.stack([jnp.sum(jnp.where(labels == c, h, 0), axis=pixels) for c in range(count)], axis=-1)
     # Pixels in no component are summed into an extra segment, which is dropped.
     ids = np.where(labels >= 0, labels, count).reshape(-1)
-    flat = jnp.moveaxis(h.reshape(h.shape[:-2] + (-1,)), -1, 0)
+    flat = jnp.moveaxis(h.reshape((*h.shape[:-2], -1)), -1, 0)
     return jnp.moveaxis(jax.ops.segment_sum(flat, ids, count + 1)[:count], 0, -1)
 
 
@@ -101,7 +101,7 @@ def spread_components(values: jax.Array, labels: np.ndarray, count: int) -> jax.
     separable = separable_labels(labels) if count > 1 else None
     if separable is not None:
         rows, columns = separable
-        table = values.reshape(values.shape[:-1] + (int(rows.max()) + 1, int(columns.max()) + 1))
+        table = values.reshape((*values.shape[:-1], int(rows.max()) + 1, int(columns.max()) + 1))
         return jnp.take(jnp.take(table, rows, axis=-2), columns, axis=-1)
     if count <= FEW_COMPONENTS:
         out = None
@@ -162,8 +162,11 @@ def objective_components(disc: Discretization, shape, mask: np.ndarray | None, w
 @functools.lru_cache(maxsize=64)
 def _objective_components(disc: Discretization, shape, packed_mask: bytes | None, regularized: bool):
     height, width = shape
-    mask = None if packed_mask is None else np.unpackbits(
-        np.frombuffer(packed_mask, np.uint8), count=height * width).reshape(shape).astype(bool)
+    mask = (
+        None
+        if packed_mask is None
+        else np.unpackbits(np.frombuffer(packed_mask, np.uint8), count=height * width).reshape(shape).astype(bool)
+    )
     weight = 1.0 if regularized else 0.0
     if mask is None and (weight == 0 or disc.periodic):
         # Under wrap-around the regularizer is circulant: it maps the complement of the
@@ -184,7 +187,7 @@ def _objective_components(disc: Discretization, shape, packed_mask: bytes | None
     a = [index[:, st_x.plus][mx], rows_y[st_y.plus, :][my_frame]]
     b = [index[:, st_x.minus][mx], rows_y[st_y.minus, :][my_frame]]
     if weight > 0:
-        for axis, counts in zip((1, 0), curvature_counts(disc, m)):
+        for axis, counts in zip((1, 0), curvature_counts(disc, m), strict=True):
             for offset, _ in SECOND_DIFFERENCE:
                 if offset:  # joins sample e to sample e + offset
                     a.append(index[counts])

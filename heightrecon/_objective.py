@@ -97,8 +97,7 @@ def circulant_taps(st: Stencil1D) -> Taps | None:
     wrap-around rule. `None` for any other table."""
     e = np.arange(st.n)
     plus, minus = (st.plus - e) % st.n, (st.minus - e) % st.n
-    regular = (st.valid.all() and (plus == plus[0]).all() and (minus == minus[0]).all()
-               and (st.coef == st.coef[0]).all())
+    regular = st.valid.all() and (plus == plus[0]).all() and (minus == minus[0]).all() and (st.coef == st.coef[0]).all()
     if not regular:
         return None
 
@@ -145,7 +144,8 @@ def difference_term(st: Stencil1D, axis: int, scale: float, counts=None, weights
     lo, hi, plus, minus = st.interior()
     rows = tuple(
         (e, ((int(st.plus[e]), float(st.coef[e])), (int(st.minus[e]), -float(st.coef[e]))))
-        for e in range(st.n) if st.valid[e] and not lo <= e < hi
+        for e in range(st.n)
+        if st.valid[e] and not lo <= e < hi
     )
     return SquaresTerm(axis, ((plus, 1.0), (minus, -1.0)), (lo, hi), False, rows, scale, counts, weights)
 
@@ -158,8 +158,15 @@ def second_difference_term(n: int, axis: int, periodic: bool, scale: float, coun
     return SquaresTerm(axis, SECOND_DIFFERENCE, run, periodic, (), scale, counts)
 
 
-def objective_operator(disc: Discretization, shape: tuple[int, int], *, mask=None, weights=(None, None),
-                       weight: float = 0.0, split: bool = False):
+def objective_operator(
+    disc: Discretization,
+    shape: tuple[int, int],
+    *,
+    mask=None,
+    weights=(None, None),
+    weight: float = 0.0,
+    split: bool = False,
+):
     """``h ↦ (σx² Dxᵀ Wp Dx + σy² Dyᵀ Wq Dy + λ Rᵀ U R) h`` of the least-squares objective: the
     equations that count under `mask` (`valid_mask`, `curvature_counts`), the per-equation
     `weights` ``(wp, wq)`` and the regularizer's weight ``λ``, in one fused pass.
@@ -168,13 +175,18 @@ def objective_operator(disc: Discretization, shape: tuple[int, int], *, mask=Non
     ``λ Rᵀ U R h`` apart (two outputs of the same loop)."""
     height, width = shape
     sx, sy = disc.scale
-    terms = [difference_term(st, axis, s**2, None if v.all() else v, w)
-             for st, axis, s, v, w in zip(image_stencils(disc, shape), (-1, -2), (sx, sy),
-                                          valid_mask(disc, shape, mask), weights)]
+    terms = [
+        difference_term(st, axis, s**2, None if v.all() else v, w)
+        for st, axis, s, v, w in zip(
+            image_stencils(disc, shape), (-1, -2), (sx, sy), valid_mask(disc, shape, mask), weights, strict=True
+        )
+    ]
     if weight:
-        terms += [second_difference_term(n, axis, disc.periodic, weight, c)
-                  for n, axis, c in zip((width, height), (-1, -2), curvature_counts(disc, mask))]
-    groups = (0, 0, 1, 1)[:len(terms)] if split else None
+        terms += [
+            second_difference_term(n, axis, disc.periodic, weight, c)
+            for n, axis, c in zip((width, height), (-1, -2), curvature_counts(disc, mask), strict=True)
+        ]
+    groups = (0, 0, 1, 1)[: len(terms)] if split else None
     return normal_operator(tuple(terms), shape, groups)
 
 
@@ -210,7 +222,7 @@ def _run_counts(term: SquaresTerm, shape) -> np.ndarray | None:
 def _row_of(field, e: int, axis: int):
     if field is None:
         return None
-    return field[:, e:e + 1] if axis == -1 else field[e:e + 1, :]
+    return field[:, e : e + 1] if axis == -1 else field[e : e + 1, :]
 
 
 def normal_operator(terms: tuple[SquaresTerm, ...], shape: tuple[int, int], groups=None):
@@ -223,19 +235,27 @@ def normal_operator(terms: tuple[SquaresTerm, ...], shape: tuple[int, int], grou
     The counts and weights are shifted here, once, so that the returned function only reads them.
     """
     height, width = shape
-    group_of = {id(term): 0 if groups is None else group for term, group in zip(terms, groups or terms)}
+    group_of = {id(term): 0 if groups is None else group for term, group in zip(terms, groups or terms, strict=True)}
     halo = max(abs(o_l - o_k) for term in terms for o_k, _ in term.taps for o_l, _ in term.taps)
     runs, boundary = [], []
     for term in terms:
         counts = _run_counts(term, shape)
         for o_k, a_k in term.taps:
             weights = _shift(term.weights, o_k, term.axis, term.periodic)
-            runs.append((term, o_k, term.scale * a_k, _shift(counts, o_k, term.axis, term.periodic),
-                         None if weights is None else jnp.asarray(weights)))
+            runs.append(
+                (
+                    term,
+                    o_k,
+                    term.scale * a_k,
+                    _shift(counts, o_k, term.axis, term.periodic),
+                    None if weights is None else jnp.asarray(weights),
+                )
+            )
         for e, samples in term.rows:
             weights = _row_of(term.weights, e, term.axis)
-            boundary.append((term, samples, _row_of(term.counts, e, term.axis),
-                             None if weights is None else jnp.asarray(weights)))
+            boundary.append(
+                (term, samples, _row_of(term.counts, e, term.axis), None if weights is None else jnp.asarray(weights))
+            )
 
     def weigh(difference, counts, weights, dtype):
         if weights is not None:

@@ -46,9 +46,7 @@ def slopes_from_normals(normals, disc: Discretization) -> tuple[jax.Array, jax.A
     return slopes_of_normals(n, disc)
 
 
-METHODS: dict[str, type[AbstractMethod]] = {
-    method.name: method for method in (Telescoping, FFT, DCT, CG)
-}
+METHODS: dict[str, type[AbstractMethod]] = {method.name: method for method in (Telescoping, FFT, DCT, CG)}
 
 
 def choose_method(problem: Problem) -> AbstractMethod:
@@ -144,9 +142,7 @@ def reconstruct(
     if weights is not None:
         weights_array = as_float_array(weights, "weights")
         if tuple(weights_array.shape) != shape:
-            raise ValueError(
-                f"weights must have shape {shape} like the map; got {tuple(weights_array.shape)}."
-            )
+            raise ValueError(f"weights must have shape {shape} like the map; got {tuple(weights_array.shape)}.")
         check_finite(weights_array, "weights")
         if is_concrete(weights_array) and np.any(np.asarray(weights_array) < 0):
             raise ValueError("weights must be non-negative; clip them with numpy.clip(w, 0, None).")
@@ -200,7 +196,9 @@ def _warn_of_checkerboard(result: Reconstruction) -> None:
             f"{limits.flat[worst]:.3g} the map's slopes justify: they are an artefact, not the map's "
             "height. Enable float64 (jax.config.update('jax_enable_x64', True)), raise the "
             "regularization, or use method='telescoping' with known free_constants.",
-            CheckerboardWarning, stacklevel=3)
+            CheckerboardWarning,
+            stacklevel=3,
+        )
 
 
 def _static_mask(mask, shape: tuple[int, int]) -> StaticMask | None:

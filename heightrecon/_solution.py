@@ -108,13 +108,15 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
     region_of = region_labels.ravel()[first_pixel]  # (count,)
     region_sizes = np.bincount(region_of, weights=sizes, minlength=region_count)
     sums = component_sums(h, null_labels, null_count)
-    region_sums = jnp.zeros(h.shape[:-2] + (region_count,), h.dtype).at[..., region_of].add(sums)
+    region_sums = jnp.zeros((*h.shape[:-2], region_count), h.dtype).at[..., region_of].add(sums)
     offsets = sums / sizes - (region_sums / region_sizes)[..., region_of]
     energy = jnp.sum(jnp.asarray(sizes, h.dtype) * offsets**2, axis=-1) / int(sizes.sum())
     valid_p, valid_q = valid_mask(disc, shape, mask)
     sx, sy = disc.scale
-    steps = [jnp.sum(jnp.where(valid, jnp.abs(slope), 0), axis=(-2, -1)) / (s * max(int(valid.sum()), 1))
-             for slope, valid, s in ((problem.p, valid_p, sx), (problem.q, valid_q, sy))]
+    steps = [
+        jnp.sum(jnp.where(valid, jnp.abs(slope), 0), axis=(-2, -1)) / (s * max(int(valid.sum()), 1))
+        for slope, valid, s in ((problem.p, valid_p, sx), (problem.q, valid_q, sy))
+    ]
     return jnp.sqrt(energy), (steps[0] + steps[1]).astype(h.dtype)
 
 

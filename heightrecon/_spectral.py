@@ -53,6 +53,7 @@ def _normal_1d(st, x: np.ndarray) -> np.ndarray:
 def _curvature_normal_1d(n: int) -> np.ndarray:
     """``Rᵀ R e₀`` of the periodic second difference ``x[i-1] - 2 x[i] + x[i+1]`` (symmetric, so
     ``Rᵀ = R``), in float64 NumPy."""
+
     def second(x):
         return np.roll(x, 1) - 2 * x + np.roll(x, -1)
 
@@ -116,7 +117,7 @@ class SeparableInverse:
     y_null: np.ndarray | None = None
 
     @classmethod
-    def pseudo_inverse(cls, x_part, y_part, *, data_parts=None) -> "SeparableInverse":
+    def pseudo_inverse(cls, x_part, y_part, *, data_parts=None) -> SeparableInverse:
         """The inverse on the range, `null_value` (0) on the null space: frequencies where both
         parts are at most `NULL_THRESHOLD` of the largest symbol (the parts are eigenvalues of
         positive semi-definite operators, so a vanishing sum means both parts vanish).
@@ -135,10 +136,14 @@ class SeparableInverse:
             x_data, y_data = (np.asarray(part, np.float64) for part in data_parts)
             data_threshold = NULL_THRESHOLD * (x_data.max() + y_data.max())
             x_null, y_null = x_data <= data_threshold, y_data <= data_threshold
-        return cls(np.where(x_part > threshold, x_part, 0.0), np.where(y_part > threshold, y_part, 0.0),
-                   x_null=x_null, y_null=y_null)
+        return cls(
+            np.where(x_part > threshold, x_part, 0.0),
+            np.where(y_part > threshold, y_part, 0.0),
+            x_null=x_null,
+            y_null=y_null,
+        )
 
-    def definite(self) -> "SeparableInverse":
+    def definite(self) -> SeparableInverse:
         """The same inverse with the largest value on the null space, so that it is definite."""
         smallest = np.inf
         for x in _two_smallest(self.x_part):
@@ -182,9 +187,11 @@ def scale_in_place(spectrum: jax.Array, inverse: SeparableInverse) -> jax.Array:
     # Each update reads only the rows it overwrites, so neither needs a copy of `spectrum`; each
     # computes its own rows of the inverse, so that XLA has no shared grid of it to store.
     spectrum = jax.lax.dynamic_update_slice(
-        spectrum, spectrum[..., 1:, :] * inverse.rows(slice(1, None), dtype), corner + (1, 0))
+        spectrum, spectrum[..., 1:, :] * inverse.rows(slice(1, None), dtype), (*corner, 1, 0)
+    )
     return jax.lax.dynamic_update_slice(
-        spectrum, spectrum[..., :1, :] * inverse.rows(slice(0, 1), dtype), corner + (0, 0))
+        spectrum, spectrum[..., :1, :] * inverse.rows(slice(0, 1), dtype), (*corner, 0, 0)
+    )
 
 
 def fourier_solve(rhs: jax.Array, inverse: SeparableInverse, shape: tuple[int, int]) -> jax.Array:
@@ -221,7 +228,7 @@ def _unreorder(v: jax.Array, axis: int) -> jax.Array:
     if n % 2:
         odd = jax.lax.pad(odd, jnp.zeros((), odd.dtype), [(0, int(a == axis), 0) for a in range(v.ndim)])
     pairs = jnp.stack([even, odd], axis=axis + 1)
-    shape = v.shape[:axis] + (2 * half,) + v.shape[axis + 1 :]
+    shape = (*v.shape[:axis], 2 * half, *v.shape[axis + 1 :])
     return jax.lax.slice_in_dim(pairs.reshape(shape), 0, n, axis=axis)
 
 
@@ -310,5 +317,6 @@ def diagonal_solve(x: jax.Array, inverse_at) -> jax.Array:
     both = inverse_at(mirrored_rows, mirrored_cols) * last_tail
     row_mirror = inverse_at(mirrored_rows, cols) * last
     col_mirror = inverse_at(rows, mirrored_cols) * first_tail
-    return _inverse_fft(_half_spectrum(same, both, row_mirror, col_mirror, height, width, spectrum.dtype),
-                        height, width)
+    return _inverse_fft(
+        _half_spectrum(same, both, row_mirror, col_mirror, height, width, spectrum.dtype), height, width
+    )

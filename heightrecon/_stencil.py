@@ -59,13 +59,18 @@ class Stencil1D:
         return lo, hi, int(pattern[0]), int(pattern[1])
 
     @functools.cached_property
-    def reflected(self) -> "Stencil1D":
+    def reflected(self) -> Stencil1D:
         """The same rule on the samples in reverse order (row ``e`` becomes row ``n - 1 - e``):
         the y table in the image frame when y grows upwards."""
         last = self.n - 1
         order = slice(None, None, -1)
-        arrays = [last - self.plus[order], last - self.minus[order], self.coef[order],
-                  self.valid[order], last - self.fill[order]]
+        arrays = [
+            last - self.plus[order],
+            last - self.minus[order],
+            self.coef[order],
+            self.valid[order],
+            last - self.fill[order],
+        ]
         for array in arrays:
             array.setflags(write=False)
         return Stencil1D(self.n, *arrays)
@@ -76,8 +81,7 @@ def stencil_1d(scheme: str, boundary: str, n: int) -> Stencil1D:
     """The difference table of `scheme` and `boundary` on `n` samples (Eq 3, 5, 7–11)."""
     if not fits_axis(scheme, boundary, n):
         raise ValueError(
-            f"{scheme} differences with boundary={boundary!r} need at least "
-            f"{MIN_SAMPLES[scheme]} samples; got {n}."
+            f"{scheme} differences with boundary={boundary!r} need at least {MIN_SAMPLES[scheme]} samples; got {n}."
         )
     e = np.arange(n)
     coef = np.ones(n)

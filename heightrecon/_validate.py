@@ -44,8 +44,12 @@ def as_float_array(x, name: str) -> jax.Array:
     if jnp.finfo(dtype).bits < 32:
         # Half precision has 3 significant digits: a 16-bit map does not fit it, and neither
         # JAX's FFT nor a tolerance of CG is defined for it.
-        warnings.warn(f"{name} of dtype {dtype} are computed in float32 (half precision holds three "
-                      "digits, too few for the solve).", HalfPrecisionWarning, stacklevel=3)
+        warnings.warn(
+            f"{name} of dtype {dtype} are computed in float32 (half precision holds three "
+            "digits, too few for the solve).",
+            HalfPrecisionWarning,
+            stacklevel=3,
+        )
         return jnp.asarray(x, dtype=jnp.float32)
     return jnp.asarray(x)
 
@@ -106,15 +110,19 @@ def check_facing(z: np.ndarray, name: str, mask=None) -> None:
             f"{STEEP_Z}, slopes up to {np.sqrt(1 - lowest**2) / lowest:.3g}): a slope that steep is seldom "
             "measured, and each one can dominate the height. Leave them out with "
             f"mask=normals[..., 2] >= {STEEP_Z}, or down-weight them with weights=normals[..., 2] ** 2.",
-            SteepNormalsWarning, stacklevel=4)
+            SteepNormalsWarning,
+            stacklevel=4,
+        )
 
 
 def _where_and_fix(mask, first: str) -> tuple[str, str]:
     if mask is None:
         return "", f"{first} exclude those pixels with a mask."
-    return (" where the mask keeps their slopes",
-            f"{first} leave them and their neighbours out of the mask (a centred difference at a "
-            "pixel counts while its neighbours are inside).")
+    return (
+        " where the mask keeps their slopes",
+        f"{first} leave them and their neighbours out of the mask (a centred difference at a "
+        "pixel counts while its neighbours are inside).",
+    )
 
 
 def check_codes(codes, bits, rounding: str) -> None:

@@ -52,8 +52,7 @@ def _later_choice(load, *first):
             return text
         allowed = (*first, *load())
         if text not in allowed:
-            raise argparse.ArgumentTypeError(
-                f"invalid choice: {text!r} (choose from {', '.join(map(repr, allowed))})")
+            raise argparse.ArgumentTypeError(f"invalid choice: {text!r} (choose from {', '.join(map(repr, allowed))})")
         return text
 
     return check
@@ -93,8 +92,9 @@ _FLAG_OF_KEYWORD = {
 #: Keyword values that the flag spells differently; an empty spelling is the bare flag.
 _FLAG_VALUE = {("alpha", "mask"): "alpha", ("alpha", "ignore"): "none", ("overwrite", "True"): ""}
 #: ``keyword=value``, not inside a file name, nor a Python expression (``mask=normals[..., 2]``).
-_KEYWORD = re.compile(r"(?<![\w/.-])(%s)=('[^']*'|\"[^\"]*\"|[\w+-]+(?:\.\d+)?)?(?![\w\[(])"
-                      % "|".join(_FLAG_OF_KEYWORD))
+_KEYWORD = re.compile(
+    r"(?<![\w/.-])(" + "|".join(_FLAG_OF_KEYWORD) + r")=('[^']*'|\"[^\"]*\"|[\w+-]+(?:\.\d+)?)?(?![\w\[(])"
+)
 
 
 def _in_flags(message: str) -> str:
@@ -134,7 +134,8 @@ def _scale_arg(text: str) -> tuple[float, float]:
         values *= 2
     if len(values) != 2 or not all(np.isfinite(v) and v > 0 for v in values):
         raise argparse.ArgumentTypeError(
-            f"expected a positive number or a pair 'SX,SY', such as 4 or 4,2; got {text!r}")
+            f"expected a positive number or a pair 'SX,SY', such as 4 or 4,2; got {text!r}"
+        )
     return values[0], values[1]
 
 
@@ -167,8 +168,10 @@ def _format_scale(scale) -> str:
 
 
 def _describe_disc(disc) -> str:
-    return (f"{disc.scheme} differences, {disc.boundary} boundary, scale {_format_scale(disc.scale)}"
-            f" ({'left' if disc.left_handed else 'right'}-handed, y {disc.y_axis} the image)")
+    return (
+        f"{disc.scheme} differences, {disc.boundary} boundary, scale {_format_scale(disc.scale)}"
+        f" ({'left' if disc.left_handed else 'right'}-handed, y {disc.y_axis} the image)"
+    )
 
 
 def _size(shape) -> str:
@@ -195,11 +198,11 @@ def _check_output(output, inputs, overwrite: bool) -> Path:
     out = Path(output)
     for source in inputs:
         if _same_file(out, Path(source)):
-            raise ValueError(f"{out}: the output would replace the input {source}; choose "
-                             "another output name with -o.")
+            raise ValueError(f"{out}: the output would replace the input {source}; choose another output name with -o.")
     if not out.parent.exists():
-        raise ValueError(f"{out}: the folder {out.parent} does not exist; create it first or "
-                         "choose another output name with -o.")
+        raise ValueError(
+            f"{out}: the folder {out.parent} does not exist; create it first or choose another output name with -o."
+        )
     return io.check_writable(out, overwrite=overwrite)
 
 
@@ -211,12 +214,17 @@ def _request(args) -> _normal_map.Request:
     """The settings the command line gives; the rest is the file's, the data's or the default."""
     convention = getattr(args, "convention", "auto")
     return _normal_map.Request(
-        scheme=args.scheme, boundary=args.boundary, scale=getattr(args, "scale", None),
+        scheme=args.scheme,
+        boundary=args.boundary,
+        scale=getattr(args, "scale", None),
         convention=None if convention == "auto" else convention,
-        x_sign=_PRIORS[getattr(args, "prior", "x+")], layout=args.layout,
-        value_range=args.range, rounding=getattr(args, "rounding", None),
+        x_sign=_PRIORS[getattr(args, "prior", "x+")],
+        layout=args.layout,
+        value_range=args.range,
+        rounding=getattr(args, "rounding", None),
         alpha="mask" if args.mask == "alpha" else "ignore",
-        mask=None if args.mask in ("none", "alpha") else args.mask)
+        mask=None if args.mask in ("none", "alpha") else args.mask,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -230,12 +238,20 @@ def _normals(args) -> int:
     shape = heights.height.shape
     _echo(f"read {args.height}: {shape[1]} x {shape[0]}, {heights.source}")
     conv = args.convention
-    normals, disc = _normal_map.normals_of_height(heights, conv, args.scheme, args.boundary,
-                                                  args.scale, name=args.height)
+    normals, disc = _normal_map.normals_of_height(
+        heights, conv, args.scheme, args.boundary, args.scale, name=args.height
+    )
     _echo(f"normal map: {_describe_disc(disc)}, convention {conv}")
-    _normal_map.write_normal_map(path, normals, bits=args.bits, rounding=args.rounding,
-                                 convention=conv, value_range=args.range, disc=disc,
-                                 overwrite=args.overwrite)
+    _normal_map.write_normal_map(
+        path,
+        normals,
+        bits=args.bits,
+        rounding=args.rounding,
+        convention=conv,
+        value_range=args.range,
+        disc=disc,
+        overwrite=args.overwrite,
+    )
     suffix = path.suffix.lower()
     if suffix in (".png", ".tif", ".tiff"):
         stored = f"{args.bits}-bit codes, rounding {args.rounding!r}"
@@ -263,42 +279,56 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo) -> dict:
     reading = _normal_map.read_map(map_path, request)
     nm = reading.normal_map
     encoding = f"{nm.bits}-bit codes" if nm.bits else f"{nm.dtype} {nm.value_range}"
-    echo(f"read {map_path}: {_size(reading.pixel_shape)} {reading.dtype}, {encoding}, "
-         f"layout {nm.layout}")
+    echo(f"read {map_path}: {_size(reading.pixel_shape)} {reading.dtype}, {encoding}, layout {nm.layout}")
     for note in nm.notes:
         echo(f"  {_in_flags(note)}")
     settings = _normal_map.decide_convention(reading, request)
     if settings.detection is not None:
         echo(f"  detected convention: {settings.detection.describe()}")
     conv = settings.convention
-    echo(f"  convention {conv.value} ({conv.source}); {_describe_disc(settings.discretization)} "
-         f"(scheme {settings.scheme.source}, boundary {settings.boundary.source}, "
-         f"scale {settings.scale.source})")
+    echo(
+        f"  convention {conv.value} ({conv.source}); {_describe_disc(settings.discretization)} "
+        f"(scheme {settings.scheme.source}, boundary {settings.boundary.source}, "
+        f"scale {settings.scale.source})"
+    )
     solved = _normal_map.reconstruct_map(reading, settings, args.method)
     result = solved.result
     if solved.unusable:
-        echo(f"  {solved.unusable} of {solved.pixels} pixels unusable (masked, transparent, z <= 0 "
-             "or not finite): reconstructing with a mask")
-    echo(f"  method {result.method}: {'converged' if solved.converged else 'NOT converged'}, "
-         f"{int(np.max(np.asarray(result.iterations)))} iterations, solver residual "
-         f"{float(np.max(np.asarray(result.solver_residual))):.3g}")
+        echo(
+            f"  {solved.unusable} of {solved.pixels} pixels unusable (masked, transparent, z <= 0 "
+            "or not finite): reconstructing with a mask"
+        )
+    echo(
+        f"  method {result.method}: {'converged' if solved.converged else 'NOT converged'}, "
+        f"{int(np.max(np.asarray(result.iterations)))} iterations, solver residual "
+        f"{float(np.max(np.asarray(result.solver_residual))):.3g}"
+    )
     line = f"  residuals: gradient RMS {solved.gradient_residual:.3g} (slope units)"
     if result.row_residuals is not None:
         line += f", max consistency residual {float(result.max_consistency_residual):.3g} (height units)"
     echo(line)
     echo(f"  free constants: {len(result.root_pixels)}; {result.gauge}")
     written, filled = _normal_map.write_reconstruction(
-        solved, output, normalize=args.normalize, bits=args.bits, overwrite=args.overwrite)
+        solved, output, normalize=args.normalize, bits=args.bits, overwrite=args.overwrite
+    )
     if filled:
-        echo(f"  {filled} pixel(s) of unknown height written as the lowest height (a PNG has no "
-             "NaN; .exr, .tif and .npy keep NaN)")
+        echo(
+            f"  {filled} pixel(s) of unknown height written as the lowest height (a PNG has no "
+            "NaN; .exr, .tif and .npy keep NaN)"
+        )
     if written.offset is not None:
-        echo(f"wrote {written.path}: {args.bits}-bit PNG, height = offset + scale * code with "
-             f"offset {written.offset!r}, scale {written.scale!r} (recorded in the file)")
+        echo(
+            f"wrote {written.path}: {args.bits}-bit PNG, height = offset + scale * code with "
+            f"offset {written.offset!r}, scale {written.scale!r} (recorded in the file)"
+        )
     else:
         echo(f"wrote {written.path}: {written.source}")
-    return {"convention": conv.value, "method": result.method, "converged": solved.converged,
-            "gradient_residual": solved.gradient_residual}
+    return {
+        "convention": conv.value,
+        "method": result.method,
+        "converged": solved.converged,
+        "gradient_residual": solved.gradient_residual,
+    }
 
 
 def _height(args) -> int:
@@ -321,8 +351,10 @@ def _info_height(path, pixels, info) -> int:
     if not finite.all():
         unknown = int(np.count_nonzero(np.isnan(heights)))
         infinite = int(np.count_nonzero(np.isinf(heights)))
-        _echo(f"invalid pixels: {unknown + infinite} of {heights.size} ({unknown} unknown (NaN), "
-              f"{infinite} infinite: replace those before `heightrecon normals`)")
+        _echo(
+            f"invalid pixels: {unknown + infinite} of {heights.size} ({unknown} unknown (NaN), "
+            f"{infinite} infinite: replace those before `heightrecon normals`)"
+        )
     return 0
 
 
@@ -360,9 +392,11 @@ def _info(args) -> int:
     found = _normal_map.inspect_map(path, nm, request)
     scheme, boundary = found.settings.scheme.value, found.settings.boundary.value
     if found.detection is None:
-        _echo(f"detected convention: none: detection with {scheme} differences needs a map of at "
-              f"least {found.need} x {found.need} pixels (this one is {nm.shape[1]} x "
-              f"{nm.shape[0]}): the handedness and the y axis show only in how x and y slopes agree")
+        _echo(
+            f"detected convention: none: detection with {scheme} differences needs a map of at "
+            f"least {found.need} x {found.need} pixels (this one is {nm.shape[1]} x "
+            f"{nm.shape[0]}): the handedness and the y axis show only in how x and y slopes agree"
+        )
     else:
         _echo(f"detected convention ({scheme}, {boundary}): {found.detection.describe()}")
     if found.recorded is not None:
@@ -370,8 +404,7 @@ def _info(args) -> int:
     for key in (io.SCHEME_KEY, io.BOUNDARY_KEY, io.SIGMA_KEY, io.ROUNDING_KEY):
         if key in nm.metadata:
             _echo(f"recorded {key.split(':')[1]}: {nm.metadata[key]}")
-    _echo(f"invalid pixels: {found.invalid} of {nm.valid.size} "
-          f"({100 * found.invalid / nm.valid.size:.2f} %)")
+    _echo(f"invalid pixels: {found.invalid} of {nm.valid.size} ({100 * found.invalid / nm.valid.size:.2f} %)")
     return 0
 
 
@@ -385,8 +418,9 @@ def _progress(total: int, *, quiet: bool):
     with --quiet."""
     from tqdm import tqdm
 
-    with tqdm(total=total, file=sys.stderr, disable=True if quiet else None, unit="map",
-              leave=False, dynamic_ncols=True) as bar:
+    with tqdm(
+        total=total, file=sys.stderr, disable=True if quiet else None, unit="map", leave=False, dynamic_ncols=True
+    ) as bar:
         yield bar
 
 
@@ -397,8 +431,9 @@ def _output_folder(out: Path, flag: str) -> Path:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        raise ValueError(f"{out}: cannot create the output folder ({error.strerror or error}); "
-                         f"choose another {flag}.") from None
+        raise ValueError(
+            f"{out}: cannot create the output folder ({error.strerror or error}); choose another {flag}."
+        ) from None
     return out
 
 
@@ -406,8 +441,9 @@ def _batch(args) -> int:
     folder, out = Path(args.in_dir), Path(args.output)
     if not folder.is_dir():
         raise ValueError(f"{folder}: not a folder; pass the folder that holds the normal maps.")
-    maps = sorted(p for p in folder.iterdir()
-                  if p.is_file() and p.suffix.lower() in io.SUFFIXES and not p.name.startswith("."))
+    maps = sorted(
+        p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in io.SUFFIXES and not p.name.startswith(".")
+    )
     if not maps:
         raise ValueError(f"{folder}: no normal maps ({', '.join(io.SUFFIXES)}) in this folder.")
     _output_folder(out, "-o")
@@ -437,14 +473,18 @@ def _batch(args) -> int:
             finally:
                 bar.update()
             written += 1
-            say(f"{path.name} -> {target}: convention {summary['convention']}, method "
+            say(
+                f"{path.name} -> {target}: convention {summary['convention']}, method "
                 f"{summary['method']}, gradient RMS {summary['gradient_residual']:.3g}"
-                + ("" if summary["converged"] else ", NOT converged"))
+                + ("" if summary["converged"] else ", NOT converged")
+            )
             if args.verbose:
                 for line in lines:
                     say("  " + line)
-    _echo(f"batch: {written} of {len(maps)} map(s) written to {out}"
-          + (f"; {len(failed)} failed: {', '.join(name for name, _ in failed)}" if failed else ""))
+    _echo(
+        f"batch: {written} of {len(maps)} map(s) written to {out}"
+        + (f"; {len(failed)} failed: {', '.join(name for name, _ in failed)}" if failed else "")
+    )
     return EXIT_SOME_FAILED if failed else 0
 
 
@@ -473,51 +513,91 @@ def _add_discretization(parser, *, defaults: bool) -> None:
     scheme, boundary = _normal_map.DEFAULT_SCHEME, _normal_map.DEFAULT_BOUNDARY
     scale = _normal_map.DEFAULT_SCALE
     hint = " (default: %(default)s)" if defaults else " (default: recorded in the file, else %s)"
-    parser.add_argument("--scheme", choices=_SCHEMES, default=scheme if defaults else None,
-                        help="finite differences: one-sided (Eq 3) or centred (Eq 5)"
-                        + (hint if defaults else hint % scheme))
-    parser.add_argument("--boundary", choices=_BOUNDARIES, default=boundary if defaults else None,
-                        help="boundary rule: wrap (Eq 8/11), extrapolate (Eq 7/10), duplicate (Eq 9), free"
-                        + (hint if defaults else hint % boundary))
-    parser.add_argument("--scale", type=_scale_arg, default=scale if defaults else None,
-                        metavar="S[,SY]",
-                        help="the scales σx, σy multiplying the differences (Eq 4, 6); the seed's "
-                        "example uses 4" + (" (default: %s)" if defaults else hint) % _format_scale(scale))
+    parser.add_argument(
+        "--scheme",
+        choices=_SCHEMES,
+        default=scheme if defaults else None,
+        help="finite differences: one-sided (Eq 3) or centred (Eq 5)" + (hint if defaults else hint % scheme),
+    )
+    parser.add_argument(
+        "--boundary",
+        choices=_BOUNDARIES,
+        default=boundary if defaults else None,
+        help="boundary rule: wrap (Eq 8/11), extrapolate (Eq 7/10), duplicate (Eq 9), free"
+        + (hint if defaults else hint % boundary),
+    )
+    parser.add_argument(
+        "--scale",
+        type=_scale_arg,
+        default=scale if defaults else None,
+        metavar="S[,SY]",
+        help="the scales σx, σy multiplying the differences (Eq 4, 6); the seed's "
+        "example uses 4" + (" (default: %s)" if defaults else hint) % _format_scale(scale),
+    )
 
 
 def _add_reading(parser) -> None:
-    parser.add_argument("--layout", choices=_LAYOUTS, default="auto",
-                        help="channels: rgb, rg (x, y as in BC5) or ag (x in alpha, y in green as in "
-                        "DXT5nm); z is rebuilt for two-channel maps (default: %(default)s)")
-    parser.add_argument("--range", choices=_RANGES, default="auto",
-                        help="float maps: unit (colour 0..1) or signed (raw -1..1) (default: %(default)s)")
-    parser.add_argument("--mask", default="none", metavar="none|alpha|FILE",
-                        help="pixels that belong to the map: alpha (opaque pixels) or an image whose "
-                        "nonzero pixels (first channel) are inside; the background outside is left "
-                        "out of every decision and of the reconstruction (default: %(default)s)")
+    parser.add_argument(
+        "--layout",
+        choices=_LAYOUTS,
+        default="auto",
+        help="channels: rgb, rg (x, y as in BC5) or ag (x in alpha, y in green as in "
+        "DXT5nm); z is rebuilt for two-channel maps (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--range",
+        choices=_RANGES,
+        default="auto",
+        help="float maps: unit (colour 0..1) or signed (raw -1..1) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--mask",
+        default="none",
+        metavar="none|alpha|FILE",
+        help="pixels that belong to the map: alpha (opaque pixels) or an image whose "
+        "nonzero pixels (first channel) are inside; the background outside is left "
+        "out of every decision and of the reconstruction (default: %(default)s)",
+    )
 
 
 def _add_height_options(parser) -> None:
     _add_reading(parser)
-    parser.add_argument("--rounding", choices=_ROUNDINGS, default=None,
-                        help="how the maker quantized 8/16-bit maps: truncate (the seed's) or round "
-                        "(glTF, Blender, Unity) (default: recorded in the file, else truncate)")
-    parser.add_argument("--convention", type=_convention_or_auto, default="auto",
-                        metavar="NAME|SPEC|auto",
-                        help="opengl, directx, seed, a spec such as y-x+z+, or auto: recorded in the "
-                        "file, else detected from the map (default: %(default)s)")
-    parser.add_argument("--prior", choices=tuple(_PRIORS), default="x+",
-                        help="for auto: flipping both x and y gives the map of -h, which no data can "
-                        "tell apart; x+ picks opengl/directx, x- the seed's left-handed reading "
-                        "(default: %(default)s)")
+    parser.add_argument(
+        "--rounding",
+        choices=_ROUNDINGS,
+        default=None,
+        help="how the maker quantized 8/16-bit maps: truncate (the seed's) or round "
+        "(glTF, Blender, Unity) (default: recorded in the file, else truncate)",
+    )
+    parser.add_argument(
+        "--convention",
+        type=_convention_or_auto,
+        default="auto",
+        metavar="NAME|SPEC|auto",
+        help="opengl, directx, seed, a spec such as y-x+z+, or auto: recorded in the "
+        "file, else detected from the map (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--prior",
+        choices=tuple(_PRIORS),
+        default="x+",
+        help="for auto: flipping both x and y gives the map of -h, which no data can "
+        "tell apart; x+ picks opengl/directx, x- the seed's left-handed reading "
+        "(default: %(default)s)",
+    )
     _add_discretization(parser, defaults=False)
-    parser.add_argument("--method", type=_METHOD, default="auto", metavar="METHOD",
-                        help="reconstruction method: auto (the exact transform where one solves the "
-                        "problem, else cg) or a name of heightrecon.METHODS (default: %(default)s)")
-    parser.add_argument("--normalize", action="store_true",
-                        help="rescale the heights to 0..1 before writing")
-    parser.add_argument("--bits", type=int, choices=(8, 16), default=16,
-                        help="bits of a PNG height image (default: %(default)s)")
+    parser.add_argument(
+        "--method",
+        type=_METHOD,
+        default="auto",
+        metavar="METHOD",
+        help="reconstruction method: auto (the exact transform where one solves the "
+        "problem, else cg) or a name of heightrecon.METHODS (default: %(default)s)",
+    )
+    parser.add_argument("--normalize", action="store_true", help="rescale the heights to 0..1 before writing")
+    parser.add_argument(
+        "--bits", type=int, choices=(8, 16), default=16, help="bits of a PNG height image (default: %(default)s)"
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
 
 
@@ -525,8 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
     debug = argparse.ArgumentParser(add_help=False)
-    debug.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                       help="show Python tracebacks on errors")
+    debug.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show Python tracebacks on errors"
+    )
     parser = _Parser(
         prog="heightrecon",
         description="Reconstruct height fields from normal maps with the discretization that made them.",
@@ -535,9 +616,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"heightrecon {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def command(name: str, run, summary: str, description: str, reads: tuple[str, str] | None = None,
-                writes: str | None = None, metavars: tuple[str | None, str | None] = (None, None)
-                ) -> argparse.ArgumentParser:
+    def command(
+        name: str,
+        run,
+        summary: str,
+        description: str,
+        reads: tuple[str, str] | None = None,
+        writes: str | None = None,
+        metavars: tuple[str | None, str | None] = (None, None),
+    ) -> argparse.ArgumentParser:
         """A subcommand that reads the positional `reads` (name, help) and, given `writes`, the
         file or folder named by -o; `metavars` names the two in the usage line."""
         made = sub.add_parser(name, parents=[debug], help=summary, description=description)
@@ -548,61 +635,108 @@ def build_parser() -> argparse.ArgumentParser:
         made.set_defaults(run=run)
         return made
 
-    normals = command("normals", _normals, "height image -> normal map",
+    normals = command(
+        "normals",
+        _normals,
+        "height image -> normal map",
         "Make a normal map from a height image (one channel; a colour image is turned "
         "into its intensity, as in the seed's example). Heights of 16-bit PNGs written by "
         "heightrecon are read with their recorded offset and scale.",
-        ("height", "height image (.png, .tif, .exr, .npy)"), "normal map to write (.png, .tif, .exr, .npy)")
+        ("height", "height image (.png, .tif, .exr, .npy)"),
+        "normal map to write (.png, .tif, .exr, .npy)",
+    )
     _add_discretization(normals, defaults=True)
-    normals.add_argument("--convention", type=_convention_arg, default="opengl", metavar="NAME|SPEC",
-                         help="opengl, directx, seed or a spec such as y-x+z+ (default: %(default)s)")
-    normals.add_argument("--bits", type=int, choices=(8, 16), default=8,
-                         help="bits per channel of PNG/TIFF maps (default: %(default)s)")
-    normals.add_argument("--rounding", choices=_ROUNDINGS, default="truncate",
-                         help="quantization: truncate (the seed's) or round (glTF, Blender, Unity) "
-                         "(default: %(default)s)")
-    normals.add_argument("--range", choices=tuple(r for r in _RANGES if r != "auto"), default="unit",
-                         help="EXR maps: colour 0..1 or raw -1..1 (default: %(default)s)")
+    normals.add_argument(
+        "--convention",
+        type=_convention_arg,
+        default="opengl",
+        metavar="NAME|SPEC",
+        help="opengl, directx, seed or a spec such as y-x+z+ (default: %(default)s)",
+    )
+    normals.add_argument(
+        "--bits", type=int, choices=(8, 16), default=8, help="bits per channel of PNG/TIFF maps (default: %(default)s)"
+    )
+    normals.add_argument(
+        "--rounding",
+        choices=_ROUNDINGS,
+        default="truncate",
+        help="quantization: truncate (the seed's) or round (glTF, Blender, Unity) (default: %(default)s)",
+    )
+    normals.add_argument(
+        "--range",
+        choices=tuple(r for r in _RANGES if r != "auto"),
+        default="unit",
+        help="EXR maps: colour 0..1 or raw -1..1 (default: %(default)s)",
+    )
     normals.add_argument("--overwrite", action="store_true", help="replace an existing output file")
 
-    height = command("height", _height, "normal map -> height image",
+    height = command(
+        "height",
+        _height,
+        "normal map -> height image",
         "Reconstruct the height field of a normal map and write it as a 16-bit PNG "
         "(offset and scale recorded), float EXR/TIFF or .npy. Prints what was detected, the "
         "solver status and the residuals.",
-        ("map", "normal map (.png, .tif, .exr, .npy)"), "height image to write")
+        ("map", "normal map (.png, .tif, .exr, .npy)"),
+        "height image to write",
+    )
     _add_height_options(height)
 
-    info = command("info", _info, "describe an image file",
+    info = command(
+        "info",
+        _info,
+        "describe an image file",
         "Size, channels, type, encoding guess, detected convention and fraction of "
         "invalid pixels of a normal map; range and scaling of a height image.",
-        ("file", "image (.png, .tif, .exr, .npy)"))
+        ("file", "image (.png, .tif, .exr, .npy)"),
+    )
     _add_reading(info)
-    info.add_argument("--scheme", choices=_SCHEMES, default=None,
-                      help="scheme assumed by the detection (default: recorded in the file, else "
-                      f"{_normal_map.DEFAULT_SCHEME})")
-    info.add_argument("--boundary", choices=_BOUNDARIES, default=None,
-                      help="boundary assumed by the detection (default: recorded in the file, else "
-                      f"{_normal_map.DEFAULT_BOUNDARY})")
+    info.add_argument(
+        "--scheme",
+        choices=_SCHEMES,
+        default=None,
+        help=f"scheme assumed by the detection (default: recorded in the file, else {_normal_map.DEFAULT_SCHEME})",
+    )
+    info.add_argument(
+        "--boundary",
+        choices=_BOUNDARIES,
+        default=None,
+        help=f"boundary assumed by the detection (default: recorded in the file, else {_normal_map.DEFAULT_BOUNDARY})",
+    )
 
-    batch = command("batch", _batch, "every normal map in a folder -> height images",
+    batch = command(
+        "batch",
+        _batch,
+        "every normal map in a folder -> height images",
         "Reconstruct every normal map in IN_DIR into OUT_DIR/<name>_height.<format> "
         "(OUT_DIR is created if missing). A bad file is reported and skipped; the exit status is 1 "
         "if any failed.",
-        ("in_dir", "folder of normal maps"), "folder for the heights", ("IN_DIR", "OUT_DIR"))
-    batch.add_argument("--format", choices=_FORMATS, default="png",
-                       help="height file format (default: %(default)s)")
+        ("in_dir", "folder of normal maps"),
+        "folder for the heights",
+        ("IN_DIR", "OUT_DIR"),
+    )
+    batch.add_argument("--format", choices=_FORMATS, default="png", help="height file format (default: %(default)s)")
     batch.add_argument("-v", "--verbose", action="store_true", help="print the full report of each map")
-    batch.add_argument("-q", "--quiet", action="store_true",
-                       help="no progress bar (there is none either when stderr is not a terminal)")
+    batch.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no progress bar (there is none either when stderr is not a terminal)",
+    )
     _add_height_options(batch)
 
-    demo = command("demo", _demo, "run the main job on built-in procedural bricks",
+    demo = command(
+        "demo",
+        _demo,
+        "run the main job on built-in procedural bricks",
         "Make an 8-bit normal map of procedural bricks the seed's way, reconstruct it, "
         "print the errors and write the normal map (with its settings recorded) and 16-bit height "
-        "PNGs.")
+        "PNGs.",
+    )
     demo.add_argument("--out", default="heightrecon-demo", help="output folder (default: %(default)s)")
-    demo.add_argument("--size", type=_size_arg, default=256,
-                      help="image size in pixels, at least 3 (default: %(default)s)")
+    demo.add_argument(
+        "--size", type=_size_arg, default=256, help="image size in pixels, at least 3 (default: %(default)s)"
+    )
     demo.add_argument("--overwrite", action="store_true", help="replace existing output files")
     return parser
 
@@ -663,8 +797,12 @@ def _run(argv) -> int:
     except Exception as error:  # a bug: say so in one line; --debug shows where
         if debug:
             traceback.print_exc()
-        print(f"heightrecon: error: internal error ({type(error).__name__}: {error}); please "
-              "report it with the output of --debug.", file=sys.stderr, flush=True)
+        print(
+            f"heightrecon: error: internal error ({type(error).__name__}: {error}); please "
+            "report it with the output of --debug.",
+            file=sys.stderr,
+            flush=True,
+        )
         return EXIT_INTERNAL_ERROR
 
 

@@ -60,7 +60,7 @@ class Convention:
     @property
     def spec(self) -> str:
         """The spec string, e.g. ``"x+y-z+"``."""
-        return "".join(_AXES[a] + ("+" if s > 0 else "-") for a, s in zip(self.axes, self.signs))
+        return "".join(_AXES[a] + ("+" if s > 0 else "-") for a, s in zip(self.axes, self.signs, strict=True))
 
     @property
     def name(self) -> str:
@@ -79,24 +79,26 @@ class Convention:
         """``(sx, sy)``: the signs of x and y, which `discretization` turns into handedness and y axis."""
         return self.sign(0), self.sign(1)
 
-    def flipped(self) -> "Convention":
+    def flipped(self) -> Convention:
         """The same channel order with both x and y signs flipped: the map of ``-h``."""
-        signs = tuple(-s if a < 2 else s for a, s in zip(self.axes, self.signs))
+        signs = tuple(-s if a < 2 else s for a, s in zip(self.axes, self.signs, strict=True))
         return Convention(self.axes, signs)
 
-    def discretization(self, scheme: str = "centred", boundary: str = "wrap",
-                       scale=None, *, spacing=None) -> Discretization:
+    def discretization(
+        self, scheme: str = "centred", boundary: str = "wrap", scale=None, *, spacing=None
+    ) -> Discretization:
         """The `Discretization` of a map in this convention made by `scheme`, `boundary`, `scale`.
 
         ``left_handed = (sx == -1)``, ``y_axis = "up" if sx * sy == 1 else "down"``; the x/y signs
         are applied through it, not to the data.
         """
         sx, sy = self.sign_pair
-        return Discretization(scheme, boundary, scale, spacing=spacing, left_handed=sx == -1,
-                              y_axis="up" if sx * sy == 1 else "down")
+        return Discretization(
+            scheme, boundary, scale, spacing=spacing, left_handed=sx == -1, y_axis="up" if sx * sy == 1 else "down"
+        )
 
     @classmethod
-    def from_discretization(cls, disc: Discretization, axes=(0, 1, 2)) -> "Convention":
+    def from_discretization(cls, disc: Discretization, axes=(0, 1, 2)) -> Convention:
         """The convention whose `discretization` has `disc`'s handedness and y axis."""
         sx = -1 if disc.left_handed else 1
         sy = sx if disc.y_up else -sx
@@ -148,8 +150,16 @@ PRESETS: dict[str, Convention] = {
 }
 
 #: Other names for the presets.
-ALIASES = {"gl": "opengl", "gltf": "opengl", "blender": "opengl", "unity": "opengl",
-           "godot": "opengl", "dx": "directx", "unreal": "directx", "eberly": "seed"}
+ALIASES = {
+    "gl": "opengl",
+    "gltf": "opengl",
+    "blender": "opengl",
+    "unity": "opengl",
+    "godot": "opengl",
+    "dx": "directx",
+    "unreal": "directx",
+    "eberly": "seed",
+}
 
 
 def as_convention(value) -> Convention:
@@ -157,8 +167,7 @@ def as_convention(value) -> Convention:
     if isinstance(value, Convention):
         return value
     if not isinstance(value, str):
-        raise ValueError(f"A convention is a name or spec string such as 'opengl' or 'x+y-z+'; "
-                         f"got {value!r}.")
+        raise ValueError(f"A convention is a name or spec string such as 'opengl' or 'x+y-z+'; got {value!r}.")
     key = value.strip().lower()
     key = ALIASES.get(key, key)
     return PRESETS[key] if key in PRESETS else _parse(value)
@@ -250,13 +259,16 @@ class Detection:
         if not np.isfinite(self.curl):
             return f"{self.convention} (flat map: nothing to detect; confidence 0)"
         second = self.candidates[1][1] if len(self.candidates) > 1 else float("nan")
-        return (f"{self.convention}, confidence {self.confidence:.2f} (curl ratio {self.curl:.2g} "
-                f"vs {second:.2g} for {self.candidates[1][0]}); equally the {self.alternative} map "
-                f"of the negated height")
+        return (
+            f"{self.convention}, confidence {self.confidence:.2f} (curl ratio {self.curl:.2g} "
+            f"vs {second:.2g} for {self.candidates[1][0]}); equally the {self.alternative} map "
+            f"of the negated height"
+        )
 
 
-def detect_convention(normals, *, scheme: str = "centred", boundary: str = "wrap", scale=None,
-                      valid=None, x_sign: int = 1) -> Detection:
+def detect_convention(
+    normals, *, scheme: str = "centred", boundary: str = "wrap", scale=None, valid=None, x_sign: int = 1
+) -> Detection:
     """Pick the convention whose slopes are most integrable (smallest `curl_ratio`).
 
     `normals` ``(H, W, 3)`` are in stored channel order (as `heightrecon.io.read_normal_map`
@@ -287,7 +299,7 @@ def detect_convention(normals, *, scheme: str = "centred", boundary: str = "wrap
         arranged = conv.channels_to_axes(n)
         results.append((conv, curl_ratio(arranged, disc, ok)))
     # Prefer, on ties, the usual order: the given channel order and the opengl/directx presets.
-    results.sort(key=lambda item: (np.inf if not np.isfinite(item[1]) else item[1]))
+    results.sort(key=lambda item: np.inf if not np.isfinite(item[1]) else item[1])
     best, ratio = results[0]
     second = results[1][1]
     if np.isfinite(ratio) and np.isfinite(second) and second > 0:

@@ -35,8 +35,12 @@ _STORABLE = {
     ".tiff": (np.uint8, np.uint16, np.float32),
     ".exr": (np.float16, np.float32),
 }
-_OIIO_TYPES = {np.dtype(np.uint8): oiio.UINT8, np.dtype(np.uint16): oiio.UINT16,
-               np.dtype(np.float16): oiio.HALF, np.dtype(np.float32): oiio.FLOAT}
+_OIIO_TYPES = {
+    np.dtype(np.uint8): oiio.UINT8,
+    np.dtype(np.uint16): oiio.UINT16,
+    np.dtype(np.float16): oiio.HALF,
+    np.dtype(np.float32): oiio.FLOAT,
+}
 
 #: Metadata keys heightrecon records in the files it writes.
 OFFSET_KEY, SCALE_KEY = "heightrecon:offset", "heightrecon:scale"
@@ -46,10 +50,20 @@ SCHEME_KEY, BOUNDARY_KEY, SIGMA_KEY = "heightrecon:scheme", "heightrecon:boundar
 _DESCRIPTION_START = "heightrecon metadata\n"
 
 #: The names that `heightrecon._normal_map` defines and this module still offers (see `__getattr__`).
-_MEANING = frozenset({
-    "HeightImage", "NormalMap", "NormalMapWarning", "Z_MIN", "normal_map_from_pixels",
-    "quantize_height", "read_height", "read_normal_map", "write_height", "write_normal_map",
-})
+_MEANING = frozenset(
+    {
+        "HeightImage",
+        "NormalMap",
+        "NormalMapWarning",
+        "Z_MIN",
+        "normal_map_from_pixels",
+        "quantize_height",
+        "read_height",
+        "read_normal_map",
+        "write_height",
+        "write_normal_map",
+    }
+)
 
 
 def __getattr__(name: str):
@@ -83,8 +97,7 @@ def suffix_of(path) -> str:
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
         raise ValueError(
-            f"{path}: unsupported file type {path.suffix or '(no suffix)'!r}; use one of "
-            f"{', '.join(SUFFIXES)}."
+            f"{path}: unsupported file type {path.suffix or '(no suffix)'!r}; use one of {', '.join(SUFFIXES)}."
         )
     return suffix
 
@@ -146,8 +159,10 @@ def _read_oiio(path: Path) -> tuple[np.ndarray, dict]:
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]
     if pixels.shape != (spec.height, spec.width, spec.nchannels):
-        raise ValueError(f"{path}: read {pixels.shape} pixels but the header says "
-                         f"{(spec.height, spec.width, spec.nchannels)}; the file is damaged.")
+        raise ValueError(
+            f"{path}: read {pixels.shape} pixels but the header says "
+            f"{(spec.height, spec.width, spec.nchannels)}; the file is damaged."
+        )
     return pixels, info
 
 
@@ -234,8 +249,10 @@ def _check_storable(path: Path, suffix: str, dtype: np.dtype) -> None:
     allowed = _STORABLE[suffix]
     if dtype.type not in allowed:
         names = ", ".join(np.dtype(t).name for t in allowed)
-        raise ValueError(f"{path}: {suffix} files store {names} pixels, not {dtype}; convert first "
-                         "(write_height and write_normal_map do it for you).")
+        raise ValueError(
+            f"{path}: {suffix} files store {names} pixels, not {dtype}; convert first "
+            "(write_height and write_normal_map do it for you)."
+        )
 
 
 def _write_oiio(tmp: str, spec: oiio.ImageSpec, pixels: np.ndarray, path: Path) -> None:
@@ -274,7 +291,7 @@ def _description_attributes(info: dict) -> dict:
     text = str(info.get("ImageDescription", ""))
     if not text.startswith(_DESCRIPTION_START):
         return {}
-    pairs = (line.split("=", 1) for line in text[len(_DESCRIPTION_START):].splitlines() if "=" in line)
+    pairs = (line.split("=", 1) for line in text[len(_DESCRIPTION_START) :].splitlines() if "=" in line)
     return {k: v for k, v in pairs if k.startswith("heightrecon:")}
 
 
@@ -285,8 +302,7 @@ def _umask() -> int:
 
 
 #: What `os.link` raises where the file system has no hard links.
-_NO_HARD_LINKS = {errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EMLINK, errno.ENOSYS,
-                  errno.EXDEV}
+_NO_HARD_LINKS = {errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EMLINK, errno.ENOSYS, errno.EXDEV}
 
 
 def _existing_ancestor(path: Path) -> Path:
@@ -317,8 +333,9 @@ def check_writable(path, *, overwrite: bool = False) -> Path:
     try:
         fd, probe = tempfile.mkstemp(prefix=f".{path.stem}-", dir=folder)
     except OSError as error:
-        raise ValueError(f"{path}: cannot write into the folder {folder} "
-                         f"({error.strerror or error}); choose another path.") from None
+        raise ValueError(
+            f"{path}: cannot write into the folder {folder} ({error.strerror or error}); choose another path."
+        ) from None
     os.close(fd)
     os.unlink(probe)
     return path
@@ -358,8 +375,10 @@ def _publish_by_placeholder(tmp: str, path: Path) -> None:
 
 
 def _lost_race(path: Path) -> ValueError:
-    return ValueError(f"{path}: file exists (another program created it while this one was "
-                      "working; it was kept); pass overwrite=True to replace it.")
+    return ValueError(
+        f"{path}: file exists (another program created it while this one was "
+        "working; it was kept); pass overwrite=True to replace it."
+    )
 
 
 def _storable(path: Path, suffix: str, pixels) -> np.ndarray:
@@ -367,8 +386,9 @@ def _storable(path: Path, suffix: str, pixels) -> np.ndarray:
     pixels = np.ascontiguousarray(pixels)
     if suffix == ".npy":
         if pixels.dtype.kind not in "uif" or pixels.ndim not in (2, 3):
-            raise ValueError(f"{path}: expected a numeric (H, W) or (H, W, C) array; got "
-                             f"{pixels.dtype} {pixels.shape}.")
+            raise ValueError(
+                f"{path}: expected a numeric (H, W) or (H, W, C) array; got {pixels.dtype} {pixels.shape}."
+            )
         return pixels
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]  # OpenImageIO writes a 2-D array wrongly
@@ -391,8 +411,7 @@ def _image_spec(suffix: str, pixels: np.ndarray, attributes: dict | None) -> oii
     return spec
 
 
-def write_image(path, pixels: np.ndarray, *, overwrite: bool = False,
-                attributes: dict | None = None) -> Path:
+def write_image(path, pixels: np.ndarray, *, overwrite: bool = False, attributes: dict | None = None) -> Path:
     """Write `pixels` ``(H, W)`` or ``(H, W, C)`` to `path` at their own type, atomically.
 
     The image goes to a temporary file in the same folder, moved into place once complete, so an

@@ -37,8 +37,9 @@ def gaussian_bumps(shape, *, seed=0, count=6, width=0.08):
     rng = np.random.default_rng(seed)
     x, y = _grid(shape, periodic=False)
     h = np.zeros(x.shape)
-    for cx, cy, a in zip(rng.uniform(0.15, 0.85, count), rng.uniform(0.15, 0.85, count),
-                         rng.uniform(-1, 1, count)):
+    for cx, cy, a in zip(
+        rng.uniform(0.15, 0.85, count), rng.uniform(0.15, 0.85, count), rng.uniform(-1, 1, count), strict=True
+    ):
         h += a * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * width**2))
     return _as_float(h)
 
@@ -47,9 +48,11 @@ def peaks(shape):
     """The classic "peaks" function on ``[-3, 3]²``, scaled to a height range of about 1."""
     x, y = _grid(shape, periodic=False)
     x, y = 6 * x - 3, 6 * y - 3
-    z = (3 * (1 - x) ** 2 * np.exp(-(x**2) - (y + 1) ** 2)
-         - 10 * (x / 5 - x**3 - y**5) * np.exp(-(x**2) - y**2)
-         - np.exp(-((x + 1) ** 2) - y**2) / 3)
+    z = (
+        3 * (1 - x) ** 2 * np.exp(-(x**2) - (y + 1) ** 2)
+        - 10 * (x / 5 - x**3 - y**5) * np.exp(-(x**2) - y**2)
+        - np.exp(-((x + 1) ** 2) - y**2) / 3
+    )
     return _as_float(z / 16)
 
 

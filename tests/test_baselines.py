@@ -99,8 +99,11 @@ def test_baselines_keep_float32():
 
 @pytest.mark.parametrize(
     "disc",
-    [hr.Discretization("one-sided", "wrap", 3.0), hr.seed_example(),
-     hr.Discretization("centred", "wrap", 2.0, y_axis="down")],
+    [
+        hr.Discretization("one-sided", "wrap", 3.0),
+        hr.seed_example(),
+        hr.Discretization("centred", "wrap", 2.0, y_axis="down"),
+    ],
 )
 def test_pixel_gradients_are_derivatives_per_pixel(x64, disc):
     rng = np.random.default_rng(2)

@@ -73,9 +73,13 @@ def test_every_setting_matters():
     with jax.enable_x64(False):
         heights = hr.intensity(rgb)[tile, tile]
         seed = hr.seed_example()
-        others = (seed.replace(y_axis="down"), seed.replace(left_handed=False),
-                  seed.replace(scale=2.0), seed.replace(scheme="one-sided"))
-        for other, normals in zip(others, _each_normals(heights, others)):
+        others = (
+            seed.replace(y_axis="down"),
+            seed.replace(left_handed=False),
+            seed.replace(scale=2.0),
+            seed.replace(scheme="one-sided"),
+        )
+        for other, normals in zip(others, _each_normals(heights, others), strict=True):
             codes = np.asarray(hr.encode(normals, bits=8, rounding="truncate"))
             mismatch = np.mean(codes[1:-1, 1:-1] != expected[tile, tile, :3][1:-1, 1:-1])
             assert mismatch > 0.1, other

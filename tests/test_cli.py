@@ -32,7 +32,10 @@ def _raw_map(path, convention="opengl", bits=8):
     return path
 
 
-def _rmse(h, truth, disc=hr.Discretization("centred", "wrap", 4.0)):
+SEED_RULE = hr.Discretization("centred", "wrap", 4.0)
+
+
+def _rmse(h, truth, disc=SEED_RULE):
     """RMSE after removing the free constants (the checkerboards of centred wrap-around)."""
     return float(hr.rmse_modulo_null_space(h, truth, disc))
 
@@ -48,7 +51,7 @@ def _one_error_line(err):
 @pytest.mark.parametrize("command", [[], ["normals"], ["height"], ["info"], ["batch"], ["demo"]])
 def test_help_on_every_subcommand(capsys, command):
     with pytest.raises(SystemExit) as exit_:
-        main(command + ["--help"])
+        main([*command, "--help"])
     assert exit_.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith("usage: heightrecon")
@@ -68,9 +71,29 @@ def test_normals_reproduces_the_authors_map_byte_for_byte(tmp_path, capsys):
 
 def test_normals_then_height_round_trip_uses_the_recorded_settings(tmp_path, capsys):
     io.write_height(tmp_path / "h.png", _truth())
-    assert main(["normals", str(tmp_path / "h.png"), "-o", str(tmp_path / "n.png"), "--bits", "16",
-                 "--rounding", "round", "--scheme", "one-sided", "--boundary", "free",
-                 "--scale", "2", "--convention", "directx"]) == 0
+    assert (
+        main(
+            [
+                "normals",
+                str(tmp_path / "h.png"),
+                "-o",
+                str(tmp_path / "n.png"),
+                "--bits",
+                "16",
+                "--rounding",
+                "round",
+                "--scheme",
+                "one-sided",
+                "--boundary",
+                "free",
+                "--scale",
+                "2",
+                "--convention",
+                "directx",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "back.exr")]) == 0
     out = capsys.readouterr().out
@@ -84,8 +107,7 @@ def test_normals_then_height_round_trip_uses_the_recorded_settings(tmp_path, cap
     assert np.sqrt(np.mean(error**2)) < 1e-3
 
 
-@pytest.mark.parametrize("convention, sign", [("opengl", 1), ("directx", 1), ("seed", -1),
-                                              ("y-x+z+", 1)])
+@pytest.mark.parametrize("convention, sign", [("opengl", 1), ("directx", 1), ("seed", -1), ("y-x+z+", 1)])
 def test_height_detects_the_convention(tmp_path, capsys, convention, sign):
     _raw_map(tmp_path / "n.png", convention)
     assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.png"), "--scale", "4"]) == 0
@@ -99,8 +121,9 @@ def test_height_detects_the_convention(tmp_path, capsys, convention, sign):
 
 def test_height_prior_picks_the_other_sign_pair(tmp_path, capsys):
     _raw_map(tmp_path / "n.png", "seed")
-    assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.npy"), "--scale", "4",
-                 "--prior", "x-"]) == 0
+    assert (
+        main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.npy"), "--scale", "4", "--prior", "x-"]) == 0
+    )
     assert "detected convention: seed (x-y-z+)" in capsys.readouterr().out
     assert _rmse(io.read_height(tmp_path / "h.npy").height, _truth()) < 0.01
 
@@ -108,8 +131,21 @@ def test_height_prior_picks_the_other_sign_pair(tmp_path, capsys):
 def test_height_of_a_two_channel_map(tmp_path, capsys):
     n = np.asarray(hr.normals_from_height(_truth(), hr.Discretization("centred", "wrap", 4.0, y_axis="up")))
     io.write_image(tmp_path / "rg.png", np.asarray(hr.encode(n, bits=16))[..., :2])
-    assert main(["height", str(tmp_path / "rg.png"), "-o", str(tmp_path / "h.png"), "--scale", "4",
-                 "--convention", "opengl"]) == 0
+    assert (
+        main(
+            [
+                "height",
+                str(tmp_path / "rg.png"),
+                "-o",
+                str(tmp_path / "h.png"),
+                "--scale",
+                "4",
+                "--convention",
+                "opengl",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "layout rg" in out and "z rebuilt" in out
     assert _rmse(io.read_height(tmp_path / "h.png").height, _truth()) < 1e-4
@@ -120,8 +156,19 @@ def test_height_with_a_mask_file(tmp_path, capsys):
     mask = np.full(SHAPE, 255, np.uint8)
     mask[10:14, 5:9] = 0
     io.write_image(tmp_path / "mask.png", mask)
-    code = main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.png"), "--scale", "4",
-                 "--mask", str(tmp_path / "mask.png"), "--normalize"])
+    code = main(
+        [
+            "height",
+            str(tmp_path / "n.png"),
+            "-o",
+            str(tmp_path / "h.png"),
+            "--scale",
+            "4",
+            "--mask",
+            str(tmp_path / "mask.png"),
+            "--normalize",
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "16 of 896 pixels unusable" in captured.out
@@ -132,8 +179,10 @@ def test_height_with_a_mask_file(tmp_path, capsys):
 def test_mask_of_the_wrong_size(tmp_path, capsys):
     _raw_map(tmp_path / "n.png")
     io.write_image(tmp_path / "mask.png", np.zeros((4, 4), np.uint8))
-    assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.png"),
-                 "--mask", str(tmp_path / "mask.png")]) == 2
+    assert (
+        main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.png"), "--mask", str(tmp_path / "mask.png")])
+        == 2
+    )
     assert "the mask is 4 x 4 but the map is 28 x 32" in _one_error_line(capsys.readouterr().err)
 
 
@@ -162,7 +211,7 @@ def test_info_on_a_normal_map(tmp_path, capsys):
 
 def test_info_counts_invalid_pixels(tmp_path, capsys):
     codes = np.array(io.read_image(_raw_map(tmp_path / "n.png")))
-    alpha = np.full(SHAPE + (1,), 255, np.uint8)
+    alpha = np.full((*SHAPE, 1), 255, np.uint8)
     alpha[:2] = 0
     io.write_image(tmp_path / "a.png", np.concatenate([codes, alpha], -1), overwrite=True)
     assert main(["info", str(tmp_path / "a.png")]) == 0
@@ -207,8 +256,7 @@ def test_corrupt_exr(tmp_path, capsys):
 
 def test_bad_convention(tmp_path, capsys):
     io.write_height(tmp_path / "h.png", _truth())
-    assert main(["normals", str(tmp_path / "h.png"), "-o", str(tmp_path / "n.png"),
-                 "--convention", "x+y+"]) == 2
+    assert main(["normals", str(tmp_path / "h.png"), "-o", str(tmp_path / "n.png"), "--convention", "x+y+"]) == 2
     assert "Unknown convention 'x+y+'" in _one_error_line(capsys.readouterr().err)
 
 
@@ -227,7 +275,7 @@ def test_existing_output_is_not_overwritten(tmp_path, capsys, command):
     assert main(args) == 2
     assert f"{target}: file exists; pass --overwrite to replace it." in _one_error_line(capsys.readouterr().err)
     assert (tmp_path / target).read_bytes() == before
-    assert main(args + ["--overwrite"]) == 0
+    assert main([*args, "--overwrite"]) == 0
     assert (tmp_path / target).read_bytes() != before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["h.png", "n.png"]
 
@@ -253,8 +301,7 @@ def test_batch_skips_a_bad_file_and_reports_it(tmp_path, capsys):
     # Run again: the outputs exist, so every map fails without --overwrite; with it, all but b.png.
     assert main(["batch", str(maps), "-o", str(out), "--scale", "4"]) == 1
     assert "batch: 0 of 3" in capsys.readouterr().out
-    assert main(["batch", str(maps), "-o", str(out), "--scale", "4", "--overwrite",
-                 "--format", "npy"]) == 1
+    assert main(["batch", str(maps), "-o", str(out), "--scale", "4", "--overwrite", "--format", "npy"]) == 1
     assert "batch: 2 of 3" in capsys.readouterr().out
 
 
@@ -292,8 +339,7 @@ def test_batch_progress_bar_on_a_terminal_only(tmp_path, capsys, monkeypatch, qu
 
 
 def _run(*args):
-    return subprocess.run([sys.executable, "-m", "heightrecon.cli", *args], capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "heightrecon.cli", *args], capture_output=True, text=True, timeout=300)
 
 
 def test_exit_code_and_no_traceback_in_a_real_process(tmp_path):
@@ -336,32 +382,38 @@ def test_readme_session_runs(tmp_path, monkeypatch, capsys):
     printed = {digits(line) for line in out.splitlines()}
     for line in "".join(shown).splitlines():
         assert digits(line) in printed, line
-    np.testing.assert_array_equal(io.read_image("bricks_normal.png"),
-                                  io.read_image(bricks_paths()[1])[..., :3])
+    np.testing.assert_array_equal(io.read_image("bricks_normal.png"), io.read_image(bricks_paths()[1])[..., :3])
     height = io.read_height("bricks_height.png").height
-    assert float(hr.rmse_modulo_null_space(height, io.read_height("bricks.png").height,
-                                           hr.seed_example())) < 1e-3
+    assert float(hr.rmse_modulo_null_space(height, io.read_height("bricks.png").height, hr.seed_example())) < 1e-3
 
 
 # ---------------------------------------------------------------------------------------------
 # Issue #14: words, checks before work, pipes, races and start-up time
 
 
-@pytest.mark.parametrize("library, flags", [
-    ("a.png: file exists; pass overwrite=True to replace it.",
-     "a.png: file exists; pass --overwrite to replace it."),
-    ("rounding 'truncate' (assumed: pass rounding='round' if the maker rounded)",
-     "rounding 'truncate' (assumed: pass --rounding round if the maker rounded)"),
-    ("alpha ignored (it varies: pass alpha='mask' to use it as a mask)",
-     "alpha ignored (it varies: pass --mask alpha to use it as a mask)"),
-    ("pass alpha='ignore' if alpha is not a mask", "pass --mask none if alpha is not a mask"),
-    ("(try layout='rg', layout='ag' or another value_range=)",
-     "(try --layout rg, --layout ag or another --range)"),
-    ("use method='cg' (or 'auto').", "use --method cg (or 'auto')."),
-    ("Use a larger image or scheme='one-sided'.", "Use a larger image or --scheme one-sided."),
-    ("Pass a positive number such as scale=1.0.", "Pass a positive number such as --scale 1.0."),
-    ("/maps/layout=rg.png: no such file.", "/maps/layout=rg.png: no such file."),
-])
+@pytest.mark.parametrize(
+    "library, flags",
+    [
+        (
+            "a.png: file exists; pass overwrite=True to replace it.",
+            "a.png: file exists; pass --overwrite to replace it.",
+        ),
+        (
+            "rounding 'truncate' (assumed: pass rounding='round' if the maker rounded)",
+            "rounding 'truncate' (assumed: pass --rounding round if the maker rounded)",
+        ),
+        (
+            "alpha ignored (it varies: pass alpha='mask' to use it as a mask)",
+            "alpha ignored (it varies: pass --mask alpha to use it as a mask)",
+        ),
+        ("pass alpha='ignore' if alpha is not a mask", "pass --mask none if alpha is not a mask"),
+        ("(try layout='rg', layout='ag' or another value_range=)", "(try --layout rg, --layout ag or another --range)"),
+        ("use method='cg' (or 'auto').", "use --method cg (or 'auto')."),
+        ("Use a larger image or scheme='one-sided'.", "Use a larger image or --scheme one-sided."),
+        ("Pass a positive number such as scale=1.0.", "Pass a positive number such as --scale 1.0."),
+        ("/maps/layout=rg.png: no such file.", "/maps/layout=rg.png: no such file."),
+    ],
+)
 def test_library_keywords_become_flags(library, flags):
     from heightrecon.cli import _in_flags
 
@@ -428,17 +480,50 @@ def test_info_takes_a_mask(tmp_path, capsys):
 def test_public_names_load_on_first_use():
     import heightrecon
 
-    names = {"AbstractMethod", "CG", "DCT", "FFT", "METHODS", "NotConvergedError", "Discretization",
-             "NullSpace", "Problem", "Reconstruction", "Telescoping", "choose_method", "conventions",
-             "compress", "decode", "decompress", "default_weight", "divergence", "encode",
-             "error_modulo_null_space", "gradient_matrix", "gradient_operator", "height_gradient",
-             "intensity", "io", "normals_from_height", "normals_from_slopes", "null_space",
-             "quantization_step", "reconstruct", "rmse_modulo_null_space", "seed_example",
-             "slopes_from_normals", "surfaces", "CheckerboardWarning", "HalfPrecisionWarning",
-             "NumericalPrecisionWarning", "SteepNormalsWarning"}
+    names = {
+        "AbstractMethod",
+        "CG",
+        "DCT",
+        "FFT",
+        "METHODS",
+        "NotConvergedError",
+        "Discretization",
+        "NullSpace",
+        "Problem",
+        "Reconstruction",
+        "Telescoping",
+        "choose_method",
+        "conventions",
+        "compress",
+        "decode",
+        "decompress",
+        "default_weight",
+        "divergence",
+        "encode",
+        "error_modulo_null_space",
+        "gradient_matrix",
+        "gradient_operator",
+        "height_gradient",
+        "intensity",
+        "io",
+        "normals_from_height",
+        "normals_from_slopes",
+        "null_space",
+        "quantization_step",
+        "reconstruct",
+        "rmse_modulo_null_space",
+        "seed_example",
+        "slopes_from_normals",
+        "surfaces",
+        "CheckerboardWarning",
+        "HalfPrecisionWarning",
+        "NumericalPrecisionWarning",
+        "SteepNormalsWarning",
+    }
     assert set(heightrecon.__all__) == names
     assert names <= set(dir(heightrecon))
-    from heightrecon import CG, io as io_module, reconstruct
+    from heightrecon import CG, reconstruct
+    from heightrecon import io as io_module
     from heightrecon._reconstruct import reconstruct as defined
     from heightrecon._solvers import CG as cg_class
 
@@ -469,9 +554,19 @@ assert not jax, jax
 def test_help_and_file_errors_do_not_import_jax(tmp_path):
     """`heightrecon --help` and a missing file answer at once (issue #14, item 13)."""
     io.write_image(tmp_path / "n.png", np.zeros((2, 2, 3), np.uint8))
-    done = subprocess.run([sys.executable, "-c", _NO_JAX, str(tmp_path / "missing.png"),
-                           str(tmp_path / "h.png"), str(tmp_path / "n.png")],
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _NO_JAX,
+            str(tmp_path / "missing.png"),
+            str(tmp_path / "h.png"),
+            str(tmp_path / "n.png"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     assert "usage: heightrecon height" in done.stdout
     assert _one_error_line(done.stderr).endswith("missing.png: no such file.")
@@ -493,12 +588,20 @@ def test_two_processes_writing_one_output(tmp_path):
     """Both start before either has written: one writes, the other fails and says so; nothing is
     silently replaced (issue #14, item 3)."""
     _raw_map(tmp_path / "n.png")
-    argv = [sys.executable, "-m", "heightrecon.cli", "height", str(tmp_path / "n.png"), "-o",
-            str(tmp_path / "same.png"), "--scale", "4"]
-    processes = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                 for _ in range(2)]
+    argv = [
+        sys.executable,
+        "-m",
+        "heightrecon.cli",
+        "height",
+        str(tmp_path / "n.png"),
+        "-o",
+        str(tmp_path / "same.png"),
+        "--scale",
+        "4",
+    ]
+    processes = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
     outputs = [p.communicate(timeout=300) for p in processes]
-    results = sorted((p.returncode, *output) for p, output in zip(processes, outputs))
+    results = sorted((p.returncode, *output) for p, output in zip(processes, outputs, strict=True))
     (won, out, _), (lost, _, err) = results
     assert (won, lost) == (0, 2), results
     assert f"wrote {tmp_path / 'same.png'}" in out

@@ -54,12 +54,15 @@ def test_presets_and_aliases():
     assert hash(conv) == hash(as_convention("y-x+z+"))
 
 
-@pytest.mark.parametrize("bad, message", [
-    ("opengll", "Unknown convention 'opengll'. Use a preset"),
-    ("x+x-z+", "must name each of x, y and z once"),
-    ("x+y-", "Unknown convention"),
-    (3, "A convention is a name or spec string"),
-])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ("opengll", "Unknown convention 'opengll'. Use a preset"),
+        ("x+x-z+", "must name each of x, y and z once"),
+        ("x+y-", "Unknown convention"),
+        (3, "A convention is a name or spec string"),
+    ],
+)
 def test_bad_convention(bad, message):
     with pytest.raises(ValueError, match=message):
         as_convention(bad)
@@ -113,7 +116,7 @@ def test_curl_vanishes_in_the_right_convention_only(scheme, boundary, name):
     stored, disc = _stored_map(conv, scheme, boundary)
     assert curl_ratio(conv.channels_to_axes(stored), disc) < 1e-5
     swapped = Convention((conv.axes[1], conv.axes[0], conv.axes[2]), conv.signs)
-    one_flipped = Convention(conv.axes, tuple(-s if a == 1 else s for a, s in zip(conv.axes, conv.signs)))
+    one_flipped = Convention(conv.axes, tuple(-s if a == 1 else s for a, s in zip(conv.axes, conv.signs, strict=True)))
     for wrong in (swapped, one_flipped):
         assert curl_ratio(wrong.channels_to_axes(stored), wrong.discretization(scheme, boundary, 2.0)) > 0.2
 
@@ -140,7 +143,7 @@ def test_detection_under_another_rule_still_finds_smooth_maps():
 
 
 def test_detection_on_quantized_maps():
-    stored, disc = _stored_map("directx", shape=(48, 40))
+    stored, _disc = _stored_map("directx", shape=(48, 40))
     codes = np.asarray(hr.encode(stored, bits=8))
     found = detect_convention(np.asarray(hr.decode(codes), np.float64))
     assert found.convention == PRESETS["directx"]
@@ -192,7 +195,6 @@ def test_detected_convention_reconstructs_the_height():
     nm = io.normal_map_from_pixels(stored.astype(np.float32))
     normals, valid = nm.arranged(found.convention)
     assert valid.all()
-    result = hr.reconstruct(normals, found.convention.discretization("one-sided", "wrap", 2.0),
-                            method="telescoping")
+    result = hr.reconstruct(normals, found.convention.discretization("one-sided", "wrap", 2.0), method="telescoping")
     rmse = hr.rmse_modulo_null_space(result.height, _surface((16, 12)), disc)
     assert float(rmse) < 1e-4

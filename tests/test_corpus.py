@@ -43,8 +43,16 @@ OBJECT = (_ROWS - 11.5) ** 2 + (_COLUMNS - 11.5) ** 2 < 8**2
 SCALE = ("--scale", "4")
 
 #: Text that only leaks from NumPy, JAX or Python internals.
-_LEAKS = ("Traceback", "RuntimeWarning", "encountered in", "DeprecationWarning", "jax.", "jaxlib",
-          "XlaRuntimeError", "Errno 30")
+_LEAKS = (
+    "Traceback",
+    "RuntimeWarning",
+    "encountered in",
+    "DeprecationWarning",
+    "jax.",
+    "jaxlib",
+    "XlaRuntimeError",
+    "Errno 30",
+)
 #: A temporary file's name as `tempfile.mkstemp` makes it (``.h-k3j_x9ab.png``).
 _TEMPORARY = re.compile(r"/\.[^/\s]+-[a-z0-9_]{8}(\.|\b)")
 
@@ -143,8 +151,7 @@ def text_file_named_png(tmp):
 @case
 def unsupported_extension(tmp):
     (tmp / "n.jpg").write_bytes(b"\xff\xd8\xff")
-    return Error(_height(tmp / "n.jpg", tmp / "h.png"), "n.jpg",
-                 ("unsupported file type '.jpg'", ".png, .tif"), True)
+    return Error(_height(tmp / "n.jpg", tmp / "h.png"), "n.jpg", ("unsupported file type '.jpg'", ".png, .tif"), True)
 
 
 @case
@@ -191,8 +198,11 @@ def _strip_map(path: Path, disc, strip=STRIP) -> str:
 
 @case
 def one_pixel(tmp):
-    return Error(_height(_png(tmp / "one.png", CODES[:1, :1]), tmp / "h.png"), "one.png",
-                 ("1 x 1 pixels", "a single sample", "use a map of at least 2 x 2 pixels"))
+    return Error(
+        _height(_png(tmp / "one.png", CODES[:1, :1]), tmp / "h.png"),
+        "one.png",
+        ("1 x 1 pixels", "a single sample", "use a map of at least 2 x 2 pixels"),
+    )
 
 
 @case
@@ -207,8 +217,7 @@ def one_row_strip(tmp):
 def one_row_strip_one_sided_free(tmp):
     disc = OPENGL.discretization("one-sided", "free", 4.0)
     source = _strip_map(tmp / "s.png", disc, STRIP[:, :80])  # not periodic: free ends
-    argv = _height(source, tmp / "h.npy", "--scheme", "one-sided", "--boundary", "free",
-                   "--convention", "opengl")
+    argv = _height(source, tmp / "h.npy", "--scheme", "one-sided", "--boundary", "free", "--convention", "opengl")
     return Result(argv, output=tmp / "h.npy", truth=STRIP[:, :80])
 
 
@@ -218,8 +227,9 @@ def one_column_strip_one_sided_free(tmp):
     source = _strip_map(tmp / "s.png", disc, STRIP.T[:80])
     argv = _height(source, tmp / "h.npy", "--scheme", "one-sided", "--boundary", "free")
     # Only y slopes: which way y points cannot be measured, and the command says so.
-    return Result(argv, output=tmp / "h.npy", truth=STRIP.T[:80],
-                  warns=("the convention cannot be told from this map",))
+    return Result(
+        argv, output=tmp / "h.npy", truth=STRIP.T[:80], warns=("the convention cannot be told from this map",)
+    )
 
 
 @case
@@ -230,14 +240,20 @@ def one_column_strip_duplicate(tmp):
 
 @case
 def two_row_strip_centred(tmp):
-    return Error(_height(_png(tmp / "s.png", CODES[:2]), tmp / "h.png"), "s.png",
-                 ("24 x 2 pixels", "centred differences need at least 3", "--scheme one-sided"))
+    return Error(
+        _height(_png(tmp / "s.png", CODES[:2]), tmp / "h.png"),
+        "s.png",
+        ("24 x 2 pixels", "centred differences need at least 3", "--scheme one-sided"),
+    )
 
 
 @case
 def two_by_two_centred(tmp):
-    return Error(_height(_png(tmp / "t.png", CODES[:2, :2]), tmp / "h.png"), "t.png",
-                 ("centred differences need at least 3", "pass --scheme one-sided"))
+    return Error(
+        _height(_png(tmp / "t.png", CODES[:2, :2]), tmp / "h.png"),
+        "t.png",
+        ("centred differences need at least 3", "pass --scheme one-sided"),
+    )
 
 
 @case
@@ -253,73 +269,84 @@ def two_by_two_one_sided(tmp):
 
 @case
 def all_black(tmp):
-    return Error(_height(_png(tmp / "k.png", np.zeros(SHAPE + (3,), np.uint8)), tmp / "h.png"),
-                 "k.png", ("do not decode to unit normals", "--layout"))
+    return Error(
+        _height(_png(tmp / "k.png", np.zeros((*SHAPE, 3), np.uint8)), tmp / "h.png"),
+        "k.png",
+        ("do not decode to unit normals", "--layout"),
+    )
 
 
 @case
 def all_white(tmp):
-    return Error(_height(_png(tmp / "w.png", np.full(SHAPE + (3,), 255, np.uint8)), tmp / "h.png"),
-                 "w.png", ("do not decode to unit normals", "--layout"))
+    return Error(
+        _height(_png(tmp / "w.png", np.full((*SHAPE, 3), 255, np.uint8)), tmp / "h.png"),
+        "w.png",
+        ("do not decode to unit normals", "--layout"),
+    )
 
 
 @case
 def constant_grey_128(tmp):
-    return Error(_height(_png(tmp / "g.png", np.full(SHAPE + (3,), 128, np.uint8)), tmp / "h.png"),
-                 "g.png", ("do not decode to unit normals",))
+    return Error(
+        _height(_png(tmp / "g.png", np.full((*SHAPE, 3), 128, np.uint8)), tmp / "h.png"),
+        "g.png",
+        ("do not decode to unit normals",),
+    )
 
 
 @case
 def grey_gradient(tmp):
     grey = np.repeat(np.linspace(0, 255, SHAPE[1]).astype(np.uint8)[None, :, None], SHAPE[0], 0)
-    return Error(_height(_png(tmp / "g.png", np.repeat(grey, 3, 2)), tmp / "h.png"), "g.png",
-                 ("do not decode to unit normals",))
+    return Error(
+        _height(_png(tmp / "g.png", np.repeat(grey, 3, 2)), tmp / "h.png"), "g.png", ("do not decode to unit normals",)
+    )
 
 
 @case
 def negative_z(tmp):
     codes = CODES.copy()
     codes[..., 2] = 255 - codes[..., 2]
-    return Error(_height(_png(tmp / "z.png", codes), tmp / "h.png"), "z.png",
-                 ("unit normals with z > 0",))
+    return Error(_height(_png(tmp / "z.png", codes), tmp / "h.png"), "z.png", ("unit normals with z > 0",))
 
 
 @case
 def height_image_given_as_normal_map(tmp):
     io.write_height(tmp / "h16.png", TRUTH)
-    return Error(_height(tmp / "h16.png", tmp / "h.png"), "h16.png",
-                 ("one channel is a height image", "heightrecon normals"))
+    return Error(
+        _height(tmp / "h16.png", tmp / "h.png"), "h16.png", ("one channel is a height image", "heightrecon normals")
+    )
 
 
 @case
 def colour_texture(tmp):
-    return Error(_height(bricks_paths()[0], tmp / "h.png"), "Bricks.png",
-                 ("do not decode to unit normals",))
+    return Error(_height(bricks_paths()[0], tmp / "h.png"), "Bricks.png", ("do not decode to unit normals",))
 
 
 @case
 def five_channels(tmp):
-    np.save(tmp / "five.npy", np.zeros(SHAPE + (5,), np.float32))
+    np.save(tmp / "five.npy", np.zeros((*SHAPE, 5), np.float32))
     return Error(_height(tmp / "five.npy", tmp / "h.png"), "five.npy", ("2 to 4 channels",))
 
 
 @case
 def huge_float_values(tmp):
-    np.save(tmp / "big.npy", np.full(SHAPE + (3,), 1e200))
-    return Error(_height(tmp / "big.npy", tmp / "h.png"), "big.npy",
-                 ("do not decode to unit normals", "--range"))
+    np.save(tmp / "big.npy", np.full((*SHAPE, 3), 1e200))
+    return Error(_height(tmp / "big.npy", tmp / "h.png"), "big.npy", ("do not decode to unit normals", "--range"))
 
 
 @case
 def signed_exr_read_as_unit(tmp):
     io.write_image(tmp / "s.exr", NORMALS.astype(np.float32))
-    return Error(_height(tmp / "s.exr", tmp / "h.png", "--range", "unit"), "s.exr",
-                 ("do not decode to unit normals", "--layout and --range"))
+    return Error(
+        _height(tmp / "s.exr", tmp / "h.png", "--range", "unit"),
+        "s.exr",
+        ("do not decode to unit normals", "--layout and --range"),
+    )
 
 
 @case
 def every_pixel_not_finite(tmp):
-    io.write_image(tmp / "nan.exr", np.full(SHAPE + (3,), np.nan, np.float32))
+    io.write_image(tmp / "nan.exr", np.full((*SHAPE, 3), np.nan, np.float32))
     return Error(_height(tmp / "nan.exr", tmp / "h.png"), "nan.exr", ("no pixel is finite",))
 
 
@@ -339,10 +366,9 @@ def sixteen_bit_png(tmp):
 
 @case
 def flat_map(tmp):
-    flat = np.zeros(SHAPE + (3,), np.uint8) + np.array([128, 128, 255], np.uint8)
+    flat = np.zeros((*SHAPE, 3), np.uint8) + np.array([128, 128, 255], np.uint8)
     out = tmp / "h.npy"
-    return Result(_height(_png(tmp / "f.png", flat), out), warns=("cannot be told",),
-                  says=("confidence 0",))
+    return Result(_height(_png(tmp / "f.png", flat), out), warns=("cannot be told",), says=("confidence 0",))
 
 
 @case
@@ -424,14 +450,12 @@ def telescoping_on_a_clean_float_map(tmp):
 
 @case
 def white_background_with_mask_file(tmp):
-    return _result(tmp, _png(tmp / "n.png", _background(255)), "--mask",
-                   _mask_file(tmp / "m.png"), where=OBJECT)
+    return _result(tmp, _png(tmp / "n.png", _background(255)), "--mask", _mask_file(tmp / "m.png"), where=OBJECT)
 
 
 @case
 def black_background_with_mask_file(tmp):
-    return _result(tmp, _png(tmp / "n.png", _background(0)), "--mask",
-                   _mask_file(tmp / "m.png"), where=OBJECT)
+    return _result(tmp, _png(tmp / "n.png", _background(0)), "--mask", _mask_file(tmp / "m.png"), where=OBJECT)
 
 
 @case
@@ -443,8 +467,11 @@ def white_background_rgba_alpha_mask(tmp):
 
 @case
 def white_background_without_mask(tmp):
-    return Error(_height(_png(tmp / "n.png", _background(255)), tmp / "h.png"), "n.png",
-                 ("do not decode to unit normals", "pass --mask FILE"))
+    return Error(
+        _height(_png(tmp / "n.png", _background(255)), tmp / "h.png"),
+        "n.png",
+        ("do not decode to unit normals", "pass --mask FILE"),
+    )
 
 
 @case
@@ -458,8 +485,7 @@ def white_background_rgba_without_mask(tmp):
 def info_with_alpha_as_the_mask(tmp):
     alpha = np.where(OBJECT, 255, 0).astype(np.uint8)[..., None]
     path = _png(tmp / "n.png", np.concatenate([_background(0), alpha], -1))
-    return Result(["info", path, "--mask", "alpha"],
-                  says=("kind: normal map", "alpha as mask", "opengl (x+y+z+)"))
+    return Result(["info", path, "--mask", "alpha"], says=("kind: normal map", "alpha as mask", "opengl (x+y+z+)"))
 
 
 @case
@@ -471,54 +497,74 @@ def non_binary_mask(tmp):
 
 @case
 def rgba_alpha_all_zero_as_mask(tmp):
-    rgba = np.concatenate([CODES, np.zeros(SHAPE + (1,), np.uint8)], -1)
-    return Error(_height(_png(tmp / "n.png", rgba), tmp / "h.png", "--mask", "alpha"), "n.png",
-                 ("every pixel is transparent", "--mask none"))
+    rgba = np.concatenate([CODES, np.zeros((*SHAPE, 1), np.uint8)], -1)
+    return Error(
+        _height(_png(tmp / "n.png", rgba), tmp / "h.png", "--mask", "alpha"),
+        "n.png",
+        ("every pixel is transparent", "--mask none"),
+    )
 
 
 @case
 def rgba_alpha_all_zero_ignored(tmp):
-    rgba = np.concatenate([CODES, np.zeros(SHAPE + (1,), np.uint8)], -1)
+    rgba = np.concatenate([CODES, np.zeros((*SHAPE, 1), np.uint8)], -1)
     return _result(tmp, _png(tmp / "n.png", rgba))
 
 
 @case
 def alpha_mask_on_an_rgb_map(tmp):
-    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.png", "--mask", "alpha"), "n.png",
-                 ("needs a fourth channel", "--mask none"))
+    return Error(
+        _height(_png(tmp / "n.png", CODES), tmp / "h.png", "--mask", "alpha"),
+        "n.png",
+        ("needs a fourth channel", "--mask none"),
+    )
 
 
 @case
 def mask_of_the_wrong_size(tmp):
     mask = _png(tmp / "m.png", np.full((4, 5), 255, np.uint8))
-    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.png", "--mask", mask), "m.png",
-                 ("the mask is 5 x 4 but the map is 24 x 24", "mask of the map's size"))
+    return Error(
+        _height(_png(tmp / "n.png", CODES), tmp / "h.png", "--mask", mask),
+        "m.png",
+        ("the mask is 5 x 4 but the map is 24 x 24", "mask of the map's size"),
+    )
 
 
 @case
 def mask_that_selects_nothing(tmp):
     mask = _mask_file(tmp / "m.png", np.zeros(SHAPE, bool))
-    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.png", "--mask", mask), "m.png",
-                 ("selects no pixel",))
+    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.png", "--mask", mask), "m.png", ("selects no pixel",))
 
 
 @case
 def mask_file_missing(tmp):
-    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.png", "--mask", tmp / "nomask.png"),
-                 "nomask.png", ("no such file",))
+    return Error(
+        _height(_png(tmp / "n.png", CODES), tmp / "h.png", "--mask", tmp / "nomask.png"),
+        "nomask.png",
+        ("no such file",),
+    )
 
 
 @case
 def mask_file_not_an_image(tmp):
     (tmp / "m.png").write_text("zeros and ones")
-    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.png", "--mask", tmp / "m.png"),
-                 "m.png", ("cannot read as an image",))
+    return Error(
+        _height(_png(tmp / "n.png", CODES), tmp / "h.png", "--mask", tmp / "m.png"),
+        "m.png",
+        ("cannot read as an image",),
+    )
 
 
 @case
 def telescoping_with_a_mask(tmp):
-    argv = _height(_png(tmp / "n.png", _background(255)), tmp / "h.png", "--mask",
-                   _mask_file(tmp / "m.png"), "--method", "telescoping")
+    argv = _height(
+        _png(tmp / "n.png", _background(255)),
+        tmp / "h.png",
+        "--mask",
+        _mask_file(tmp / "m.png"),
+        "--method",
+        "telescoping",
+    )
     return Error(argv, "n.png", ("takes no mask", "--method cg"))
 
 
@@ -530,15 +576,21 @@ def telescoping_with_a_mask(tmp):
 def output_exists(tmp):
     kept = {tmp / "h.png": b"someone's heights"}
     (tmp / "h.png").write_bytes(kept[tmp / "h.png"])
-    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.png"), "h.png",
-                 ("file exists", "pass --overwrite"), True, kept)
+    return Error(
+        _height(_png(tmp / "n.png", CODES), tmp / "h.png"), "h.png", ("file exists", "pass --overwrite"), True, kept
+    )
 
 
 @case
 def output_is_the_input(tmp):
     path = _png(tmp / "n.png", CODES)
-    return Error(_height(path, path, "--overwrite"), "n.png", ("would replace the input",), True,
-                 {Path(path): Path(path).read_bytes()})
+    return Error(
+        _height(path, path, "--overwrite"),
+        "n.png",
+        ("would replace the input",),
+        True,
+        {Path(path): Path(path).read_bytes()},
+    )
 
 
 @case
@@ -546,16 +598,26 @@ def output_is_the_input_spelled_otherwise(tmp):
     path = _png(tmp / "n.png", CODES)
     (tmp / "sub").mkdir()
     other = tmp / "sub" / ".." / "." / "n.png"
-    return Error(_height(path, other, "--overwrite"), "n.png", ("would replace the input",), True,
-                 {Path(path): Path(path).read_bytes()})
+    return Error(
+        _height(path, other, "--overwrite"),
+        "n.png",
+        ("would replace the input",),
+        True,
+        {Path(path): Path(path).read_bytes()},
+    )
 
 
 @case
 def output_is_a_hard_link_to_the_input(tmp):
     path = _png(tmp / "n.png", CODES)
     os.link(path, tmp / "link.png")
-    return Error(_height(path, tmp / "link.png", "--overwrite"), "link.png", ("would replace the input",),
-                 True, {Path(path): Path(path).read_bytes()})
+    return Error(
+        _height(path, tmp / "link.png", "--overwrite"),
+        "link.png",
+        ("would replace the input",),
+        True,
+        {Path(path): Path(path).read_bytes()},
+    )
 
 
 @case
@@ -567,28 +629,34 @@ def output_is_the_mask(tmp):
 
 @case
 def output_folder_missing(tmp):
-    return Error(_height(_png(tmp / "n.png", CODES), tmp / "nowhere" / "h.png"), "nowhere",
-                 ("does not exist", "create it first"), True)
+    return Error(
+        _height(_png(tmp / "n.png", CODES), tmp / "nowhere" / "h.png"),
+        "nowhere",
+        ("does not exist", "create it first"),
+        True,
+    )
 
 
 @case
 def output_folder_is_a_file(tmp):
     (tmp / "notes.txt").write_text("a file, not a folder")
-    return Error(_height(_png(tmp / "n.png", CODES), tmp / "notes.txt" / "h.png"), "notes.txt",
-                 ("is a file, not a folder",), True)
+    return Error(
+        _height(_png(tmp / "n.png", CODES), tmp / "notes.txt" / "h.png"),
+        "notes.txt",
+        ("is a file, not a folder",),
+        True,
+    )
 
 
 @case
 def output_is_a_folder(tmp):
     (tmp / "h.png").mkdir()
-    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.png"), "h.png",
-                 ("is a folder, not a file name",), True)
+    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.png"), "h.png", ("is a folder, not a file name",), True)
 
 
 @case
 def output_of_unsupported_type(tmp):
-    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.jpg"), "h.jpg",
-                 ("unsupported file type '.jpg'",), True)
+    return Error(_height(_png(tmp / "n.png", CODES), tmp / "h.jpg"), "h.jpg", ("unsupported file type '.jpg'",), True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -627,8 +695,18 @@ def output_option_missing(tmp):
 
 @case
 def fft_on_a_free_boundary(tmp):
-    argv = _height(_png(tmp / "n.png", CODES), tmp / "h.png", "--method", "fft", "--scheme",
-                   "one-sided", "--boundary", "free", "--convention", "opengl")
+    argv = _height(
+        _png(tmp / "n.png", CODES),
+        tmp / "h.png",
+        "--method",
+        "fft",
+        "--scheme",
+        "one-sided",
+        "--boundary",
+        "free",
+        "--convention",
+        "opengl",
+    )
     return Error(argv, "n.png", ("needs a wrap-around boundary", "--method dct"))
 
 
@@ -653,15 +731,21 @@ def layout_rgb_on_two_channels(tmp):
 @case
 def damaged_scheme_metadata(tmp):
     io.write_image(tmp / "n.png", CODES, attributes={io.SCHEME_KEY: "sideways"})
-    return Error(["height", str(tmp / "n.png"), "-o", str(tmp / "h.png")], "n.png",
-                 ("metadata 'sideways' is damaged", "pass --scheme"))
+    return Error(
+        ["height", str(tmp / "n.png"), "-o", str(tmp / "h.png")],
+        "n.png",
+        ("metadata 'sideways' is damaged", "pass --scheme"),
+    )
 
 
 @case
 def damaged_convention_metadata(tmp):
     io.write_image(tmp / "n.png", CODES, attributes={io.CONVENTION_KEY: "sideways"})
-    return Error(["height", str(tmp / "n.png"), "-o", str(tmp / "h.png")], "n.png",
-                 ("metadata 'sideways' is damaged", "pass --convention"))
+    return Error(
+        ["height", str(tmp / "n.png"), "-o", str(tmp / "h.png")],
+        "n.png",
+        ("metadata 'sideways' is damaged", "pass --convention"),
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -670,8 +754,10 @@ def damaged_convention_metadata(tmp):
 
 @case
 def info_on_one_pixel(tmp):
-    return Result(["info", _png(tmp / "one.png", CODES[:1, :1])],
-                  says=("size: 1 x 1", "needs a map of at least 3 x 3 pixels", "invalid pixels: 0 of 1"))
+    return Result(
+        ["info", _png(tmp / "one.png", CODES[:1, :1])],
+        says=("size: 1 x 1", "needs a map of at least 3 x 3 pixels", "invalid pixels: 0 of 1"),
+    )
 
 
 @case
@@ -687,22 +773,21 @@ def info_on_a_height_exr_with_nan_and_inf(tmp):
     heights = TRUTH.astype(np.float32)
     heights[0, 0], heights[1, 1] = np.nan, np.inf
     io.write_image(tmp / "h.exr", heights)
-    return Result(["info", str(tmp / "h.exr")],
-                  says=("kind: height image", "1 unknown (NaN), 1 infinite"))
+    return Result(["info", str(tmp / "h.exr")], says=("kind: height image", "1 unknown (NaN), 1 infinite"))
 
 
 @case
 def info_with_a_mask_on_a_white_background(tmp):
     path = _png(tmp / "n.png", _background(255))
-    return Result(["info", path, "--mask", _mask_file(tmp / "m.png")],
-                  says=("kind: normal map", "opengl",
-                        f"invalid pixels: {np.count_nonzero(~OBJECT)} of 576"))
+    return Result(
+        ["info", path, "--mask", _mask_file(tmp / "m.png")],
+        says=("kind: normal map", "opengl", f"invalid pixels: {np.count_nonzero(~OBJECT)} of 576"),
+    )
 
 
 @case
 def info_without_a_mask_on_a_white_background(tmp):
-    return Result(["info", _png(tmp / "n.png", _background(255))],
-                  says=("kind: not a normal map", "pass --mask"))
+    return Result(["info", _png(tmp / "n.png", _background(255))], says=("kind: not a normal map", "pass --mask"))
 
 
 @case
@@ -714,16 +799,17 @@ def info_on_a_missing_file(tmp):
 def normals_output_is_the_input(tmp):
     io.write_height(tmp / "h.png", TRUTH)
     argv = ["normals", str(tmp / "h.png"), "-o", str(tmp / "h.png"), "--overwrite"]
-    return Error(argv, "h.png", ("would replace the input",), True,
-                 {tmp / "h.png": (tmp / "h.png").read_bytes()})
+    return Error(argv, "h.png", ("would replace the input",), True, {tmp / "h.png": (tmp / "h.png").read_bytes()})
 
 
 @case
 def normals_of_a_one_row_height_image(tmp):
     io.write_height(tmp / "h.png", TRUTH[:1])
-    return Error(["normals", str(tmp / "h.png"), "-o", str(tmp / "n.png"), "--boundary",
-                  "extrapolate"], "h.png",
-                 ("the height image is 24 x 1 pixels", "1 pixel high", "pass --boundary free"))
+    return Error(
+        ["normals", str(tmp / "h.png"), "-o", str(tmp / "n.png"), "--boundary", "extrapolate"],
+        "h.png",
+        ("the height image is 24 x 1 pixels", "1 pixel high", "pass --boundary free"),
+    )
 
 
 @case
@@ -731,15 +817,17 @@ def normals_of_heights_with_nan(tmp):
     heights = TRUTH.copy()
     heights[3, 3] = np.nan
     np.save(tmp / "h.npy", heights)
-    return Error(["normals", str(tmp / "h.npy"), "-o", str(tmp / "n.png")], "h.npy",
-                 ("1 height value(s) are unknown (NaN)", "fill them first"))
+    return Error(
+        ["normals", str(tmp / "h.npy"), "-o", str(tmp / "n.png")],
+        "h.npy",
+        ("1 height value(s) are unknown (NaN)", "fill them first"),
+    )
 
 
 @case
 def batch_on_an_empty_folder(tmp):
     (tmp / "maps").mkdir()
-    return Error(["batch", str(tmp / "maps"), "-o", str(tmp / "out")], "maps",
-                 ("no normal maps",), True)
+    return Error(["batch", str(tmp / "maps"), "-o", str(tmp / "out")], "maps", ("no normal maps",), True)
 
 
 @case
@@ -753,8 +841,7 @@ def batch_into_a_file(tmp):
     (tmp / "maps").mkdir()
     _png(tmp / "maps" / "a.png", CODES)
     (tmp / "out").write_text("a file")
-    return Error(["batch", str(tmp / "maps"), "-o", str(tmp / "out")], "out",
-                 ("is a file, not a folder",), True)
+    return Error(["batch", str(tmp / "maps"), "-o", str(tmp / "out")], "out", ("is a file, not a folder",), True)
 
 
 @case
@@ -763,10 +850,15 @@ def batch_with_one_bad_map(tmp):
     maps.mkdir()
     _png(maps / "a.png", CODES)
     (maps / "b.png").write_text("not an image")
-    _png(maps / "c.png", np.full(SHAPE + (3,), 255, np.uint8))
+    _png(maps / "c.png", np.full((*SHAPE, 3), 255, np.uint8))
     argv = ["batch", str(maps), "-o", str(tmp / "out"), *SCALE]
-    return Result(argv, code=1, says=("batch: 1 of 3 map(s) written", "2 failed: b.png, c.png"),
-                  output=tmp / "out" / "a_height.png", truth=TRUTH)
+    return Result(
+        argv,
+        code=1,
+        says=("batch: 1 of 3 map(s) written", "2 failed: b.png, c.png"),
+        output=tmp / "out" / "a_height.png",
+        truth=TRUTH,
+    )
 
 
 @case
@@ -774,8 +866,7 @@ def batch_would_replace_one_of_its_maps(tmp):
     _png(tmp / "a.png", CODES)
     _png(tmp / "a_height.png", CODES)
     argv = ["batch", str(tmp), "-o", str(tmp), *SCALE, "--overwrite"]
-    return Result(argv, code=1, says=("1 failed: a.png",), output=tmp / "a_height_height.png",
-                  truth=TRUTH)
+    return Result(argv, code=1, says=("1 failed: a.png",), output=tmp / "a_height_height.png", truth=TRUTH)
 
 
 @case
@@ -786,8 +877,9 @@ def demo_size_zero(tmp):
 @case
 def demo_into_a_file(tmp):
     (tmp / "d").write_text("a file")
-    return Error(["demo", "--size", "8", "--out", str(tmp / "d")], "d", ("is a file, not a folder",
-                                                                     "choose another --out"), True)
+    return Error(
+        ["demo", "--size", "8", "--out", str(tmp / "d")], "d", ("is a file, not a folder", "choose another --out"), True
+    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -21,8 +21,7 @@ def demo_folder(tmp_path_factory):
 def test_demo_writes_its_files(demo_folder):
     normal_map = read_image(demo_folder / "normal_map.png")
     assert normal_map.dtype == np.uint8 and normal_map.shape == (SIZE, SIZE, 3)
-    expected = hr.encode(hr.normals_from_height(bricks((SIZE, SIZE)), hr.seed_example()), bits=8,
-                         rounding="truncate")
+    expected = hr.encode(hr.normals_from_height(bricks((SIZE, SIZE)), hr.seed_example()), bits=8, rounding="truncate")
     np.testing.assert_array_equal(normal_map, expected)
     heights = sorted(demo_folder.glob("height_*.png"))
     assert heights, list(demo_folder.iterdir())

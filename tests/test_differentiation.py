@@ -39,14 +39,25 @@ CASES = (
     ("telescoping-centred-wrap", hr.Telescoping(), hr.Discretization("centred", "wrap", 1.5, y_axis="up"), {}),
     ("telescoping-one-sided-free", hr.Telescoping(), hr.Discretization("one-sided", "free", (1.5, 0.7)), {}),
     ("fft-one-sided", hr.FFT(), hr.Discretization("one-sided", "wrap", (1.5, 0.7)), {}),
-    ("fft-centred-lambda", hr.FFT(regularization=0.3),
-     hr.Discretization("centred", "wrap", 2.0, left_handed=True, y_axis="up"), {}),
+    (
+        "fft-centred-lambda",
+        hr.FFT(regularization=0.3),
+        hr.Discretization("centred", "wrap", 2.0, left_handed=True, y_axis="up"),
+        {},
+    ),
     ("dct", hr.DCT(), hr.Discretization("one-sided", "free", (1.5, 0.7), y_axis="up"), {}),
-    ("cg-centred-duplicate-weights", CG_TIGHT, hr.Discretization("centred", "duplicate", 1.5),
-     {"weights": np.random.default_rng(5).uniform(0.5, 2, SHAPE)}),
-    ("cg-one-sided-extrapolate-mask-lambda", hr.CG(rtol=1e-12, regularization=0.3, outside=0.0),
-     hr.Discretization("one-sided", "extrapolate", (1.5, 0.7), y_axis="up"),
-     {"mask": np.random.default_rng(6).random(SHAPE) < 0.8}),
+    (
+        "cg-centred-duplicate-weights",
+        CG_TIGHT,
+        hr.Discretization("centred", "duplicate", 1.5),
+        {"weights": np.random.default_rng(5).uniform(0.5, 2, SHAPE)},
+    ),
+    (
+        "cg-one-sided-extrapolate-mask-lambda",
+        hr.CG(rtol=1e-12, regularization=0.3, outside=0.0),
+        hr.Discretization("one-sided", "extrapolate", (1.5, 0.7), y_axis="up"),
+        {"mask": np.random.default_rng(6).random(SHAPE) < 0.8},
+    ),
 )
 IDS = [case[0] for case in CASES]
 # Each CG case compiles anew for every transformation; the cheaper transforms cover every case.
@@ -111,13 +122,19 @@ def test_jvp_against_finite_differences(case):
         assert _relative_error(tangent, fd) < 1e-6
 
 
-@pytest.mark.parametrize("disc, method, kwargs", (
-    (hr.Discretization("centred", "duplicate", 1.5), CG_TIGHT, {}),
-    # Wrap-around: the one-pass operator, its weights shifted inside the traced function.
-    (hr.Discretization("centred", "wrap", (1.5, 0.7), y_axis="up"),
-     hr.CG(rtol=1e-12, regularization=0.3, outside=0.0),
-     {"mask": np.random.default_rng(6).random(SHAPE) < 0.8}),
-), ids=("duplicate", "wrap-mask-lambda"))
+@pytest.mark.parametrize(
+    "disc, method, kwargs",
+    (
+        (hr.Discretization("centred", "duplicate", 1.5), CG_TIGHT, {}),
+        # Wrap-around: the one-pass operator, its weights shifted inside the traced function.
+        (
+            hr.Discretization("centred", "wrap", (1.5, 0.7), y_axis="up"),
+            hr.CG(rtol=1e-12, regularization=0.3, outside=0.0),
+            {"mask": np.random.default_rng(6).random(SHAPE) < 0.8},
+        ),
+    ),
+    ids=("duplicate", "wrap-mask-lambda"),
+)
 def test_cg_grad_with_respect_to_weights(disc, method, kwargs):
     normals = noisy_normals(disc, SHAPE, seed=1)
     weights = jnp.asarray(np.random.default_rng(5).uniform(0.5, 2, SHAPE))
@@ -149,12 +166,10 @@ def test_jit_matches_eager(case):
     normals = noisy_normals(disc, SHAPE, seed=9)
     height = _height_fn(method, disc, kwargs)
     compiled = jax.jit(height)
-    np.testing.assert_allclose(np.asarray(compiled(normals)), np.asarray(height(normals)),
-                               rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(compiled(normals)), np.asarray(height(normals)), rtol=0, atol=1e-10)
     # A second call with new values reuses the compiled function and stays right.
     other = noisy_normals(disc, SHAPE, seed=10)
-    np.testing.assert_allclose(np.asarray(compiled(other)), np.asarray(height(other)),
-                               rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(compiled(other)), np.asarray(height(other)), rtol=0, atol=1e-10)
 
 
 @_some(NOT_CG, CG_MASKED)
@@ -172,7 +187,10 @@ def test_vmap_over_cg_weights():
     disc = hr.Discretization("centred", "duplicate", 1.5)
     normals = noisy_normals(disc, SHAPE, seed=1)
     weights = jnp.asarray(np.random.default_rng(12).uniform(0.5, 2, (3, *SHAPE)))
-    height = lambda w: hr.reconstruct(normals, disc, CG_TIGHT, weights=w).height
+
+    def height(w):
+        return hr.reconstruct(normals, disc, CG_TIGHT, weights=w).height
+
     mapped = jax.vmap(height)(weights)
     looped = jnp.stack([height(w) for w in weights])
     np.testing.assert_allclose(np.asarray(mapped), np.asarray(looped), rtol=0, atol=1e-9)

@@ -11,21 +11,36 @@ import heightrecon as hr
 
 def test_defaults():
     d = hr.Discretization()
-    assert (d.scheme, d.boundary, d.scale, d.left_handed, d.y_axis) == (
-        "one-sided", "wrap", (1.0, 1.0), False, "down")
+    assert (d.scheme, d.boundary, d.scale, d.left_handed, d.y_axis) == ("one-sided", "wrap", (1.0, 1.0), False, "down")
     assert d.normal_sign == -1.0 and d.periodic
 
 
-@pytest.mark.parametrize("alias, scheme", [("one-sided", "one-sided"), ("forward", "one-sided"),
-                                           ("centred", "centred"), ("centered", "centred"),
-                                           ("central", "centred"), ("Centred", "centred")])
+@pytest.mark.parametrize(
+    "alias, scheme",
+    [
+        ("one-sided", "one-sided"),
+        ("forward", "one-sided"),
+        ("centred", "centred"),
+        ("centered", "centred"),
+        ("central", "centred"),
+        ("Centred", "centred"),
+    ],
+)
 def test_scheme_aliases(alias, scheme):
     assert hr.Discretization(alias).scheme == scheme
 
 
-@pytest.mark.parametrize("alias, boundary", [("wrap", "wrap"), ("wrap-around", "wrap"),
-                                             ("periodic", "wrap"), ("extrapolate", "extrapolate"),
-                                             ("linear", "extrapolate"), ("free", "free")])
+@pytest.mark.parametrize(
+    "alias, boundary",
+    [
+        ("wrap", "wrap"),
+        ("wrap-around", "wrap"),
+        ("periodic", "wrap"),
+        ("extrapolate", "extrapolate"),
+        ("linear", "extrapolate"),
+        ("free", "free"),
+    ],
+)
 def test_boundary_aliases(alias, boundary):
     assert hr.Discretization("centred", alias).boundary == boundary
 
@@ -48,8 +63,7 @@ def test_scale_and_spacing():
     assert hr.Discretization("centred", scale=(1.0, 2.0)).spacing == (0.5, 0.25)
     assert hr.Discretization("one-sided", scale=(4.0, 2.0)).spacing == (0.25, 0.5)
     # The seed's brick example: σ = 4 with centred differences is Δ = 1/8.
-    assert hr.seed_example() == hr.Discretization("centred", "wrap", spacing=1 / 8,
-                                                  left_handed=True, y_axis="up")
+    assert hr.seed_example() == hr.Discretization("centred", "wrap", spacing=1 / 8, left_handed=True, y_axis="up")
 
 
 def test_handedness_and_y_axis():
@@ -57,7 +71,12 @@ def test_handedness_and_y_axis():
     assert hr.Discretization(y_axis="up").y_axis == "up"
     seed = hr.seed_example()
     assert (seed.scheme, seed.boundary, seed.scale, seed.left_handed, seed.y_axis) == (
-        "centred", "wrap", (4.0, 4.0), True, "up")
+        "centred",
+        "wrap",
+        (4.0, 4.0),
+        True,
+        "up",
+    )
 
 
 def test_immutable():
@@ -76,8 +95,14 @@ def test_equality_and_hash():
     assert a == b and hash(a) == hash(b)
     assert a == hr.seed_example()
     assert len({a, b, hr.seed_example()}) == 1
-    others = [a.replace(scheme="one-sided"), a.replace(boundary="duplicate"), a.replace(scale=2.0),
-              a.replace(scale=(4.0, 2.0)), a.replace(left_handed=False), a.replace(y_axis="down")]
+    others = [
+        a.replace(scheme="one-sided"),
+        a.replace(boundary="duplicate"),
+        a.replace(scale=2.0),
+        a.replace(scale=(4.0, 2.0)),
+        a.replace(left_handed=False),
+        a.replace(y_axis="down"),
+    ]
     assert len(set(others) | {a}) == len(others) + 1
     assert {a: 1}[b] == 1
 

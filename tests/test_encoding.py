@@ -41,8 +41,7 @@ def test_decode_encode_within_half_a_step(bits, rounding):
     assert np.abs(back - n).max() <= half_step * (1 + 1e-9)
     assert hr.quantization_step(bits) == pytest.approx(2 * half_step)
     # The extremes survive.
-    ends = np.asarray(hr.decode(hr.encode(np.array([-1.0, 1.0]), bits=bits, rounding=rounding),
-                                rounding=rounding))
+    ends = np.asarray(hr.decode(hr.encode(np.array([-1.0, 1.0]), bits=bits, rounding=rounding), rounding=rounding))
     assert np.abs(ends - [-1.0, 1.0]).max() <= half_step
 
 
@@ -53,8 +52,7 @@ def test_every_code_round_trips(bits, rounding):
     top = 2**bits - 1
     dtype = {8: np.uint8, 16: np.uint16}[bits]
     codes = np.arange(top + 1).astype(dtype)
-    np.testing.assert_array_equal(hr.encode(hr.decode(codes, rounding=rounding), bits=bits,
-                                            rounding=rounding), codes)
+    np.testing.assert_array_equal(hr.encode(hr.decode(codes, rounding=rounding), bits=bits, rounding=rounding), codes)
 
 
 @pytest.mark.parametrize("bits", BITS)
@@ -78,8 +76,7 @@ def test_rounding_rule(bits):
     top = 2**bits - 1
     rng = np.random.default_rng(43)
     n = rng.uniform(-1, 1, 5000)
-    np.testing.assert_array_equal(hr.encode(n, bits=bits, rounding="round"),
-                                  np.round((n + 1) / 2 * top))
+    np.testing.assert_array_equal(hr.encode(n, bits=bits, rounding="round"), np.round((n + 1) / 2 * top))
     c = rng.integers(0, top + 1, 5000).astype({8: np.uint8, 16: np.uint16}[bits])
     np.testing.assert_allclose(hr.decode(c, rounding="round"), c / top * 2 - 1, rtol=0, atol=1e-15)
 
@@ -124,8 +121,9 @@ def test_bit_depth_from_dtype_and_bits():
     np.testing.assert_allclose(hr.decode(c16), (np.array([0.5, 32768.5, 65535.0]) / 32767.5 - 1).clip(max=1))
     # Wider integer dtypes need bits=.
     np.testing.assert_allclose(hr.decode(c16.astype(np.int32), bits=16), hr.decode(c16))
-    np.testing.assert_allclose(hr.decode(c8.astype(np.int64), bits=8, rounding="round"),
-                               hr.decode(c8, rounding="round"))
+    np.testing.assert_allclose(
+        hr.decode(c8.astype(np.int64), bits=8, rounding="round"), hr.decode(c8, rounding="round")
+    )
 
 
 def test_dtypes():

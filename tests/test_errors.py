@@ -9,7 +9,7 @@ CENTRED = hr.Discretization("centred", "wrap", 2.0)
 
 
 def _flat_normals(shape):
-    n = np.zeros(shape + (3,))
+    n = np.zeros((*shape, 3))
     n[..., 2] = 1.0
     return n
 
@@ -18,36 +18,51 @@ def _flat_normals(shape):
 
 
 def test_unknown_scheme():
-    with pytest.raises(ValueError, match=r"Unknown scheme 'backward'\. Use scheme='one-sided' "
-                                         r"\(Eq 3-4\) or scheme='centred' \(Eq 5-6\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"Unknown scheme 'backward'\. Use scheme='one-sided' "
+        r"\(Eq 3-4\) or scheme='centred' \(Eq 5-6\)",
+    ):
         hr.Discretization("backward")
     with pytest.raises(ValueError, match="Unknown scheme 3"):
         hr.Discretization(3)
 
 
 def test_unknown_boundary():
-    with pytest.raises(ValueError, match=r"Unknown boundary 'mirror'\. Use boundary='wrap' "
-                                         r"\(Eq 8/11\), 'extrapolate' \(Eq 7/10\), 'duplicate' "
-                                         r"\(Eq 9\) or 'free'"):
+    with pytest.raises(
+        ValueError,
+        match=r"Unknown boundary 'mirror'\. Use boundary='wrap' "
+        r"\(Eq 8/11\), 'extrapolate' \(Eq 7/10\), 'duplicate' "
+        r"\(Eq 9\) or 'free'",
+    ):
         hr.Discretization("centred", "mirror")
 
 
 def test_unknown_y_axis():
-    with pytest.raises(ValueError, match=r"Unknown y_axis 'north'\. Use y_axis='down'.*"
-                                         r"y_axis='up'"):
+    with pytest.raises(
+        ValueError,
+        match=r"Unknown y_axis 'north'\. Use y_axis='down'.*"
+        r"y_axis='up'",
+    ):
         hr.Discretization(y_axis="north")
 
 
 @pytest.mark.parametrize("bad", [0.0, -4.0, float("nan"), float("inf"), (1.0, 0.0)])
 def test_non_positive_scale(bad):
-    with pytest.raises(ValueError, match=r"scale must be finite and positive; got .*"
-                                         r"Pass a positive number such as scale=1\.0"):
+    with pytest.raises(
+        ValueError,
+        match=r"scale must be finite and positive; got .*"
+        r"Pass a positive number such as scale=1\.0",
+    ):
         hr.Discretization("centred", scale=bad)
 
 
 def test_non_positive_spacing():
-    with pytest.raises(ValueError, match=r"spacing must be finite and positive; got -0\.5.*"
-                                         r"spacing=1\.0"):
+    with pytest.raises(
+        ValueError,
+        match=r"spacing must be finite and positive; got -0\.5.*"
+        r"spacing=1\.0",
+    ):
         hr.Discretization("centred", spacing=-0.5)
 
 
@@ -57,8 +72,11 @@ def test_scale_pair_of_wrong_length():
 
 
 def test_scale_and_spacing_together():
-    with pytest.raises(ValueError, match=r"Give scale or spacing, not both: scale = 1/spacing "
-                                         r"\(one-sided\) or 1/\(2\*spacing\) \(centred\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"Give scale or spacing, not both: scale = 1/spacing "
+        r"\(one-sided\) or 1/\(2\*spacing\) \(centred\)",
+    ):
         hr.Discretization(scale=1.0, spacing=1.0)
 
 
@@ -75,10 +93,13 @@ def test_centred_needs_three_samples(boundary):
     """Eq 9 reads h[n-3]; every centred rule needs 3 samples along an axis (or just 1, a strip,
     where the rule holds there: wrap-around and free)."""
     disc = hr.Discretization("centred", boundary)
-    with pytest.raises(ValueError, match=r"Image too small for centred differences: width is 2 "
-                                         r"but the rule needs at least 3 samples along each axis "
-                                         r"\(or exactly 1 with boundary='free' or 'wrap'\)\. "
-                                         r"Use a larger image or scheme='one-sided'\."):
+    with pytest.raises(
+        ValueError,
+        match=r"Image too small for centred differences: width is 2 "
+        r"but the rule needs at least 3 samples along each axis "
+        r"\(or exactly 1 with boundary='free' or 'wrap'\)\. "
+        r"Use a larger image or scheme='one-sided'\.",
+    ):
         hr.normals_from_height(np.zeros((5, 2)), disc)
     with pytest.raises(ValueError, match=r"height is 2 but the rule needs at least 3"):
         hr.reconstruct(_flat_normals((2, 5)), disc, method="telescoping")
@@ -90,8 +111,11 @@ def test_centred_needs_three_samples(boundary):
 @pytest.mark.parametrize("boundary", ["duplicate", "extrapolate"])
 def test_strips_need_a_rule_that_holds_on_one_sample(scheme, boundary):
     """Eq 7, 9 and 10 extrapolate from neighbours a strip one sample across does not have."""
-    with pytest.raises(ValueError, match=r"Image too small for boundary='\w+': its height "
-                                         r"is 1 sample.*Use boundary='free'"):
+    with pytest.raises(
+        ValueError,
+        match=r"Image too small for boundary='\w+': its height "
+        r"is 1 sample.*Use boundary='free'",
+    ):
         hr.gradient_matrix(hr.Discretization(scheme, boundary), (1, 4))
 
 
@@ -101,8 +125,11 @@ def test_a_single_sample_is_refused():
 
 
 def test_one_sided_needs_two_samples():
-    with pytest.raises(ValueError, match=r"Image too small for boundary='extrapolate': its width is "
-                                         r"1 sample"):
+    with pytest.raises(
+        ValueError,
+        match=r"Image too small for boundary='extrapolate': its width is "
+        r"1 sample",
+    ):
         hr.normals_from_height(np.zeros((3, 1)), hr.Discretization("one-sided", "extrapolate"))
 
 
@@ -113,8 +140,11 @@ def test_non_finite_heights():
     h = np.zeros((4, 4))
     h[1, 2] = np.nan
     h[3, 3] = np.inf
-    with pytest.raises(ValueError, match=r"height contains 2 non-finite value\(s\) \(NaN or inf\)\. "
-                                         r"Replace them first, e\.g\. with numpy\.nan_to_num"):
+    with pytest.raises(
+        ValueError,
+        match=r"height contains 2 non-finite value\(s\) \(NaN or inf\)\. "
+        r"Replace them first, e\.g\. with numpy\.nan_to_num",
+    ):
         hr.normals_from_height(h, CENTRED)
 
 
@@ -136,9 +166,12 @@ def test_normals_with_z_not_positive():
     n[0, 0] = (0.0, 0.0, -1.0)
     n[2, 3] = (1.0, 0.0, 0.0)
     n[3, 4] = (0.6, 0.0, -0.8)
-    with pytest.raises(ValueError, match=r"normals has 3 pixel\(s\) with z <= 0, which no height "
-                                         r"field produces \(Eq 1\)\. Check the channel order and "
-                                         r"signs of the map, or exclude those pixels with a mask\."):
+    with pytest.raises(
+        ValueError,
+        match=r"normals has 3 pixel\(s\) with z <= 0, which no height "
+        r"field produces \(Eq 1\)\. Check the channel order and "
+        r"signs of the map, or exclude those pixels with a mask\.",
+    ):
         hr.reconstruct(n, CENTRED, method="telescoping")
     with pytest.raises(ValueError, match=r"normals has 3 pixel\(s\) with z <= 0"):
         hr.slopes_from_normals(n, CENTRED)
@@ -180,14 +213,20 @@ def test_unusable_pixels_whose_slopes_count():
     mask = np.ones((5, 6), bool)
     mask[2, 3] = False
     n[2, 3, 0] = np.nan
-    with pytest.raises(ValueError, match=r"normals contains 1 non-finite value\(s\) \(NaN or inf\) "
-                                         r"where the mask keeps their slopes\. Replace them first, "
-                                         r"e\.g\. with numpy\.nan_to_num, or leave them and their "
-                                         r"neighbours out of the mask"):
+    with pytest.raises(
+        ValueError,
+        match=r"normals contains 1 non-finite value\(s\) \(NaN or inf\) "
+        r"where the mask keeps their slopes\. Replace them first, "
+        r"e\.g\. with numpy\.nan_to_num, or leave them and their "
+        r"neighbours out of the mask",
+    ):
         hr.reconstruct(n, disc, mask=mask)
     n[2, 3] = (0.0, 0.0, -1.0)
-    with pytest.raises(ValueError, match=r"normals has 1 pixel\(s\) with z <= 0 where the mask "
-                                         r"keeps their slopes"):
+    with pytest.raises(
+        ValueError,
+        match=r"normals has 1 pixel\(s\) with z <= 0 where the mask "
+        r"keeps their slopes",
+    ):
         hr.reconstruct(n, disc, mask=mask)
     mask[1:4, 2:5] = False
     assert np.asarray(hr.reconstruct(n, disc, mask=mask).height).shape == (5, 6)
@@ -199,29 +238,41 @@ def test_codes_that_decode_to_z_not_positive():
     codes[..., 2] = 255
     codes[1, 2, 2] = 127  # truncation: the bin [-1/255, 1/255) decodes to 0
     codes[3, 0, 2] = 3
-    with pytest.raises(ValueError, match=r"the map \(decoded from its codes\) has 2 pixel\(s\) with "
-                                         r"z <= 0, which no height field produces \(Eq 1\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"the map \(decoded from its codes\) has 2 pixel\(s\) with "
+        r"z <= 0, which no height field produces \(Eq 1\)",
+    ):
         hr.reconstruct(codes, CENTRED)
 
 
 @pytest.mark.parametrize("shape", [(4, 5), (4, 5, 4), (4, 5, 2), (20,)])
 def test_normals_of_wrong_shape(shape):
-    with pytest.raises(ValueError, match=r"normals must have shape \(H, W, 3\); got shape "
-                                         + rf"\({', '.join(map(str, shape))},?\)"
-                                         + r"\. Decode an image with heightrecon\.decode first"):
+    with pytest.raises(
+        ValueError,
+        match=r"normals must have shape \(H, W, 3\); got shape "
+        + rf"\({', '.join(map(str, shape))},?\)"
+        + r"\. Decode an image with heightrecon\.decode first",
+    ):
         hr.reconstruct(np.ones(shape), CENTRED, method="telescoping")
 
 
 def test_codes_with_alpha():
     codes = np.full((4, 5, 4), 128, np.uint8)
-    with pytest.raises(ValueError, match=r"normals must have shape \(H, W, 3\); got shape "
-                                         r"\(4, 5, 4\)\. Drop the alpha channel \(normals\[\.\.\., :3\]\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"normals must have shape \(H, W, 3\); got shape "
+        r"\(4, 5, 4\)\. Drop the alpha channel \(normals\[\.\.\., :3\]\)",
+    ):
         hr.reconstruct(codes, CENTRED, method="telescoping")
 
 
 def test_disc_must_be_a_discretization():
-    with pytest.raises(ValueError, match=r"disc must be a heightrecon\.Discretization; got str\. "
-                                         r"For example Discretization\('centred', 'wrap', scale=4\.0\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"disc must be a heightrecon\.Discretization; got str\. "
+        r"For example Discretization\('centred', 'wrap', scale=4\.0\)",
+    ):
         hr.reconstruct(_flat_normals((4, 4)), "centred")
 
 
@@ -232,18 +283,23 @@ def test_unknown_method():
 
 def test_free_constants_of_wrong_size():
     """Centred wrap-around on 6 × 8 has 4 free constants (Section 3.2)."""
-    with pytest.raises(ValueError, match=r"free_constants must hold 4 value\(s\), the heights at the "
-                                         r"root pixels .* of this discretization; got shape \(1,\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"free_constants must hold 4 value\(s\), the heights at the "
+        r"root pixels .* of this discretization; got shape \(1,\)",
+    ):
         hr.reconstruct(_flat_normals((6, 8)), CENTRED, method="telescoping", free_constants=[0.0])
     with pytest.raises(ValueError, match=r"free_constants must hold 1 value\(s\).*got shape \(4,\)"):
-        hr.reconstruct(_flat_normals((5, 7)), CENTRED, method="telescoping",
-                       free_constants=[0.0, 0.0, 0.0, 0.0])
+        hr.reconstruct(_flat_normals((5, 7)), CENTRED, method="telescoping", free_constants=[0.0, 0.0, 0.0, 0.0])
 
 
 def test_telescoping_takes_no_mask():
     mask = np.ones((4, 4), bool)
-    with pytest.raises(ValueError, match=r"Telescoping integrates every row and column, so it takes "
-                                         r"no mask or weights\. Use method='cg'"):
+    with pytest.raises(
+        ValueError,
+        match=r"Telescoping integrates every row and column, so it takes "
+        r"no mask or weights\. Use method='cg'",
+    ):
         hr.reconstruct(_flat_normals((4, 4)), CENTRED, method="telescoping", mask=mask)
 
 
@@ -264,48 +320,69 @@ def test_weights_and_mask_checks():
 
 @pytest.mark.parametrize("shape", [(4, 4), (4, 4, 2), (4, 4, 5), (2, 4, 4, 3)])
 def test_rgb_of_wrong_shape(shape):
-    with pytest.raises(ValueError, match=r"rgb must have shape \(H, W, 3\) or \(H, W, 4\); got shape "
-                                         r".*For a grey image, use it directly as the height\."):
+    with pytest.raises(
+        ValueError,
+        match=r"rgb must have shape \(H, W, 3\) or \(H, W, 4\); got shape "
+        r".*For a grey image, use it directly as the height\.",
+    ):
         hr.intensity(np.zeros(shape, np.uint8))
 
 
 def test_integer_colour_without_bit_depth():
-    with pytest.raises(ValueError, match=r"Integer colour of dtype int32 has no known bit depth\. "
-                                         r"Pass bits= \(for example bits=8 or bits=16\), or convert "
-                                         r"to uint8 / uint16\."):
+    with pytest.raises(
+        ValueError,
+        match=r"Integer colour of dtype int32 has no known bit depth\. "
+        r"Pass bits= \(for example bits=8 or bits=16\), or convert "
+        r"to uint8 / uint16\.",
+    ):
         hr.intensity(np.zeros((4, 4, 3), np.int32))
 
 
 def test_colour_out_of_range_for_bits():
-    with pytest.raises(ValueError, match=r"rgb values must lie in \[0, 1023\] for 10-bit colour; got "
-                                         r"\[0, 4000\]\. Pass the right bits=\."):
+    with pytest.raises(
+        ValueError,
+        match=r"rgb values must lie in \[0, 1023\] for 10-bit colour; got "
+        r"\[0, 4000\]\. Pass the right bits=\.",
+    ):
         hr.intensity(np.full((2, 2, 3), 4000, np.int32) * np.array([0, 1, 1]), bits=10)
 
 
 def test_codes_without_bit_depth():
-    with pytest.raises(ValueError, match=r"Integer codes of dtype int32 have no known bit depth\. "
-                                         r"Pass bits=8 or bits=16, or convert to uint8 / uint16\."):
+    with pytest.raises(
+        ValueError,
+        match=r"Integer codes of dtype int32 have no known bit depth\. "
+        r"Pass bits=8 or bits=16, or convert to uint8 / uint16\.",
+    ):
         hr.decode(np.zeros((2, 2, 3), np.int32))
 
 
 def test_codes_out_of_range():
-    with pytest.raises(ValueError, match=r"Codes must lie in \[0, 255\] for 8-bit colour; got "
-                                         r"\[0, 300\]\. Pass the right bits=\."):
+    with pytest.raises(
+        ValueError,
+        match=r"Codes must lie in \[0, 255\] for 8-bit colour; got "
+        r"\[0, 300\]\. Pass the right bits=\.",
+    ):
         hr.decode(np.array([0, 300], np.int32), bits=8)
 
 
-@pytest.mark.parametrize("call", [lambda: hr.encode(np.zeros(3), bits=10),
-                                  lambda: hr.decode(np.zeros(3, np.int32), bits=12)])
+@pytest.mark.parametrize(
+    "call", [lambda: hr.encode(np.zeros(3), bits=10), lambda: hr.decode(np.zeros(3, np.int32), bits=12)]
+)
 def test_unsupported_bit_depth(call):
-    with pytest.raises(ValueError, match="bits must be 8 or 16; got 1[02]"):
+    with pytest.raises(ValueError, match=r"bits must be 8 or 16; got 1[02]"):
         call()
 
 
-@pytest.mark.parametrize("call", [lambda: hr.encode(np.zeros(3), rounding="nearest"),
-                                  lambda: hr.decode(np.zeros(3, np.uint8), rounding="nearest")])
+@pytest.mark.parametrize(
+    "call",
+    [lambda: hr.encode(np.zeros(3), rounding="nearest"), lambda: hr.decode(np.zeros(3, np.uint8), rounding="nearest")],
+)
 def test_unknown_rounding(call):
-    with pytest.raises(ValueError, match=r"Unknown rounding 'nearest'\. Use rounding='truncate' "
-                                         r"\(the seed's listing\) or rounding='round'"):
+    with pytest.raises(
+        ValueError,
+        match=r"Unknown rounding 'nearest'\. Use rounding='truncate' "
+        r"\(the seed's listing\) or rounding='round'",
+    ):
         call()
 
 

@@ -8,9 +8,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import COMBINATIONS, apply_each, ghost_gradient, reference_normals
 
 import heightrecon as hr
-from conftest import COMBINATIONS, apply_each, ghost_gradient, reference_normals
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -32,16 +32,16 @@ def test_normals_match_eq4_eq6():
     """Every scheme × boundary × y axis × handedness, against Eq 4 / Eq 6 on the ghost-cell
     slopes; unit length, z > 0."""
     scale = (4.0, 2.5)
-    discs = tuple(hr.Discretization(s, b, scale, left_handed=left, y_axis=y)
-                  for s, b, y, left in COMBINATIONS)
+    discs = tuple(hr.Discretization(s, b, scale, left_handed=left, y_axis=y) for s, b, y, left in COMBINATIONS)
     h = np.random.default_rng(11).uniform(0, 1, (5, 6))
     for (scheme, boundary, y_axis, left), n in zip(
-        COMBINATIONS, apply_each(hr.normals_from_height, jnp.asarray(h), discs)
+        COMBINATIONS, apply_each(hr.normals_from_height, jnp.asarray(h), discs), strict=False
     ):
         n = np.asarray(n)
         p, q = ghost_gradient(h, scheme, boundary, scale, y_axis, fill=True)
-        np.testing.assert_allclose(n, seed_normals(p, q, left), rtol=0, atol=1e-14,
-                                   err_msg=f"{scheme} {boundary} y {y_axis} left {left}")
+        np.testing.assert_allclose(
+            n, seed_normals(p, q, left), rtol=0, atol=1e-14, err_msg=f"{scheme} {boundary} y {y_axis} left {left}"
+        )
         np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-14)
         assert np.all(n[..., 2] > 0)
 
@@ -52,10 +52,13 @@ def test_normals_written_out_for_the_seed_listing():
     h = np.random.default_rng(12).uniform(0, 1, (5, 6))
     rows, cols = h.shape
     expected = np.zeros((rows, cols, 3))
+
+    def at(yy, xx):
+        return h[rows - 1 - (yy % rows), xx % cols]
+
     for row in range(rows):
         y = rows - 1 - row  # the listing's y counts from the bottom row
         for x in range(cols):
-            at = lambda yy, xx: h[rows - 1 - (yy % rows), xx % cols]
             dhdx = 4 * (at(y, x + 1) - at(y, x - 1))
             dhdy = 4 * (at(y + 1, x) - at(y - 1, x))
             v = np.array([dhdx, dhdy, 1.0])
@@ -81,12 +84,13 @@ def _slopes_and_normals(h, disc):
 def test_dtype_is_kept():
     """float32 heights give float32 slopes and normals, float64 give float64, even with x64 on,
     for every scheme and boundary (Eq 10's factor 2 once promoted float32 to float64)."""
-    discs = tuple(hr.Discretization(s, b, 2.0, y_axis="up") for s, b in itertools.product(
-        ["one-sided", "centred"], ["wrap", "extrapolate", "duplicate", "free"]))
+    discs = tuple(
+        hr.Discretization(s, b, 2.0, y_axis="up")
+        for s, b in itertools.product(["one-sided", "centred"], ["wrap", "extrapolate", "duplicate", "free"])
+    )
     h = np.random.default_rng(14).standard_normal((5, 6))
     for dtype in (jnp.float32, jnp.float64):
-        for disc, ((p, q), n) in zip(discs, apply_each(_slopes_and_normals, jnp.asarray(h, dtype),
-                                                       discs)):
+        for disc, ((p, q), n) in zip(discs, apply_each(_slopes_and_normals, jnp.asarray(h, dtype), discs), strict=True):
             assert p.dtype == q.dtype == n.dtype == dtype, (disc, dtype)
     # And eagerly, on the rule whose boundary coefficient is not 1.
     p, q = hr.height_gradient(jnp.asarray(h, jnp.float32), hr.Discretization("centred", "extrapolate"))
@@ -106,8 +110,7 @@ def test_jit_with_static_discretization():
     a = jitted(h, disc)
     b = jitted(h, hr.seed_example().replace(scale=4.0))  # equal, not identical: no retrace
     assert len(traces) == 1
-    np.testing.assert_allclose(a, reference_normals(h, "centred", "wrap", (4.0, 4.0), "up", True),
-                               atol=1e-15)
+    np.testing.assert_allclose(a, reference_normals(h, "centred", "wrap", (4.0, 4.0), "up", True), atol=1e-15)
     np.testing.assert_array_equal(a, b)
     jitted(h, disc.replace(scale=2.0))  # a different discretization compiles anew
     assert len(traces) == 2
@@ -145,20 +148,20 @@ def _slope_errors():
             rows = np.arange(n)
             y = (rows if y_axis == "down" else n - 1 - rows) / n  # y of each image row
             X[y_axis], Y[y_axis] = np.meshgrid(x, y)
-        discs = tuple(hr.Discretization(scheme, "wrap", spacing=1.0 / n, y_axis=y_axis)
-                      for scheme, y_axis in ACCURACY_CASES)
+        discs = tuple(
+            hr.Discretization(scheme, "wrap", spacing=1.0 / n, y_axis=y_axis) for scheme, y_axis in ACCURACY_CASES
+        )
         # The same samples H(x, y) in both frames: y up stores the rows in the other order.
         H = np.sin(2 * np.pi * X["down"]) * np.cos(2 * np.pi * Y["down"])
         H_up = np.sin(2 * np.pi * X["up"]) * np.cos(2 * np.pi * Y["up"])
-        for (scheme, y_axis), disc in zip(ACCURACY_CASES, discs):
+        for (scheme, y_axis), disc in zip(ACCURACY_CASES, discs, strict=True):
             grid = H if y_axis == "down" else H_up
-            (p, q), = apply_each(hr.height_gradient, jnp.asarray(grid, jnp.float64), (disc,))
+            ((p, q),) = apply_each(hr.height_gradient, jnp.asarray(grid, jnp.float64), (disc,))
             assert p.dtype == jnp.float64
             Xa, Ya = X[y_axis], Y[y_axis]
             Hx = 2 * np.pi * np.cos(2 * np.pi * Xa) * np.cos(2 * np.pi * Ya)
             Hy = -2 * np.pi * np.sin(2 * np.pi * Xa) * np.sin(2 * np.pi * Ya)
-            errors[(scheme, y_axis)].append(
-                max(np.abs(np.asarray(p) - Hx).max(), np.abs(np.asarray(q) - Hy).max()))
+            errors[(scheme, y_axis)].append(max(np.abs(np.asarray(p) - Hx).max(), np.abs(np.asarray(q) - Hy).max()))
     return {case: np.asarray(e) for case, e in errors.items()}
 
 
@@ -180,9 +183,11 @@ def test_spacing_gives_scale():
     a, b = 0.7, -1.3
     cols, rows = np.meshgrid(np.arange(n), np.arange(n))
     h = a * dx * cols + b * dy * rows  # y down: y = row · Δy
-    discs = tuple(hr.Discretization(scheme, boundary, spacing=(dx, dy))
-                  for scheme in ("one-sided", "centred")
-                  for boundary in ("extrapolate", "duplicate", "free"))
+    discs = tuple(
+        hr.Discretization(scheme, boundary, spacing=(dx, dy))
+        for scheme in ("one-sided", "centred")
+        for boundary in ("extrapolate", "duplicate", "free")
+    )
     assert discs[0].scale == (1 / dx, 1 / dy) and discs[3].scale == (1 / (2 * dx), 1 / (2 * dy))
     for p, q in apply_each(hr.height_gradient, jnp.asarray(h), discs):
         np.testing.assert_allclose(p, a, atol=1e-12)
@@ -200,8 +205,7 @@ def test_intensity_weights_and_mu():
     rgb8 = rng.integers(0, 256, (4, 5, 3), dtype=np.uint8)
     np.testing.assert_allclose(hr.intensity(rgb8), rgb8.astype(float) @ weights / 255, rtol=1e-15)
     rgb16 = rng.integers(0, 65536, (4, 5, 4), dtype=np.uint16)  # alpha ignored
-    np.testing.assert_allclose(hr.intensity(rgb16), rgb16[..., :3].astype(float) @ weights / 65535,
-                               rtol=1e-15)
+    np.testing.assert_allclose(hr.intensity(rgb16), rgb16[..., :3].astype(float) @ weights / 65535, rtol=1e-15)
     rgb12 = rng.integers(0, 4096, (3, 3, 3)).astype(np.int32)
     np.testing.assert_allclose(hr.intensity(rgb12, bits=12), rgb12 @ weights / 4095, rtol=1e-15)
     rgbf = rng.uniform(0, 1, (3, 4, 3))

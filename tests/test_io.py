@@ -45,12 +45,20 @@ def _files(folder):
 # Native pixel types
 
 
-@pytest.mark.parametrize("suffix, dtype", [
-    (".png", np.uint8), (".png", np.uint16),
-    (".tif", np.uint8), (".tif", np.uint16), (".tif", np.float32),
-    (".exr", np.float16), (".exr", np.float32),
-    (".npy", np.uint8), (".npy", np.float64),
-])
+@pytest.mark.parametrize(
+    "suffix, dtype",
+    [
+        (".png", np.uint8),
+        (".png", np.uint16),
+        (".tif", np.uint8),
+        (".tif", np.uint16),
+        (".tif", np.float32),
+        (".exr", np.float16),
+        (".exr", np.float32),
+        (".npy", np.uint8),
+        (".npy", np.float64),
+    ],
+)
 @pytest.mark.parametrize("channels", [1, 2, 3, 4])
 def test_pixels_round_trip_at_native_type(tmp_path, suffix, dtype, channels):
     rng = np.random.default_rng(channels)
@@ -85,8 +93,7 @@ def test_partial_alpha_keeps_colour_as_stored(tmp_path):
     np.testing.assert_array_equal(io.read_image(tmp_path / "a.png"), pixels)
 
 
-@pytest.mark.parametrize("suffix, dtype", [(".png", np.float32), (".exr", np.uint8),
-                                           (".tif", np.float64)])
+@pytest.mark.parametrize("suffix, dtype", [(".png", np.float32), (".exr", np.uint8), (".tif", np.float64)])
 def test_unstorable_pixel_type_is_refused(tmp_path, suffix, dtype):
     with pytest.raises(ValueError, match=f"{suffix} files store"):
         io.write_image(tmp_path / f"a{suffix}", np.zeros((4, 4, 3), dtype))
@@ -245,7 +252,7 @@ def test_convention_and_discretization_are_recorded_and_undone(tmp_path):
 def test_rgba_alpha_ignored_or_used_as_mask(tmp_path):
     n = _normals()
     codes = np.asarray(hr.encode(n))
-    alpha = np.full(codes.shape[:2] + (1,), 255, np.uint8)
+    alpha = np.full((*codes.shape[:2], 1), 255, np.uint8)
     alpha[:3, :5] = 0
     io.write_image(tmp_path / "n.png", np.concatenate([codes, alpha], axis=-1))
     ignored = io.read_normal_map(tmp_path / "n.png")
@@ -361,8 +368,11 @@ def test_truncated_png(tmp_path, capfd, keep):
     io.write_normal_map(tmp_path / "n.png", _normals((32, 32)))
     data = (tmp_path / "n.png").read_bytes()
     (tmp_path / "cut.png").write_bytes(data[: int(len(data) * keep)])
-    with pytest.raises(ValueError, match=r"cut\.png: (cannot read as an image|the file is damaged "
-                                         r"or truncated) \(.*end of file"):
+    with pytest.raises(
+        ValueError,
+        match=r"cut\.png: (cannot read as an image|the file is damaged "
+        r"or truncated) \(.*end of file",
+    ):
         io.read_normal_map(tmp_path / "cut.png")
     assert capfd.readouterr().err == ""  # libpng's own printing is silenced
 
@@ -400,8 +410,9 @@ def test_folder_is_not_a_file(tmp_path):
 
 
 def test_damaged_metadata(tmp_path):
-    io.write_image(tmp_path / "h.png", np.zeros((3, 3), np.uint16),
-                   attributes={io.OFFSET_KEY: "zero", io.SCALE_KEY: "1"})
+    io.write_image(
+        tmp_path / "h.png", np.zeros((3, 3), np.uint16), attributes={io.OFFSET_KEY: "zero", io.SCALE_KEY: "1"}
+    )
     with pytest.raises(ValueError, match="metadata value 'zero' is not a number"):
         io.read_height(tmp_path / "h.png")
 
@@ -467,6 +478,7 @@ def test_a_file_created_during_the_write_is_kept(tmp_path, monkeypatch, hard_lin
 
     monkeypatch.setattr(io, "_write_oiio", write_then_lose_the_race)
     if not hard_links:
+
         def no_links(source, target):
             raise OSError(errno.EPERM, "Operation not permitted")
 
@@ -498,7 +510,7 @@ def test_write_errors_name_the_path_not_the_temporary_file(tmp_path, monkeypatch
         raise OSError(errno.EROFS, "Read-only file system", source)
 
     monkeypatch.setattr(os, "replace" if overwrite else "link", read_only)
-    with pytest.raises(ValueError) as error:
+    with pytest.raises(ValueError, match="cannot write") as error:
         io.write_height(tmp_path / "h.npy", _heights(), overwrite=overwrite)
     assert str(error.value) == f"{tmp_path / 'h.npy'}: cannot write (Read-only file system)."
     assert _files(tmp_path) == []
@@ -510,10 +522,12 @@ def test_check_writable(tmp_path):
     (tmp_path / "folder.png").mkdir()
     assert io.check_writable(tmp_path / "new" / "deeper" / "h.png") == tmp_path / "new" / "deeper" / "h.png"
     assert io.check_writable(tmp_path / "taken.png", overwrite=True) == tmp_path / "taken.png"
-    for name, message in [("taken.png", r"taken\.png: file exists; pass overwrite=True"),
-                          ("folder.png", r"folder\.png: is a folder"),
-                          ("notes.txt/h.png", r"notes\.txt is a file, not a folder"),
-                          ("h.bmp", r"unsupported file type '\.bmp'")]:
+    for name, message in [
+        ("taken.png", r"taken\.png: file exists; pass overwrite=True"),
+        ("folder.png", r"folder\.png: is a folder"),
+        ("notes.txt/h.png", r"notes\.txt is a file, not a folder"),
+        ("h.bmp", r"unsupported file type '\.bmp'"),
+    ]:
         with pytest.raises(ValueError, match=message):
             io.check_writable(tmp_path / name)
     assert _files(tmp_path) == ["folder.png", "notes.txt", "taken.png"]  # no probe left behind
@@ -587,7 +601,6 @@ def test_a_flat_colour_is_not_read_as_a_two_channel_map(value):
 def test_library_messages_name_its_keywords():
     """The library names its own keywords; the command line translates them into flags."""
     nm = io.normal_map_from_pixels(np.asarray(hr.encode(_normals())))
-    assert ("rounding 'truncate' (assumed: the seed default; pass rounding='round' if the maker "
-            "rounded)") in nm.notes
+    assert ("rounding 'truncate' (assumed: the seed default; pass rounding='round' if the maker rounded)") in nm.notes
     with pytest.raises(ValueError, match=r"pass alpha='ignore'"):
         io.normal_map_from_pixels(np.zeros((4, 4, 4), np.uint8), alpha="mask")

@@ -6,9 +6,9 @@ import itertools
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import BOUNDARIES, SCHEMES, Y_AXES, ghost_matrix, null_basis
 
 import heightrecon as hr
-from conftest import BOUNDARIES, SCHEMES, Y_AXES, ghost_matrix, null_basis
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -96,15 +96,15 @@ def test_component_means_against_numpy(count):
     rng = np.random.default_rng(count)
     labels = rng.integers(-1, count, size=shape)
     labels.flat[:count] = np.arange(count)  # every component has a pixel
-    h = rng.standard_normal((2, 3) + shape)
+    h = rng.standard_normal((2, 3, *shape))
     expected = np.zeros_like(h)
     for c in range(count):
         member = labels == c
         expected[..., member] = h[..., member].mean(axis=-1, keepdims=True)
-    np.testing.assert_allclose(np.asarray(component_means(jnp.asarray(h), labels, count)), expected,
-                               rtol=0, atol=1e-14)
-    np.testing.assert_allclose(np.asarray(component_means(jnp.asarray(h[1, 2]), labels, count)),
-                               expected[1, 2], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(component_means(jnp.asarray(h), labels, count)), expected, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(
+        np.asarray(component_means(jnp.asarray(h[1, 2]), labels, count)), expected[1, 2], rtol=0, atol=1e-14
+    )
 
 
 def test_error_modulo_null_space_on_a_batch():
@@ -113,5 +113,5 @@ def test_error_modulo_null_space_on_a_batch():
     truth, estimates = rng.standard_normal((6, 8)), rng.standard_normal((3, 6, 8))
     batched = hr.rmse_modulo_null_space(estimates, truth, disc)
     assert batched.shape == (3,)
-    for estimate, value in zip(estimates, np.asarray(batched)):
+    for estimate, value in zip(estimates, np.asarray(batched), strict=True):
         assert float(hr.rmse_modulo_null_space(estimate, truth, disc)) == pytest.approx(value, rel=1e-12)

@@ -8,21 +8,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import (
+    BOUNDARIES,
+    MIN_SAMPLES,
+    SCHEMES,
+    Y_AXES,
+    apply_each,
+    ghost_gradient,
+    ghost_matrix,
+    reference_normals,
+)
 
 import heightrecon as hr
 from heightrecon._encoding import decode_codes
 from heightrecon._gradient import gradient
 from heightrecon._problem import Problem
-from conftest import (
-    BOUNDARIES,
-    apply_each,
-    MIN_SAMPLES,
-    SCHEMES,
-    Y_AXES,
-    ghost_gradient,
-    ghost_matrix,
-    reference_normals,
-)
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -71,22 +71,23 @@ def test_gradient_matches_ghost_cells(scheme, boundary, y_axis):
         h = np.random.default_rng(size).standard_normal(shape)
         np.testing.assert_allclose(
             hr.gradient_matrix(disc, shape) @ h.ravel(),
-            np.concatenate([a.ravel() for a in ghost_gradient(h, scheme, boundary, SCALE, y_axis,
-                                                                fill=False)]),
-            rtol=0, atol=1e-13,
+            np.concatenate([a.ravel() for a in ghost_gradient(h, scheme, boundary, SCALE, y_axis, fill=False)]),
+            rtol=0,
+            atol=1e-13,
         )
 
 
 def test_explicit_seed_stencils():
     """A few differences written out by index, as the seed prints them."""
     h = np.random.default_rng(2).standard_normal((5, 6))
-    discs = (hr.Discretization("centred", "wrap", 4.0, y_axis="up"),
-             hr.Discretization("one-sided", "wrap", 2.0, y_axis="up"),
-             hr.Discretization("one-sided", "extrapolate", 1.0),
-             hr.Discretization("centred", "extrapolate", 1.0),
-             hr.Discretization("centred", "duplicate", 1.0))
-    slopes = iter([tuple(np.asarray(a) for a in pq)
-                   for pq in apply_each(hr.height_gradient, jnp.asarray(h), discs)])
+    discs = (
+        hr.Discretization("centred", "wrap", 4.0, y_axis="up"),
+        hr.Discretization("one-sided", "wrap", 2.0, y_axis="up"),
+        hr.Discretization("one-sided", "extrapolate", 1.0),
+        hr.Discretization("centred", "extrapolate", 1.0),
+        hr.Discretization("centred", "duplicate", 1.0),
+    )
+    slopes = iter([tuple(np.asarray(a) for a in pq) for pq in apply_each(hr.height_gradient, jnp.asarray(h), discs)])
     # Centred wrap, y up (the seed's example): q[row] = σy (h[row-1] - h[row+1]), wrapping.
     p, q = next(slopes)
     np.testing.assert_allclose(q[2], 4 * (h[1] - h[3]), atol=1e-13)
@@ -128,7 +129,7 @@ def test_free_boundary(scheme, y_axis):
     interior = np.ones(7, bool)
     interior[edge_x] = False
     assert np.all(np.asarray(p)[:, interior] != 0)
-    for a, b in zip(forward_free, forward_dup):
+    for a, b in zip(forward_free, forward_dup, strict=True):
         np.testing.assert_allclose(a, b, atol=1e-14)
 
 
@@ -191,8 +192,17 @@ def test_right_hand_side_from_normals_matches_dense_transpose(scheme, boundary, 
         normals = np.stack([reference_normals(x, scheme, boundary, SCALE, y_axis, True) for x in h])
         p_ref, q_ref = normals[..., 0] / normals[..., 2], normals[..., 1] / normals[..., 2]
         slope = jax.ShapeDtypeStruct((2, *shape), jnp.float64)
-        problem = Problem(p=slope, q=slope, weights_p=None, weights_q=None, free_constants=None,
-                          mask=None, quantization_step=0.0, disc=disc, normals=jnp.asarray(normals))
+        problem = Problem(
+            p=slope,
+            q=slope,
+            weights_p=None,
+            weights_q=None,
+            free_constants=None,
+            mask=None,
+            quantization_step=0.0,
+            disc=disc,
+            normals=jnp.asarray(normals),
+        )
         rhs = np.asarray(jax.jit(lambda pr: pr.slope_divergence())(problem))
         reference = ghost_matrix(scheme, boundary, SCALE, y_axis, shape)
         for k in range(2):
@@ -217,10 +227,18 @@ def test_right_hand_side_from_codes_matches_dense_transpose(scheme, boundary, y_
             decoded = codes / 255 * 2 - 1
         p_ref, q_ref = decoded[..., 0] / decoded[..., 2], decoded[..., 1] / decoded[..., 2]
         slope = jax.ShapeDtypeStruct(shape, jnp.float64)
-        problem = Problem(p=slope, q=slope, weights_p=None, weights_q=None, free_constants=None,
-                          mask=None, quantization_step=2 / 255, disc=disc,
-                          normals=jnp.asarray(codes.astype(np.uint8)),
-                          decode=functools.partial(decode_codes, bits=8, rounding=rounding))
+        problem = Problem(
+            p=slope,
+            q=slope,
+            weights_p=None,
+            weights_q=None,
+            free_constants=None,
+            mask=None,
+            quantization_step=2 / 255,
+            disc=disc,
+            normals=jnp.asarray(codes.astype(np.uint8)),
+            decode=functools.partial(decode_codes, bits=8, rounding=rounding),
+        )
         rhs = np.asarray(jax.jit(lambda pr: pr.slope_divergence())(problem))
         reference = ghost_matrix(scheme, boundary, SCALE, y_axis, shape)
         expected = reference.T @ np.concatenate([p_ref.ravel(), q_ref.ravel()])
@@ -245,8 +263,7 @@ def test_divergence_derivatives_match_dense_matrix(scheme, boundary, y_axis):
         _, pullback = jax.vjp(lambda a, b: hr.divergence(a, b, disc), p, q)
         gp, gq = pullback(jnp.asarray(cotangent))
         expected = reference @ cotangent.ravel()
-        np.testing.assert_allclose(np.concatenate([np.ravel(gp), np.ravel(gq)]), expected,
-                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.concatenate([np.ravel(gp), np.ravel(gq)]), expected, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("scheme, boundary, y_axis", CASES)
@@ -259,7 +276,7 @@ def test_weighted_divergence_matches_dense_matrix(scheme, boundary, y_axis):
         p, q, wp, wq, dp, dq, dwp, dwq = (jnp.asarray(rng.standard_normal(shape)) for _ in range(8))
         reference = ghost_matrix(scheme, boundary, SCALE, y_axis, shape)
 
-        def transpose_of(a, b):
+        def transpose_of(a, b, reference=reference, shape=shape):
             return (reference.T @ np.concatenate([np.ravel(a), np.ravel(b)])).reshape(shape)
 
         for weights in ((wp, wq), (wp, None), (None, wq)):

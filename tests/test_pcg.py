@@ -21,8 +21,7 @@ def spd_system(n=12, seed=0):
 
 def operators(a, preconditioner):
     tag = lx.positive_semidefinite_tag
-    return (lx.MatrixLinearOperator(jnp.asarray(a), tag),
-            lx.MatrixLinearOperator(jnp.asarray(preconditioner), tag))
+    return (lx.MatrixLinearOperator(jnp.asarray(a), tag), lx.MatrixLinearOperator(jnp.asarray(preconditioner), tag))
 
 
 @pytest.mark.parametrize("preconditioner", ("identity", "jacobi", "exact"))
@@ -30,8 +29,13 @@ def test_solves_against_dense(preconditioner):
     a, b = spd_system()
     m = {"identity": np.eye(len(b)), "jacobi": np.diag(1 / np.diag(a)), "exact": np.linalg.inv(a)}
     operator, m_operator = operators(a, m[preconditioner])
-    solution = lx.linear_solve(operator, jnp.asarray(b), PreconditionedCG(rtol=1e-12, max_steps=100),
-                               options={"preconditioner": m_operator}, throw=False)
+    solution = lx.linear_solve(
+        operator,
+        jnp.asarray(b),
+        PreconditionedCG(rtol=1e-12, max_steps=100),
+        options={"preconditioner": m_operator},
+        throw=False,
+    )
     assert solution.result == lx.RESULTS.successful
     np.testing.assert_allclose(solution.value, np.linalg.solve(a, b), rtol=1e-9)
     if preconditioner == "exact":  # M = A⁻¹: the first step is the answer
@@ -44,13 +48,23 @@ def test_stopping_rule_is_the_preconditioned_residual():
     m = np.diag(1 / np.diag(a))
     operator, preconditioner = operators(a, m)
     rtol = 1e-4
-    solution = lx.linear_solve(operator, jnp.asarray(b), PreconditionedCG(rtol=rtol, max_steps=100),
-                               options={"preconditioner": preconditioner}, throw=False)
+    solution = lx.linear_solve(
+        operator,
+        jnp.asarray(b),
+        PreconditionedCG(rtol=rtol, max_steps=100),
+        options={"preconditioner": preconditioner},
+        throw=False,
+    )
     r = b - a @ np.asarray(solution.value)
     assert np.sqrt(r @ m @ r) <= rtol * np.sqrt(b @ m @ b) * (1 + 1e-6)
     steps = int(solution.stats["num_steps"])
-    fewer = lx.linear_solve(operator, jnp.asarray(b), PreconditionedCG(rtol=rtol, max_steps=steps - 1),
-                            options={"preconditioner": preconditioner}, throw=False)
+    fewer = lx.linear_solve(
+        operator,
+        jnp.asarray(b),
+        PreconditionedCG(rtol=rtol, max_steps=steps - 1),
+        options={"preconditioner": preconditioner},
+        throw=False,
+    )
     r = b - a @ np.asarray(fewer.value)
     assert fewer.result == lx.RESULTS.max_steps_reached
     assert np.sqrt(r @ m @ r) > rtol * np.sqrt(b @ m @ b)
@@ -60,12 +74,12 @@ def test_zero_rhs_and_nonfinite_input():
     a, b = spd_system(seed=2)
     operator, preconditioner = operators(a, np.eye(len(b)))
     solver = PreconditionedCG(rtol=1e-10, max_steps=50)
-    zero = lx.linear_solve(operator, jnp.zeros(len(b)), solver, options={"preconditioner": preconditioner},
-                           throw=False)
+    zero = lx.linear_solve(operator, jnp.zeros(len(b)), solver, options={"preconditioner": preconditioner}, throw=False)
     assert zero.result == lx.RESULTS.successful and int(zero.stats["num_steps"]) == 0
     np.testing.assert_array_equal(zero.value, 0)
-    broken = lx.linear_solve(operator, jnp.asarray(b).at[0].set(jnp.nan), solver,
-                             options={"preconditioner": preconditioner}, throw=False)
+    broken = lx.linear_solve(
+        operator, jnp.asarray(b).at[0].set(jnp.nan), solver, options={"preconditioner": preconditioner}, throw=False
+    )
     assert broken.result == lx.RESULTS.breakdown and int(broken.stats["num_steps"]) == 0
 
 
@@ -78,9 +92,12 @@ def test_gradient_through_the_solve():
 
     def objective(a, b):
         tag = lx.positive_semidefinite_tag
-        solution = lx.linear_solve(lx.MatrixLinearOperator(a, tag), b,
-                                   PreconditionedCG(rtol=1e-13, max_steps=200),
-                                   options={"preconditioner": lx.MatrixLinearOperator(m, tag)})
+        solution = lx.linear_solve(
+            lx.MatrixLinearOperator(a, tag),
+            b,
+            PreconditionedCG(rtol=1e-13, max_steps=200),
+            options={"preconditioner": lx.MatrixLinearOperator(m, tag)},
+        )
         return jnp.dot(jnp.asarray(c), solution.value)
 
     grad_a, grad_b = jax.grad(objective, argnums=(0, 1))(jnp.asarray(a), jnp.asarray(b))

@@ -17,8 +17,7 @@ def test_python_examples_run():
         exec(compile(block, "README.md", "exec"), namespace)
     hr = namespace["hr"]
     # The example's claims: telescoping is exact on the clean map, least squares was chosen.
-    assert float(hr.rmse_modulo_null_space(namespace["exact"].height, namespace["height"],
-                                           namespace["disc"])) < 1e-5
+    assert float(hr.rmse_modulo_null_space(namespace["exact"].height, namespace["height"], namespace["disc"])) < 1e-5
     assert namespace["robust"].method == "fft"
     assert namespace["gradient"].shape == (64, 64, 3)
 

@@ -16,11 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import ghost_matrix
 
 import heightrecon as hr
 from heightrecon import surfaces
 from heightrecon._spectral import SeparableInverse, scale_in_place
-from conftest import ghost_matrix
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -197,7 +197,7 @@ CG_CASES = tuple((rule, variant) for rule in CG_RULES for variant in CG_VARIANTS
 
 def cg_case_id(case):
     rule, (masked, weighted, lam) = case
-    return (f"{rule_id(rule)}-{'mask' if masked else 'full'}-{'w' if weighted else 'nw'}-lam{lam:g}")
+    return f"{rule_id(rule)}-{'mask' if masked else 'full'}-{'w' if weighted else 'nw'}-lam{lam:g}"
 
 
 def unmasked_cg_case(rule):
@@ -222,9 +222,15 @@ def fft_method(lam):
 # --------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("rule", [(scheme, boundary) for scheme in ("one-sided", "centred")
-                                  for boundary in ("wrap", "extrapolate", "duplicate", "free")],
-                         ids=lambda rule: "-".join(rule))
+@pytest.mark.parametrize(
+    "rule",
+    [
+        (scheme, boundary)
+        for scheme in ("one-sided", "centred")
+        for boundary in ("wrap", "extrapolate", "duplicate", "free")
+    ],
+    ids=lambda rule: "-".join(rule),
+)
 def test_normal_operator_matches_dense_matrix(rule):
     """The one-pass operator CG uses is ``Dᵀ W D + λ Rᵀ R`` over the equations inside the mask,
     assembled densely from the ghost-sample matrix and the curvature reference: every rule, both
@@ -233,8 +239,12 @@ def test_normal_operator_matches_dense_matrix(rule):
 
     scheme, boundary = rule
     smallest = (3, 4) if scheme == "centred" else (2, 3)
-    for shape, y_axis, masked, weighted in (((5, 6), "up", True, True), ((6, 4), "down", True, False),
-                                            (smallest, "down", False, True), ((4, 7), "up", False, False)):
+    for shape, y_axis, masked, weighted in (
+        ((5, 6), "up", True, True),
+        ((6, 4), "down", True, False),
+        (smallest, "down", False, True),
+        ((4, 7), "up", False, False),
+    ):
         disc = hr.Discretization(scheme, boundary, SCALE, y_axis=y_axis)
         size = shape[0] * shape[1]
         inside = random_mask(shape, seed=size) if masked else np.ones(shape, bool)
@@ -246,8 +256,9 @@ def test_normal_operator_matches_dense_matrix(rule):
         expected = d.T @ (w[:, None] * d) + LAMBDA * r.T @ (rows_inside(r, inside)[:, None] * r)
 
         # The library decides what counts on its own: the equations whose samples are all inside.
-        operator = objective_operator(disc, shape, mask=inside if masked else None, weights=(weights, weights),
-                                      weight=LAMBDA)
+        operator = objective_operator(
+            disc, shape, mask=inside if masked else None, weights=(weights, weights), weight=LAMBDA
+        )
         apply = jax.jit(jax.vmap(operator))
         columns = apply(jnp.eye(size).reshape(size, *shape)).reshape(size, size).T
         np.testing.assert_allclose(np.asarray(columns), expected, rtol=0, atol=1e-11, err_msg=str(shape))
@@ -374,8 +385,7 @@ EXACT_CASES = tuple(_exact_cases())
 
 def _exact_id(case):
     method, disc, shape, weights, _ = case
-    return (f"{method}-{disc.scheme}-{disc.boundary}-{shape[0]}x{shape[1]}"
-            f"{'-weighted' if weights is not None else ''}")
+    return f"{method}-{disc.scheme}-{disc.boundary}-{shape[0]}x{shape[1]}{'-weighted' if weights is not None else ''}"
 
 
 @pytest.mark.parametrize("case", EXACT_CASES, ids=_exact_id)
@@ -453,7 +463,7 @@ def test_impossible_method_names_the_one_that_fits():
 
 
 def test_cg_reports_convergence():
-    disc, shape, mask, weights, lam, method = cg_case(*CG_CASES[1])  # masked and weighted
+    disc, shape, mask, weights, _lam, method = cg_case(*CG_CASES[1])  # masked and weighted
     normals = noisy_normals(disc, shape, seed=7)
     result = hr.reconstruct(normals, disc, method, mask=mask, weights=weights)
     assert bool(result.converged)
@@ -522,8 +532,7 @@ def test_least_squares_beats_telescoping_on_8_bit_maps():
         assert squares.method == "fft"
         rmse_t = float(hr.rmse_modulo_null_space(telescoped.height, truth, disc))
         rmse_ls = float(hr.rmse_modulo_null_space(squares.height, truth, disc))
-        lines.append(f"{scheme}: telescoping {rmse_t:.2e}, least squares {rmse_ls:.2e}, "
-                     f"ratio {rmse_t / rmse_ls:.1f}")
+        lines.append(f"{scheme}: telescoping {rmse_t:.2e}, least squares {rmse_ls:.2e}, ratio {rmse_t / rmse_ls:.1f}")
         assert rmse_t > 5 * rmse_ls, lines[-1]
     print("\n8-bit 512² sinusoid, RMSE modulo null space: " + "; ".join(lines))
 
@@ -557,8 +566,9 @@ def test_bad_input_messages():
     roots = hr.null_space(disc, shape).root_pixels
     assert len(roots) == 4
     for method in ("fft", "cg", "telescoping"):
-        with pytest.raises(ValueError, match=re.escape(
-                f"free_constants must hold 4 value(s), the heights at the root pixels {roots}")):
+        with pytest.raises(
+            ValueError, match=re.escape(f"free_constants must hold 4 value(s), the heights at the root pixels {roots}")
+        ):
             hr.reconstruct(normals, disc, method, free_constants=np.zeros(3))
     with pytest.raises(ValueError, match="with a mask, drop free_constants and shift each region"):
         hr.reconstruct(normals, disc, "cg", mask=mask, free_constants=np.zeros(4))
@@ -584,8 +594,9 @@ def test_cg_preconditioner_keeps_float32_solves_short(scheme, boundary):
     assert int(result.iterations) <= 60
     # As accurate as the float64 solve of the same map (the 8-bit error dominates both).
     error32 = float(hr.rmse_modulo_null_space(result.height.astype(jnp.float64), jnp.asarray(h), disc))
-    error64 = float(hr.rmse_modulo_null_space(hr.reconstruct(normals, disc, hr.CG(), bits=8).height,
-                                              jnp.asarray(h), disc))
+    error64 = float(
+        hr.rmse_modulo_null_space(hr.reconstruct(normals, disc, hr.CG(), bits=8).height, jnp.asarray(h), disc)
+    )
     assert error32 <= 1.05 * error64
 
 
@@ -657,8 +668,7 @@ def test_scale_in_place_is_the_elementwise_product():
     out = jax.jit(lambda s: scale_in_place(s, inverse))(jnp.asarray(spectrum))
     np.testing.assert_allclose(out, spectrum * factor, rtol=1e-15, atol=0)
     weights = rng.standard_normal((2, 5, 4))
-    grad = jax.grad(lambda s: jnp.sum(weights * jnp.real(scale_in_place(s, inverse))))(
-        jnp.asarray(spectrum.real))
+    grad = jax.grad(lambda s: jnp.sum(weights * jnp.real(scale_in_place(s, inverse))))(jnp.asarray(spectrum.real))
     np.testing.assert_allclose(grad, weights * factor, rtol=1e-15, atol=0)
 
 
@@ -672,6 +682,5 @@ def test_definite_inverse_puts_the_largest_value_on_the_null_space():
     symbol = y_part[:, None] + x_part[None, :]
     range_values = 1 / symbol[symbol > 1e-12]
     expected = np.where(symbol > 1e-12, 1 / np.maximum(symbol, 1e-300), range_values.max())
-    np.testing.assert_allclose(definite.at(slice(None), slice(None), jnp.float64), expected, rtol=1e-15,
-                               atol=0)
+    np.testing.assert_allclose(definite.at(slice(None), slice(None), jnp.float64), expected, rtol=1e-15, atol=0)
     assert definite.null_value == pytest.approx(1 / 0.05, rel=1e-15)

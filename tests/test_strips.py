@@ -11,13 +11,12 @@ import itertools
 
 import numpy as np
 import pytest
-
-import heightrecon as hr
 from conftest import ghost_gradient, ghost_matrix, null_basis, reference_normals
 
+import heightrecon as hr
+
 N = 23  # odd: a centred wrap-around along the strip has one component, like the one-sided rules
-STRIP_RULES = tuple(itertools.product(("one-sided", "centred"), ("wrap", "free"), ("down", "up"),
-                                      ("row", "column")))
+STRIP_RULES = tuple(itertools.product(("one-sided", "centred"), ("wrap", "free"), ("down", "up"), ("row", "column")))
 
 
 def _profile(n: int, boundary: str) -> np.ndarray:

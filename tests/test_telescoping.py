@@ -8,10 +8,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, example, given, settings
-from hypothesis import strategies as st
-
-import heightrecon as hr
 from conftest import (
     BOUNDARIES,
     COMBINATIONS,
@@ -26,6 +22,10 @@ from conftest import (
     reference_normals,
     seed_frame,
 )
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
+
+import heightrecon as hr
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -39,8 +39,11 @@ def _roundtrip(h, disc):
     return hr.reconstruct(hr.normals_from_height(h, disc), disc, method="telescoping")
 
 
+TELESCOPING = hr.Telescoping()
+
+
 @functools.partial(jax.jit, static_argnums=(1, 2))
-def _telescope(normals, disc, method=hr.Telescoping(), constants=None):
+def _telescope(normals, disc, method=TELESCOPING, constants=None):
     return hr.reconstruct(normals, disc, method=method, free_constants=constants)
 
 
@@ -118,7 +121,7 @@ def test_residuals_are_the_unmet_equations(scheme, boundary, y_axis):
     height, width = shape
     disc = hr.Discretization(scheme, boundary, SCALE, y_axis=y_axis)
     rng = np.random.default_rng(21)
-    normals = rng.normal(0.0, 0.3, shape + (3,))
+    normals = rng.normal(0.0, 0.3, (*shape, 3))
     normals[..., 2] = 1.0
     normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
     # In the same batch: the map of a random height, with its heights at the root pixels given.
@@ -126,8 +129,7 @@ def test_residuals_are_the_unmet_equations(scheme, boundary, y_axis):
     exact_normals = jnp.asarray(reference_normals(truth, scheme, boundary, SCALE, y_axis, False))
     roots = _roots(disc, shape)
     constants = np.stack([np.zeros(len(roots)), [truth[r, c] for r, c in roots]])
-    both = _telescope(jnp.stack([jnp.asarray(normals), exact_normals]), disc, hr.Telescoping(),
-                      jnp.asarray(constants))
+    both = _telescope(jnp.stack([jnp.asarray(normals), exact_normals]), disc, hr.Telescoping(), jnp.asarray(constants))
     # With the constants given, reconstruction is exact, not only up to the null space.
     assert np.abs(np.asarray(both.height[1]) - truth).max() < 1e-10
     np.testing.assert_allclose(both.free_constants[1], constants[1], atol=1e-12)
@@ -147,8 +149,7 @@ def test_residuals_are_the_unmet_equations(scheme, boundary, y_axis):
     for r in range(height):
         unmet = mismatch_x[r][np.abs(mismatch_x[r]) > 1e-12]
         assert len(unmet) <= row_res.shape[1]
-        np.testing.assert_allclose(np.sort(row_res[r][np.abs(row_res[r]) > 1e-12]), np.sort(unmet),
-                                   atol=1e-12)
+        np.testing.assert_allclose(np.sort(row_res[r][np.abs(row_res[r]) > 1e-12]), np.sort(unmet), atol=1e-12)
     defined_y = ghost_defined(height, scheme, boundary)
     if y_axis == "up":
         defined_y = defined_y[::-1]
@@ -157,8 +158,7 @@ def test_residuals_are_the_unmet_equations(scheme, boundary, y_axis):
     for _, c in roots:
         unmet = mismatch_y[:, c][np.abs(mismatch_y[:, c]) > 1e-12]
         assert len(unmet) <= col_res.shape[0]
-        np.testing.assert_allclose(np.sort(col_res[:, c][np.abs(col_res[:, c]) > 1e-12]),
-                                   np.sort(unmet), atol=1e-12)
+        np.testing.assert_allclose(np.sort(col_res[:, c][np.abs(col_res[:, c]) > 1e-12]), np.sort(unmet), atol=1e-12)
     if row_res.shape[1]:
         assert np.abs(row_res).max() > 1e-3  # inconsistent data shows up
 
@@ -185,8 +185,7 @@ def decode_truncated_8bit(codes):
 
 SEED_DISCS = {
     "one-sided-down": hr.Discretization("one-sided", "wrap", 2.0),
-    "one-sided-up-left": hr.Discretization("one-sided", "wrap", (2.0, 3.0), left_handed=True,
-                                           y_axis="up"),
+    "one-sided-up-left": hr.Discretization("one-sided", "wrap", (2.0, 3.0), left_handed=True, y_axis="up"),
     "centred-down": hr.Discretization("centred", "wrap", (4.0, 1.5)),
     "seed-example": hr.seed_example(),
 }
@@ -198,8 +197,7 @@ def _seed_case(name, quantized):
     disc = SEED_DISCS[name]
     shape = (6, 8)
     h = np.random.default_rng(24).uniform(0.0, 1.0, shape) / max(disc.scale)
-    normals = reference_normals(h, disc.scheme, disc.boundary, disc.scale, disc.y_axis,
-                                disc.left_handed)
+    normals = reference_normals(h, disc.scheme, disc.boundary, disc.scale, disc.y_axis, disc.left_handed)
     if quantized:
         codes = np.asarray(hr.encode(normals, bits=8, rounding="truncate"))
         normals = decode_truncated_8bit(codes)
@@ -221,7 +219,7 @@ def test_codes_are_decoded_at_the_bin_centres():
 @pytest.mark.parametrize("quantized", [False, True], ids=["float", "8-bit"])
 @pytest.mark.parametrize("name", ["one-sided-down", "one-sided-up-left"])
 def test_one_sided_wrap_is_eq12_to_eq16(name, quantized):
-    disc, (rows, cols), normals, result = _seed_case(name, quantized)
+    disc, (rows, _cols), normals, result = _seed_case(name, quantized)
     A, B = seed_AB(normals, disc)
     h = seed_frame(np.asarray(result.height), disc.y_axis)  # h[j, i]
     assert h[0, 0] == 0.0  # h00 = 0 unless given
@@ -244,7 +242,7 @@ def test_one_sided_wrap_is_eq12_to_eq16(name, quantized):
 @pytest.mark.parametrize("quantized", [False, True], ids=["float", "8-bit"])
 @pytest.mark.parametrize("name", ["centred-down", "seed-example"])
 def test_centred_wrap_is_eq17_to_eq24(name, quantized):
-    disc, (rows, cols), normals, result = _seed_case(name, quantized)
+    disc, (rows, _cols), normals, result = _seed_case(name, quantized)
     A, B = seed_AB(normals, disc)
     h = seed_frame(np.asarray(result.height), disc.y_axis)
     # The seed's free constants (end of Section 3.2).
@@ -287,8 +285,9 @@ def test_h00_and_user_constants():
     assert sorted(roots) == sorted([(5, 0), (5, 1), (4, 0), (4, 1)])  # h00, h10, h01, h11
     constants = np.array([h[r, c] for r, c in roots])
     # Given constants, batched with the maps: exact, and shifted with the constants.
-    both = _telescope(jnp.stack([normals, normals]), disc, hr.Telescoping(),
-                      jnp.asarray(np.stack([constants, constants + 1])))
+    both = _telescope(
+        jnp.stack([normals, normals]), disc, hr.Telescoping(), jnp.asarray(np.stack([constants, constants + 1]))
+    )
     np.testing.assert_allclose(both.height[0], h, atol=1e-12)
     np.testing.assert_allclose(both.height[1], h + 1, atol=1e-12)
 
@@ -301,7 +300,7 @@ def test_odd_centred_wrap_merges_the_parity_cycles(cols):
     shape = (6, cols)
     assert hr.null_space(disc, shape).dimension == 2  # x: 1 (odd), y: 2 (even)
     rng = np.random.default_rng(23)
-    normals = rng.normal(0.0, 0.2, shape + (3,))
+    normals = rng.normal(0.0, 0.2, (*shape, 3))
     normals[..., 2] = 1.0
     result = _telescope(jnp.asarray(normals), disc)
     A = -normals[..., 0] / normals[..., 2]

@@ -17,7 +17,6 @@ from __future__ import annotations
 import itertools
 
 import jax
-
 import numpy as np
 import pytest
 from conftest import BOUNDARIES, SCHEMES
@@ -60,12 +59,16 @@ def _reconstruct(truth, disc, method, bits):
     return np.asarray(result.height), mask, result
 
 
-CASES = [(m, s, b, shape) for m, s, b in itertools.product(METHODS, SCHEMES, BOUNDARIES)
-         for shape in (MASKED_SHAPES if m == "masked" else SHAPES)[s]]
+CASES = [
+    (m, s, b, shape)
+    for m, s, b in itertools.product(METHODS, SCHEMES, BOUNDARIES)
+    for shape in (MASKED_SHAPES if m == "masked" else SHAPES)[s]
+]
 
 
-@pytest.mark.parametrize("method, scheme, boundary, shape", CASES,
-                         ids=[f"{m}-{s}-{b}-{h}x{w}" for m, s, b, (h, w) in CASES])
+@pytest.mark.parametrize(
+    "method, scheme, boundary, shape", CASES, ids=[f"{m}-{s}-{b}-{h}x{w}" for m, s, b, (h, w) in CASES]
+)
 def test_float32_maps_reconstruct_as_the_user_sees_them(method, scheme, boundary, shape):
     disc = hr.Discretization(scheme, boundary, scale=4.0)
     truth = np.asarray(sinusoid(shape), np.float64)
@@ -89,8 +92,7 @@ def test_16_bit_bricks_in_float32_are_not_a_checkerboard(method):
     result = hr.reconstruct(codes, disc, method)
     height = np.asarray(result.height, np.float64)
     assert np.corrcoef(height.ravel(), truth.ravel())[0, 1] > 0.99999
-    parity = [float((height - truth)[i::2, j::2].mean() - (height - truth).mean())
-              for i in (0, 1) for j in (0, 1)]
+    parity = [float((height - truth)[i::2, j::2].mean() - (height - truth).mean()) for i in (0, 1) for j in (0, 1)]
     assert max(abs(p) for p in parity) < 1e-4, parity
     assert float(result.checkerboard) < 1e-4
 
@@ -101,8 +103,10 @@ def test_a_checkerboard_is_reported_and_warned_of():
     disc = hr.Discretization("centred", "duplicate", scale=4.0)
     truth = np.asarray(sinusoid((33, 31)), np.float64)
     codes = hr.encode(hr.normals_from_height(truth, disc), bits=16)
-    with (pytest.warns(hr.NumericalPrecisionWarning, match="below the smallest weight"),
-          pytest.warns(hr.CheckerboardWarning, match="artefact")):
+    with (
+        pytest.warns(hr.NumericalPrecisionWarning, match="below the smallest weight"),
+        pytest.warns(hr.CheckerboardWarning, match="artefact"),
+    ):
         result = hr.reconstruct(codes, disc, hr.CG(regularization=1e-9, throw=False))
     assert float(result.checkerboard) > float(result.checkerboard_limit)
 
@@ -148,8 +152,10 @@ def test_identical_runs_give_identical_bytes():
     import subprocess
     import sys
 
-    runs = [subprocess.run([sys.executable, "-c", _RUN_TWICE], capture_output=True, text=True, check=True).stdout
-            for _ in range(2)]
+    runs = [
+        subprocess.run([sys.executable, "-c", _RUN_TWICE], capture_output=True, text=True, check=True).stdout
+        for _ in range(2)
+    ]
     assert runs[0] == runs[1] and runs[0].strip()
 
 

@@ -65,9 +65,19 @@ def match_free_constants(h: jax.Array, problem: Problem) -> jax.Array:
     return h + shift[..., ns.labels]
 
 
-def finish(h: jax.Array, problem: Problem, *, method: str, gauge: str, converged=None,
-           iterations=None, solver_residual=None, free_constants=None, row_residuals=None,
-           column_residuals=None) -> Reconstruction:
+def finish(
+    h: jax.Array,
+    problem: Problem,
+    *,
+    method: str,
+    gauge: str,
+    converged=None,
+    iterations=None,
+    solver_residual=None,
+    free_constants=None,
+    row_residuals=None,
+    column_residuals=None,
+) -> Reconstruction:
     """Package heights `h` as the `Reconstruction` of `problem`.
 
     A least-squares method passes its own gauge's heights: user-given free constants are applied

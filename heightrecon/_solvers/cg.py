@@ -99,8 +99,7 @@ class CG(AbstractMethod):
             inside = np.ones(problem.shape, bool) if problem.mask is None else problem.mask.array
             if np.any(np.asarray(weights)[inside] <= 0):
                 raise ValueError(
-                    "weights must be positive inside the mask; exclude pixels with mask=False "
-                    "instead of a zero weight."
+                    "weights must be positive inside the mask; exclude pixels with mask=False instead of a zero weight."
                 )
 
     def weight(self, problem: Problem) -> float:
@@ -113,7 +112,10 @@ class CG(AbstractMethod):
                     f"CG(regularization={weight:.3g}) is below the smallest weight conjugate gradients "
                     f"resolve in {jnp.dtype(problem.p.dtype).name} ({floor:.3g}): the centred "
                     "checkerboard modes may come out wrong. Raise it, or enable float64 "
-                    "(jax.config.update('jax_enable_x64', True)).", NumericalPrecisionWarning, stacklevel=2)
+                    "(jax.config.update('jax_enable_x64', True)).",
+                    NumericalPrecisionWarning,
+                    stacklevel=2,
+                )
             return weight
         return max(weight, self.weight_floor(problem)) if weight > 0 else 0.0
 
@@ -176,15 +178,22 @@ class CG(AbstractMethod):
         if self.precondition:
             precondition = self._preconditioner(problem, weight, restrict, keep_outside)
         else:
-            precondition = lambda r: r / min(disc.scale) ** 2
+
+            def precondition(r):
+                return r / min(disc.scale) ** 2
+
         if fixed_by_regularizer and null_count <= MAX_COARSE_MODES:
             split = objective_operator(disc, shape, mask=mask, weights=weights, weight=weight, split=True)
-            precondition = _with_coarse_correction(precondition, lambda h: split(h)[1], null_labels,
-                                                   null_count, dtype)
+            precondition = _with_coarse_correction(precondition, lambda h: split(h)[1], null_labels, null_count, dtype)
         preconditioner = lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
         rtol = self._rtol(problem, regularized=weight > 0)
-        solution = lx.linear_solve(operator, rhs, PreconditionedCG(rtol=rtol, max_steps=self.max_steps),
-                                   options={"preconditioner": preconditioner}, throw=False)
+        solution = lx.linear_solve(
+            operator,
+            rhs,
+            PreconditionedCG(rtol=rtol, max_steps=self.max_steps),
+            options={"preconditioner": preconditioner},
+            throw=False,
+        )
         y = solution.value
         # Relative root-mean-square residual of the normal equations (absolute for a zero rhs).
         rhs_rms = _rms(rhs)
@@ -192,14 +201,24 @@ class CG(AbstractMethod):
         converged = (solution.result == lx.RESULTS.successful) & jnp.isfinite(residual)
         h = y if mask is None else jnp.where(mask, y, jnp.asarray(self.outside, dtype))
         if mask is not None or count > 1:
-            gauge_text = "mean height 0 on each connected region" if mask is not None else (
-                "minimum norm: mean 0 on each null-space component")
+            gauge_text = (
+                "mean height 0 on each connected region"
+                if mask is not None
+                else ("minimum norm: mean 0 on each null-space component")
+            )
         else:
             gauge_text = "mean height 0"
         if disc.scheme == "centred" and weight > 0:
             gauge_text += f"; checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"
-        return finish(h, problem, method=self.name, gauge=gauge_text, converged=converged,
-                      iterations=solution.stats["num_steps"], solver_residual=residual)
+        return finish(
+            h,
+            problem,
+            method=self.name,
+            gauge=gauge_text,
+            converged=converged,
+            iterations=solution.stats["num_steps"],
+            solver_residual=residual,
+        )
 
     def _preconditioner(self, problem: Problem, weight: float, restrict, keep_outside):
         """``M``, the exact inverse of the nearest problem a transform diagonalizes, restricted to
@@ -210,8 +229,11 @@ class CG(AbstractMethod):
         if disc.boundary == "wrap":
             # Without a mask the gauge lifts the gradient's null modes, as the FFT method's
             # inverse leaves them; with one, the regularizer fixes them and its symbol is kept.
-            inverse = (inverse_symbol(problem, weight) if problem.mask is None
-                       else SeparableInverse.pseudo_inverse(*fourier_symbols(disc, shape, weight)))
+            inverse = (
+                inverse_symbol(problem, weight)
+                if problem.mask is None
+                else SeparableInverse.pseudo_inverse(*fourier_symbols(disc, shape, weight))
+            )
             solve = functools.partial(fourier_solve, shape=shape)
         else:
             # The DCT-II diagonalizes each axis' operator on the half-sample-symmetric extension:

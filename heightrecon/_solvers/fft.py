@@ -56,8 +56,9 @@ class FFT(AbstractMethod):
 
 def describe_gauge(problem: Problem, weight: float) -> str:
     if problem.disc.scheme == "centred" and weight > 0:
-        return (f"mean height 0; the centred checkerboard modes fixed by the curvature regularizer "
-                f"(lambda = {weight:.3g})")
+        return (
+            f"mean height 0; the centred checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"
+        )
     if problem.disc.scheme == "centred":
         return "minimum norm: mean 0 on each null-space component (parity class)"
     return "mean height 0"

@@ -60,8 +60,15 @@ class PreconditionedCG(lx.AbstractLinearSolver):
             *_, done, step = carry
             return ~done & (step < self.max_steps)
 
-        start = (jnp.zeros_like(vector), vector, jnp.zeros_like(vector), zero, zero,
-                 jnp.asarray(False), jnp.asarray(0, jnp.int32))
+        start = (
+            jnp.zeros_like(vector),
+            vector,
+            jnp.zeros_like(vector),
+            zero,
+            zero,
+            jnp.asarray(False),
+            jnp.asarray(0, jnp.int32),
+        )
         y, _, _, gamma, threshold, _, steps = jax.lax.while_loop(keep_going, step_once, start)
         result = lx.RESULTS.where(
             gamma <= threshold,

@@ -47,12 +47,17 @@ class Telescoping(AbstractMethod):
             )
 
     def solve(self, problem: Problem) -> Reconstruction:
-        h, constants, row_res, col_res = telescope(
-            problem.p, problem.q, problem.disc, problem.free_constants, self.h00
-        )
+        h, constants, row_res, col_res = telescope(problem.p, problem.q, problem.disc, problem.free_constants, self.h00)
         gauge = f"h00 = {self.h00:g}; other constants by the seed's one-sided rule (Section 3.2)"
-        return finish(h, problem, method=self.name, gauge=gauge, free_constants=constants,
-                      row_residuals=row_res, column_residuals=col_res)
+        return finish(
+            h,
+            problem,
+            method=self.name,
+            gauge=gauge,
+            free_constants=constants,
+            row_residuals=row_res,
+            column_residuals=col_res,
+        )
 
 
 @functools.lru_cache(maxsize=128)
@@ -132,9 +137,7 @@ def telescope(
     forest_y = forest_1d(disc.scheme, disc.boundary, height)
 
     off_x = _path_sums(a, st_x, disc.scheme, disc.boundary)
-    off_y = jnp.swapaxes(
-        _path_sums(jnp.swapaxes(b, -1, -2), st_y, disc.scheme, disc.boundary), -1, -2
-    )
+    off_y = jnp.swapaxes(_path_sums(jnp.swapaxes(b, -1, -2), st_y, disc.scheme, disc.boundary), -1, -2)
 
     roots_y, roots_x = forest_y.roots, forest_x.roots
     frame_roots = tuple((int(ry), int(rx)) for ry in roots_y for rx in roots_x)
@@ -148,7 +151,7 @@ def telescope(
 
     root_x_of = np.asarray(roots_x)[_labels(forest_x, width)]
     root_y_of = _labels(forest_y, height)
-    table = constants.reshape(constants.shape[:-1] + (len(roots_y), len(roots_x)))
+    table = constants.reshape((*constants.shape[:-1], len(roots_y), len(roots_x)))
     base = table[..., root_y_of[:, None], _labels(forest_x, width)[None, :]]
     h = base + off_y[..., :, root_x_of] + off_x
 
@@ -161,8 +164,7 @@ def telescope(
     # Back to image rows.
     h = y_frame(disc, h)
     row_res = y_frame(disc, row_res)
-    image_order = [frame_roots.index((_frame_row(disc, height, r), c))
-                   for r, c in null_space(disc, shape).root_pixels]
+    image_order = [frame_roots.index((_frame_row(disc, height, r), c)) for r, c in null_space(disc, shape).root_pixels]
     constants = constants[..., np.asarray(image_order)]
     return h, constants, row_res, col_res
 
