@@ -57,7 +57,7 @@ _SOURCES = {
     "SteepNormalsWarning": "_validate",
 }
 
-__all__ = sorted(_SOURCES)
+__all__ = sorted(_SOURCES)  # pyright: ignore[reportUnsupportedDunderAll]  (lazy: see _SOURCES)
 
 
 def __getattr__(name: str):

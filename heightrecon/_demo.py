@@ -82,8 +82,9 @@ def run_demo(
             f"  {method:<12} RMSE {rmse_seen:.3e} as seen, {rmse:.3e} modulo the free constants  "
             f"max error {worst:.3e}  ({elapsed:.2f} s)"
         )
-        if result.row_residuals is not None:
-            line += f"  max consistency residual {float(result.max_consistency_residual):.3e}"
+        misfit = result.max_consistency_residual
+        if misfit is not None:
+            line += f"  max consistency residual {float(misfit):.3e}"
         echo(line)
         results[method] = {"rmse": rmse, "rmse_seen": rmse_seen, "max_error": worst, "seconds": elapsed}
     echo(

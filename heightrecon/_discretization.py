@@ -6,7 +6,7 @@ import dataclasses
 import math
 from typing import Literal, get_args
 
-Scheme = Literal["one-sided", "centred"]
+Scheme = Literal["one-sided", "centred", "sobel", "scharr", "prewitt", "spectral"]
 Boundary = Literal["wrap", "extrapolate", "duplicate", "free"]
 YAxis = Literal["down", "up"]
 #: How a maker turned a normal component into a code (Section 2.5): the seed truncates, glTF and
@@ -21,6 +21,11 @@ _SCHEME_ALIASES = {
     "centred": "centred",
     "centered": "centred",
     "central": "centred",
+    "sobel": "sobel",
+    "scharr": "scharr",
+    "prewitt": "prewitt",
+    "spectral": "spectral",
+    "fourier": "spectral",
 }
 _BOUNDARY_ALIASES = {
     "wrap": "wrap",
@@ -36,7 +41,34 @@ _Y_AXES = get_args(YAxis)
 #: Fewest samples along an axis for which each scheme's differences are defined (Section 2.4):
 #: one-sided rules read ``h[n-2]`` (Eq 7), centred ones ``h[n-3]`` (Eq 9); a centred wrap-around on
 #: two samples would make every difference ``h[1] - h[1] = 0``.
-MIN_SAMPLES = {"one-sided": 2, "centred": 3}
+MIN_SAMPLES = {"one-sided": 2, "centred": 3, "sobel": 3, "scharr": 3, "prewitt": 3, "spectral": 3}
+
+#: The operators other tools use (issue 16): a centred difference along one axis (Eq 5, with the
+#: boundary rule's ghost samples) followed by these taps ``(b, a, b)`` along the other, normalised
+#: to sum 1 so that taps ``(0, 1, 0)`` would be `"centred"` itself. Sobel is GIMP's and many
+#: bakers' normal-map filter; Scharr's taps are rotation-optimised; Prewitt's are a box. They need
+#: 3 samples per axis, as the centred difference and the duplicate ghost ``h[2]`` do.
+SMOOTHING = {
+    "sobel": (0.25, 0.5, 0.25),
+    "scharr": (3 / 16, 10 / 16, 3 / 16),
+    "prewitt": (1 / 3, 1 / 3, 1 / 3),
+}
+
+#: Schemes whose raw x difference is the centred one (Eq 5), smoothed or not: ``σ = 1/(2Δ)``.
+#: The others (one-sided, spectral) take a derivative per sample: ``σ = 1/Δ``. The spectral
+#: derivative ``iω`` needs 3 samples like the centred one: on 2 its only frequencies, 0 and the
+#: Nyquist frequency, both have derivative 0.
+CENTRED_FAMILY = ("centred", "sobel", "scharr", "prewitt")
+
+#: Schemes whose gradient is the weighted incidence matrix of a graph (`_stencil`): the seed's.
+GRAPH_SCHEMES = ("one-sided", "centred")
+
+
+def difference_scheme(scheme: str) -> str:
+    """The 1-D difference table (`_stencil`) a scheme applies along its own axis: `"centred"`
+    for the smoothed operators, the scheme itself for the seed's two (none for `"spectral"`)."""
+    return "centred" if scheme in SMOOTHING else scheme
+
 
 #: Boundaries whose rules also hold on a single sample, so that a strip one pixel across can be
 #: reconstructed along its length: wrap-around differences across it vanish (Eq 8, 11) and free
@@ -46,7 +78,10 @@ STRIP_BOUNDARIES = ("wrap", "free")
 
 def fits_axis(scheme: str, boundary: str, n: int) -> bool:
     """Whether the rule of `scheme` and `boundary` is defined on an axis of `n` samples."""
-    return n >= MIN_SAMPLES[scheme] or (n == 1 and boundary in STRIP_BOUNDARIES)
+    # A smoothed operator's free boundary has no x slope on a strip one row high (its taps read
+    # the missing rows above and below), so only wrap-around strips are kept for them.
+    strips = ("wrap",) if scheme in SMOOTHING else STRIP_BOUNDARIES
+    return n >= MIN_SAMPLES[scheme] or (n == 1 and boundary in strips)
 
 
 def _pair(value, name: str) -> tuple[float, float]:
@@ -75,7 +110,12 @@ class Discretization:
     **Arguments:**
 
     - `scheme`: `"one-sided"` differences ``h[i+1] - h[i]`` (Eq 3–4) or `"centred"` differences
-      ``h[i+1] - h[i-1]`` (Eq 5–6). Aliases: `"forward"`, `"centered"`, `"central"`.
+      ``h[i+1] - h[i-1]`` (Eq 5–6). Aliases: `"forward"`, `"centered"`, `"central"`. Or an operator
+      other tools use: `"sobel"`, `"scharr"`, `"prewitt"` (the centred difference smoothed across
+      by the taps of `SMOOTHING`, the ghost samples of the boundary rule on both axes; a free
+      boundary has no equation where the taps read a missing sample), or `"spectral"`: the exact
+      Fourier derivative ``iω`` that Frankot–Chellappa assume (``boundary="wrap"`` only; the
+      Nyquist frequency of an even axis has derivative 0).
     - `boundary`: how samples outside the grid are defined (Section 2.4):
         - `"wrap"`: wrap-around, Eq 8 (one-sided) and Eq 11 (centred). Alias `"periodic"`.
         - `"extrapolate"`: linear extrapolation ``h[c] = 2 h[c-1] - h[c-2]``, Eq 7 (one-sided) and
@@ -89,7 +129,8 @@ class Discretization:
     - `scale`: the scales ``(σx, σy)`` multiplying the raw differences in Eq 4 and Eq 6, one number
       for both axes or a pair. The seed's brick example uses 4.
     - `spacing`: alternatively the sample spacings ``(Δx, Δy)``; then ``σ = 1/Δ`` for one-sided and
-      ``σ = 1/(2Δ)`` for centred differences (Section 2.1–2.2). Give `scale` or `spacing`, not both.
+      ``σ = 1/(2Δ)`` for centred differences and the smoothed operators (Section 2.1–2.2); the
+      spectral derivative is per sample, ``σ = 1/Δ``. Give `scale` or `spacing`, not both.
       Only `scale` is stored.
     - `left_handed`: if `True`, use ``+σ`` in the first two normal components instead of ``-σ``
       (Section 2.3): the normal map of ``-h`` in a right-handed frame.
@@ -119,7 +160,8 @@ class Discretization:
     ):
         if not isinstance(scheme, str) or scheme.lower() not in _SCHEME_ALIASES:
             raise ValueError(
-                f"Unknown scheme {scheme!r}. Use scheme='one-sided' (Eq 3-4) or scheme='centred' (Eq 5-6)."
+                f"Unknown scheme {scheme!r}. Use scheme='one-sided' (Eq 3-4) or scheme='centred' (Eq 5-6), "
+                "or an operator other tools use: 'sobel', 'scharr', 'prewitt' or 'spectral'."
             )
         scheme = _SCHEME_ALIASES[scheme.lower()]
         if not isinstance(boundary, str) or boundary.lower() not in _BOUNDARY_ALIASES:
@@ -128,6 +170,12 @@ class Discretization:
                 f"(Eq 7/10), 'duplicate' (Eq 9) or 'free'."
             )
         boundary = _BOUNDARY_ALIASES[boundary.lower()]
+        if scheme == "spectral" and boundary != "wrap":
+            raise ValueError(
+                f"scheme='spectral' (the Fourier derivative iω) is defined only with boundary='wrap', "
+                f"not {boundary!r}: it assumes a periodic height field. Use boundary='wrap', or a "
+                "difference scheme ('centred', 'sobel', ...) for other boundaries."
+            )
         if scheme == "one-sided" and boundary == "duplicate":
             boundary = "extrapolate"  # Eq 7 is both rules for one-sided differences.
         if scale is not None and spacing is not None:
@@ -136,7 +184,7 @@ class Discretization:
             )
         if spacing is not None:
             dx, dy = _pair(spacing, "spacing")
-            factor = 1.0 if scheme == "one-sided" else 2.0
+            factor = 2.0 if scheme in CENTRED_FAMILY else 1.0
             scale_pair = (1.0 / (factor * dx), 1.0 / (factor * dy))
         else:
             scale_pair = _pair(1.0 if scale is None else scale, "scale")
@@ -156,7 +204,7 @@ class Discretization:
     @property
     def spacing(self) -> tuple[float, float]:
         """The sample spacings ``(Δx, Δy)`` implied by `scale` (Section 2.1–2.2)."""
-        factor = 1.0 if self.scheme == "one-sided" else 2.0
+        factor = 2.0 if self.scheme in CENTRED_FAMILY else 1.0
         return (1.0 / (factor * self.scale[0]), 1.0 / (factor * self.scale[1]))
 
     @property

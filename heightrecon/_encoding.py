@@ -86,12 +86,10 @@ def decode(codes, *, bits: int | None = None, rounding: Rounding = "truncate", r
         codes = np.asarray(codes)
     kind = np.dtype(codes.dtype).kind
     if kind in "iu":
-        if bits is None:
-            bits = storage_bits(codes.dtype)
-        else:
+        if bits is not None:
             _check_bits(bits)
-        check_codes(codes, bits, rounding)
-        n = decode_codes(jnp.asarray(codes), bits, rounding)
+        depth = storage_bits(codes.dtype) if bits is None else bits
+        n = decode_codes(jnp.asarray(codes), check_codes(codes, depth, rounding), rounding)
     else:
         n = decompress(codes)
         check_finite(n, "colour")

@@ -19,9 +19,9 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
-from ._discretization import Discretization
+from ._discretization import GRAPH_SCHEMES, Discretization, difference_scheme
 from ._slabs import add_rows, pad_along, padded_rows, row_at
-from ._stencil import Stencil1D, stencil_1d
+from ._stencil import Smoothing1D, Stencil1D, smoothing_1d, spectral_matrix, spectral_symbol, stencil_1d
 
 
 def _boundary_rows(st: Stencil1D, lo: int, hi: int) -> list[int]:
@@ -69,16 +69,111 @@ def _transpose_parts(st: Stencil1D, d: jax.Array, axis: int) -> tuple[jax.Array,
     return run, rows
 
 
-def axis_stencils(disc: Discretization, shape: tuple[int, int]) -> tuple[Stencil1D, Stencil1D]:
+# The operators other tools use (issue 16): a centred difference along one axis and a smoothing
+# across it (`Smoothing1D`), or the spectral derivative. Their gradient is no graph's incidence
+# matrix, so it is applied here as the product of its two 1-D factors, by padded slices.
+
+
+def smooth_1d(sm: Smoothing1D, x: jax.Array, axis: int, *, fill: bool = False) -> jax.Array:
+    """The smoothing `sm` of `x` along `axis`; rows without an equation are zero, or with `fill`
+    copy their `fill` row (the forward model on a free boundary)."""
+    axis = axis % x.ndim
+    b, a, _ = sm.taps
+    zero = jnp.zeros_like(row_at(x, 0, axis))
+    ghosts = [sum((c * row_at(x, k, axis) for k, c in rule), zero) for rule in (sm.low, sm.high)]
+    padded = jnp.concatenate([ghosts[0], x, ghosts[1]], axis=axis)
+    n = sm.n
+    out = (
+        b * jax.lax.slice_in_dim(padded, 0, n, axis=axis)
+        + a * x
+        + b * jax.lax.slice_in_dim(padded, 2, n + 2, axis=axis)
+    )
+    if sm.valid.all():
+        return out
+    if fill:
+        return jnp.take(out, jnp.asarray(sm.fill), axis=axis)
+    shape = [1] * x.ndim
+    shape[axis] = n
+    return jnp.where(sm.valid.reshape(shape), out, 0)
+
+
+def smooth_1d_transpose(sm: Smoothing1D, d: jax.Array, axis: int) -> jax.Array:
+    """The exact transpose of `smooth_1d` (without `fill`) along `axis`."""
+    axis = axis % d.ndim
+    b, a, _ = sm.taps
+    n = sm.n
+    if not sm.valid.all():
+        shape = [1] * d.ndim
+        shape[axis] = n
+        d = jnp.where(sm.valid.reshape(shape), d, 0)
+    padded = pad_along(d, 1, 1, axis)
+    out = (
+        b * jax.lax.slice_in_dim(padded, 0, n, axis=axis)
+        + a * d
+        + b * jax.lax.slice_in_dim(padded, 2, n + 2, axis=axis)
+    )
+    rows = {}
+    for rule, e in ((sm.low, 0), (sm.high, n - 1)):
+        for k, c in rule:
+            rows.setdefault(int(k), []).append(b * c * row_at(d, e, axis))
+    return add_rows(out, rows, axis) if rows else out
+
+
+def spectral_1d(x: jax.Array, axis: int) -> jax.Array:
+    """The spectral derivative ``iω`` of `x` along `axis` (periodic; Nyquist frequency 0)."""
+    axis = axis % x.ndim
+    n = x.shape[axis]
+    spectrum = jnp.fft.rfft(x, axis=axis)
+    shape = [1] * x.ndim
+    shape[axis] = n // 2 + 1
+    symbol = jnp.asarray(spectral_symbol(n).reshape(shape), spectrum.dtype)
+    return jnp.fft.irfft(spectrum * symbol, n=n, axis=axis).astype(x.dtype)
+
+
+def smoothings(disc: Discretization, shape: tuple[int, ...]) -> tuple[Smoothing1D, Smoothing1D]:
+    """The smoothing along a row (length W, smoothing the y slope) and along a column (length H,
+    smoothing the x slope) of a smoothed operator. Symmetric taps and ghosts: the same in both y
+    frames."""
+    height, width = disc.check_shape(shape)
+    return smoothing_1d(disc.scheme, disc.boundary, width), smoothing_1d(disc.scheme, disc.boundary, height)
+
+
+def _other_gradient(h: jax.Array, disc: Discretization, fill: bool) -> tuple[jax.Array, jax.Array]:
+    sx, sy = disc.scale
+    if disc.scheme == "spectral":
+        disc.check_shape(h.shape[-2:])
+        return sx * spectral_1d(h, -1), sy * y_frame(disc, spectral_1d(y_frame(disc, h), -2))
+    st_x, st_y = image_stencils(disc, h.shape[-2:])
+    sm_x, sm_y = smoothings(disc, h.shape[-2:])
+    p = smooth_1d(sm_y, apply_1d(st_x, h, axis=-1, fill=fill), -2, fill=fill)
+    q = smooth_1d(sm_x, apply_1d(st_y, h, axis=-2, fill=fill), -1, fill=fill)
+    return sx * p, sy * q
+
+
+def _other_divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
+    sx, sy = disc.scale
+    if disc.scheme == "spectral":  # the spectral derivative is antisymmetric: Kᵀ = -K
+        return -(sx * spectral_1d(p, -1) + sy * y_frame(disc, spectral_1d(y_frame(disc, q), -2)))
+    st_x, st_y = image_stencils(disc, p.shape[-2:])
+    sm_x, sm_y = smoothings(disc, p.shape[-2:])
+    x_part = _transpose_1d(st_x, smooth_1d_transpose(sm_y, sx * p, p.ndim - 2), p.ndim - 1)
+    y_part = _transpose_1d(st_y, smooth_1d_transpose(sm_x, sy * q, p.ndim - 1), p.ndim - 2)
+    return x_part + y_part
+
+
+def axis_stencils(disc: Discretization, shape: tuple[int, ...]) -> tuple[Stencil1D, Stencil1D]:
     """The x table (along a row, length W) and the y table (along a column, length H).
 
     The y table is written for y increasing with the row index; for ``y_axis="up"`` it applies to
     the rows in reverse order.
     """
     height, width = disc.check_shape(shape)
+    if disc.scheme == "spectral":
+        raise ValueError("the spectral derivative has no difference table; see heightrecon._gradient.spectral_1d.")
+    scheme = difference_scheme(disc.scheme)
     return (
-        stencil_1d(disc.scheme, disc.boundary, width),
-        stencil_1d(disc.scheme, disc.boundary, height),
+        stencil_1d(scheme, disc.boundary, width),
+        stencil_1d(scheme, disc.boundary, height),
     )
 
 
@@ -88,7 +183,7 @@ def y_frame(disc: Discretization, x):
     return x[..., ::-1, :] if disc.y_up else x
 
 
-def image_stencils(disc: Discretization, shape: tuple[int, int]) -> tuple[Stencil1D, Stencil1D]:
+def image_stencils(disc: Discretization, shape: tuple[int, ...]) -> tuple[Stencil1D, Stencil1D]:
     """`axis_stencils` with the y table in the image frame (reflected when y grows upwards)."""
     st_x, st_y = axis_stencils(disc, shape)
     return st_x, (st_y.reflected if disc.y_up else st_y)
@@ -100,6 +195,8 @@ def gradient(h: jax.Array, disc: Discretization, *, fill: bool = False) -> tuple
     Works on any leading batch dimensions: `h` has shape ``(..., H, W)``. With `fill`, derivatives
     the free boundary leaves undefined copy their neighbour, as the forward model needs.
     """
+    if disc.scheme not in GRAPH_SCHEMES:
+        return _other_gradient(h, disc, fill)
     st_x, st_y = image_stencils(disc, h.shape[-2:])
     sx, sy = disc.scale
     return sx * apply_1d(st_x, h, axis=-1, fill=fill), sy * apply_1d(st_y, h, axis=-2, fill=fill)
@@ -108,12 +205,33 @@ def gradient(h: jax.Array, disc: Discretization, *, fill: bool = False) -> tuple
 def valid_mask(disc: Discretization, shape: tuple[int, int], mask=None) -> tuple[np.ndarray, np.ndarray]:
     """Which slope equations count: the rule defines them (not so on a free boundary) and, given
     a pixel `mask`, all their samples lie inside it. Boolean ``(H, W)`` arrays for `p` and `q`."""
+    if disc.scheme not in GRAPH_SCHEMES:
+        return _other_valid_mask(disc, shape, mask)
     st_x, st_y = axis_stencils(disc, shape)
     m = np.ones(shape, bool) if mask is None else np.asarray(mask, bool)
     mx = st_x.valid[None, :] & m[:, st_x.plus] & m[:, st_x.minus]
     m_frame = y_frame(disc, m)
     my = st_y.valid[:, None] & m_frame[st_y.plus, :] & m_frame[st_y.minus, :]
     return mx, y_frame(disc, my)
+
+
+def _other_valid_mask(disc: Discretization, shape, mask) -> tuple[np.ndarray, np.ndarray]:
+    """`valid_mask` of the operators other tools use: an x slope exists where the centred x
+    difference and the y smoothing both do (and the other way round); all under wrap-around."""
+    if mask is not None:
+        raise ValueError(
+            f"a mask is not supported with scheme={disc.scheme!r} yet; use scheme='centred' or "
+            "'one-sided' for masked maps, or fill the unknown pixels and weight them down with weights=."
+        )
+    height, width = disc.check_shape(shape)
+    if disc.scheme == "spectral":
+        everywhere = np.ones((height, width), bool)
+        return everywhere, everywhere.copy()
+    st_x, st_y = axis_stencils(disc, shape)
+    sm_x, sm_y = smoothings(disc, shape)
+    mx = sm_y.valid[:, None] & st_x.valid[None, :]
+    my = y_frame(disc, st_y.valid[:, None] & sm_x.valid[None, :])
+    return np.array(mx), np.array(my)
 
 
 def pixels_read(disc: Discretization, shape: tuple[int, int], mask) -> np.ndarray:
@@ -195,6 +313,8 @@ def padded_divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.A
     """`divergence` as one expression of padded slices: slower than `divergence_of` forwards,
     but its automatic transpose is a few slices (a gradient), where that of `divergence_of` pads
     every window it reads to the whole grid. The tangent rule of the divergences."""
+    if disc.scheme not in GRAPH_SCHEMES:
+        return _other_divergence(p, q, disc)
     st_x, st_y = image_stencils(disc, p.shape[-2:])
     sx, sy = disc.scale
     return _transpose_1d(st_x, sx * p, p.ndim - 1) + _transpose_1d(st_y, sy * q, p.ndim - 2)
@@ -234,6 +354,9 @@ def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ..
     """
     height, width = shape[-2:]
     ndim = len(shape)
+    if disc.scheme not in GRAPH_SCHEMES:  # slopes first, then the padded transpose
+        p, q = slopes_of(*fields)
+        return padded_divergence(p, q, disc)
     st_x, st_y = image_stencils(disc, (height, width))
     sx, sy = disc.scale
     x_axis, y_axis = ndim - 1, ndim - 2
@@ -250,7 +373,8 @@ def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ..
 
     (x0, x1), (y0, y1) = transpose_core(st_x), transpose_core(st_y)
     if x0 >= x1 or y0 >= y1 or min(height, width) < 3:  # no core to fuse (a strip)
-        return padded_divergence(*slopes_of(*fields), disc)
+        p, q = slopes_of(*fields)
+        return padded_divergence(p, q, disc)
     _, _, px, mx = st_x.interior()
     _, _, py, my = st_y.interior()
     core_rows = slice(y0, y1)
@@ -306,6 +430,8 @@ def gradient_matrix(disc: Discretization, shape: tuple[int, int]) -> np.ndarray:
     Assembled from the tables with Kronecker products, independently of the matrix-free code;
     meant for tests and small problems.
     """
+    if disc.scheme not in GRAPH_SCHEMES:
+        return _other_gradient_matrix(disc, shape)
     st_x, st_y = axis_stencils(disc, shape)
     height, width = shape
     mx = st_x.matrix()
@@ -315,3 +441,23 @@ def gradient_matrix(disc: Discretization, shape: tuple[int, int]) -> np.ndarray:
         my = j @ my @ j
     sx, sy = disc.scale
     return np.vstack([sx * np.kron(np.eye(height), mx), sy * np.kron(my, np.eye(width))])
+
+
+def _other_gradient_matrix(disc: Discretization, shape: tuple[int, int]) -> np.ndarray:
+    """`gradient_matrix` of the operators other tools use: ``Dx = Sy ⊗ Mx``, ``Dy = My ⊗ Sx``
+    with the smoothing matrices ``S`` (identity for the spectral derivative)."""
+    height, width = disc.check_shape(shape)
+    if disc.scheme == "spectral":
+        mx, my = spectral_matrix(width), spectral_matrix(height)
+        smooth_x, smooth_y = np.eye(width), np.eye(height)
+    else:
+        st_x, st_y = axis_stencils(disc, shape)
+        mx, my = st_x.matrix(), st_y.matrix()
+        sm_x, sm_y = smoothings(disc, shape)
+        smooth_x, smooth_y = sm_x.matrix(), sm_y.matrix()
+    if disc.y_up:
+        j = _reversal(height)
+        my = j @ my @ j
+        smooth_y = j @ smooth_y @ j
+    sx, sy = disc.scale
+    return np.vstack([sx * np.kron(smooth_y, mx), sy * np.kron(my, smooth_x)])

@@ -25,7 +25,7 @@ import contextlib
 import dataclasses
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Generic, Literal, TypeVar, get_args
+from typing import TYPE_CHECKING, Generic, Literal, TypeVar, cast, get_args
 
 import numpy as np
 
@@ -146,11 +146,16 @@ class Settings:
     detection: Detection | None = None
 
     @property
-    def discretization(self) -> Discretization:
-        """The `Discretization` of these settings (the convention's signs applied through it)."""
+    def decided_convention(self) -> Setting[Convention]:
+        """`convention`, once `decide_convention` has decided it."""
         if self.convention is None:
             raise ValueError("the convention is not decided yet; call decide_convention first.")
-        return self.convention.value.discretization(self.scheme.value, self.boundary.value, self.scale.value)
+        return self.convention
+
+    @property
+    def discretization(self) -> Discretization:
+        """The `Discretization` of these settings (the convention's signs applied through it)."""
+        return self.decided_convention.value.discretization(self.scheme.value, self.boundary.value, self.scale.value)
 
 
 def _damaged(key: str, value, keyword: str) -> ValueError:
@@ -380,7 +385,7 @@ def reconstruct_map(reading: MapReading, settings: Settings, method="auto") -> S
     from ._reconstruct import reconstruct
 
     path = reading.path
-    normals, valid = reading.normal_map.arranged(settings.convention.value)
+    normals, valid = reading.normal_map.arranged(settings.decided_convention.value)
     unusable = int(np.count_nonzero(~valid))
     if unusable == valid.size:
         raise ValueError(
@@ -764,11 +769,11 @@ def _plausible_xy(xy: np.ndarray) -> bool:
     return bool(varying) and float(np.median(np.hypot(xy[..., 0], xy[..., 1]))) < 1
 
 
-def _decode_channels(values: np.ndarray, value_range: str, rounding: str) -> np.ndarray:
+def _decode_channels(values: np.ndarray, value_range: str, rounding: Rounding | None) -> np.ndarray:
     from ._encoding import decode
 
     if value_range == "codes":
-        return np.asarray(decode(values, rounding=rounding), np.float64)
+        return np.asarray(decode(values, rounding=rounding or "truncate"), np.float64)
     v = values.astype(np.float64)
     return 2 * v - 1 if value_range == "unit" else v
 
@@ -791,7 +796,7 @@ def _srgb_encode(linear: float) -> float:
 
 def _stored_encoding(
     dtype: np.dtype, value_range: str, rounding, metadata: dict, name: str, notes: list
-) -> tuple[int | None, str, str | None]:
+) -> tuple[int | None, str, Rounding | None]:
     """``(bits, value_range, rounding)`` of stored pixels of `dtype`; `value_range` may stay auto."""
     from ._encoding import storage_bits
 
@@ -816,7 +821,7 @@ def _stored_encoding(
         notes.append(f"rounding {rounding!r} ({source})")
     if rounding not in get_args(Rounding):
         raise ValueError(f"{name}: unknown rounding {rounding!r}; use {' or '.join(map(repr, get_args(Rounding)))}.")
-    return bits, "codes", rounding
+    return bits, "codes", cast(Rounding, rounding)  # one of the literal's values, checked above
 
 
 def _pixels_that_count(pixels: np.ndarray, alpha: str, mask, name: str, notes: list):
@@ -868,7 +873,7 @@ def _detect_range(sample: np.ndarray, decoded, notes: list) -> str:
     return "unit"
 
 
-def _detect_layout(sample: np.ndarray, decoded) -> str:
+def _detect_layout(sample: np.ndarray, decoded) -> Layout:
     """Layout of pixels `sample` ``(N, C)`` whose channel count leaves a choice."""
     channels = sample.shape[1]
     if channels == 2:
@@ -951,16 +956,16 @@ def normal_map_from_pixels(
         raise ValueError(f"{name}: a normal map has 2 to 4 channels; this one has {channels}.")
     if layout == "ag" and alpha == "mask":
         raise ValueError(f"{name}: alpha holds x in the 'ag' (DXT5nm) layout, so it cannot be a mask.")
-    bits, value_range, rounding = _stored_encoding(pixels.dtype, value_range, rounding, metadata, name, notes)
+    bits, stored_range, rounding = _stored_encoding(pixels.dtype, value_range, rounding, metadata, name, notes)
     inside, finite = _pixels_that_count(pixels, alpha, mask, name, notes)
     stored = np.where(finite[..., None], pixels, 0) if not finite.all() else pixels
     sample = stored[inside]
 
     def decoded(idx, rng=None):
-        return _decode_channels(sample[:, list(idx)], rng or value_range, rounding)
+        return _decode_channels(sample[:, list(idx)], rng or stored_range, rounding)
 
-    if value_range == "auto":
-        value_range = _detect_range(sample, decoded, notes)
+    if stored_range == "auto":
+        stored_range = _detect_range(sample, decoded, notes)
     detected = layout == "auto"
     if detected:
         layout = _detect_layout(sample, decoded)
@@ -975,12 +980,12 @@ def normal_map_from_pixels(
         raise ValueError(f"{name}: alpha holds x in the 'ag' (DXT5nm) layout, so it cannot be a mask.")
 
     if layout == "rgb":
-        normals = _decode_channels(stored[..., :3], value_range, rounding)
+        normals = _decode_channels(stored[..., :3], stored_range, rounding)
         plausible = _plausible(normals[inside])
         if not plausible:
             notes.append(_not_unit_note(normals[inside], channels, bits))
     else:
-        xy = _decode_channels(stored[..., [0, 1] if layout == "rg" else [3, 1]], value_range, rounding)
+        xy = _decode_channels(stored[..., [0, 1] if layout == "rg" else [3, 1]], stored_range, rounding)
         normals, clamped = _rebuild_z(xy)
         clipped = int(np.count_nonzero(clamped & inside))
         plausible = True
@@ -996,7 +1001,7 @@ def normal_map_from_pixels(
 
     srgb = None
     tags = tuple(c for c in info.get("png:colour_chunks", ()) if c in ("sRGB", "iCCP", "gAMA=1/2.2"))
-    if value_range in ("codes", "unit"):
+    if stored_range in ("codes", "unit"):
         if _srgb_check(sample, bits, layout, normals[inside], tags, name):
             srgb = "looks"
             if not plausible:  # a normal map after all, only wrongly encoded
@@ -1013,7 +1018,7 @@ def normal_map_from_pixels(
         valid=inside,
         bits=bits,
         layout=layout,
-        value_range=value_range,
+        value_range=stored_range,
         rounding=rounding,
         srgb=srgb,
         dtype=str(pixels.dtype),
@@ -1066,7 +1071,7 @@ def write_normal_map(
     normals,
     *,
     bits: int = 8,
-    rounding: str = "truncate",
+    rounding: Rounding = "truncate",
     convention=None,
     value_range: str = "unit",
     disc=None,

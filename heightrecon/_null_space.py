@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
-from ._discretization import Discretization
+from ._discretization import GRAPH_SCHEMES, Discretization
 from ._gradient import axis_stencils, valid_mask, y_frame
 from ._objective import SECOND_DIFFERENCE, curvature_counts
 from ._stencil import components_1d
@@ -104,11 +104,10 @@ def spread_components(values: jax.Array, labels: np.ndarray, count: int) -> jax.
         table = values.reshape((*values.shape[:-1], int(rows.max()) + 1, int(columns.max()) + 1))
         return jnp.take(jnp.take(table, rows, axis=-2), columns, axis=-1)
     if count <= FEW_COMPONENTS:
-        out = None
-        for c in range(count):
-            term = jnp.where(labels == c, values[..., c, None, None], 0)
-            out = term if out is None else out + term
-        return out
+        return sum(
+            (jnp.where(labels == c, values[..., c, None, None], 0) for c in range(1, count)),
+            jnp.where(labels == 0, values[..., 0, None, None], 0),
+        )
     padded = jnp.concatenate([values, jnp.zeros_like(values[..., :1])], axis=-1)
     return padded[..., np.where(labels >= 0, labels, count)]
 
@@ -132,6 +131,8 @@ def null_space(disc: Discretization, shape: tuple[int, int]) -> NullSpace:
     counts.
     """
     height, width = disc.check_shape(tuple(shape))
+    if disc.scheme not in GRAPH_SCHEMES:
+        return product_null_space(disc, (height, width))
     lab_x = components_1d(disc.scheme, disc.boundary, width)
     lab_y = components_1d(disc.scheme, disc.boundary, height)
     n_x = int(lab_x.max()) + 1
@@ -168,6 +169,15 @@ def _objective_components(disc: Discretization, shape, packed_mask: bytes | None
         else np.unpackbits(np.frombuffer(packed_mask, np.uint8), count=height * width).reshape(shape).astype(bool)
     )
     weight = 1.0 if regularized else 0.0
+    if disc.scheme not in GRAPH_SCHEMES:
+        # No graph: with the regularizer only the constant is free (the curvature's null space,
+        # the affine functions, meets the gradient's in the constants alone); without it, the
+        # gradient's whole null space, which has no labels (see `ProductNullSpace`).
+        if weight == 0:
+            raise ValueError(f"the null space of scheme={disc.scheme!r} is not a set of components.")
+        one = np.zeros(shape, int)
+        one.setflags(write=False)
+        return one, 1
     if mask is None and (weight == 0 or disc.periodic):
         # Under wrap-around the regularizer is circulant: it maps the complement of the
         # gradient's null space to itself, so the exact solution has no component in that null
@@ -202,3 +212,227 @@ def _objective_components(disc: Discretization, shape, packed_mask: bytes | None
     labels = np.where(m, relabel[labels], -1)
     labels.setflags(write=False)
     return labels, inside.size
+
+
+# --------------------------------------------------------------------------------------------
+# The null space of the operators other tools use (issue 16): no graph, but a product.
+#
+# Their gradient is ``Dx = Sy ⊗ Mx`` and ``Dy = My ⊗ Sx``: a difference ``M`` along one axis and a
+# smoothing ``S`` (the identity for the spectral derivative) across it. Choosing on each axis a
+# basis adapted to both ``N(S)`` and ``N(M)`` (one exists for any two subspaces), the null spaces
+# of ``Dx`` and ``Dy`` are spanned by products of basis vectors, and so is their intersection:
+#
+#     N(D) = Zy ⊗ R^W  +  R^H ⊗ Zx  +  N(Sy) ⊗ N(Sx)  +  N(My) ⊗ N(Mx),    Z = N(S) ∩ N(M).
+#
+# For the seed's schemes ``S = I`` and this is ``N(My) ⊗ N(Mx)``, the product of components. For
+# Sobel under wrap-around on even axes it is every frequency with ωx = π, every one with ωy = π,
+# and the constant: H + W modes. The four blocks overlap, so the orthogonal projection is formed
+# from their Gram matrix (a few thousand entries a side at 1024²), once.
+# --------------------------------------------------------------------------------------------
+
+#: Singular values or symbol magnitudes at most this fraction of the largest are zeros.
+_NULL_RTOL = 1e-10
+
+
+def _null_columns(matrix: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the null space of `matrix` (rows × n), as columns (n × k)."""
+    if matrix.size == 0:
+        return np.eye(matrix.shape[1])
+    _, singular, vt = np.linalg.svd(matrix)
+    largest = singular[0] if singular.size else 0.0
+    rank = int(np.sum(singular > _NULL_RTOL * max(largest, 1e-300)))
+    return vt[rank:].T.copy()
+
+
+def _circulant_null(*first_rows: np.ndarray) -> np.ndarray:
+    """An orthonormal real basis (n × k) of the common null space of circulant matrices given
+    by their first rows: the frequencies where every symbol vanishes, as cosines and sines."""
+    n = first_rows[0].size
+    zero = np.ones(n, bool)
+    for row in first_rows:
+        symbol = np.abs(np.fft.fft(row))
+        zero &= symbol <= _NULL_RTOL * max(symbol.max(), 1e-300)
+    j = np.arange(n)
+    columns = []
+    for k in np.nonzero(zero)[0]:
+        if k > n - k:
+            continue  # the conjugate frequency of one already taken
+        columns.append(np.cos(2 * np.pi * k * j / n))
+        if 0 < k < n - k:
+            columns.append(np.sin(2 * np.pi * k * j / n))
+    basis = np.array(columns).T if columns else np.zeros((n, 0))
+    return basis / np.linalg.norm(basis, axis=0, keepdims=True) if columns else basis
+
+
+def _axis_factors(disc: Discretization, n: int, y_axis: bool):
+    """``(N(S), N(M), Z)`` along one axis in the image frame, orthonormal columns."""
+    from ._gradient import _reversal  # noqa: PLC0415 (the gradient imports this module's users)
+    from ._stencil import smoothing_1d, spectral_matrix, stencil_1d  # noqa: PLC0415
+
+    if disc.scheme == "spectral":
+        m, s = spectral_matrix(n), np.eye(n)
+    else:
+        m = stencil_1d("centred", disc.boundary, n).matrix()
+        s = smoothing_1d(disc.scheme, disc.boundary, n).matrix()
+    if disc.periodic:
+        factors = [_circulant_null(s[0]), _circulant_null(m[0]), _circulant_null(s[0], m[0])]
+    else:
+        factors = [_null_columns(s), _null_columns(m), _null_columns(np.vstack([s, m]))]
+    if y_axis and disc.y_up:
+        factors = [_reversal(n) @ f for f in factors]
+    return factors
+
+
+def _kron_block(a: np.ndarray | None, b: np.ndarray | None, n: int) -> np.ndarray:
+    """``aᵀ b`` with `None` standing for the identity on `n` samples."""
+    if a is None and b is None:
+        return np.eye(n)
+    if a is None:
+        return b
+    if b is None:
+        return a.T
+    return a.T @ b
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ProductNullSpace:
+    """The null space of an operator other tools use: spanned by the blocks ``U ⊗ V`` (`blocks`,
+    the 1-D factors as orthonormal columns, `None` for every vector of that axis), each pixel
+    ``(r, c)`` of block vector ``(i, j)`` being ``U[r, i] V[c, j]``.
+
+    `coords` (span × dimension) turns the spanning set into an orthonormal basis, `root_pixels`
+    are pixels at which the basis is invertible (the free constants: heights there fix the
+    null-space component), `root_inverse` the inverse of the basis at them. Same interface as
+    `NullSpace` (`dimension`, `basis`, `project_out`, `root_pixels`), without labels.
+    """
+
+    shape: tuple[int, int]
+    blocks: tuple[tuple[np.ndarray | None, np.ndarray | None], ...]
+    coords: np.ndarray
+    root_pixels: tuple[tuple[int, int], ...]
+    root_inverse: np.ndarray
+
+    @property
+    def dimension(self) -> int:
+        return self.coords.shape[1]
+
+    def _sizes(self) -> list[tuple[int, int]]:
+        height, width = self.shape
+        return [(height if u is None else u.shape[1], width if v is None else v.shape[1]) for u, v in self.blocks]
+
+    def span_sums(self, h: jax.Array) -> jax.Array:
+        """``Bᵀ h``: the inner products of `h` with every spanning vector, shape ``(..., span)``."""
+        parts = []
+        for u, v in self.blocks:
+            c = h
+            if v is not None:
+                c = c @ jnp.asarray(v, h.dtype)
+            if u is not None:
+                c = jnp.einsum("...hj,hi->...ij", c, jnp.asarray(u, h.dtype))
+            parts.append(c.reshape((*h.shape[:-2], -1)))
+        return jnp.concatenate(parts, axis=-1)
+
+    def spread_span(self, values: jax.Array) -> jax.Array:
+        """``B c``: the combination of the spanning vectors with coefficients `values`."""
+        out, start = None, 0
+        for (u, v), (a, b) in zip(self.blocks, self._sizes(), strict=True):
+            c = values[..., start : start + a * b].reshape((*values.shape[:-1], a, b))
+            start += a * b
+            if v is not None:
+                c = c @ jnp.asarray(v.T, values.dtype)
+            if u is not None:
+                c = jnp.einsum("...ij,hi->...hj", c, jnp.asarray(u, values.dtype))
+            out = c if out is None else out + c
+        return out
+
+    def coefficients(self, h: jax.Array) -> jax.Array:
+        """The coordinates of the projection of `h` in the orthonormal basis, ``(..., dimension)``."""
+        return self.span_sums(h) @ jnp.asarray(self.coords, h.dtype)
+
+    def spread(self, coefficients: jax.Array) -> jax.Array:
+        """The null-space vector with `coefficients` in the orthonormal basis."""
+        return self.spread_span(coefficients @ jnp.asarray(self.coords.T, coefficients.dtype))
+
+    def project(self, h: jax.Array) -> jax.Array:
+        """The orthogonal projection of `h` on the null space, on any leading batch axes."""
+        return self.spread(self.coefficients(h))
+
+    def project_out(self, h: jax.Array) -> jax.Array:
+        """`h` minus its orthogonal projection on the null space."""
+        return h - self.project(h)
+
+    def basis(self, dtype=np.float64) -> np.ndarray:
+        """An orthonormal basis, shape ``(dimension, H, W)``."""
+        return np.asarray(self.spread(jnp.eye(self.dimension, dtype=jnp.result_type(float))), dtype)
+
+    def match(self, h: jax.Array, constants: jax.Array) -> jax.Array:
+        """`h` plus the null-space vector that makes its heights at the root pixels `constants`."""
+        rows, cols = np.asarray(self.root_pixels).T
+        shift = (constants - h[..., rows, cols]) @ jnp.asarray(self.root_inverse.T, h.dtype)
+        return h + self.spread(shift)
+
+
+def _span_at(blocks, shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """The spanning vectors at the pixels ``(rows[k], cols[k])``, shape ``(pixels, span)``."""
+    height, width = shape
+    parts = []
+    for u, v in blocks:
+        left = np.eye(height)[rows] if u is None else u[rows]
+        right = np.eye(width)[cols] if v is None else v[cols]
+        parts.append((left[:, :, None] * right[:, None, :]).reshape(rows.size, -1))
+    return np.concatenate(parts, axis=1)
+
+
+@functools.lru_cache(maxsize=64)
+def product_null_space(disc: Discretization, shape: tuple[int, int]) -> ProductNullSpace:
+    """The null space of an operator other tools use on `shape` (see the section comment)."""
+    height, width = shape
+    ns_y, nm_y, z_y = _axis_factors(disc, height, True)
+    ns_x, nm_x, z_x = _axis_factors(disc, width, False)
+    blocks = []
+    if z_y.shape[1]:
+        blocks.append((z_y, None))
+    if z_x.shape[1]:
+        blocks.append((None, z_x))
+    for u, v in ((ns_y, ns_x), (nm_y, nm_x)):
+        if u.shape[1] and v.shape[1]:
+            blocks.append((u, v))
+    # The Gram matrix of the spanning set, block by block: (Uₖᵀ Uₗ) ⊗ (Vₖᵀ Vₗ).
+    gram = np.block(
+        [[np.kron(_kron_block(uk, ul, height), _kron_block(vk, vl, width)) for ul, vl in blocks] for uk, vk in blocks]
+    )
+    eigenvalues, vectors = np.linalg.eigh((gram + gram.T) / 2)
+    keep = eigenvalues > 1e-9 * max(eigenvalues.max(), 1e-300)
+    coords = vectors[:, keep] / np.sqrt(eigenvalues[keep])
+    # Root pixels: column-pivoted QR of the basis at candidate pixels, the first rows and columns
+    # (each block's factors are small but for the axis it spans whole), or every pixel if the grid
+    # is small or those do not suffice.
+    index = np.arange(height * width).reshape(shape)
+    band = min(4, height, width)
+    candidates = np.unique(np.concatenate([index[:band].ravel(), index[:, :band].ravel()]))
+    roots = None
+    import scipy.linalg  # noqa: PLC0415
+
+    for pixels in (candidates, index.ravel()):
+        rows, cols = np.divmod(pixels, width)
+        at = _span_at(blocks, shape, rows, cols) @ coords  # (pixels, dimension)
+        _, r, pivots = scipy.linalg.qr(at.T, mode="economic", pivoting=True)
+        dim = coords.shape[1]
+        diagonal = np.abs(np.diag(r))[:dim] if dim else np.zeros(0)
+        if dim == 0 or (diagonal.size == dim and diagonal.min() > 1e-8 * diagonal.max()):
+            roots = np.sort(pixels[pivots[:dim]])
+            break
+    assert roots is not None
+    rows, cols = np.divmod(roots, width)
+    at_roots = _span_at(blocks, shape, rows, cols) @ coords
+    for block in blocks:
+        for factor in block:
+            if factor is not None:
+                factor.setflags(write=False)
+    return ProductNullSpace(
+        shape,
+        tuple(blocks),
+        coords,
+        tuple((int(r), int(c)) for r, c in zip(rows, cols, strict=True)),
+        np.linalg.inv(at_roots),
+    )

@@ -46,6 +46,8 @@ The taps and boundary rows of ``D`` are read off the difference tables, those of
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
+from typing import Any, Literal, overload
 
 import jax
 import jax.numpy as jnp
@@ -158,6 +160,30 @@ def second_difference_term(n: int, axis: int, periodic: bool, scale: float, coun
     return SquaresTerm(axis, SECOND_DIFFERENCE, run, periodic, (), scale, counts)
 
 
+@overload
+def objective_operator(
+    disc: Discretization,
+    shape: tuple[int, int],
+    *,
+    mask=...,
+    weights=...,
+    weight: float = ...,
+    split: Literal[False] = ...,
+) -> Callable[[jax.Array], jax.Array]: ...
+
+
+@overload
+def objective_operator(
+    disc: Discretization,
+    shape: tuple[int, int],
+    *,
+    mask=...,
+    weights=...,
+    weight: float = ...,
+    split: Literal[True],
+) -> Callable[[jax.Array], tuple[jax.Array, jax.Array]]: ...
+
+
 def objective_operator(
     disc: Discretization,
     shape: tuple[int, int],
@@ -166,7 +192,7 @@ def objective_operator(
     weights=(None, None),
     weight: float = 0.0,
     split: bool = False,
-):
+) -> Callable[[jax.Array], Any]:
     """``h ↦ (σx² Dxᵀ Wp Dx + σy² Dyᵀ Wq Dy + λ Rᵀ U R) h`` of the least-squares objective: the
     equations that count under `mask` (`valid_mask`, `curvature_counts`), the per-equation
     `weights` ``(wp, wq)`` and the regularizer's weight ``λ``, in one fused pass.
@@ -262,7 +288,7 @@ def normal_operator(terms: tuple[SquaresTerm, ...], shape: tuple[int, int], grou
             difference = weights.astype(dtype) * difference
         return difference if counts is None else jnp.where(counts, difference, 0)
 
-    def apply(h: jax.Array) -> jax.Array:
+    def apply(h: jax.Array) -> jax.Array | tuple[jax.Array, ...]:
         widths = [(0, 0)] * (h.ndim - 2) + [(halo, halo)] * 2
         padded = {}
 

@@ -56,7 +56,8 @@ class Problem(eqx.Module):
 
     @property
     def shape(self) -> tuple[int, int]:
-        return tuple(self.p.shape[-2:])
+        height, width = self.p.shape[-2:]
+        return height, width
 
     def slope_divergence(self) -> jax.Array:
         """``Dᵀ (p, q)``, the unweighted right-hand side of the normal equations. From `normals`

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import warnings
+from typing import cast
 
 import equinox as eqx
 import jax
@@ -158,7 +159,8 @@ def reconstruct(
             )
         check_finite(constants, "free_constants")
         constants = constants.astype(dtype)
-    slope = jax.ShapeDtypeStruct(normals.shape[:-1], dtype)
+    # An outline: methods choose and check from shapes and dtypes only, before any slope exists.
+    slope = cast(jax.Array, jax.ShapeDtypeStruct(normals.shape[:-1], dtype))
     outline = Problem(
         p=slope,
         q=slope,
@@ -201,7 +203,7 @@ def _warn_of_checkerboard(result: Reconstruction) -> None:
         )
 
 
-def _static_mask(mask, shape: tuple[int, int]) -> StaticMask | None:
+def _static_mask(mask, shape: tuple[int, ...]) -> StaticMask | None:
     """The user's pixel mask, checked, as static data; `None` for no mask."""
     if mask is None:
         return None

@@ -4,6 +4,7 @@ measured of a result against its problem: the gradient residual and the checkerb
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -59,7 +60,7 @@ class Reconstruction(eqx.Module):
     @property
     def max_consistency_residual(self) -> jax.Array | None:
         """The largest consistency residual over all rows and columns."""
-        if self.row_residuals is None:
+        if self.row_residuals is None or self.column_residuals is None:
             return None
         parts = [jnp.max(jnp.abs(r), initial=0.0) for r in (self.row_residuals, self.column_residuals)]
         return jnp.maximum(*parts)
@@ -68,7 +69,7 @@ class Reconstruction(eqx.Module):
 class AbstractMethod(eqx.Module):
     """A way to turn slopes into heights. Subclasses are small immutable configuration objects."""
 
-    name: eqx.AbstractClassVar[str]
+    name: ClassVar[str]  # each method's name in `heightrecon.METHODS`
 
     @abc.abstractmethod
     def solve(self, problem: Problem) -> Reconstruction:
@@ -128,7 +129,7 @@ def gradient_rms(h: jax.Array, problem: Problem) -> jax.Array:
     # Sums over constant masks are computed here, not in the compiled graph, which would fold them.
     wp = jnp.asarray(valid_p, p.dtype)
     wq = jnp.asarray(valid_q, q.dtype)
-    if problem.weights_p is None:
+    if problem.weights_p is None or problem.weights_q is None:  # both or neither (`reconstruct`)
         count = int(valid_p.sum() + valid_q.sum())
     else:
         wp, wq = wp * problem.weights_p, wq * problem.weights_q

@@ -161,7 +161,7 @@ class SeparableInverse:
         y, x = jnp.asarray(self.y_part[rows], dtype), jnp.asarray(self.x_part[cols], dtype)
         symbol = y[:, None] + x[None, :]
         positive = symbol > 0
-        if self.x_null is not None:
+        if self.x_null is not None and self.y_null is not None:
             positive &= ~(self.y_null[rows][:, None] & self.x_null[cols][None, :])
         return jnp.where(positive, 1 / jnp.where(positive, symbol, 1), jnp.asarray(self.null_value, dtype))
 

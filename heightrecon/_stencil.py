@@ -195,3 +195,77 @@ def forest_1d(scheme: str, boundary: str, n: int) -> Forest1D:
     for array in (roots, parent, edge, sign, cycles):
         array.setflags(write=False)
     return Forest1D(roots, parent, edge, sign, cycles)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Smoothing1D:
+    """The smoothing ``s[e] = b h[e-1] + a h[e] + b h[e+1]`` of a smoothed operator on `n`
+    samples (`SMOOTHING`), the ghosts ``h[-1]`` and ``h[n]`` given by the boundary rule as
+    combinations of samples: ``h[-1] = Σ low[k] h[k]``, ``h[n] = Σ high[k] h[k]`` (Eq 8–11's
+    ghosts: wrap-around, linear extrapolation, duplication). Rows that read a ghost the rule does
+    not define (free boundary) are not `valid`; the forward model copies their `fill` row."""
+
+    n: int
+    taps: tuple[float, float, float]
+    low: tuple[tuple[int, float], ...]
+    high: tuple[tuple[int, float], ...]
+    valid: np.ndarray
+    fill: np.ndarray
+
+    def matrix(self) -> np.ndarray:
+        """The dense ``n × n`` smoothing matrix (rows where `valid` is False are zero)."""
+        b, a, _ = self.taps
+        m = np.zeros((self.n, self.n))
+        for e in range(self.n):
+            for offset, tap in ((-1, b), (0, a), (1, b)):
+                k = e + offset
+                if 0 <= k < self.n:
+                    m[e, k] += tap
+                else:
+                    for sample, coefficient in self.low if k < 0 else self.high:
+                        m[e, sample] += tap * coefficient
+        m[~self.valid] = 0.0
+        return m
+
+
+@functools.lru_cache(maxsize=256)
+def smoothing_1d(scheme: str, boundary: str, n: int) -> Smoothing1D:
+    """The smoothing of `scheme` (a key of `SMOOTHING`) with the ghosts of `boundary` on `n`
+    samples: the same ghost samples the centred difference of that rule uses (Eq 9–11)."""
+    from ._discretization import SMOOTHING
+
+    taps = SMOOTHING[scheme]
+    valid = np.ones(n, dtype=bool)
+    fill = np.arange(n)
+    if boundary == "wrap":  # Eq 11: h[-1] = h[n-1], h[n] = h[0]
+        low, high = ((n - 1, 1.0),), ((0, 1.0),)
+    elif n < 3:
+        raise ValueError(f"{scheme} smoothing with boundary={boundary!r} needs at least 3 samples; got {n}.")
+    elif boundary == "extrapolate":  # Eq 10: h[-1] = 2 h[0] - h[1]
+        low, high = ((0, 2.0), (1, -1.0)), ((n - 1, 2.0), (n - 2, -1.0))
+    elif boundary == "duplicate":  # Eq 9: h[-1] = h[0] + h[1] - h[2]
+        low, high = ((0, 1.0), (1, 1.0), (2, -1.0)), ((n - 1, 1.0), (n - 2, 1.0), (n - 3, -1.0))
+    else:  # free: no ghost, so the end rows have no equation; the forward model copies the next
+        low = high = ()
+        valid[0] = valid[-1] = False
+        fill[0], fill[-1] = 1, n - 2
+    valid.setflags(write=False)
+    fill.setflags(write=False)
+    return Smoothing1D(n, taps, low, high, valid, fill)
+
+
+@functools.lru_cache(maxsize=64)
+def spectral_symbol(n: int) -> np.ndarray:
+    """The Fourier derivative ``iω`` on the rfft grid of `n` samples, ``ω = 2πk/n``, with the
+    Nyquist frequency of an even `n` set to 0 (its derivative must be real), float64 NumPy."""
+    omega = 2 * np.pi * np.arange(n // 2 + 1) / n
+    if n % 2 == 0:
+        omega[-1] = 0.0
+    symbol = 1j * omega
+    symbol.setflags(write=False)
+    return symbol
+
+
+def spectral_matrix(n: int) -> np.ndarray:
+    """The dense ``n × n`` matrix of the spectral derivative (real, antisymmetric)."""
+    return np.fft.irfft(spectral_symbol(n)[:, None] * np.fft.rfft(np.eye(n), axis=0), n=n, axis=0)

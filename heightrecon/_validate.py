@@ -7,10 +7,13 @@ shapes are checked, so check inputs once outside the compiled function.
 from __future__ import annotations
 
 import warnings
+from typing import get_args
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from ._discretization import Rounding
 
 
 class HalfPrecisionWarning(UserWarning):
@@ -26,7 +29,7 @@ STEEP_Z = 0.01
 
 
 def is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
+    return not isinstance(x, jax.core.Tracer)  # pyright: ignore[reportAttributeAccessIssue]
 
 
 def as_float_array(x, name: str) -> jax.Array:
@@ -125,14 +128,14 @@ def _where_and_fix(mask, first: str) -> tuple[str, str]:
     )
 
 
-def check_codes(codes, bits, rounding: str) -> None:
-    """Integer colour codes: a known bit depth and values within it."""
-    if rounding not in ("truncate", "round"):
+def check_codes(codes, bits: int | None, rounding: str) -> int:
+    """Integer colour codes: a known bit depth and values within it; returns the bit depth."""
+    if rounding not in get_args(Rounding):
         raise ValueError(
             f"Unknown rounding {rounding!r}. Use rounding='truncate' (the seed's listing) or "
             "rounding='round' (glTF, Blender, Unity)."
         )
-    if bits not in (8, 16):
+    if bits is None or bits not in (8, 16):
         raise ValueError(
             f"Integer codes of dtype {np.dtype(codes.dtype)} have no known bit depth. Pass bits=8 "
             "or bits=16, or convert to uint8 / uint16."
@@ -145,3 +148,4 @@ def check_codes(codes, bits, rounding: str) -> None:
                 f"Codes must lie in [0, {2**bits - 1}] for {bits}-bit colour; got [{low}, {high}]. "
                 "Pass the right bits=."
             )
+    return bits

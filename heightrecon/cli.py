@@ -285,7 +285,7 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo) -> dict:
     settings = _normal_map.decide_convention(reading, request)
     if settings.detection is not None:
         echo(f"  detected convention: {settings.detection.describe()}")
-    conv = settings.convention
+    conv = settings.decided_convention
     echo(
         f"  convention {conv.value} ({conv.source}); {_describe_disc(settings.discretization)} "
         f"(scheme {settings.scheme.source}, boundary {settings.boundary.source}, "
@@ -304,8 +304,9 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo) -> dict:
         f"{float(np.max(np.asarray(result.solver_residual))):.3g}"
     )
     line = f"  residuals: gradient RMS {solved.gradient_residual:.3g} (slope units)"
-    if result.row_residuals is not None:
-        line += f", max consistency residual {float(result.max_consistency_residual):.3g} (height units)"
+    misfit = result.max_consistency_residual
+    if misfit is not None:
+        line += f", max consistency residual {float(misfit):.3g} (height units)"
     echo(line)
     echo(f"  free constants: {len(result.root_pixels)}; {result.gauge}")
     written, filled = _normal_map.write_reconstruction(
@@ -604,7 +605,7 @@ def _add_height_options(parser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    debug = argparse.ArgumentParser(add_help=False)
+    debug = _Parser(add_help=False)
     debug.add_argument(
         "--debug", action="store_true", default=argparse.SUPPRESS, help="show Python tracebacks on errors"
     )

@@ -44,8 +44,8 @@ class Convention:
     preset name or a spec.
     """
 
-    axes: tuple[int, int, int] = (0, 1, 2)
-    signs: tuple[int, int, int] = (1, 1, 1)
+    axes: tuple[int, ...] = (0, 1, 2)  # three entries, checked in __post_init__
+    signs: tuple[int, ...] = (1, 1, 1)
 
     def __post_init__(self):
         axes = tuple(int(a) for a in self.axes)
@@ -258,10 +258,10 @@ class Detection:
         """One line for people."""
         if not np.isfinite(self.curl):
             return f"{self.convention} (flat map: nothing to detect; confidence 0)"
-        second = self.candidates[1][1] if len(self.candidates) > 1 else float("nan")
+        runner_up, second = self.candidates[1] if len(self.candidates) > 1 else ("none", float("nan"))
         return (
             f"{self.convention}, confidence {self.confidence:.2f} (curl ratio {self.curl:.2g} "
-            f"vs {second:.2g} for {self.candidates[1][0]}); equally the {self.alternative} map "
+            f"vs {second:.2g} for {runner_up}); equally the {self.alternative} map "
             f"of the negated height"
         )
 

@@ -59,6 +59,8 @@ def default_rtol(dtype, size: int = 1, *, near_singular: bool = False) -> float:
 def match_free_constants(h: jax.Array, problem: Problem) -> jax.Array:
     """Shift each null-space component of ``D`` so the heights at the root pixels equal the
     user's `free_constants`; exact reconstruction on noise-free maps."""
+    if problem.free_constants is None:
+        return h
     ns = null_space(problem.disc, problem.shape)
     rows, cols = np.asarray(ns.root_pixels).T
     shift = problem.free_constants - h[..., rows, cols]

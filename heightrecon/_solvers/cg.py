@@ -29,6 +29,7 @@ from .._spectral import (
     fourier_solve,
     fourier_symbols,
 )
+from .._validate import is_concrete
 from ._common import (
     check_weight,
     default_rtol,
@@ -95,7 +96,7 @@ class CG(AbstractMethod):
                 "Use jax.vmap over the batch."
             )
         weights = problem.weights_p
-        if weights is not None and not isinstance(weights, jax.core.Tracer):
+        if weights is not None and is_concrete(weights):
             inside = np.ones(problem.shape, bool) if problem.mask is None else problem.mask.array
             if np.any(np.asarray(weights)[inside] <= 0):
                 raise ValueError(

@@ -11,5 +11,5 @@ def bricks_paths() -> tuple[Path, Path]:
 
     Boost Software License 1.0 (see `LICENSE` beside them).
     """
-    folder = Path(str(files(__package__) / "eberly-bricks"))
+    folder = Path(str(files(__name__) / "eberly-bricks"))
     return folder / "Bricks.png", folder / "BricksNormal.png"
