@@ -21,8 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._arrays import Codes, Colour, ColourLike, FloatNormalsLike, Normals, NormalsLike
 from ._discretization import Rounding
-from ._validate import as_float_array, check_codes, check_finite
+from ._validate import as_array, as_float_array, check_codes, check_finite
 
 _ROUNDINGS = get_args(Rounding)
 _STORAGE = {8: jnp.uint8, 16: jnp.uint16}
@@ -48,17 +49,17 @@ def _check_bits(bits) -> int:
     return bits
 
 
-def compress(normals) -> jax.Array:
+def compress(normals: FloatNormalsLike) -> Colour:
     """Range compression ``C = (N + 1) / 2`` into ``[0, 1]`` (Eq 2)."""
     return (as_float_array(normals, "normals") + 1) / 2
 
 
-def decompress(colour) -> jax.Array:
+def decompress(colour: ColourLike) -> Normals:
     """The inverse of Eq 2 for colour already in ``[0, 1]``: ``N = 2C - 1``."""
     return 2 * as_float_array(colour, "colour") - 1
 
 
-def encode(normals, *, bits: int = 8, rounding: Rounding = "truncate") -> jax.Array:
+def encode(normals: FloatNormalsLike, *, bits: int = 8, rounding: Rounding = "truncate") -> Codes:
     """Store unit normals in ``[-1, 1]`` as unsigned `bits`-bit colour (Eq 2 plus quantization).
 
     Returns `uint8` for ``bits=8`` and `uint16` for ``bits=16``. ``rounding="truncate"`` computes
@@ -75,15 +76,16 @@ def encode(normals, *, bits: int = 8, rounding: Rounding = "truncate") -> jax.Ar
     return jnp.clip(code, 0, top).astype(_STORAGE[bits])
 
 
-def decode(codes, *, bits: int | None = None, rounding: Rounding = "truncate", renormalize: bool = False) -> jax.Array:
+def decode(
+    codes: NormalsLike, *, bits: int | None = None, rounding: Rounding = "truncate", renormalize: bool = False
+) -> Normals:
     """Colour codes back to normals in ``[-1, 1]``, matching the encoder's `rounding` rule.
 
     `codes` are integers; the bit depth comes from the dtype (`uint8` → 8, `uint16` → 16) or from
     `bits`. Floating-point colour in ``[0, 1]`` is decoded with Eq 2 (``2C - 1``) and `rounding` is
     ignored. With `renormalize` each vector is scaled to unit length.
     """
-    if not hasattr(codes, "dtype"):
-        codes = np.asarray(codes)
+    codes = as_array(codes, "codes")
     kind = np.dtype(codes.dtype).kind
     if kind in "iu":
         if bits is not None:

@@ -12,15 +12,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._arrays import Grey, HeightLike, ImageLike, Normals, Slope
 from ._discretization import Discretization
 from ._gradient import divergence_of, gradient, padded_divergence
-from ._validate import as_float_array, check_finite
+from ._validate import as_array, as_float_array, check_finite
 
 #: The seed's luminance weights for R, G and B (Section 2.5).
 INTENSITY_WEIGHTS = (0.2125, 0.7154, 0.0721)
 
 
-def height_gradient(height, disc: Discretization) -> tuple[jax.Array, jax.Array]:
+def height_gradient(height: HeightLike, disc: Discretization) -> tuple[Slope, Slope]:
     """The slopes ``(p, q) = (σx dx h, σy dy h)`` that the normal map of `height` encodes.
 
     Eq 3–4 (one-sided) or Eq 5–6 (centred) with the boundary rule of `disc`; on a free boundary
@@ -33,7 +34,7 @@ def height_gradient(height, disc: Discretization) -> tuple[jax.Array, jax.Array]
     return gradient(h, disc, fill=True)
 
 
-def normals_from_slopes(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
+def normals_from_slopes(p: Slope, q: Slope, disc: Discretization) -> Normals:
     """Unit normals ``(s p, s q, 1) / sqrt(1 + p² + q²)`` (Eq 1), ``s = -1``, or ``+1`` if
     left-handed (Section 2.3). Returns shape ``(..., H, W, 3)``."""
     s = disc.normal_sign
@@ -69,7 +70,7 @@ def _normals_divergence_jvp(disc, decode, primals, tangents):
     return normals_divergence(normals, disc, decode), padded_divergence(dp, dq, disc)
 
 
-def normals_from_height(height, disc: Discretization) -> jax.Array:
+def normals_from_height(height: HeightLike, disc: Discretization) -> Normals:
     """The normal map of `height` under `disc`: shape ``(..., H, W)`` → ``(..., H, W, 3)``.
 
     Eq 4 (one-sided) or Eq 6 (centred), with the boundary rule, scales, handedness and y direction
@@ -79,7 +80,7 @@ def normals_from_height(height, disc: Discretization) -> jax.Array:
     return normals_from_slopes(p, q, disc)
 
 
-def intensity(rgb, *, bits: int | None = None) -> jax.Array:
+def intensity(rgb: ImageLike, *, bits: int | None = None) -> Grey:
     """Grey level ``I = (0.2125 R + 0.7154 G + 0.0721 B) / μ`` in ``[0, 1]`` (Section 2.5).
 
     `rgb` has shape ``(H, W, 3)`` or ``(H, W, 4)`` (alpha is ignored). ``μ`` comes from the dtype:
@@ -87,8 +88,7 @@ def intensity(rgb, *, bits: int | None = None) -> jax.Array:
     1 for floating-point colour already in ``[0, 1]``. Integer colour is weighted in float64 and
     rounded once to the working dtype, as the seed's tool did.
     """
-    if not hasattr(rgb, "dtype"):
-        rgb = np.asarray(rgb)
+    rgb = as_array(rgb, "rgb")
     if rgb.ndim != 3 or rgb.shape[-1] not in (3, 4):
         raise ValueError(
             f"rgb must have shape (H, W, 3) or (H, W, 4); got shape {tuple(rgb.shape)}. "

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
+from ._arrays import Height, Slope
 from ._discretization import GRAPH_SCHEMES, Discretization, difference_scheme
 from ._slabs import add_rows, pad_along, padded_rows, row_at
 from ._stencil import Smoothing1D, Stencil1D, smoothing_1d, spectral_matrix, spectral_symbol, stencil_1d
@@ -281,7 +282,9 @@ def _transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
     return run + padded_rows(rows, st.n, axis)
 
 
-def divergence(p: jax.Array, q: jax.Array, disc: Discretization, weights=(None, None)) -> jax.Array:
+def divergence(
+    p: Slope, q: Slope, disc: Discretization, weights: tuple[jax.Array | None, jax.Array | None] = (None, None)
+) -> Height:
     """The exact transpose ``Dᵀ(p, q)`` of `gradient` (a negative divergence), row by row of the
     same tables (see `_transpose_parts`). `p` and `q` have shape ``(..., H, W)``.
 
@@ -412,7 +415,9 @@ def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ..
     return out
 
 
-def gradient_operator(disc: Discretization, shape: tuple[int, int], dtype=None) -> lx.FunctionLinearOperator:
+def gradient_operator(
+    disc: Discretization, shape: tuple[int, int], dtype: jax.typing.DTypeLike | None = None
+) -> lx.FunctionLinearOperator:
     """``D`` as a matrix-free `lineax` operator from ``(H, W)`` heights to ``(p, q)``."""
     disc.check_shape(shape)
     dtype = jnp.result_type(float) if dtype is None else dtype

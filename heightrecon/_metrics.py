@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
+from ._arrays import Height, HeightLike, Scalar
 from ._discretization import Discretization
 from ._null_space import null_space
 from ._validate import as_float_array
 
 
-def error_modulo_null_space(estimate, truth, disc: Discretization) -> jax.Array:
+def error_modulo_null_space(estimate: HeightLike, truth: HeightLike, disc: Discretization) -> Height:
     """``estimate - truth`` with its component in the null space of the gradient removed.
 
     No normal map can tell heights that differ by a null-space vector apart (the seed's free
@@ -24,7 +24,7 @@ def error_modulo_null_space(estimate, truth, disc: Discretization) -> jax.Array:
     return null_space(disc, tuple(truth.shape[-2:])).project_out(estimate - truth)
 
 
-def rmse_modulo_null_space(estimate, truth, disc: Discretization) -> jax.Array:
+def rmse_modulo_null_space(estimate: HeightLike, truth: HeightLike, disc: Discretization) -> Scalar:
     """Root-mean-square of `error_modulo_null_space`."""
     error = error_modulo_null_space(estimate, truth, disc)
     return jnp.sqrt(jnp.mean(error**2, axis=(-2, -1)))

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -123,16 +124,27 @@ def component_means(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
 
 
 @functools.lru_cache(maxsize=128)
-def null_space(disc: Discretization, shape: tuple[int, int]) -> NullSpace:
+def null_space(disc: Discretization, shape: tuple[int, int]) -> NullSpace | ProductNullSpace:
     """The free constants of `disc` on `shape` ``(H, W)``: how many, where, and a basis.
+
+    For the difference schemes, the components of the gradient's graph (`graph_null_space`); for
+    the smoothed and spectral operators, the product form of `product_null_space`.
+    """
+    height, width = disc.check_shape(tuple(shape))
+    if disc.scheme not in GRAPH_SCHEMES:
+        return product_null_space(disc, (height, width))
+    return graph_null_space(disc, (height, width))
+
+
+@functools.lru_cache(maxsize=128)
+def graph_null_space(disc: Discretization, shape: tuple[int, int]) -> NullSpace:
+    """`null_space` of the difference schemes, whose gradient is the incidence of a graph.
 
     The 2-D graph is the product of the x graph along each row and the y graph along each column,
     so its components are the pairs of 1-D components: the dimension is the product of the 1-D
     counts.
     """
-    height, width = disc.check_shape(tuple(shape))
-    if disc.scheme not in GRAPH_SCHEMES:
-        return product_null_space(disc, (height, width))
+    height, width = shape
     lab_x = components_1d(disc.scheme, disc.boundary, width)
     lab_y = components_1d(disc.scheme, disc.boundary, height)
     n_x = int(lab_x.max()) + 1
@@ -182,7 +194,7 @@ def _objective_components(disc: Discretization, shape, packed_mask: bytes | None
         # Under wrap-around the regularizer is circulant: it maps the complement of the
         # gradient's null space to itself, so the exact solution has no component in that null
         # space (the centred checkerboards), and the gauge sets each one to 0 exactly.
-        ns = null_space(disc, shape)
+        ns = graph_null_space(disc, shape)
         return np.asarray(ns.labels), ns.dimension
     if mask is None:
         one = np.zeros(shape, int)
@@ -266,8 +278,8 @@ def _circulant_null(*first_rows: np.ndarray) -> np.ndarray:
 
 def _axis_factors(disc: Discretization, n: int, y_axis: bool):
     """``(N(S), N(M), Z)`` along one axis in the image frame, orthonormal columns."""
-    from ._gradient import _reversal  # noqa: PLC0415 (the gradient imports this module's users)
-    from ._stencil import smoothing_1d, spectral_matrix, stencil_1d  # noqa: PLC0415
+    from ._gradient import _reversal
+    from ._stencil import smoothing_1d, spectral_matrix, stencil_1d
 
     if disc.scheme == "spectral":
         m, s = spectral_matrix(n), np.eye(n)
@@ -285,10 +297,8 @@ def _axis_factors(disc: Discretization, n: int, y_axis: bool):
 
 def _kron_block(a: np.ndarray | None, b: np.ndarray | None, n: int) -> np.ndarray:
     """``aᵀ b`` with `None` standing for the identity on `n` samples."""
-    if a is None and b is None:
-        return np.eye(n)
     if a is None:
-        return b
+        return np.eye(n) if b is None else b
     if b is None:
         return a.T
     return a.T @ b
@@ -334,7 +344,7 @@ class ProductNullSpace:
 
     def spread_span(self, values: jax.Array) -> jax.Array:
         """``B c``: the combination of the spanning vectors with coefficients `values`."""
-        out, start = None, 0
+        parts, start = [], 0
         for (u, v), (a, b) in zip(self.blocks, self._sizes(), strict=True):
             c = values[..., start : start + a * b].reshape((*values.shape[:-1], a, b))
             start += a * b
@@ -342,8 +352,8 @@ class ProductNullSpace:
                 c = c @ jnp.asarray(v.T, values.dtype)
             if u is not None:
                 c = jnp.einsum("...ij,hi->...hj", c, jnp.asarray(u, values.dtype))
-            out = c if out is None else out + c
-        return out
+            parts.append(c)
+        return sum(parts[1:], parts[0])
 
     def coefficients(self, h: jax.Array) -> jax.Array:
         """The coordinates of the projection of `h` in the orthonormal basis, ``(..., dimension)``."""
@@ -364,6 +374,25 @@ class ProductNullSpace:
     def basis(self, dtype=np.float64) -> np.ndarray:
         """An orthonormal basis, shape ``(dimension, H, W)``."""
         return np.asarray(self.spread(jnp.eye(self.dimension, dtype=jnp.result_type(float))), dtype)
+
+    def separable_gram(self, kx: np.ndarray, ky: np.ndarray) -> np.ndarray:
+        """``Qᵀ (I ⊗ kx + ky ⊗ I) Q`` in float64 for symmetric 1-D operators `kx` (W × W, along
+        the rows) and `ky` (H × H), from the blocks' factors: no basis is formed."""
+        height, width = self.shape
+        eye_h, eye_w = np.eye(height), np.eye(width)
+
+        def side(a, b, k, eye):
+            a, b = (eye if a is None else a), (eye if b is None else b)
+            return a.T @ b, a.T @ k @ b
+
+        rows = []
+        for uk, vk in self.blocks:
+            row = []
+            for ul, vl in self.blocks:
+                (uu, uku), (vv, vkv) = side(uk, ul, ky, eye_h), side(vk, vl, kx, eye_w)
+                row.append(np.kron(uu, vkv) + np.kron(uku, vv))
+            rows.append(row)
+        return self.coords.T @ np.block(rows) @ self.coords
 
     def match(self, h: jax.Array, constants: jax.Array) -> jax.Array:
         """`h` plus the null-space vector that makes its heights at the root pixels `constants`."""
@@ -411,12 +440,12 @@ def product_null_space(disc: Discretization, shape: tuple[int, int]) -> ProductN
     band = min(4, height, width)
     candidates = np.unique(np.concatenate([index[:band].ravel(), index[:, :band].ravel()]))
     roots = None
-    import scipy.linalg  # noqa: PLC0415
+    import scipy.linalg
 
     for pixels in (candidates, index.ravel()):
         rows, cols = np.divmod(pixels, width)
         at = _span_at(blocks, shape, rows, cols) @ coords  # (pixels, dimension)
-        _, r, pivots = scipy.linalg.qr(at.T, mode="economic", pivoting=True)
+        _, r, pivots = cast(tuple[np.ndarray, ...], scipy.linalg.qr(at.T, mode="economic", pivoting=True))
         dim = coords.shape[1]
         diagonal = np.abs(np.diag(r))[:dim] if dim else np.zeros(0)
         if dim == 0 or (diagonal.size == dim and diagonal.min() > 1e-8 * diagonal.max()):

@@ -53,7 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._discretization import Discretization
+from ._discretization import SMOOTHING, Discretization
 from ._gradient import image_stencils, valid_mask
 from ._slabs import add_rows, row_at
 from ._stencil import Stencil1D
@@ -84,8 +84,10 @@ def curvature_counts(disc: Discretization, mask: np.ndarray | None):
 
 
 def default_weight(disc: Discretization, quantization_step: float) -> float:
-    """``λ = δ²/12 · max(σx, σy)²`` for centred schemes, 0 otherwise (see the module docstring)."""
-    if disc.scheme != "centred":
+    """``λ = δ²/12 · max(σx, σy)²`` for centred schemes and the smoothed operators other tools
+    use (whose smoothing vanishes or nearly does at high frequencies: Sobel's at the Nyquist
+    lines), 0 otherwise (see the module docstring)."""
+    if disc.scheme not in ("centred", *SMOOTHING):
         return 0.0
     return quantization_step**2 / 12 * max(disc.scale) ** 2
 
@@ -251,7 +253,9 @@ def _row_of(field, e: int, axis: int):
     return field[:, e : e + 1] if axis == -1 else field[e : e + 1, :]
 
 
-def normal_operator(terms: tuple[SquaresTerm, ...], shape: tuple[int, int], groups=None):
+def normal_operator(
+    terms: tuple[SquaresTerm, ...], shape: tuple[int, int], groups: tuple[int, ...] | None = None
+) -> Callable[[jax.Array], Any]:
     """``h ↦ Σ_terms Kᵀ U K h`` on ``(..., H, W)`` grids, the runs in one fused pass and the
     boundary rows as updates in place (see the module docstring).
 

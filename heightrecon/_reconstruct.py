@@ -12,7 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._discretization import Discretization
+from ._arrays import ConstantsLike, MaskLike, NormalsLike, Slope, WeightsLike
+from ._discretization import Discretization, Rounding
 from ._encoding import decode_codes, quantization_step, storage_bits
 from ._forward import slopes_of_normals
 from ._gradient import pixels_read
@@ -36,7 +37,7 @@ from ._validate import (
 )
 
 
-def slopes_from_normals(normals, disc: Discretization) -> tuple[jax.Array, jax.Array]:
+def slopes_from_normals(normals: NormalsLike, disc: Discretization) -> tuple[Slope, Slope]:
     """The slopes ``(p, q)`` that Eq 4/6 encoded: ``p = s N0 / N2``, ``q = s N1 / N2``.
 
     ``s = -1``, or ``+1`` if `disc` is left-handed (Section 2.3). The seed's ``A = p/σx`` and
@@ -76,15 +77,15 @@ def _resolve_method(method, problem: Problem) -> AbstractMethod:
 
 
 def reconstruct(
-    normals,
+    normals: NormalsLike,
     disc: Discretization,
     method: str | AbstractMethod = "auto",
     *,
-    free_constants=None,
-    weights=None,
-    mask=None,
+    free_constants: ConstantsLike | None = None,
+    weights: WeightsLike | None = None,
+    mask: MaskLike | None = None,
     bits: int | None = None,
-    rounding: str = "truncate",
+    rounding: Rounding = "truncate",
 ) -> Reconstruction:
     """Reconstruct the height field whose normal map is `normals` under `disc`.
 
@@ -113,7 +114,7 @@ def reconstruct(
             "Discretization('centred', 'wrap', scale=4.0)."
         )
     codes_bits = None
-    if hasattr(normals, "dtype") and np.dtype(normals.dtype).kind in "iu":
+    if isinstance(normals, (np.ndarray, jax.Array)) and np.dtype(normals.dtype).kind in "iu":
         codes_bits = storage_bits(normals.dtype, bits)
         if normals.ndim < 3 or normals.shape[-1] != 3:
             raise ValueError(

@@ -11,8 +11,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._arrays import ColumnResiduals, Constants, Count, Flag, Height, RowResiduals, Scalar
+from ._discretization import GRAPH_SCHEMES
 from ._gradient import gradient, valid_mask
-from ._null_space import component_sums, objective_components
+from ._null_space import component_sums, objective_components, product_null_space
 from ._problem import Problem
 
 
@@ -43,16 +45,16 @@ class Reconstruction(eqx.Module):
     - `method`: the name of the method that produced it.
     """
 
-    height: jax.Array
-    free_constants: jax.Array
-    gradient_residual: jax.Array
-    row_residuals: jax.Array | None
-    column_residuals: jax.Array | None
-    converged: jax.Array
-    iterations: jax.Array
-    solver_residual: jax.Array
-    checkerboard: jax.Array
-    checkerboard_limit: jax.Array
+    height: Height
+    free_constants: Constants
+    gradient_residual: Scalar
+    row_residuals: RowResiduals | None
+    column_residuals: ColumnResiduals | None
+    converged: Flag
+    iterations: Count
+    solver_residual: Scalar
+    checkerboard: Scalar
+    checkerboard_limit: Scalar
     method: str = eqx.field(static=True)
     gauge: str = eqx.field(static=True)
     root_pixels: tuple[tuple[int, int], ...] = eqx.field(static=True)
@@ -97,6 +99,8 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
     """
     disc, shape = problem.disc, problem.shape
     mask = None if problem.mask is None else problem.mask.array
+    if disc.scheme not in GRAPH_SCHEMES:
+        return _product_offsets(h, problem)
     null_labels, null_count = objective_components(disc, shape, mask, 0.0)
     region_labels, region_count = objective_components(disc, shape, mask, 1.0)
     if mask is None:  # one region, whatever the gauge of an unmasked wrap-around rule takes
@@ -119,6 +123,29 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
         for slope, valid, s in ((problem.p, valid_p, sx), (problem.q, valid_q, sy))
     ]
     return jnp.sqrt(energy), (steps[0] + steps[1]).astype(h.dtype)
+
+
+def _slope_steps(problem: Problem, mask) -> jax.Array:
+    """`Reconstruction.checkerboard_limit`: ``mean |p| / σx + mean |q| / σy`` over the equations."""
+    valid_p, valid_q = valid_mask(problem.disc, problem.shape, mask)
+    sx, sy = problem.disc.scale
+    steps = [
+        jnp.sum(jnp.where(valid, jnp.abs(slope), 0), axis=(-2, -1)) / (s * max(int(valid.sum()), 1))
+        for slope, valid, s in ((problem.p, valid_p, sx), (problem.q, valid_q, sy))
+    ]
+    return steps[0] + steps[1]
+
+
+def _product_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
+    """`checkerboard_offsets` of the operators other tools use (no mask): the root-mean-square
+    of the projection of `h` on the gradient's null space less its mean, from the coordinates of
+    that projection (``‖Qᵀ h‖² − N mean²``, the constant being one of the modes)."""
+    ns = product_null_space(problem.disc, problem.shape)
+    size = problem.shape[0] * problem.shape[1]
+    coefficients = ns.coefficients(h)
+    mean = jnp.mean(h, axis=(-2, -1))
+    energy = jnp.maximum(jnp.sum(coefficients**2, axis=-1) - size * mean**2, 0) / size
+    return jnp.sqrt(energy), _slope_steps(problem, None).astype(h.dtype)
 
 
 def gradient_rms(h: jax.Array, problem: Problem) -> jax.Array:

@@ -173,7 +173,7 @@ def _two_smallest(part: np.ndarray) -> list[float]:
     return [float(part.min())] + ([float(positive.min())] if positive.size else [])
 
 
-def scale_in_place(spectrum: jax.Array, inverse: SeparableInverse) -> jax.Array:
+def scale_in_place(spectrum: jax.Array, inverse: SeparableInverse | ProductSumInverse) -> jax.Array:
     """``spectrum * inverse`` (broadcast over the last two axes), written over `spectrum`.
 
     Two updates in place (the first row, then the rest) instead of one elementwise product. XLA on
@@ -194,13 +194,13 @@ def scale_in_place(spectrum: jax.Array, inverse: SeparableInverse) -> jax.Array:
     )
 
 
-def fourier_solve(rhs: jax.Array, inverse: SeparableInverse, shape: tuple[int, int]) -> jax.Array:
+def fourier_solve(rhs: jax.Array, inverse: SeparableInverse | ProductSumInverse, shape: tuple[int, int]) -> jax.Array:
     """``irfft2(rfft2(rhs) · inverse)``: a system diagonal in Fourier space solved by its inverse
     symbol on the rfft2 grid (see `fourier_symbols`), the product taken in place."""
     return jnp.fft.irfft2(scale_in_place(jnp.fft.rfft2(rhs), inverse), s=shape)
 
 
-def cosine_solve(rhs: jax.Array, inverse: SeparableInverse) -> jax.Array:
+def cosine_solve(rhs: jax.Array, inverse: SeparableInverse | ProductSumInverse) -> jax.Array:
     """``idct2(dct2(rhs) · inverse)``: a system diagonal in the DCT-II basis solved by its
     inverse eigenvalues (see `dct_eigenvalues`), in one pass between the FFTs (`diagonal_solve`)."""
     dtype = rhs.dtype
@@ -320,3 +320,86 @@ def diagonal_solve(x: jax.Array, inverse_at) -> jax.Array:
     return _inverse_fft(
         _half_spectrum(same, both, row_mirror, col_mirror, height, width, spectrum.dtype), height, width
     )
+
+
+# The operators other tools use (issue 16): ``Dx = Sy ⊗ Mx`` and ``Dy = My ⊗ Sx`` make the symbol
+# of ``DᵀD`` a sum of products of one-axis parts, ``σx² |m̂(ωx)|² |ŝ(ωy)|² + σy² |ŝ(ωx)|² |m̂(ωy)|²``,
+# no longer a sum of one-axis parts: `ProductSumInverse` inverts it.
+
+
+def _axis_parts(disc: Discretization, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(|m̂|², |ŝ|²)`` at the frequencies `omega`: the difference's and the smoothing's
+    squared symbols (float64). Centred: ``|2 sin ω|²``; spectral: ``ω²``, 0 at the Nyquist
+    frequency; smoothing ``(a + 2b cos ω)²`` for taps ``(b, a, b)`` summing to 1."""
+    from ._discretization import SMOOTHING
+
+    if disc.scheme == "spectral":
+        return np.where(np.isclose(np.abs(omega), np.pi), 0.0, omega**2), np.ones_like(omega)
+    b, a, _ = SMOOTHING[disc.scheme]
+    return (2 * np.sin(omega)) ** 2, (a + 2 * b * np.cos(omega)) ** 2
+
+
+def _fourier_omega(n: int, half: bool) -> np.ndarray:
+    """The angular frequencies of the rfft (`half`) or fft grid of `n` samples, in (−π, π];
+    the spectral derivative's Nyquist frequency is 0."""
+    k = np.arange(n // 2 + 1) if half else np.fft.fftfreq(n) * n
+    omega = 2 * np.pi * np.asarray(k, float) / n
+    if n % 2 == 0:
+        omega[np.isclose(np.abs(omega), np.pi)] = np.pi
+    return omega
+
+
+def product_terms(disc: Discretization, shape: tuple[int, int], weight: float, *, cosine: bool = False):
+    """The symbol of ``DᵀD + λR`` as terms ``(x_part, y_part)`` whose products sum to it, and the
+    number of leading terms that are ``DᵀD``'s. On the rfft2 grid (wrap-around), or with `cosine`
+    in the DCT-II basis of the nearest problem it diagonalizes (frequencies ``πk/N``)."""
+    height, width = shape
+    sx, sy = disc.scale
+    if cosine:
+        wx, wy = np.pi * np.arange(width) / width, np.pi * np.arange(height) / height
+    else:
+        wx, wy = _fourier_omega(width, True), _fourier_omega(height, False)
+    (mx, smx), (my, smy) = _axis_parts(disc, wx), _axis_parts(disc, wy)
+    terms = [(sx**2 * mx, smy), (smx, sy**2 * my)]
+    if weight:
+        # The curvature regularizer: (2 - 2 cos ω)² per axis, i.e. 16 sin⁴(ω/2).
+        rx, ry = (2 - 2 * np.cos(wx)) ** 2, (2 - 2 * np.cos(wy)) ** 2
+        terms += [(weight * rx, np.ones_like(wy)), (np.ones_like(wx), weight * ry)]
+    return tuple(terms), 2
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ProductSumInverse:
+    """``1 / Σ_t y_t[:, None] x_t[None, :]`` where that symbol is `positive` (a float64 host
+    grid: the zeros up to rounding, and the gradient's null frequencies, are excluded), and
+    `null_value` elsewhere. Same interface as `SeparableInverse` (`rows`, `at`), for
+    `fourier_solve` and `cosine_solve`."""
+
+    terms: tuple[tuple[np.ndarray, np.ndarray], ...]
+    positive: np.ndarray
+    null_value: float = 0.0
+
+    @classmethod
+    def build(cls, terms, data_terms: int, *, exclude_data_null: bool, null_value: float = 0.0):
+        """The inverse of the symbol of `terms`; with `exclude_data_null`, also `null_value`
+        where the first `data_terms` (``DᵀD``) vanish, whatever the regularizer adds there (the
+        right-hand side ``Dᵀ g`` is exactly 0 there; see `SeparableInverse.pseudo_inverse`)."""
+
+        def total(ts) -> np.ndarray:
+            return np.asarray(sum(y[:, None] * x[None, :] for x, y in ts))
+
+        symbol = total(terms)
+        positive = symbol > NULL_THRESHOLD * symbol.max()
+        if exclude_data_null:
+            data = total(terms[:data_terms])
+            positive &= data > NULL_THRESHOLD * data.max()
+        positive.setflags(write=False)
+        return cls(tuple(terms), positive, float(null_value))
+
+    def rows(self, rows: slice, dtype) -> jax.Array:
+        return self.at(rows, slice(None), dtype)
+
+    def at(self, rows, cols, dtype) -> jax.Array:
+        symbol = sum(jnp.asarray(y[rows], dtype)[:, None] * jnp.asarray(x[cols], dtype)[None, :] for x, y in self.terms)
+        positive = jnp.asarray(self.positive[rows][:, cols])
+        return jnp.where(positive, 1 / jnp.where(positive, symbol, 1), jnp.asarray(self.null_value, dtype))

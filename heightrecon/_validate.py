@@ -32,13 +32,19 @@ def is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)  # pyright: ignore[reportAttributeAccessIssue]
 
 
+def as_array(x, name: str) -> np.ndarray | jax.Array:
+    """`x` itself if it is a NumPy or JAX array (a tracer included), else ``numpy.asarray(x)``."""
+    if isinstance(x, (np.ndarray, jax.Array)):
+        return x
+    try:
+        return np.asarray(x)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be an array of numbers; got {type(x).__name__}.") from error
+
+
 def as_float_array(x, name: str) -> jax.Array:
     """`x` as a JAX array of floating dtype; integers become the default float dtype."""
-    if not hasattr(x, "dtype"):
-        try:
-            x = np.asarray(x)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"{name} must be an array of numbers; got {type(x).__name__}.") from error
+    x = as_array(x, name)
     dtype = np.dtype(x.dtype)
     if dtype.kind in "iub":
         return jnp.asarray(x, dtype=jnp.result_type(float))
@@ -72,7 +78,7 @@ def check_finite(x: jax.Array, name: str) -> None:
             )
 
 
-def check_normals_shape(normals: jax.Array, name: str = "normals") -> None:
+def check_normals_shape(normals: np.ndarray | jax.Array, name: str = "normals") -> None:
     """Shape ``(..., H, W, 3)``."""
     if normals.ndim < 3 or normals.shape[-1] != 3:
         raise ValueError(
@@ -81,7 +87,7 @@ def check_normals_shape(normals: jax.Array, name: str = "normals") -> None:
         )
 
 
-def check_normals(normals: jax.Array, name: str = "normals", mask=None) -> None:
+def check_normals(normals: np.ndarray | jax.Array, name: str = "normals", mask=None) -> None:
     """Shape ``(..., H, W, 3)``, finite, and ``z > 0`` at every pixel, or, given a boolean
     ``(H, W)`` `mask` of the pixels whose slopes count (see `pixels_read`), at those."""
     check_normals_shape(normals, name)

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.fft import dctn, idctn
 
+from ._arrays import Height, HeightLike, NormalsLike, Slope
 from ._discretization import Discretization
 from ._reconstruct import slopes_from_normals
 from ._validate import as_float_array
@@ -26,7 +27,7 @@ from ._validate import as_float_array
 __all__ = ["frankot_chellappa", "pixel_gradients", "simchony"]
 
 
-def pixel_gradients(normals, disc: Discretization) -> tuple[jax.Array, jax.Array]:
+def pixel_gradients(normals: NormalsLike, disc: Discretization) -> tuple[Slope, Slope]:
     """Derivatives per pixel ``(∂h/∂column, ∂h/∂row)`` that the normal map of `disc` encodes.
 
     The slopes ``p = σx dx h``, ``q = σy dy h`` of Eq 4/6 divided by ``σ`` and by the span of the
@@ -43,7 +44,7 @@ def _angular_frequencies(n: int) -> np.ndarray:
     return 2 * np.pi * np.fft.fftfreq(n)
 
 
-def frankot_chellappa(gx, gy) -> jax.Array:
+def frankot_chellappa(gx: HeightLike, gy: HeightLike) -> Height:
     """The Frankot–Chellappa projection: the periodic surface whose continuous gradient is closest
     to ``(gx, gy)`` in the least-squares sense.
 
@@ -82,7 +83,7 @@ def _face_divergence(g: jax.Array, axis: int) -> jax.Array:
     return jnp.diff(faces, axis=axis)
 
 
-def simchony(gx, gy) -> jax.Array:
+def simchony(gx: HeightLike, gy: HeightLike) -> Height:
     """Simchony, Chellappa and Shao's direct Poisson solver with Neumann boundary conditions.
 
     Solves ``∇² z = ∂gx/∂x + ∂gy/∂y`` with the five-point Laplacian, the divergence by centred

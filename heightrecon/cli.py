@@ -518,7 +518,8 @@ def _add_discretization(parser, *, defaults: bool) -> None:
         "--scheme",
         choices=_SCHEMES,
         default=scheme if defaults else None,
-        help="finite differences: one-sided (Eq 3) or centred (Eq 5)" + (hint if defaults else hint % scheme),
+        help="finite differences: one-sided (Eq 3), centred (Eq 5), or another tool's operator: "
+        "sobel, scharr, prewitt, spectral (wrap only)" + (hint if defaults else hint % scheme),
     )
     parser.add_argument(
         "--boundary",

@@ -25,7 +25,7 @@ import re
 
 import numpy as np
 
-from ._discretization import Discretization
+from ._discretization import GRAPH_SCHEMES, Discretization
 from ._stencil import stencil_1d
 
 _AXES = "xyz"
@@ -212,8 +212,11 @@ def curl_ratio(normals: np.ndarray, disc: Discretization, valid: np.ndarray | No
     if n.ndim != 3 or n.shape[2] != 3:
         raise ValueError(f"normals must have shape (H, W, 3); got {n.shape}.")
     height, width = disc.check_shape(n.shape[:2])
-    st_x = stencil_1d(disc.scheme, disc.boundary, width)
-    st_y = stencil_1d(disc.scheme, disc.boundary, height)
+    # The operators other tools use are measured with the centred difference they smooth (the
+    # spectral derivative with the centred one under wrap-around): small on their smooth maps.
+    scheme = disc.scheme if disc.scheme in GRAPH_SCHEMES else "centred"
+    st_x = stencil_1d(scheme, disc.boundary, width)
+    st_y = stencil_1d(scheme, disc.boundary, height)
     ok = np.all(np.isfinite(n), axis=-1) & (np.nan_to_num(n[..., 2]) > 1e-6)
     if valid is not None:
         ok &= np.asarray(valid, bool)

@@ -9,8 +9,13 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from ._arrays import Height
 
-def _grid(shape, periodic: bool):
+#: An image size ``(H, W)``.
+Shape = tuple[int, int]
+
+
+def _grid(shape: Shape, periodic: bool):
     height, width = shape
     if periodic:
         x = np.arange(width) / width
@@ -25,14 +30,14 @@ def _as_float(h: np.ndarray):
     return jnp.asarray(h, dtype=jnp.result_type(float))
 
 
-def sinusoid(shape, *, frequencies=(2, 3), amplitude=0.5):
+def sinusoid(shape: Shape, *, frequencies: tuple[float, float] = (2, 3), amplitude: float = 0.5) -> Height:
     """``a sin(2π fx x) cos(2π fy y)``: smooth and periodic."""
     x, y = _grid(shape, periodic=True)
     fx, fy = frequencies
     return _as_float(amplitude * np.sin(2 * np.pi * fx * x) * np.cos(2 * np.pi * fy * y))
 
 
-def gaussian_bumps(shape, *, seed=0, count=6, width=0.08):
+def gaussian_bumps(shape: Shape, *, seed: int = 0, count: int = 6, width: float = 0.08) -> Height:
     """A sum of Gaussian bumps of random sign at random places."""
     rng = np.random.default_rng(seed)
     x, y = _grid(shape, periodic=False)
@@ -44,7 +49,7 @@ def gaussian_bumps(shape, *, seed=0, count=6, width=0.08):
     return _as_float(h)
 
 
-def peaks(shape):
+def peaks(shape: Shape) -> Height:
     """The classic "peaks" function on ``[-3, 3]²``, scaled to a height range of about 1."""
     x, y = _grid(shape, periodic=False)
     x, y = 6 * x - 3, 6 * y - 3
@@ -56,14 +61,14 @@ def peaks(shape):
     return _as_float(z / 16)
 
 
-def cone(shape, *, apex=(0.5, 0.5), radius=0.4):
+def cone(shape: Shape, *, apex: tuple[float, float] = (0.5, 0.5), radius: float = 0.4) -> Height:
     """A cone (tent) ``max(0, 1 - r/R)``: slope discontinuities at the apex and the rim."""
     x, y = _grid(shape, periodic=False)
     r = np.hypot(x - apex[0], y - apex[1])
     return _as_float(np.maximum(0.0, 1 - r / radius))
 
 
-def sphere_cap(shape, *, radius=0.6, centre=(0.5, 0.5)):
+def sphere_cap(shape: Shape, *, radius: float = 0.6, centre: tuple[float, float] = (0.5, 0.5)) -> Height:
     """The cap of a sphere of `radius` sticking out of the plane, ``sqrt(R² - r²) - R/2``."""
     x, y = _grid(shape, periodic=False)
     r2 = (x - centre[0]) ** 2 + (y - centre[1]) ** 2
@@ -71,7 +76,7 @@ def sphere_cap(shape, *, radius=0.6, centre=(0.5, 0.5)):
     return _as_float(np.maximum(np.sqrt(np.maximum(radius**2 - r2, 0.0)), base) - base)
 
 
-def vase(shape):
+def vase(shape: Shape) -> Height:
     """The "vase" profile: a surface of revolution about the y axis (a standard test shape)."""
     x, y = _grid(shape, periodic=False)
     yy = 1.6 * y - 0.8
@@ -80,7 +85,15 @@ def vase(shape):
     return _as_float(np.sqrt(np.maximum(profile**2 - xx**2, 0.0)))
 
 
-def bricks(shape=(256, 256), *, rows=8, columns=4, mortar=0.06, bevel=0.04, seed=0):
+def bricks(
+    shape: Shape = (256, 256),
+    *,
+    rows: int = 8,
+    columns: int = 4,
+    mortar: float = 0.06,
+    bevel: float = 0.04,
+    seed: int = 0,
+) -> Height:
     """A procedural brick wall in ``[0, 1]``, tileable: raised bricks with bevelled edges, offset
     courses, mortar grooves and a little surface texture.
 

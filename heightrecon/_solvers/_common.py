@@ -8,11 +8,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._null_space import null_space
+from .._discretization import GRAPH_SCHEMES
+from .._null_space import ProductNullSpace, null_space
 from .._objective import default_weight
 from .._problem import Problem
 from .._solution import Reconstruction, checkerboard_offsets, gradient_rms
-from .._spectral import SeparableInverse, fourier_symbols
+from .._spectral import ProductSumInverse, SeparableInverse, fourier_symbols, product_terms
 
 
 def check_weight(weight) -> None:
@@ -27,9 +28,17 @@ def require_plain(problem: Problem, name: str) -> None:
         raise ValueError(f"method {name!r} takes no mask or weights; use method='cg' (or 'auto').")
 
 
-def inverse_symbol(problem: Problem, weight: float) -> SeparableInverse:
+def inverse_symbol(problem: Problem, weight: float) -> SeparableInverse | ProductSumInverse:
     """``1 / (|Ŝ|² + λ R̂)`` on the rfft2 grid, zero on the null frequencies of ``D`` (the gauge),
     whatever the regularizer adds there."""
+    if problem.disc.scheme not in GRAPH_SCHEMES:
+        terms, data_terms = product_terms(problem.disc, problem.shape, float(weight))
+        return ProductSumInverse.build(terms, data_terms, exclude_data_null=True)
+    return separable_inverse_symbol(problem, weight)
+
+
+def separable_inverse_symbol(problem: Problem, weight: float) -> SeparableInverse:
+    """`inverse_symbol` of the difference schemes, whose symbol is a sum of one per axis."""
     x_part, y_part = fourier_symbols(problem.disc, problem.shape, float(weight))
     data_parts = fourier_symbols(problem.disc, problem.shape, 0.0)
     return SeparableInverse.pseudo_inverse(x_part, y_part, data_parts=data_parts)
@@ -62,6 +71,8 @@ def match_free_constants(h: jax.Array, problem: Problem) -> jax.Array:
     if problem.free_constants is None:
         return h
     ns = null_space(problem.disc, problem.shape)
+    if isinstance(ns, ProductNullSpace):
+        return ns.match(h, problem.free_constants)
     rows, cols = np.asarray(ns.root_pixels).T
     shift = problem.free_constants - h[..., rows, cols]
     return h + shift[..., ns.labels]

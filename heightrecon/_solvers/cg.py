@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import warnings
+from collections.abc import Callable
 from typing import ClassVar
 
 import jax
@@ -11,31 +12,34 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
-from .._discretization import Discretization
-from .._gradient import divergence, valid_mask
+from .._discretization import GRAPH_SCHEMES, SMOOTHING, Discretization
+from .._gradient import divergence, gradient, padded_divergence, valid_mask
 from .._null_space import (
     component_means,
     component_sums,
     objective_components,
+    product_null_space,
     spread_components,
 )
-from .._objective import objective_operator
+from .._objective import SECOND_DIFFERENCE, normal_operator, objective_operator, second_difference_term
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
 from .._spectral import (
+    ProductSumInverse,
     SeparableInverse,
     cosine_solve,
     dct_eigenvalues,
     fourier_solve,
     fourier_symbols,
+    product_terms,
 )
 from .._validate import is_concrete
 from ._common import (
     check_weight,
     default_rtol,
     finish,
-    inverse_symbol,
     regularization_weight,
+    separable_inverse_symbol,
 )
 from .pcg import PreconditionedCG
 
@@ -108,7 +112,7 @@ class CG(AbstractMethod):
         weight = regularization_weight(self.regularization, problem)
         if self.regularization is not None:
             floor = self.weight_floor(problem)
-            if 0 < weight < floor and problem.disc.scheme == "centred":
+            if 0 < weight < floor and problem.disc.scheme in ("centred", *SMOOTHING):
                 warnings.warn(
                     f"CG(regularization={weight:.3g}) is below the smallest weight conjugate gradients "
                     f"resolve in {jnp.dtype(problem.p.dtype).name} ({floor:.3g}): the centred "
@@ -141,10 +145,12 @@ class CG(AbstractMethod):
         if self.rtol is not None:
             return self.rtol
         size = problem.shape[0] * problem.shape[1]
-        near_singular = problem.disc.scheme == "centred" and not regularized
+        near_singular = problem.disc.scheme in ("centred", *SMOOTHING) and not regularized
         return default_rtol(problem.p.dtype, size, near_singular=near_singular)
 
     def solve(self, problem: Problem) -> Reconstruction:
+        if problem.disc.scheme not in GRAPH_SCHEMES:
+            return self._solve_product(problem)
         disc, shape = problem.disc, problem.shape
         dtype = problem.p.dtype
         weight = self.weight(problem)
@@ -221,6 +227,96 @@ class CG(AbstractMethod):
             solver_residual=residual,
         )
 
+    def _solve_product(self, problem: Problem) -> Reconstruction:
+        """The operators other tools use (no mask): the normal operator ``Dᵀ W D + λ RᵀR``
+        applied as the gradient, its exact transpose and the regularizer's stencil; the gauge
+        ``μ P`` on the objective's null space (the constant when ``λ > 0``, which fixes the rest of
+        the gradient's null space; else that whole null space, by its projection); preconditioned
+        by the exact FFT (wrap-around) or DCT (otherwise) solve of the unweighted problem with the
+        same smoothing, whose inverse on the null modes is ``1/μ``."""
+        disc, shape = problem.disc, problem.shape
+        dtype = problem.p.dtype
+        weight = self.weight(problem)
+        ns = product_null_space(disc, shape)
+        wp, wq = problem.weights_p, problem.weights_q
+        gauge_strength = sum(s**2 for s in disc.scale)
+        regularizer: Callable[[jax.Array], jax.Array] | None = None
+        if weight:
+            regularizer = normal_operator(
+                tuple(
+                    second_difference_term(n, axis, disc.periodic, weight)
+                    for n, axis in zip(shape[::-1], (-1, -2), strict=True)
+                ),
+                shape,
+            )
+
+        def gauge(h):
+            if weight:  # the objective's null space is the constant
+                return jnp.broadcast_to(jnp.mean(h, axis=(-2, -1), keepdims=True), h.shape)
+            return ns.project(h)
+
+        def normal_matvec(h):
+            p, q = gradient(h, disc)
+            if wp is not None and wq is not None:
+                p, q = wp * p, wq * q
+            out = padded_divergence(p, q, disc) + gauge_strength * gauge(h)
+            return out if regularizer is None else out + regularizer(h)
+
+        p, q = problem.p, problem.q
+        rhs = padded_divergence(p, q, disc) if wp is None or wq is None else padded_divergence(wp * p, wq * q, disc)
+        # Dᵀ W g has no component in the gradient's null space; its rounding residue there is
+        # what the regularizer would otherwise fit, at ε / λ.
+        rhs = ns.project_out(rhs)
+        structure = jax.ShapeDtypeStruct(shape, dtype)
+        operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
+        if self.precondition:
+            terms, data_terms = product_terms(disc, shape, weight, cosine=not disc.periodic)
+            inverse = ProductSumInverse.build(
+                terms, data_terms, exclude_data_null=not weight, null_value=1.0 / gauge_strength
+            )
+
+            def transform_solve(r):
+                solved = fourier_solve(r, inverse, shape) if disc.periodic else cosine_solve(r, inverse)
+                return solved.astype(dtype)
+
+            nearest = transform_solve
+        else:
+
+            def scaled(r):
+                return r / min(disc.scale) ** 2
+
+            nearest = scaled
+
+        corrected = _with_product_coarse_correction(nearest, ns, disc, weight, gauge_strength, dtype)
+        preconditioner = lx.FunctionLinearOperator(corrected, structure, lx.positive_semidefinite_tag)
+        solution = lx.linear_solve(
+            operator,
+            rhs,
+            PreconditionedCG(rtol=self._rtol(problem, regularized=weight > 0), max_steps=self.max_steps),
+            options={"preconditioner": preconditioner},
+            throw=False,
+        )
+        h = solution.value
+        rhs_rms = _rms(rhs)
+        residual = _rms(normal_matvec(h) - rhs) / jnp.where(rhs_rms > 0, rhs_rms, 1)
+        converged = (solution.result == lx.RESULTS.successful) & jnp.isfinite(residual)
+        if weight:
+            gauge_text = (
+                f"mean height 0; the rest of the {disc.scheme} null space fixed by the curvature "
+                f"regularizer (lambda = {weight:.3g})"
+            )
+        else:
+            gauge_text = "minimum norm: no component in the gradient's null space"
+        return finish(
+            h,
+            problem,
+            method=self.name,
+            gauge=gauge_text,
+            converged=converged,
+            iterations=solution.stats["num_steps"],
+            solver_residual=residual,
+        )
+
     def _preconditioner(self, problem: Problem, weight: float, restrict, keep_outside):
         """``M``, the exact inverse of the nearest problem a transform diagonalizes, restricted to
         the mask (the identity outside), with its null modes (which the gauge term lifts) given
@@ -231,7 +327,7 @@ class CG(AbstractMethod):
             # Without a mask the gauge lifts the gradient's null modes, as the FFT method's
             # inverse leaves them; with one, the regularizer fixes them and its symbol is kept.
             inverse = (
-                inverse_symbol(problem, weight)
+                separable_inverse_symbol(problem, weight)
                 if problem.mask is None
                 else SeparableInverse.pseudo_inverse(*fourier_symbols(disc, shape, weight))
             )
@@ -282,6 +378,43 @@ def _with_coarse_correction(precondition, regularizer, labels: np.ndarray, count
 
     def corrected(r):
         return precondition(r) + spread_components(inverse @ component_sums(r, labels, count), labels, count)
+
+    return corrected
+
+
+def _curvature_matrix(n: int, periodic: bool) -> np.ndarray:
+    """``RᵀR`` of the second difference on `n` samples (every row when `periodic`, else the rows
+    whose samples lie on the grid), float64."""
+    r = np.zeros((n, n))
+    for e in range(n) if periodic else range(1, n - 1):
+        for offset, coefficient in SECOND_DIFFERENCE:
+            r[e, (e + offset) % n] += coefficient
+    return r.T @ r
+
+
+def _with_product_coarse_correction(precondition, ns, disc, weight: float, gauge_strength: float, dtype):
+    """`_with_coarse_correction` for the null space of an operator other tools use
+    (`ProductNullSpace`): ``M r + Q C⁻¹ Qᵀ r`` with ``C = Qᵀ (λ RᵀR + μ P) Q``, the operator on
+    the gradient's null space (``D Q = 0``), where the gauge ``μ P`` is the constant's (``λ > 0``)
+    or the whole null space's. Without it, the modes there (Sobel's Nyquist lines, the smoothing's
+    boundary modes of a free rule) converge last and are still wrong when the tolerance is met
+    (by 10× the map's own error at 16 bits). ``C`` comes from the blocks' 1-D factors, never
+    from a basis on the grid."""
+    if ns.dimension == 0:
+        return precondition
+    height, width = ns.shape
+    if weight:
+        kx, ky = _curvature_matrix(width, disc.periodic), _curvature_matrix(height, disc.periodic)
+        coarse = weight * ns.separable_gram(kx, ky)
+        with jax.ensure_compile_time_eval():  # host constants, also under jit
+            ones = np.asarray(ns.coefficients(jnp.ones(ns.shape)), np.float64)
+        coarse = coarse + gauge_strength * np.outer(ones, ones) / (height * width)
+    else:
+        coarse = gauge_strength * np.eye(ns.dimension)
+    inverse = jnp.asarray(np.linalg.pinv((coarse + coarse.T) / 2, rcond=1e-12, hermitian=True), dtype)
+
+    def corrected(r):
+        return precondition(r) + ns.spread(ns.coefficients(r) @ inverse)
 
     return corrected
 

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+from .._discretization import GRAPH_SCHEMES, SMOOTHING
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
 from .._spectral import fourier_solve
 from ._common import (
     check_weight,
+    default_rtol,
     finish,
     inverse_symbol,
     regularization_weight,
@@ -45,7 +47,15 @@ class FFT(AbstractMethod):
         require_plain(problem, self.name)
 
     def weight(self, problem: Problem) -> float:
-        return regularization_weight(self.regularization, problem)
+        weight = regularization_weight(self.regularization, problem)
+        if self.regularization is None and weight > 0 and problem.disc.scheme in SMOOTHING:
+            # A smoothed operator's symbol vanishes to fourth order at its Nyquist lines (Sobel)
+            # or nearly so: the default weight alone leaves the rounding of the right-hand side
+            # there amplified (16-bit Sobel in float32: 1e-3 against 1.4e-5). Raised, as CG's is,
+            # to what the working precision resolves.
+            sx, sy = problem.disc.scale
+            weight = max(weight, default_rtol(problem.p.dtype) * (sx**2 + sy**2))
+        return weight
 
     def solve(self, problem: Problem) -> Reconstruction:
         weight = self.weight(problem)
@@ -55,6 +65,8 @@ class FFT(AbstractMethod):
 
 
 def describe_gauge(problem: Problem, weight: float) -> str:
+    if problem.disc.scheme not in GRAPH_SCHEMES:
+        return "minimum norm: no component in the gradient's null space (its frequencies get 0)"
     if problem.disc.scheme == "centred" and weight > 0:
         return (
             f"mean height 0; the centred checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"

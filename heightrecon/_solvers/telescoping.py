@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._discretization import Discretization
+from .._discretization import GRAPH_SCHEMES, Discretization
 from .._gradient import axis_stencils, y_frame
 from .._null_space import null_space
 from .._problem import Problem
@@ -40,6 +40,13 @@ class Telescoping(AbstractMethod):
     name: ClassVar[str] = "telescoping"
 
     def check(self, problem: Problem) -> None:
+        if problem.disc.scheme not in GRAPH_SCHEMES:
+            works = "'fft' or 'cg'" if problem.disc.boundary == "wrap" else "'cg'"
+            raise ValueError(
+                f"method 'telescoping' is defined only for one-sided and centred differences, not "
+                f"scheme={problem.disc.scheme!r}: its slopes are no differences of two heights to "
+                f"sum along a row. Use method={works} (or 'auto') for least squares."
+            )
         if problem.mask is not None or problem.weights_p is not None:
             raise ValueError(
                 "Telescoping integrates every row and column, so it takes no mask or weights. "
