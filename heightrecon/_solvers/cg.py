@@ -180,8 +180,6 @@ class CG(AbstractMethod):
         rhs = restrict(divergence(problem.p, problem.q, disc, weights=(wp, wq)))
         if fixed_by_regularizer:
             rhs = rhs - component_means(rhs, null_labels, null_count)
-        structure = jax.ShapeDtypeStruct(shape, dtype)
-        operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
         if self.precondition:
             precondition = self._preconditioner(problem, weight, restrict, keep_outside)
         else:
@@ -192,20 +190,7 @@ class CG(AbstractMethod):
         if fixed_by_regularizer and null_count <= MAX_COARSE_MODES:
             split = objective_operator(disc, shape, mask=mask, weights=weights, weight=weight, split=True)
             precondition = _with_coarse_correction(precondition, lambda h: split(h)[1], null_labels, null_count, dtype)
-        preconditioner = lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
-        rtol = self._rtol(problem, regularized=weight > 0)
-        solution = lx.linear_solve(
-            operator,
-            rhs,
-            PreconditionedCG(rtol=rtol, max_steps=self.max_steps),
-            options={"preconditioner": preconditioner},
-            throw=False,
-        )
-        y = solution.value
-        # Relative root-mean-square residual of the normal equations (absolute for a zero rhs).
-        rhs_rms = _rms(rhs)
-        residual = _rms(normal_matvec(y) - rhs) / jnp.where(rhs_rms > 0, rhs_rms, 1)
-        converged = (solution.result == lx.RESULTS.successful) & jnp.isfinite(residual)
+        y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs)
         h = y if mask is None else jnp.where(mask, y, jnp.asarray(self.outside, dtype))
         if mask is not None or count > 1:
             gauge_text = (
@@ -217,15 +202,8 @@ class CG(AbstractMethod):
             gauge_text = "mean height 0"
         if disc.scheme == "centred" and weight > 0:
             gauge_text += f"; checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"
-        return finish(
-            h,
-            problem,
-            method=self.name,
-            gauge=gauge_text,
-            converged=converged,
-            iterations=solution.stats["num_steps"],
-            solver_residual=residual,
-        )
+        status = {"converged": converged, "iterations": steps, "solver_residual": residual}
+        return finish(h, problem, method=self.name, gauge=gauge_text, **status)
 
     def _solve_product(self, problem: Problem) -> Reconstruction:
         """The operators other tools use (no mask): the normal operator ``Dᵀ W D + λ RᵀR``
@@ -267,8 +245,6 @@ class CG(AbstractMethod):
         # Dᵀ W g has no component in the gradient's null space; its rounding residue there is
         # what the regularizer would otherwise fit, at ε / λ.
         rhs = ns.project_out(rhs)
-        structure = jax.ShapeDtypeStruct(shape, dtype)
-        operator = lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag)
         if self.precondition:
             terms, data_terms = product_terms(disc, shape, weight, cosine=not disc.periodic)
             inverse = ProductSumInverse.build(
@@ -288,18 +264,7 @@ class CG(AbstractMethod):
             nearest = scaled
 
         corrected = _with_product_coarse_correction(nearest, ns, disc, weight, gauge_strength, dtype)
-        preconditioner = lx.FunctionLinearOperator(corrected, structure, lx.positive_semidefinite_tag)
-        solution = lx.linear_solve(
-            operator,
-            rhs,
-            PreconditionedCG(rtol=self._rtol(problem, regularized=weight > 0), max_steps=self.max_steps),
-            options={"preconditioner": preconditioner},
-            throw=False,
-        )
-        h = solution.value
-        rhs_rms = _rms(rhs)
-        residual = _rms(normal_matvec(h) - rhs) / jnp.where(rhs_rms > 0, rhs_rms, 1)
-        converged = (solution.result == lx.RESULTS.successful) & jnp.isfinite(residual)
+        h, converged, steps, residual = self._run(problem, weight, normal_matvec, corrected, rhs)
         if weight:
             gauge_text = (
                 f"mean height 0; the rest of the {disc.scheme} null space fixed by the curvature "
@@ -307,15 +272,27 @@ class CG(AbstractMethod):
             )
         else:
             gauge_text = "minimum norm: no component in the gradient's null space"
-        return finish(
-            h,
-            problem,
-            method=self.name,
-            gauge=gauge_text,
-            converged=converged,
-            iterations=solution.stats["num_steps"],
-            solver_residual=residual,
+        status = {"converged": converged, "iterations": steps, "solver_residual": residual}
+        return finish(h, problem, method=self.name, gauge=gauge_text, **status)
+
+    def _run(self, problem: Problem, weight: float, normal_matvec, precondition, rhs: jax.Array):
+        """Solve ``A h = rhs`` by `PreconditionedCG` through `lineax.linear_solve`; return the
+        solution, whether it converged, the steps taken and the relative root-mean-square residual
+        of the normal equations (absolute for a zero rhs)."""
+        structure = jax.ShapeDtypeStruct(rhs.shape, rhs.dtype)
+        solution = lx.linear_solve(
+            lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag),
+            rhs,
+            PreconditionedCG(rtol=self._rtol(problem, regularized=weight > 0), max_steps=self.max_steps),
+            options={
+                "preconditioner": lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
+            },
+            throw=False,
         )
+        rhs_rms = _rms(rhs)
+        residual = _rms(normal_matvec(solution.value) - rhs) / jnp.where(rhs_rms > 0, rhs_rms, 1)
+        converged = (solution.result == lx.RESULTS.successful) & jnp.isfinite(residual)
+        return solution.value, converged, solution.stats["num_steps"], residual
 
     def _preconditioner(self, problem: Problem, weight: float, restrict, keep_outside):
         """``M``, the exact inverse of the nearest problem a transform diagonalizes, restricted to
