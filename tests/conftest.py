@@ -14,10 +14,45 @@ from __future__ import annotations
 
 import functools
 import itertools
+import os
+import shutil
+import tempfile
 
 import jax
 import numpy as np
 import pytest
+
+# --------------------------------------------------------------------------------------------
+# Compilation dominates the suite's cost. Under pytest-xdist the workers share one persistent
+# compilation cache for the run (a fresh temporary folder, removed at the end), so a program one
+# worker compiled is loaded, not compiled again, by the others. Subprocesses (the CLI, notebook
+# kernels) do not see it: they compile as users' processes do. HEIGHTRECON_TEST_COMPILATION_CACHE=off
+# turns it off (to time the suite without it).
+# --------------------------------------------------------------------------------------------
+
+_CACHE_VARIABLE = "HEIGHTRECON_TEST_COMPILATION_CACHE"
+
+
+def pytest_configure(config):
+    if os.environ.get(_CACHE_VARIABLE) == "off":
+        return
+    if hasattr(config, "workerinput"):  # an xdist worker: use the controller's folder
+        folder = os.environ.get(_CACHE_VARIABLE)
+        if folder:
+            jax.config.update("jax_compilation_cache_dir", folder)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+            jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    elif getattr(config.option, "numprocesses", None):  # the xdist controller, before the workers start
+        config._heightrecon_cache = tempfile.mkdtemp(prefix="heightrecon-jax-cache-")
+        os.environ[_CACHE_VARIABLE] = config._heightrecon_cache
+
+
+def pytest_unconfigure(config):
+    folder = getattr(config, "_heightrecon_cache", None)
+    if folder:
+        shutil.rmtree(folder, ignore_errors=True)
+        os.environ.pop(_CACHE_VARIABLE, None)
+
 
 SCHEMES = ("one-sided", "centred")
 BOUNDARIES = ("wrap", "extrapolate", "duplicate", "free")

@@ -522,8 +522,7 @@ def test_public_names_load_on_first_use():
     }
     assert set(heightrecon.__all__) == names
     assert names <= set(dir(heightrecon))
-    from heightrecon import CG, reconstruct
-    from heightrecon import io as io_module
+    from heightrecon import CG, io as io_module, reconstruct
     from heightrecon._reconstruct import reconstruct as defined
     from heightrecon._solvers import CG as cg_class
 

@@ -610,9 +610,10 @@ def test_dct_transform_matches_scipy(shape):
 
     x = np.random.default_rng(sum(shape)).normal(size=shape)
     expected = scipy.fft.dctn(x, type=2, axes=(-2, -1)) / 4
-    got = np.asarray(dct2(jnp.asarray(x)))
+    # Compiled, as the solvers run them: eagerly each of their many small operations compiles.
+    got = np.asarray(jax.jit(dct2)(jnp.asarray(x)))
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13)
-    np.testing.assert_allclose(np.asarray(idct2(jnp.asarray(expected))), x, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(jax.jit(idct2)(jnp.asarray(expected))), x, rtol=0, atol=1e-13)
 
 
 @pytest.mark.parametrize("shape", [(1, 4), (6, 8), (7, 9), (5, 6), (2, 3, 5)])
@@ -627,7 +628,7 @@ def test_cosine_diagonal_solve_matches_scipy(shape):
     x = rng.normal(size=shape)
     lam = rng.normal(size=shape[-2:])
     expected = scipy.fft.idctn(lam * scipy.fft.dctn(x, type=2, axes=(-2, -1)), type=2, axes=(-2, -1))
-    got = diagonal_solve(jnp.asarray(x), lambda rows, cols: jnp.asarray(lam[np.ix_(rows, cols)]))
+    got = jax.jit(lambda x: diagonal_solve(x, lambda rows, cols: jnp.asarray(lam[np.ix_(rows, cols)])))(jnp.asarray(x))
     np.testing.assert_allclose(np.asarray(got), expected, rtol=0, atol=1e-12)
 
 

@@ -22,8 +22,7 @@ from conftest import (
     reference_normals,
     seed_frame,
 )
-from hypothesis import HealthCheck, example, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 import heightrecon as hr
 
