@@ -6,5 +6,5 @@ cd "$(dirname "$0")"
 bin=.venv/bin
 "$bin/ruff" format --check .
 "$bin/ruff" check .
-"$bin/basedpyright"
+"$bin/basedpyright" --project pyproject.toml
 "$bin/python" -m pytest "$@"
