@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 import equinox as eqx
 import jax
@@ -53,6 +54,25 @@ class Problem(eqx.Module):
     disc: Discretization = eqx.field(static=True)
     normals: jax.Array | None = None
     decode: Callable[[jax.Array], jax.Array] | None = eqx.field(static=True, default=None)
+
+    @classmethod
+    def outline(
+        cls,
+        shape: tuple[int, ...],
+        dtype: jax.typing.DTypeLike,
+        disc: Discretization,
+        *,
+        weights: jax.Array | None = None,
+        mask: StaticMask | None = None,
+        free_constants: jax.Array | None = None,
+        quantization_step: float = 0.0,
+        normals: jax.Array | None = None,
+        decode: Callable[[jax.Array], jax.Array] | None = None,
+    ) -> Problem:
+        """A problem known by the shape and dtype of its slopes only, with the same `weights` on
+        both equations: what methods choose and check from before any slope is computed."""
+        slope = cast(jax.Array, jax.ShapeDtypeStruct(tuple(shape), dtype))
+        return cls(slope, slope, weights, weights, free_constants, mask, quantization_step, disc, normals, decode)
 
     @property
     def shape(self) -> tuple[int, int]:

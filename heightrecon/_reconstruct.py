@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import warnings
-from typing import cast
 
 import equinox as eqx
 import jax
@@ -160,17 +159,14 @@ def reconstruct(
             )
         check_finite(constants, "free_constants")
         constants = constants.astype(dtype)
-    # An outline: methods choose and check from shapes and dtypes only, before any slope exists.
-    slope = cast(jax.Array, jax.ShapeDtypeStruct(normals.shape[:-1], dtype))
-    outline = Problem(
-        p=slope,
-        q=slope,
-        weights_p=weights_array,
-        weights_q=weights_array,
+    outline = Problem.outline(
+        normals.shape[:-1],
+        dtype,
+        disc,
+        weights=weights_array,
         mask=static_mask,
         free_constants=constants,
         quantization_step=quantization_step(bits),
-        disc=disc,
     )
     solver = _resolve_method(method, outline)
     solver.check(outline)

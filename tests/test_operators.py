@@ -191,18 +191,7 @@ def test_right_hand_side_from_normals_matches_dense_transpose(scheme, boundary, 
         h = rng.standard_normal((2, *shape))
         normals = np.stack([reference_normals(x, scheme, boundary, SCALE, y_axis, True) for x in h])
         p_ref, q_ref = normals[..., 0] / normals[..., 2], normals[..., 1] / normals[..., 2]
-        slope = jax.ShapeDtypeStruct((2, *shape), jnp.float64)
-        problem = Problem(
-            p=slope,
-            q=slope,
-            weights_p=None,
-            weights_q=None,
-            free_constants=None,
-            mask=None,
-            quantization_step=0.0,
-            disc=disc,
-            normals=jnp.asarray(normals),
-        )
+        problem = Problem.outline((2, *shape), jnp.float64, disc, normals=jnp.asarray(normals))
         rhs = np.asarray(jax.jit(lambda pr: pr.slope_divergence())(problem))
         reference = ghost_matrix(scheme, boundary, SCALE, y_axis, shape)
         for k in range(2):
@@ -226,16 +215,11 @@ def test_right_hand_side_from_codes_matches_dense_transpose(scheme, boundary, y_
             codes = np.round(255 * (normals + 1) / 2)
             decoded = codes / 255 * 2 - 1
         p_ref, q_ref = decoded[..., 0] / decoded[..., 2], decoded[..., 1] / decoded[..., 2]
-        slope = jax.ShapeDtypeStruct(shape, jnp.float64)
-        problem = Problem(
-            p=slope,
-            q=slope,
-            weights_p=None,
-            weights_q=None,
-            free_constants=None,
-            mask=None,
+        problem = Problem.outline(
+            shape,
+            jnp.float64,
+            disc,
             quantization_step=2 / 255,
-            disc=disc,
             normals=jnp.asarray(codes.astype(np.uint8)),
             decode=functools.partial(decode_codes, bits=8, rounding=rounding),
         )

@@ -239,17 +239,7 @@ def test_least_squares_matches_lstsq(case):
 
 
 def _outline(normals, disc):
-    slope = jax.ShapeDtypeStruct(normals.shape[:-1], normals.dtype)
-    return hr.Problem(
-        p=slope,
-        q=slope,
-        weights_p=None,
-        weights_q=None,
-        free_constants=None,
-        mask=None,
-        quantization_step=0.0,
-        disc=disc,
-    )
+    return hr.Problem.outline(normals.shape[:-1], normals.dtype, disc)
 
 
 def test_free_constants_make_it_exact():
