@@ -47,7 +47,18 @@ def slopes_of_normals(n: jax.Array, disc: Discretization) -> tuple[jax.Array, ja
     """The inverse of `normals_from_slopes`: ``p = s N0 / N2``, ``q = s N1 / N2`` (Section 3), on
     unit normals already checked. `heightrecon.slopes_from_normals` is the checked public form."""
     s = disc.normal_sign
-    return s * n[..., 0] / n[..., 2], s * n[..., 1] / n[..., 2]
+    x, y, z = (channel(n, k) for k in range(3))
+    return s * x / z, s * y / z
+
+
+def channel(n: jax.Array, k: int) -> jax.Array:
+    """Channel `k` of ``(..., H, W, 3)`` as ``(..., H, W)``: ``n[..., k]``, written as a strided
+    slice of the rows. (XLA's CPU backend reduces ``n[..., k]``, a ``(..., H, W, 1)`` slice, one
+    element at a time: a sum over it is 20–30 times slower than over this form.)"""
+    if n.ndim < 2:
+        return n[..., k]
+    rows = n.reshape(*n.shape[:-2], n.shape[-2] * n.shape[-1])
+    return rows[..., k :: n.shape[-1]]
 
 
 def _decoded_slopes(normals: jax.Array, disc: Discretization, decode) -> tuple[jax.Array, jax.Array]:

@@ -337,6 +337,8 @@ def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, roundi
         up = jnp.asarray([0, 0, 1], normals.dtype)
         normals = jnp.where(read[..., None], normals, up)
         stored, decode = normals, None
+    # Stored once: the result's measures reduce over the slopes, and a reduction that decoded them
+    # again for each sum would cost more than the solve.
     p, q = slopes_of_normals(normals, outline.disc)
     problem = dataclasses.replace(outline, p=p, q=q, normals=stored, decode=decode)
     return solver.solve(problem)

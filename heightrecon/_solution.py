@@ -13,7 +13,7 @@ import numpy as np
 
 from ._arrays import ColumnResiduals, Constants, Count, Flag, Height, RowResiduals, Scalar
 from ._discretization import GRAPH_SCHEMES
-from ._gradient import gradient, valid_mask
+from ._gradient import gradient, image_stencils, valid_mask
 from ._null_space import component_sums, objective_components, product_null_space
 from ._problem import Problem
 
@@ -116,17 +116,15 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
     region_sums = jnp.zeros((*h.shape[:-2], region_count), h.dtype).at[..., region_of].add(sums)
     offsets = sums / sizes - (region_sums / region_sizes)[..., region_of]
     energy = jnp.sum(jnp.asarray(sizes, h.dtype) * offsets**2, axis=-1) / int(sizes.sum())
-    valid_p, valid_q = valid_mask(disc, shape, mask)
-    sx, sy = disc.scale
-    steps = [
-        jnp.sum(jnp.where(valid, jnp.abs(slope), 0), axis=(-2, -1)) / (s * max(int(valid.sum()), 1))
-        for slope, valid, s in ((problem.p, valid_p, sx), (problem.q, valid_q, sy))
-    ]
-    return jnp.sqrt(energy), (steps[0] + steps[1]).astype(h.dtype)
+    return jnp.sqrt(energy), _slope_steps(problem, mask).astype(h.dtype)
 
 
 def _slope_steps(problem: Problem, mask) -> jax.Array:
     """`Reconstruction.checkerboard_limit`: ``mean |p| / σx + mean |q| / σy`` over the equations."""
+    if _plain(problem):
+        sx, sy = problem.disc.scale
+        (_, abs_p, count_p), (_, abs_q, count_q) = _equation_sums(None, problem)
+        return abs_p / (sx * max(count_p, 1)) + abs_q / (sy * max(count_q, 1))
     valid_p, valid_q = valid_mask(problem.disc, problem.shape, mask)
     sx, sy = problem.disc.scale
     steps = [
@@ -148,8 +146,33 @@ def _product_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Arr
     return jnp.sqrt(energy), _slope_steps(problem, None).astype(h.dtype)
 
 
+def _plain(problem: Problem) -> bool:
+    """The seed's schemes on the whole grid with equal weights: every equation of a row counts."""
+    return problem.disc.scheme in GRAPH_SCHEMES and problem.mask is None and problem.weights_p is None
+
+
+def _equation_sums(h: jax.Array | None, problem: Problem) -> tuple[tuple, tuple]:
+    """Per axis, over the equations of a `_plain` problem: ``(Σ (D h − g)², Σ |g|, count)``
+    (the first 0 without `h`). Which rows of an axis have equations is a vector along it, not an
+    ``(H, W)`` mask; and each sum reduces a whole-grid array (a reduction over shifted slices
+    would store each slice first)."""
+    st_x, st_y = image_stencils(problem.disc, problem.shape)
+    slopes = (problem.p, problem.q) if h is None else gradient(h, problem.disc)
+    sums = []
+    for st, slope, fitted, rows in ((st_x, problem.p, slopes[0], (1, -1)), (st_y, problem.q, slopes[1], (-1, 1))):
+        other = problem.shape[0] if rows == (1, -1) else problem.shape[1]
+        valid = jnp.asarray(st.valid).reshape(rows)
+        square = 0.0 if h is None else jnp.sum(jnp.where(valid, fitted - slope, 0) ** 2, axis=(-2, -1))
+        absolute = jnp.sum(jnp.where(valid, jnp.abs(slope), 0), axis=(-2, -1))
+        sums.append((square, absolute, int(st.valid.sum()) * other))
+    return sums[0], sums[1]
+
+
 def gradient_rms(h: jax.Array, problem: Problem) -> jax.Array:
     """Root-mean-square of ``D h - g`` over the weighted equations that count."""
+    if _plain(problem):
+        (square_p, _, count_p), (square_q, _, count_q) = _equation_sums(h, problem)
+        return jnp.sqrt((square_p + square_q) / max(count_p + count_q, 1))
     p, q = gradient(h, problem.disc)
     mask = None if problem.mask is None else problem.mask.array
     valid_p, valid_q = valid_mask(problem.disc, problem.shape, mask)

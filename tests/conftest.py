@@ -33,7 +33,35 @@ import pytest
 _CACHE_VARIABLE = "HEIGHTRECON_TEST_COMPILATION_CACHE"
 
 
+# The suite compiles hundreds of small programs, and on its small grids their run time is
+# negligible beside their compile time: this process's backend compiles without LLVM's expensive
+# passes, about a third faster. The flags are read once, when the backend starts, and the
+# environment is restored after, so subprocesses (the CLI, notebook kernels) compile as users'
+# processes do. The arithmetic may differ in the last bit (contractions), which no test's tolerance
+# is tighter than. HEIGHTRECON_TEST_FAST_COMPILE=off compiles as users do here too.
+_FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+
+
+def _start_backend_with_fast_compilation() -> None:
+    if os.environ.get("HEIGHTRECON_TEST_FAST_COMPILE") == "off":
+        return
+    user_flags = os.environ.get("XLA_FLAGS")
+    os.environ["XLA_FLAGS"] = f"{user_flags or ''} {_FAST_COMPILE_FLAGS}".strip()
+    try:
+        jax.devices()
+    finally:
+        if user_flags is None:
+            del os.environ["XLA_FLAGS"]
+        else:
+            os.environ["XLA_FLAGS"] = user_flags
+
+
 def pytest_configure(config):
+    _share_compilation_cache(config)
+    _start_backend_with_fast_compilation()
+
+
+def _share_compilation_cache(config) -> None:
     if os.environ.get(_CACHE_VARIABLE) == "off":
         return
     if hasattr(config, "workerinput"):  # an xdist worker: use the controller's folder
