@@ -15,6 +15,7 @@ is the seed's ``"truncate"``.
 
 from __future__ import annotations
 
+import functools
 from typing import get_args
 
 import jax
@@ -69,6 +70,13 @@ def encode(normals: FloatNormalsLike, *, bits: int = 8, rounding: Rounding = "tr
     top = 2 ** _check_bits(bits) - 1
     n = as_float_array(normals, "normals")
     check_finite(n, "normals")
+    return _encoded(n, bits, rounding)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _encoded(n: jax.Array, bits: int, rounding: str) -> jax.Array:
+    # One compiled function per shape: eagerly, each operation would be compiled on its own.
+    top = 2**bits - 1
     if rounding == "truncate":
         code = jnp.floor(jnp.asarray(top / 2, n.dtype) * (n + 1))
     else:
@@ -91,7 +99,7 @@ def decode(
         if bits is not None:
             _check_bits(bits)
         depth = storage_bits(codes.dtype) if bits is None else bits
-        n = decode_codes(jnp.asarray(codes), check_codes(codes, depth, rounding), rounding)
+        n = _decoded(jnp.asarray(codes), check_codes(codes, depth, rounding), rounding)
     else:
         n = decompress(codes)
         check_finite(n, "colour")
@@ -108,6 +116,9 @@ def decode_codes(codes: jax.Array, bits: int, rounding: str) -> jax.Array:
     if rounding == "truncate":
         return jnp.minimum((c + 0.5) / (top / 2) - 1, 1.0)
     return c / top * 2 - 1
+
+
+_decoded = jax.jit(decode_codes, static_argnums=(1, 2))
 
 
 def quantization_step(bits: int | None) -> float:

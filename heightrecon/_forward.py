@@ -87,7 +87,18 @@ def normals_from_height(height: HeightLike, disc: Discretization) -> Normals:
     Eq 4 (one-sided) or Eq 6 (centred), with the boundary rule, scales, handedness and y direction
     of `disc`. Values are unit vectors in ``[-1, 1]``; `encode` turns them into colour.
     """
-    p, q = height_gradient(height, disc)
+    h = as_float_array(height, "height")
+    if h.ndim < 2:
+        raise ValueError(f"height must have shape (H, W); got shape {h.shape}.")
+    check_finite(h, "height")
+    return _normals_of_height(h, disc)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _normals_of_height(h: jax.Array, disc: Discretization) -> jax.Array:
+    # One compiled function per shape and rule: eagerly, each slice and boundary row would be
+    # compiled, and run, on its own.
+    p, q = gradient(h, disc, fill=True)
     return normals_from_slopes(p, q, disc)
 
 

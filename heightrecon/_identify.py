@@ -222,6 +222,25 @@ def _without(space: np.ndarray, other: np.ndarray) -> np.ndarray:
     return space @ u[:, int(np.sum(values > 1e-8)) :]
 
 
+def _edge_curls(scheme: str, rule: str, n: int) -> tuple[EdgeTest, ...]:
+    """The curls at the first two and last two samples of an axis of `n`: ``a = S[e]``,
+    ``b = C[e]``. The rows near an end read samples near the ends only, so on a long axis they
+    come from an axis of `_EDGE_AXIS` samples, its second half moved to the far end."""
+    short = n if n <= _EDGE_AXIS else _EDGE_AXIS
+    difference, smoothing = _forward_matrices(scheme, rule, short)
+    samples = np.arange(short)
+    samples[short // 2 :] += n - short
+
+    def sparse(row: np.ndarray) -> dict[int, float]:
+        return _sparse(row, samples)
+
+    return tuple((sparse(smoothing[e]), sparse(difference[e])) for e in (0, 1, short - 2, short - 1))
+
+
+#: Samples of the axis on which `_edge_curls` of a longer one are found.
+_EDGE_AXIS = 32
+
+
 @functools.lru_cache(maxsize=256)
 def _edge_tests(scheme: str, rule: str, n: int) -> tuple[EdgeTest, ...]:
     """Weights ``(a, b)`` near the ends of an axis of `n` samples with ``aᵀ C = bᵀ S`` for the
@@ -238,11 +257,7 @@ def _edge_tests(scheme: str, rule: str, n: int) -> tuple[EdgeTest, ...]:
     not see each other; none, if no such test exists (Sobel's Eq 10, whose taps vanish at the
     Nyquist frequency: `_rule_residual` tells it by exclusion). A free boundary is told by
     `_duplicate_residual` instead."""
-    edge_curls = tuple(
-        (_sparse(smoothing[e], range(n)), _sparse(difference[e], range(n)))
-        for difference, smoothing in (_forward_matrices(scheme, rule, n),)
-        for e in (0, 1, n - 2, n - 1)
-    )
+    edge_curls = _edge_curls(scheme, rule, n)
     if scheme not in SMOOTHING or rule == "wrap" or n < 8:
         return edge_curls
     short = min(n, 2 * _EDGE + 4)

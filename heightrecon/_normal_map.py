@@ -829,9 +829,15 @@ class NormalMap:
         ``(0, 0, 1)`` so that they can be passed to `reconstruct` together with ``mask=valid``.
         """
         n = as_convention(convention).channels_to_axes(self.normals)
-        valid = self.valid & np.all(np.isfinite(n), axis=-1) & (np.nan_to_num(n[..., 2]) > 0)
-        n = np.where(valid[..., None], n, np.array([0.0, 0.0, 1.0]))
+        facing = n[..., 2] > 0  # False where z is NaN
+        valid = self.valid & facing if self.bits is not None else self.valid & np.all(np.isfinite(n), axis=-1) & facing
+        if not valid.all():
+            n = np.where(valid[..., None], n, np.array([0.0, 0.0, 1.0]))
         return n, valid
+
+
+#: Fewest pixels the statistics of `normal_map_from_pixels` read, where the map has that many.
+_FEWEST_SAMPLED = 4096
 
 
 def _choice(value, allowed, name):
@@ -1067,7 +1073,13 @@ def normal_map_from_pixels(
         pixels.dtype, value_range, rounding, metadata, name, notes, codes[:, None] if codes.size else None
     )
     stored = np.where(finite[..., None], pixels, 0) if not finite.all() else pixels
-    sample = stored[inside]
+    # Range, layout, plausibility and sRGB are statistics: read from every stride-th pixel that
+    # counts (about 2^18 of them), or from all where that leaves too few.
+    sampled = np.zeros_like(inside)
+    sampled[::stride, ::stride] = inside[::stride, ::stride]
+    if np.count_nonzero(sampled) < min(np.count_nonzero(inside), _FEWEST_SAMPLED):
+        sampled = inside
+    sample = stored[sampled]
 
     def decoded(idx, rng=None):
         return _decode_channels(sample[:, list(idx)], rng or stored_range, rounding)
@@ -1089,9 +1101,9 @@ def normal_map_from_pixels(
 
     if layout == "rgb":
         normals = _decode_channels(stored[..., :3], stored_range, rounding)
-        plausible = _plausible(normals[inside])
+        plausible = _plausible(normals[sampled])
         if not plausible:
-            notes.append(_not_unit_note(normals[inside], channels, bits))
+            notes.append(_not_unit_note(normals[sampled], channels, bits))
     else:
         xy = _decode_channels(stored[..., [0, 1] if layout == "rg" else [3, 1]], stored_range, rounding)
         normals, clamped = _rebuild_z(xy)
@@ -1110,7 +1122,7 @@ def normal_map_from_pixels(
     srgb = None
     tags = tuple(c for c in info.get("png:colour_chunks", ()) if c in ("sRGB", "iCCP", "gAMA=1/2.2"))
     if stored_range in ("codes", "unit"):
-        if _srgb_check(sample, bits, layout, normals[inside], tags, name):
+        if _srgb_check(sample, bits, layout, normals[sampled], tags, name):
             srgb = "looks"
             if not plausible:  # a normal map after all, only wrongly encoded
                 plausible = True

@@ -14,7 +14,7 @@ import numpy as np
 from ._arrays import ConstantsLike, HeightLike, MaskLike, NormalsLike, Slope, WeightsLike
 from ._discretization import Discretization, Rounding
 from ._encoding import decode_codes, quantization_step, storage_bits
-from ._forward import slopes_of_normals
+from ._forward import channel, slopes_of_normals
 from ._gradient import pixels_read
 from ._null_space import null_space
 from ._problem import Problem, StaticMask
@@ -26,6 +26,7 @@ from ._solution import (
 )
 from ._solvers import CG, DCT, FFT, Telescoping
 from ._validate import (
+    STEEP_Z,
     as_float_array,
     check_codes,
     check_facing,
@@ -131,13 +132,7 @@ def reconstruct(
     disc.check_shape(shape)
     static_mask = _static_mask(mask, shape)
     read = None if static_mask is None else _pixels_read(disc, shape, static_mask)
-    if codes_bits is None:
-        check_normals(normals, mask=read)
-    else:
-        if is_concrete(normals):
-            z = np.asarray(decode_codes(jnp.asarray(normals[..., 2]), codes_bits, rounding))
-            check_facing(z if read is None else z[..., read], "the map (decoded from its codes)", read)
-        normals = jnp.asarray(normals)
+    given = normals
 
     weights_array = None if weights is None else _checked_weights(weights, shape, dtype)
     constants = None if free_constants is None else _checked_constants(free_constants, disc, shape, dtype)
@@ -152,7 +147,11 @@ def reconstruct(
     )
     solver = _resolve_method(method, outline)
     solver.check(outline)
-    result = _solve(solver, normals, outline, codes_bits, rounding)
+    result, screen = _solve(solver, normals, outline, codes_bits, rounding)
+    if is_concrete(screen):
+        lowest_z, largest = (float(value) for value in np.asarray(screen))
+        if not (np.isfinite(largest) and lowest_z >= STEEP_Z):
+            _check_values(given, codes_bits, rounding, read)
     converged = result.converged
     if getattr(solver, "throw", False) and is_concrete(converged) and not bool(np.all(converged)):
         raise NotConvergedError(
@@ -322,10 +321,39 @@ def _pixels_read(disc: Discretization, shape: tuple[int, int], mask: StaticMask)
     return read
 
 
+def _check_values(normals, codes_bits, rounding, read) -> None:
+    """The value checks of `reconstruct`'s input, on the host, with the count and place of each bad
+    pixel: run when the compiled screen (`_screen`) finds one."""
+    if codes_bits is None:
+        check_normals(normals, mask=read)
+        return
+    z = np.asarray(decode_codes(jnp.asarray(normals[..., 2]), codes_bits, rounding))
+    check_facing(z if read is None else z[..., read], "the map (decoded from its codes)", read)
+
+
+def _screen(stored: jax.Array, outline: Problem, codes_bits, rounding) -> jax.Array:
+    """``[lowest z, largest |component|]`` over the pixels the solve reads: both checks of the input
+    in one pass inside the compiled solve. The largest is not finite if any value is not (NaN
+    propagates through the maximum); codes are finite, and their lowest z is the decoded lowest
+    code (decoding is monotonic)."""
+    read = None if outline.mask is None else _pixels_read(outline.disc, outline.shape, outline.mask)
+    z = channel(stored, 2)
+    if codes_bits is not None:
+        top = jnp.iinfo(z.dtype).max
+        lowest = jnp.min(z if read is None else jnp.where(read, z, top))
+        lowest_z = decode_codes(lowest, codes_bits, rounding)
+        return jnp.stack([lowest_z, jnp.zeros_like(lowest_z)])
+    if read is not None:
+        z = jnp.where(read, z, 1)
+        stored = jnp.where(read[..., None], stored, 0)
+    return jnp.stack([jnp.min(z), jnp.max(jnp.abs(stored))])
+
+
 @eqx.filter_jit
-def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding) -> Reconstruction:
+def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding) -> tuple[Reconstruction, jax.Array]:
     # One compiled function per (method, discretization, shape, mask), reused across calls.
     decode = None
+    screen = _screen(normals, outline, codes_bits, rounding)
     stored = normals
     if codes_bits is not None:
         decode = functools.partial(decode_codes, bits=codes_bits, rounding=rounding)
@@ -341,4 +369,4 @@ def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, roundi
     # again for each sum would cost more than the solve.
     p, q = slopes_of_normals(normals, outline.disc)
     problem = dataclasses.replace(outline, p=p, q=q, normals=stored, decode=decode)
-    return solver.solve(problem)
+    return solver.solve(problem), screen

@@ -109,8 +109,10 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
         zero = jnp.zeros(h.shape[:-2], h.dtype)
         return zero, zero
     sizes = np.bincount(null_labels[null_labels >= 0], minlength=null_count)
-    first_pixel = np.unique(null_labels.ravel(), return_index=True)[1][-null_count:]
-    region_of = region_labels.ravel()[first_pixel]  # (count,)
+    # Each null-space component lies in one region: any of its pixels names it.
+    region_of = np.zeros(null_count, int)
+    counted = null_labels >= 0
+    region_of[null_labels[counted]] = region_labels[counted]
     region_sizes = np.bincount(region_of, weights=sizes, minlength=region_count)
     sums = component_sums(h, null_labels, null_count)
     region_sums = jnp.zeros((*h.shape[:-2], region_count), h.dtype).at[..., region_of].add(sums)

@@ -146,7 +146,9 @@ def check_codes(codes, bits: int | None, rounding: str) -> int:
             f"Integer codes of dtype {np.dtype(codes.dtype)} have no known bit depth. Pass bits=8 "
             "or bits=16, or convert to uint8 / uint16."
         )
-    if is_concrete(codes) and np.size(codes):
+    dtype = np.dtype(codes.dtype)
+    holds_only_codes = dtype.kind == "u" and np.iinfo(dtype).max <= 2**bits - 1
+    if is_concrete(codes) and np.size(codes) and not holds_only_codes:
         values = np.asarray(codes)
         low, high = int(values.min()), int(values.max())
         if low < 0 or high > 2**bits - 1:

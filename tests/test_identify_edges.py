@@ -7,6 +7,7 @@ import pytest
 
 import heightrecon as hr
 from heightrecon import _identify
+from heightrecon._discretization import SMOOTHING
 
 MAKERS = [
     (scheme, boundary)
@@ -40,3 +41,19 @@ def test_edge_tests_vanish_for_their_own_rule_only(x64, scheme, rule, shape):
         assert duplicated < 1e-20
     else:
         assert duplicated > 1e-4
+
+
+@pytest.mark.parametrize("scheme", ["one-sided", "centred", *sorted(SMOOTHING)])
+@pytest.mark.parametrize("rule", ["wrap", "extrapolate", "duplicate", "free"])
+def test_edge_curls_of_a_long_axis_are_its_dense_rows(scheme, rule):
+    """The curls at the ends of a long axis, read from a short one, are the rows of the long
+    axis's own dense difference and smoothing matrices."""
+    from heightrecon._identify import _edge_curls, _forward_matrices, _sparse
+
+    for n in (33, 64, 101):
+        try:
+            difference, smoothing = _forward_matrices(scheme, rule, n)
+        except ValueError:
+            continue
+        dense = tuple((_sparse(smoothing[e], range(n)), _sparse(difference[e], range(n))) for e in (0, 1, n - 2, n - 1))
+        assert _edge_curls(scheme, rule, n) == dense

@@ -229,6 +229,17 @@ def test_right_hand_side_from_codes_matches_dense_transpose(scheme, boundary, y_
         np.testing.assert_allclose(rhs.ravel(), expected, rtol=0, atol=1e-12)
 
 
+# Compiled whole, once per shape and rule, rather than one operation at a time.
+@functools.partial(jax.jit, static_argnums=(4,))
+def _divergence_jvp(p, q, dp, dq, disc):
+    return jax.jvp(lambda a, b: hr.divergence(a, b, disc), (p, q), (dp, dq))
+
+
+@functools.partial(jax.jit, static_argnums=(3,))
+def _divergence_vjp(p, q, cotangent, disc):
+    return jax.vjp(lambda a, b: hr.divergence(a, b, disc), p, q)[1](cotangent)
+
+
 @pytest.mark.parametrize("scheme, boundary, y_axis", CASES)
 def test_divergence_derivatives_match_dense_matrix(scheme, boundary, y_axis):
     """The divergence's tangent rule and its transpose (reverse mode) are ``Dᵀ`` and ``D`` of
@@ -240,14 +251,27 @@ def test_divergence_derivatives_match_dense_matrix(scheme, boundary, y_axis):
         cotangent = rng.standard_normal(shape)
         reference = ghost_matrix(scheme, boundary, SCALE, y_axis, shape)
 
-        _, tangent = jax.jvp(lambda a, b: hr.divergence(a, b, disc), (p, q), (dp, dq))
+        _, tangent = _divergence_jvp(p, q, dp, dq, disc)
         expected = reference.T @ np.concatenate([np.ravel(dp), np.ravel(dq)])
         np.testing.assert_allclose(np.ravel(tangent), expected, rtol=0, atol=1e-12)
 
-        _, pullback = jax.vjp(lambda a, b: hr.divergence(a, b, disc), p, q)
-        gp, gq = pullback(jnp.asarray(cotangent))
+        gp, gq = _divergence_vjp(p, q, jnp.asarray(cotangent), disc)
         expected = reference @ cotangent.ravel()
         np.testing.assert_allclose(np.concatenate([np.ravel(gp), np.ravel(gq)]), expected, rtol=0, atol=1e-12)
+
+
+def _weighted(a, b, u, v, disc):
+    return hr.divergence(a, b, disc, weights=(u, v))
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def _weighted_jvp(primals, tangents, disc):
+    return jax.jvp(lambda *args: _weighted(*args, disc), primals, tangents)
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def _weighted_vjp(primals, cotangent, disc):
+    return jax.vjp(lambda *args: _weighted(*args, disc), *primals)[1](cotangent)
 
 
 @pytest.mark.parametrize("scheme, boundary, y_axis", CASES)
@@ -268,16 +292,12 @@ def test_weighted_divergence_matches_dense_matrix(scheme, boundary, y_axis):
             got = hr.divergence(p, q, disc, weights=weights)
             np.testing.assert_allclose(got, transpose_of(ones[0] * p, ones[1] * q), rtol=0, atol=1e-12)
 
-        def weighted(a, b, u, v):
-            return hr.divergence(a, b, disc, weights=(u, v))
-
-        _, tangent = jax.jvp(weighted, (p, q, wp, wq), (dp, dq, dwp, dwq))
+        _, tangent = _weighted_jvp((p, q, wp, wq), (dp, dq, dwp, dwq), disc)
         expected = transpose_of(dwp * p + wp * dp, dwq * q + wq * dq)
         np.testing.assert_allclose(tangent, expected, rtol=0, atol=1e-12)
 
         cotangent = rng.standard_normal(shape)
-        _, pullback = jax.vjp(weighted, p, q, wp, wq)
-        gp, gq, gwp, gwq = pullback(jnp.asarray(cotangent))
+        gp, gq, gwp, gwq = _weighted_vjp((p, q, wp, wq), jnp.asarray(cotangent), disc)
         dual = (reference @ cotangent.ravel()).reshape(2, *shape)
         np.testing.assert_allclose(gp, wp * dual[0], rtol=0, atol=1e-12)
         np.testing.assert_allclose(gq, wq * dual[1], rtol=0, atol=1e-12)
