@@ -67,7 +67,7 @@ def encode(normals: FloatNormalsLike, *, bits: int = 8, rounding: Rounding = "tr
     ``(2^b - 1)/2 · (n + 1)`` and truncates, exactly as the seed's listing does in 8 bits.
     """
     _check_rounding(rounding)
-    top = 2 ** _check_bits(bits) - 1
+    _check_bits(bits)
     n = as_float_array(normals, "normals")
     check_finite(n, "normals")
     return _encoded(n, bits, rounding)
