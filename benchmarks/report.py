@@ -356,6 +356,29 @@ def speed_tables(speed: dict) -> dict[str, str]:
         + _markdown(["quantity", "size", "time (s)", "ratio", "target", "met", "page faults / baseline"], body)
     }
 
+    command_rows = speed.get("command_line", [])
+    if command_rows:
+        target = targets.get("command-line", math.inf)
+        tables["speed-command-line"] = (
+            "`heightrecon height` on an 8-bit PNG of the seed's rule, as a fresh process, against a "
+            "script that imports JAX, reads the PNG with OpenImageIO, runs one FFT pair and writes a "
+            "16-bit PNG (best of two runs each, alternating).\n\n"
+            + _markdown(
+                ["size", "heightrecon height (s)", "floor script (s)", "ratio", "target", "met"],
+                [
+                    [
+                        f"{r['size']}²",
+                        f"{r['seconds']:.2f}",
+                        f"{r['floor_seconds']:.2f}",
+                        f"{r['ratio']:.2f}",
+                        f"≤ {target:g}",
+                        "yes" if r["ratio"] <= target else "no",
+                    ]
+                    for r in command_rows
+                ],
+            )
+        )
+
     sizes = sorted({r["size"] for r in speed["sizes"] if "seconds" in r})
     methods = list(dict.fromkeys(r["method"] for r in speed["sizes"]))
     body = []

@@ -54,7 +54,17 @@ HOME = {
     "frankot-chellappa": SEED,
     "simchony": SEED,
 }
-TARGETS = {"fft": 1.5, "dct": 3.0, "cg-masked": 40.0, "cg-extrapolate": 40.0, "grad-fft": 3.0, "compile": 2.0}
+TARGETS = {
+    "fft-codes-eager": 1.3,
+    "fft-normals-eager": 1.3,
+    "command-line": 1.5,
+    "fft": 1.5,
+    "dct": 3.0,
+    "cg-masked": 40.0,
+    "cg-extrapolate": 40.0,
+    "grad-fft": 3.0,
+    "compile": 2.0,
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,12 +77,59 @@ class Plan:
     repeats: int
     budget: float
     cg_growth_limit: int  # the largest CG solve of the growth study
+    command_sizes: tuple[int, ...] = ()  # maps `heightrecon height` is timed on, against FLOOR
 
 
 PLANS = {
-    "quick": Plan((512, 1024), 512, (256, 512, 1024), 256, (2048,), 3, 20.0, 1024),
-    "full": Plan((1024, 2048, 4096), 1024, (256, 512, 1024, 2048, 4096, 8192), 1024, (8192, 16384), 5, 120.0, 8192),
+    "quick": Plan((512, 1024), 512, (256, 512, 1024), 256, (2048,), 3, 20.0, 1024, (1024,)),
+    "full": Plan(
+        (1024, 2048, 4096), 1024, (256, 512, 1024, 2048, 4096, 8192), 1024, (8192, 16384), 5, 120.0, 8192, (2048, 4096)
+    ),
 }
+
+#: The floor of `heightrecon height`: a script that imports JAX, reads the PNG with OpenImageIO,
+#: runs one FFT pair on a channel and writes a 16-bit PNG.
+FLOOR = """
+import sys, numpy as np, jax, jax.numpy as jnp, OpenImageIO as oiio
+source = oiio.ImageInput.open(sys.argv[1]); pixels = source.read_image(format="uint8"); source.close()
+x = jnp.asarray(pixels[..., 0], jnp.float32)
+h = np.asarray(jax.jit(lambda x: jnp.fft.irfft2(jnp.fft.rfft2(x), s=x.shape))(x))
+codes = np.round((h - h.min()) / (np.ptp(h) or 1) * 65535).astype(np.uint16)
+out = oiio.ImageOutput.create(sys.argv[2])
+out.open(sys.argv[2], oiio.ImageSpec(codes.shape[1], codes.shape[0], 1, "uint16")); out.write_image(codes); out.close()
+"""
+
+
+def command_line(plan: Plan, echo, rounds: int = 2) -> list[dict]:
+    """`heightrecon height` on an 8-bit PNG of the seed's rule, as a fresh process, against the
+    `FLOOR` script on the same file: the best of `rounds` runs of each, alternating."""
+    import tempfile
+
+    from heightrecon import io
+
+    rows = []
+    command = [sys.executable, "-m", "heightrecon.cli", "height"]
+    for size in plan.command_sizes:
+        with tempfile.TemporaryDirectory() as folder:
+            path = Path(folder) / "map.png"
+            io.write_image(path, np.asarray(make_codes(size, SEED)))
+            best = {"command": math.inf, "floor": math.inf}
+            for k in range(rounds):
+                for label, argv in (
+                    ("command", [*command, str(path), "-o", str(Path(folder) / f"h{k}.png")]),
+                    ("floor", [sys.executable, "-c", FLOOR, str(path), str(Path(folder) / f"f{k}.png")]),
+                ):
+                    start = time.perf_counter()
+                    subprocess.run(argv, check=True, capture_output=True)
+                    best[label] = min(best[label], time.perf_counter() - start)
+        row = {"size": size, "seconds": best["command"], "floor_seconds": best["floor"]}
+        row["ratio"] = row["seconds"] / row["floor_seconds"]
+        rows.append(row)
+        echo(
+            f"  heightrecon height {size:>5}²  {row['seconds']:.2f} s"
+            f" = {row['ratio']:.2f} × floor ({best['floor']:.2f} s)"
+        )
+    return rows
 
 
 def make_codes(size: int, disc: hr.Discretization) -> jax.Array:
@@ -193,6 +250,7 @@ def ratios(plan: Plan, echo) -> list[dict]:
             ("fft", "fft", SEED, None),
             ("fft-codes", "fft", SEED, None),
             ("fft-codes-eager", "fft", SEED, None),
+            ("fft-normals-eager", "fft", SEED, None),
             ("dct", "dct", HOME["dct"], None),
             ("cg-masked", "cg", SEED, disk_mask(size)),
             ("cg-extrapolate", "cg", HOME["cg"], None),
@@ -209,6 +267,9 @@ def ratios(plan: Plan, echo) -> list[dict]:
             if label == "fft-codes-eager":  # the call users make: NumPy codes, every field computed
                 maps = np.asarray(make_codes(size, disc))
                 solve = lambda c, disc=disc: hr.reconstruct(c, disc).height  # noqa: E731
+            if label == "fft-normals-eager":  # NumPy float32 normals, as a script decodes them
+                maps = np.asarray(normals)
+                solve = lambda n, disc=disc: hr.reconstruct(n, disc).height  # noqa: E731
             rows.append({"quantity": label, "size": size})
             comparisons.append((rows[-1], pair_function, normals[..., 0], solve, maps))
         if available("fft", SEED):
@@ -370,6 +431,8 @@ def run(plan: Plan, echo=print) -> dict:
         if points:
             exponents[method] = fitted_exponent(points)
     result["exponents"] = exponents
+    echo("speed: the command line against its floor")
+    result["command_line"] = command_line(plan, echo)
     echo("speed: first-call compile time")
     result["compile"] = compile_times(plan, echo)
     echo("speed: peak memory")
