@@ -39,14 +39,14 @@ _CACHE_VARIABLE = "HEIGHTRECON_TEST_COMPILATION_CACHE"
 # environment is restored after, so subprocesses (the CLI, notebook kernels) compile as users'
 # processes do. The arithmetic may differ in the last bit (contractions), which no test's tolerance
 # is tighter than. HEIGHTRECON_TEST_FAST_COMPILE=off compiles as users do here too.
-_FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
 
 def _start_backend_with_fast_compilation() -> None:
     if os.environ.get("HEIGHTRECON_TEST_FAST_COMPILE") == "off":
         return
     user_flags = os.environ.get("XLA_FLAGS")
-    os.environ["XLA_FLAGS"] = f"{user_flags or ''} {_FAST_COMPILE_FLAGS}".strip()
+    os.environ["XLA_FLAGS"] = f"{user_flags or ''} {FAST_COMPILE_FLAGS}".strip()
     try:
         jax.devices()
     finally:

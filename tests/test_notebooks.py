@@ -21,11 +21,13 @@ from __future__ import annotations
 import difflib
 import importlib.util
 import math
+import os
 import re
 from decimal import Decimal
 from pathlib import Path
 
 import pytest
+from conftest import FAST_COMPILE_FLAGS
 
 nbformat = pytest.importorskip("nbformat")
 pytest.importorskip("nbclient")
@@ -165,9 +167,15 @@ def test_notebook_is_paired_and_committed_executed(path):
 @pytest.mark.filterwarnings("ignore::ResourceWarning")
 @pytest.mark.filterwarnings("ignore::RuntimeWarning:zmq.*")
 @pytest.mark.parametrize("path", _paths(), ids=lambda p: p.stem)
-def test_notebook_reproduces_its_outputs(path):
+def test_notebook_reproduces_its_outputs(path, monkeypatch):
     """Re-executed from a clean kernel at its default size, the notebook draws and prints what it
-    was committed with."""
+    was committed with.
+
+    The kernel compiles with the suite's fast flags (`conftest.FAST_COMPILE_FLAGS`): the notebooks
+    compute in float64, where those flags move a result by a few ulp, far inside the tolerances
+    above; ``HEIGHTRECON_TEST_FAST_COMPILE=off`` runs them as ``notebooks/execute.py`` does."""
+    if os.environ.get("HEIGHTRECON_TEST_FAST_COMPILE") != "off":
+        monkeypatch.setenv("XLA_FLAGS", f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE_FLAGS}".strip())
     execute = _execute_module()
     committed = nbformat.read(path, as_version=4)
     fresh = execute.execute(committed)
