@@ -60,6 +60,7 @@ from ._solution import (
 from ._solvers import (
     CG as CG,
     DCT as DCT,
+    DST as DST,
     FFT as FFT,
     NumericalPrecisionWarning as NumericalPrecisionWarning,
     Telescoping as Telescoping,

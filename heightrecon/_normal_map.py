@@ -464,8 +464,11 @@ class Solved:
         return float(np.max(np.asarray(self.result.gradient_residual)))
 
 
-def reconstruct_map(reading: MapReading, settings: Settings, method="auto") -> Solved:
-    """Reconstruct the heights of `reading` with `settings` (convention decided) by `method`.
+def reconstruct_map(
+    reading: MapReading, settings: Settings, method="auto", *, boundary_height: float | None = None
+) -> Solved:
+    """Reconstruct the heights of `reading` with `settings` (convention decided) by `method`, the
+    first and last rows and columns held at `boundary_height` if given (a Dirichlet boundary).
 
     The unusable pixels are left out by a mask; if none is usable, `ValueError`. A solve that does
     not converge warns."""
@@ -486,6 +489,7 @@ def reconstruct_map(reading: MapReading, settings: Settings, method="auto") -> S
             method=method,
             mask=valid if unusable else None,
             bits=reading.normal_map.bits,
+            boundary_heights=boundary_height,
         )
     converged = bool(np.all(np.asarray(result.converged)))
     if not converged:

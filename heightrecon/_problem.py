@@ -42,6 +42,9 @@ class Problem(eqx.Module):
     - `normals`: the unit normals `p` and `q` were decoded from, shape ``(..., H, W, 3)``, or `None`;
       or the colour codes they were decoded from, when `decode` is given.
     - `decode`: maps codes (any window of them) to unit normals, or `None` if `normals` are normals.
+    - `boundary_heights`: heights given on the first and last rows and columns (a Dirichlet
+      boundary), shape ``(..., H, W)`` with the inner pixels ignored; or `None`. Given, those
+      pixels are known, not unknowns, and the gradient's null space is gone.
     """
 
     p: jax.Array
@@ -54,6 +57,7 @@ class Problem(eqx.Module):
     disc: Discretization = eqx.field(static=True)
     normals: jax.Array | None = None
     decode: Callable[[jax.Array], jax.Array] | None = eqx.field(static=True, default=None)
+    boundary_heights: jax.Array | None = None
 
     @classmethod
     def outline(
@@ -68,11 +72,24 @@ class Problem(eqx.Module):
         quantization_step: float = 0.0,
         normals: jax.Array | None = None,
         decode: Callable[[jax.Array], jax.Array] | None = None,
+        boundary_heights: jax.Array | None = None,
     ) -> Problem:
         """A problem known by the shape and dtype of its slopes only, with the same `weights` on
         both equations: what methods choose and check from before any slope is computed."""
         slope = cast(jax.Array, jax.ShapeDtypeStruct(tuple(shape), dtype))
-        return cls(slope, slope, weights, weights, free_constants, mask, quantization_step, disc, normals, decode)
+        return cls(
+            slope,
+            slope,
+            weights,
+            weights,
+            free_constants,
+            mask,
+            quantization_step,
+            disc,
+            normals,
+            decode,
+            boundary_heights,
+        )
 
     @property
     def shape(self) -> tuple[int, int]:

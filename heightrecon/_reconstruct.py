@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._arrays import ConstantsLike, HeightLike, MaskLike, NormalsLike, Slope, WeightsLike
-from ._discretization import Discretization, Rounding
+from ._discretization import GRAPH_SCHEMES, Discretization, Rounding
 from ._encoding import decode_codes, quantization_step, storage_bits
 from ._forward import channel, slopes_of_normals
 from ._gradient import pixels_read
@@ -24,7 +24,8 @@ from ._solution import (
     NotConvergedError,
     Reconstruction,
 )
-from ._solvers import CG, DCT, FFT, Telescoping
+from ._solvers import CG, DCT, DST, FFT, Telescoping
+from ._solvers._common import boundary_ring
 from ._validate import (
     STEEP_Z,
     as_float_array,
@@ -48,14 +49,17 @@ def slopes_from_normals(normals: NormalsLike, disc: Discretization) -> tuple[Slo
     return slopes_of_normals(n, disc)
 
 
-METHODS: dict[str, type[AbstractMethod]] = {method.name: method for method in (Telescoping, FFT, DCT, CG)}
+METHODS: dict[str, type[AbstractMethod]] = {method.name: method for method in (Telescoping, FFT, DCT, DST, CG)}
 
 
 def choose_method(problem: Problem) -> AbstractMethod:
     """The method ``method="auto"`` picks: the exact fast solve where a transform diagonalizes
-    the problem (FFT under wrap-around, DCT for one-sided free boundaries), CG otherwise."""
+    the problem (FFT under wrap-around, DCT for one-sided free boundaries, DST for those with the
+    heights on the boundary given), CG otherwise."""
     disc = problem.disc
     plain = problem.mask is None and problem.weights_p is None
+    if problem.boundary_heights is not None:
+        return DST() if plain and disc.scheme == "one-sided" and disc.boundary == "free" else CG()
     if plain and disc.boundary == "wrap" and problem.p.ndim >= 2:
         return FFT()
     if plain and disc.scheme == "one-sided" and disc.boundary == "free":
@@ -86,6 +90,7 @@ def reconstruct(
     mask: MaskLike | None = None,
     bits: int | None = None,
     rounding: Rounding = "truncate",
+    boundary_heights: HeightLike | float | None = None,
 ) -> Reconstruction:
     """Reconstruct the height field whose normal map is `normals` under `disc`.
 
@@ -105,6 +110,11 @@ def reconstruct(
     - `bits`: the bit depth the map was stored at, if `normals` were decoded already (sets the
       quantization step that least-squares regularizers use); taken from the dtype of codes.
     - `rounding`: the encoder's rule when `normals` are codes: `"truncate"` or `"round"`.
+    - `boundary_heights`: heights given on the first and last rows and columns (a Dirichlet
+      boundary): a number (``0``) or an ``(H, W)`` array, of which only those rows and columns are
+      read. The other heights are solved for, with no free constant left; the result takes the
+      given ones there exactly. For rules that do not wrap around, with no mask and no
+      `free_constants`; solved by DST-I (one-sided, free) or CG.
 
     Returns a `Reconstruction`.
     """
@@ -136,6 +146,7 @@ def reconstruct(
 
     weights_array = None if weights is None else _checked_weights(weights, shape, dtype)
     constants = None if free_constants is None else _checked_constants(free_constants, disc, shape, dtype)
+    known = _checked_boundary_heights(boundary_heights, disc, normals.shape[:-1], dtype, static_mask, constants)
     outline = Problem.outline(
         normals.shape[:-1],
         dtype,
@@ -144,6 +155,7 @@ def reconstruct(
         mask=static_mask,
         free_constants=constants,
         quantization_step=quantization_step(bits),
+        boundary_heights=known,
     )
     solver = _resolve_method(method, outline)
     solver.check(outline)
@@ -179,6 +191,7 @@ def reconstruct_slopes(
     mask: MaskLike | None = None,
     weights: WeightsLike | None = None,
     free_constants: ConstantsLike | None = None,
+    boundary_heights: HeightLike | float | None = None,
 ) -> Reconstruction:
     """Reconstruct the height field whose gradient field is ``(gx, gy)``.
 
@@ -190,7 +203,8 @@ def reconstruct_slopes(
       that slopes of one pixel per pixel mean one whatever the scheme.
     - `spacing`: the sample spacing ``(Δx, Δy)`` (or one number); the scale ``σ`` follows from it
       (Section 2.1–2.2), so the factor 2 of centred differences is never the caller's to add.
-    - `mask`, `weights`, `free_constants`, `method`: as for `reconstruct`.
+    - `mask`, `weights`, `free_constants`, `boundary_heights`, `method`: as for `reconstruct`
+      (``boundary_heights=0`` is the normal-integration survey's DST setting).
 
     The mapping from other conventions (README, "Slopes in"): ``numpy.gradient(h)`` returns
     ``(gy, gx)``, in that order; the normal-integration survey's ``(p, q)`` are ``(gy, gx)``, ``p``
@@ -219,7 +233,10 @@ def reconstruct_slopes(
     constants = None if free_constants is None else _checked_constants(free_constants, disc, shape, dtype)
     if is_concrete(p) and is_concrete(q) and p.ndim == 2:
         _warn_of_misread_slopes(np.asarray(p), np.asarray(q), disc, None if static_mask is None else static_mask.array)
-    outline = Problem.outline(p.shape, dtype, disc, weights=weights_array, mask=static_mask, free_constants=constants)
+    known = _checked_boundary_heights(boundary_heights, disc, p.shape, dtype, static_mask, constants)
+    outline = Problem.outline(
+        p.shape, dtype, disc, weights=weights_array, mask=static_mask, free_constants=constants, boundary_heights=known
+    )
     solver = _resolve_method(method, outline)
     solver.check(outline)
     result = _solve_slopes(solver, p, q, outline)
@@ -292,6 +309,45 @@ def _checked_constants(free_constants, disc: Discretization, shape: tuple[int, .
         )
     check_finite(constants, "free_constants")
     return constants.astype(dtype)
+
+
+def _checked_boundary_heights(
+    boundary_heights, disc: Discretization, shape: tuple[int, ...], dtype, mask, constants
+) -> jax.Array | None:
+    """The user's Dirichlet heights as an array of the slopes' shape ``(..., H, W)``, checked
+    against the rest of the problem; `None` for none."""
+    if boundary_heights is None:
+        return None
+    height, width = shape[-2:]
+    if disc.boundary == "wrap":
+        raise ValueError(
+            "boundary_heights needs a boundary: under wrap-around the first and last rows and columns "
+            "are neighbours. Use boundary='free' (the survey's Dirichlet setting) or another rule."
+        )
+    if disc.scheme not in GRAPH_SCHEMES:
+        raise ValueError(
+            f"boundary_heights is defined for one-sided and centred differences, not scheme={disc.scheme!r}."
+        )
+    if mask is not None:
+        raise ValueError(
+            "boundary_heights gives the first and last rows and columns of the whole grid; it takes "
+            "no mask. Drop the mask, or crop the map to the region."
+        )
+    if constants is not None:
+        raise ValueError("boundary_heights leaves no free constant to give; drop free_constants.")
+    if min(height, width) < 3:
+        raise ValueError(
+            f"boundary_heights needs at least 3 samples along each axis (a pixel inside the boundary); "
+            f"got {height} × {width}."
+        )
+    given = as_float_array(boundary_heights, "boundary_heights")
+    if given.ndim and tuple(given.shape[-2:]) != (height, width):
+        raise ValueError(
+            f"boundary_heights must be one number or an array of shape {(height, width)} like the map; "
+            f"got shape {tuple(given.shape)}."
+        )
+    check_finite(given if given.ndim == 0 else jnp.where(boundary_ring((height, width)), given, 0), "boundary_heights")
+    return jnp.broadcast_to(given.astype(dtype), tuple(shape))
 
 
 def _static_mask(mask, shape: tuple[int, ...]) -> StaticMask | None:

@@ -413,3 +413,34 @@ def gradient_symbol(disc: Discretization, shape: tuple[int, int]) -> np.ndarray:
         return y_part[:, None] + x_part[None, :]
     terms, _ = product_terms(disc, shape, 0.0)
     return np.asarray(sum(y[:, None] * x[None, :] for x, y in terms))
+
+
+# The DST-I, for heights given on the boundary (Dirichlet).
+
+
+def sine_eigenvalues(n: int) -> np.ndarray:
+    """Eigenvalues of the one-sided path Laplacian on the ``n - 2`` inner samples of an axis whose
+    end samples are given: ``tridiag(-1, 2, -1)``, diagonal in the DST-I basis with
+    ``e_k = 4 sin²(πk / 2(n - 1))``, ``k = 1 … n - 2``; float64 NumPy."""
+    k = np.arange(1, n - 1)
+    return 4.0 * np.sin(np.pi * k / (2 * (n - 1))) ** 2
+
+
+def dst1(x: jax.Array, axis: int) -> jax.Array:
+    """The sine sums ``X_k = Σ_j x_j sin(π j k / (m + 1))``, ``j, k = 1 … m``, along `axis`, by one
+    real FFT of the odd extension ``[0, x, 0, -x reversed]``: its transform is ``-2i X``. Applied
+    twice it is ``(m + 1) / 2`` times the identity."""
+    axis = axis % x.ndim
+    m = x.shape[axis]
+    zero = jnp.zeros_like(jax.lax.slice_in_dim(x, 0, 1, axis=axis))
+    extended = jnp.concatenate([zero, x, zero, -jax.lax.rev(x, (axis,))], axis=axis)
+    spectrum = jnp.fft.rfft(extended, axis=axis)
+    return -0.5 * jnp.imag(jax.lax.slice_in_dim(spectrum, 1, m + 1, axis=axis)).astype(x.dtype)
+
+
+def sine_solve(rhs: jax.Array, inverse: SeparableInverse) -> jax.Array:
+    """``S⁻¹ (inverse · S rhs)`` over the last two axes, with ``S`` the DST-I on each: a system
+    diagonal in the sine basis (see `sine_eigenvalues`) solved by its inverse eigenvalues."""
+    rows, cols = rhs.shape[-2:]
+    coefficients = dst1(dst1(rhs, -1), -2) * inverse.at(slice(None), slice(None), rhs.dtype)
+    return dst1(dst1(coefficients, -2), -1) * (4.0 / ((rows + 1) * (cols + 1)))

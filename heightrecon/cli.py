@@ -296,7 +296,7 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
         f"(scheme {_source(settings.scheme)}, boundary {_source(settings.boundary)}, "
         f"scale {_source(settings.scale)})"
     )
-    solved = _normal_map.reconstruct_map(reading, settings, args.method)
+    solved = _normal_map.reconstruct_map(reading, settings, args.method, boundary_height=args.boundary_height)
     result = solved.result
     if solved.unusable:
         echo(
@@ -644,6 +644,14 @@ def _add_height_options(parser) -> None:
         metavar="METHOD",
         help="reconstruction method: auto (the exact transform where one solves the "
         "problem, else cg) or a name of heightrecon.METHODS (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--boundary-height",
+        type=float,
+        default=None,
+        metavar="VALUE",
+        help="hold the first and last rows and columns at this height (a Dirichlet boundary, "
+        "solved by dst or cg; not with wrap-around)",
     )
     parser.add_argument("--normalize", action="store_true", help="rescale the heights to 0..1 before writing")
     parser.add_argument(

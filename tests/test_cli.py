@@ -484,6 +484,7 @@ def test_public_names_load_on_first_use():
         "AbstractMethod",
         "CG",
         "DCT",
+        "DST",
         "FFT",
         "METHODS",
         "NotConvergedError",
@@ -613,3 +614,26 @@ def test_two_processes_writing_one_output(tmp_path):
     assert f"{tmp_path / 'same.png'}: file exists" in line and "--overwrite" in line
     assert _rmse(io.read_height(tmp_path / "same.png").height, _truth()) < 0.01
     assert sorted(p.name for p in tmp_path.iterdir()) == ["n.png", "same.png"]
+
+
+def test_height_with_a_boundary_height(tmp_path, capsys):
+    """``--boundary-height`` holds the first and last rows and columns at the value given (the
+    DST solve for one-sided free maps); with wrap-around it is one line and exit 2."""
+    y, x = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
+    bump = np.sin(np.pi * x / (SHAPE[1] - 1)) * np.sin(np.pi * y / (SHAPE[0] - 1))
+    conv = as_convention("opengl")
+    disc = conv.discretization("one-sided", "free", 4.0)
+    io.write_image(tmp_path / "n.png", np.asarray(hr.encode(conv.axes_to_channels(hr.normals_from_height(bump, disc)))))
+    settings = ["--convention", "opengl", "--scheme", "one-sided", "--boundary", "free", "--scale", "4"]
+    out = tmp_path / "h.npy"
+    assert main(["height", str(tmp_path / "n.png"), "-o", str(out), *settings, "--boundary-height", "0"]) == 0
+    assert "dst" in capsys.readouterr().out
+    height = io.read_height(out).height
+    ring = np.ones(SHAPE, bool)
+    ring[1:-1, 1:-1] = False
+    assert np.all(height[ring] == 0)
+    assert np.sqrt(np.mean((height - bump) ** 2)) < 2e-3  # 4.4e-4 measured: the height itself, no constant removed
+    wrap = ["--convention", "opengl", "--boundary", "wrap", "--scale", "4", "--boundary-height", "0"]
+    assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "w.npy"), *wrap]) == 2
+    assert "boundary_heights needs a boundary" in _one_error_line(capsys.readouterr().err)
+    assert not (tmp_path / "w.npy").exists()

@@ -1,6 +1,7 @@
 """What several methods share: the checks of their settings and problems, the regularizer's
 weight, the inverse symbol of the wrap-around normal equations, tolerances, the gauge of user-given
-free constants and the packaging of the result (`finish`)."""
+free constants, the known pixels of a Dirichlet boundary and the packaging of the result
+(`finish`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._discretization import GRAPH_SCHEMES
-from .._null_space import ProductNullSpace, null_space
+from .._null_space import ProductNullSpace, null_space, objective_components
 from .._objective import default_weight
 from .._problem import Problem
 from .._solution import Reconstruction, checkerboard_offsets, gradient_rms
@@ -26,6 +27,43 @@ def require_plain(problem: Problem, name: str) -> None:
     """Transform solvers need the whole grid with equal weights."""
     if problem.mask is not None or problem.weights_p is not None:
         raise ValueError(f"method {name!r} takes no mask or weights; use method='cg' (or 'auto').")
+
+
+def refuse_boundary_heights(problem: Problem, name: str) -> None:
+    """Methods that solve for every pixel take no heights given on the boundary."""
+    if problem.boundary_heights is not None:
+        raise ValueError(
+            f"method {name!r} takes no boundary_heights; use method='dst' (one-sided differences, "
+            "boundary='free') or method='cg' (or 'auto')."
+        )
+
+
+def boundary_ring(shape: tuple[int, int]) -> np.ndarray:
+    """The first and last rows and columns: the pixels a Dirichlet boundary gives."""
+    ring = np.ones(shape, bool)
+    ring[1:-1, 1:-1] = False
+    ring.setflags(write=False)
+    return ring
+
+
+def boundary_field(problem: Problem) -> jax.Array:
+    """``b``: the given heights on the boundary ring and 0 inside, in the slopes' dtype."""
+    assert problem.boundary_heights is not None
+    given = problem.boundary_heights.astype(problem.p.dtype)
+    return jnp.where(boundary_ring(problem.shape), given, 0)
+
+
+def floating_components(problem: Problem, weight: float) -> tuple[np.ndarray, int]:
+    """The components of the objective's graph that hold no boundary pixel, labelled ``0 …
+    count-1`` (-1 elsewhere): what a Dirichlet boundary leaves unfixed. Centred differences on a
+    free boundary with an odd number of rows and of columns leave one: the parity class of odd
+    rows and odd columns, which no boundary pixel belongs to and no equation joins to one."""
+    labels, count = objective_components(problem.disc, problem.shape, None, weight)
+    touching = np.unique(labels[boundary_ring(problem.shape)])
+    floating = np.setdiff1d(np.arange(count), touching)
+    relabel = np.full(count + 1, -1)
+    relabel[floating] = np.arange(floating.size)
+    return relabel[np.where(labels >= 0, labels, count)], int(floating.size)
 
 
 def inverse_symbol(problem: Problem, weight: float) -> SeparableInverse | ProductSumInverse:
@@ -99,6 +137,24 @@ def finish(
     and its consistency residuals. Direct methods leave `converged`, `iterations` and
     `solver_residual` out: `True`, 0 and 0.
     """
+    batch = h.shape[:-2]
+    if problem.boundary_heights is not None:  # no free constant: the boundary fixes the heights
+        zero = jnp.zeros(batch, h.dtype)
+        return Reconstruction(
+            height=h,
+            free_constants=jnp.zeros((*batch, 0), h.dtype),
+            gradient_residual=gradient_rms(h, problem),
+            row_residuals=None,
+            column_residuals=None,
+            converged=jnp.ones(batch, bool) if converged is None else converged,
+            iterations=jnp.zeros(batch, jnp.int32) if iterations is None else iterations,
+            solver_residual=zero if solver_residual is None else solver_residual,
+            checkerboard=zero,
+            checkerboard_limit=zero,
+            method=method,
+            gauge=gauge,
+            root_pixels=(),
+        )
     if problem.free_constants is not None:
         gauge = "user-given heights at the root pixels"
     ns = null_space(problem.disc, problem.shape)
@@ -107,7 +163,6 @@ def finish(
             h = match_free_constants(h, problem)
         rows, cols = np.asarray(ns.root_pixels).T
         free_constants = h[..., rows, cols]
-    batch = h.shape[:-2]
     checkerboard, checkerboard_limit = checkerboard_offsets(h, problem)
     return Reconstruction(
         height=h,

@@ -32,12 +32,17 @@ from .._spectral import (
     fourier_solve,
     fourier_symbols,
     product_terms,
+    sine_eigenvalues,
+    sine_solve,
 )
 from .._validate import is_concrete
 from ._common import (
+    boundary_field,
+    boundary_ring,
     check_weight,
     default_rtol,
     finish,
+    floating_components,
     regularization_weight,
     separable_inverse_symbol,
 )
@@ -149,6 +154,8 @@ class CG(AbstractMethod):
         return default_rtol(problem.p.dtype, size, near_singular=near_singular)
 
     def solve(self, problem: Problem) -> Reconstruction:
+        if problem.boundary_heights is not None:
+            return self._solve_dirichlet(problem)
         if problem.disc.scheme not in GRAPH_SCHEMES:
             return self._solve_product(problem)
         disc, shape = problem.disc, problem.shape
@@ -202,6 +209,45 @@ class CG(AbstractMethod):
             gauge_text = "mean height 0"
         if disc.scheme == "centred" and weight > 0:
             gauge_text += f"; checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"
+        status = {"converged": converged, "iterations": steps, "solver_residual": residual}
+        return finish(h, problem, method=self.name, gauge=gauge_text, **status)
+
+    def _solve_dirichlet(self, problem: Problem) -> Reconstruction:
+        """Heights given on the boundary ring (`boundary_heights`): with ``h = b + u``, ``b`` the
+        given ring and ``u`` the inner heights, ``(N u)_inner = (Dᵀ W g − N b)_inner`` for the
+        objective's normal operator ``N``, the identity on the ring (where ``u = 0``). A component
+        of the objective's graph that holds no ring pixel (`floating_components`) keeps its gauge,
+        mean height 0. Preconditioned by the exact DST-I solve of the nearest unweighted problem,
+        the one `DST` solves for one-sided differences."""
+        disc, shape = problem.disc, problem.shape
+        dtype = problem.p.dtype
+        weight = self.weight(problem)
+        inner = ~boundary_ring(shape)
+        restrict, keep_outside = _mask_functions(inner)
+        mx, my = valid_mask(disc, shape, None)
+        weights = (problem.weights_p, problem.weights_q)
+        wp = _equation_weights(mx, problem.weights_p, dtype)
+        wq = _equation_weights(my, problem.weights_q, dtype)
+        normal = objective_operator(disc, shape, weights=weights, weight=weight)
+        given = boundary_field(problem)
+        labels, count = floating_components(problem, weight)
+        gauge_strength = sum(s**2 for s in disc.scale)
+
+        def normal_matvec(u):
+            out = normal(restrict(u))
+            if count:
+                out = out + gauge_strength * component_means(u, labels, count)
+            return keep_outside(out, u)
+
+        rhs = restrict(divergence(problem.p, problem.q, disc, weights=(wp, wq)) - normal(given))
+        precondition = _sine_preconditioner(disc, shape, weight, dtype, exact=self.precondition)
+        u, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs)
+        h = jnp.where(inner, u, given)
+        gauge_text = "heights given on the boundary (Dirichlet)"
+        if count:
+            gauge_text += f"; mean height 0 on each of the {count} parity class(es) no boundary pixel joins"
+        if disc.scheme == "centred" and weight > 0:
+            gauge_text += f"; curvature regularizer lambda = {weight:.3g}"
         status = {"converged": converged, "iterations": steps, "solver_residual": residual}
         return finish(h, problem, method=self.name, gauge=gauge_text, **status)
 
@@ -331,6 +377,28 @@ class CG(AbstractMethod):
             return keep_outside(solve(restrict(r), inverse).astype(dtype), r)
 
         return precondition
+
+
+def _sine_preconditioner(disc: Discretization, shape: tuple[int, int], weight: float, dtype, *, exact: bool):
+    """The preconditioner of a Dirichlet solve: on the inner pixels, the exact DST-I solve of the
+    nearest unweighted problem (`DST`'s for one-sided differences; a centred difference's symbol is
+    ``e (4 - e)``, the curvature regularizer's ``e²``, as for the DCT); the identity on the ring.
+    Without `exact`, the inner pixels are scaled by ``1 / σ²`` instead."""
+    if not exact:
+        return lambda r: r.at[..., 1:-1, 1:-1].divide(min(disc.scale) ** 2)
+    height, width = shape
+
+    def axis_symbol(n, s):
+        e = sine_eigenvalues(n)
+        slope = e * (4 - e) if disc.scheme == "centred" else e
+        return s**2 * slope + weight * e**2
+
+    inverse = SeparableInverse(axis_symbol(width, disc.scale[0]), axis_symbol(height, disc.scale[1]))
+
+    def precondition(r):
+        return r.at[..., 1:-1, 1:-1].set(sine_solve(r[..., 1:-1, 1:-1], inverse).astype(dtype))
+
+    return precondition
 
 
 #: The most gradient null modes the coarse correction solves for densely.

@@ -7,7 +7,7 @@ from typing import ClassVar
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
 from .._spectral import SeparableInverse, cosine_solve, dct_eigenvalues
-from ._common import finish, require_plain
+from ._common import finish, refuse_boundary_heights, require_plain
 
 
 class DCT(AbstractMethod):
@@ -29,6 +29,7 @@ class DCT(AbstractMethod):
                 f"differences with boundary {disc.boundary!r}; use method={fits} (or 'auto')."
             )
         require_plain(problem, self.name)
+        refuse_boundary_heights(problem, self.name)
 
     def solve(self, problem: Problem) -> Reconstruction:
         ex, ey = dct_eigenvalues(problem.disc, problem.shape)

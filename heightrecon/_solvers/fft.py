@@ -13,6 +13,7 @@ from ._common import (
     default_rtol,
     finish,
     inverse_symbol,
+    refuse_boundary_heights,
     regularization_weight,
     require_plain,
 )
@@ -45,6 +46,7 @@ class FFT(AbstractMethod):
                 f"method={fits} (or 'auto')."
             )
         require_plain(problem, self.name)
+        refuse_boundary_heights(problem, self.name)
 
     def weight(self, problem: Problem) -> float:
         weight = regularization_weight(self.regularization, problem)
