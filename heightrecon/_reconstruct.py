@@ -15,7 +15,7 @@ from ._arrays import ConstantsLike, HeightLike, MaskLike, NormalsLike, Slope, We
 from ._discretization import GRAPH_SCHEMES, Discretization, Rounding
 from ._encoding import decode_codes, quantization_step, storage_bits
 from ._forward import channel, slopes_of_normals
-from ._gradient import pixels_read
+from ._gradient import image_stencils, pixels_read, valid_mask
 from ._null_space import null_space
 from ._problem import Problem, StaticMask
 from ._solution import (
@@ -182,7 +182,7 @@ class SlopesWarning(UserWarning):
 def reconstruct_slopes(
     gx: HeightLike,
     gy: HeightLike,
-    scheme: str = "centred",
+    scheme: str = "pixel-centred",
     boundary: str = "free",
     method: str | AbstractMethod = "auto",
     *,
@@ -198,9 +198,18 @@ def reconstruct_slopes(
     - `gx`: ``∂h/∂x``, the derivative along the columns (axis -1), per unit of `spacing`.
     - `gy`: ``∂h/∂y``, the derivative along the rows (axis -2), y growing down the rows
       (``y_axis="down"``, image order) or up them (``"up"``, mathematical order).
-    - `scheme`, `boundary`: the differences the slopes are fitted to (Eq 3–11): ``h[i+1] - h[i]``
-      (``"one-sided"``) or ``(h[i+1] - h[i-1]) / 2`` (``"centred"``), each over `spacing`, so
-      that slopes of one pixel per pixel mean one whatever the scheme.
+    - `scheme`, `boundary`: the differences the slopes are fitted to (Eq 3–11), each over
+      `spacing`, so that slopes of one pixel per pixel mean one whatever the scheme:
+        - ``"pixel-centred"`` (alias ``"trapezoid"``, the default): slopes sampled at the pixels,
+          as analytic and network-predicted slopes are. Each one-sided difference
+          ``h[i+1] - h[i]`` is fitted to the mean of its two samples' slopes (the trapezoid rule,
+          the normal-integration survey's quadratic functional), which lies where the difference
+          does, half a pixel from either sample. The free constants and solves are the one-sided
+          rule's. This is a rule of slope input only: normal maps are made by differences, so
+          there is no `Discretization` of it (and no forward model: the means of neighbouring
+          slopes do not determine the slopes).
+        - ``"one-sided"``: ``h[i+1] - h[i]`` fitted to the slope at ``i`` (Eq 3).
+        - ``"centred"``: ``(h[i+1] - h[i-1]) / 2`` fitted to the slope at ``i`` (Eq 5).
     - `spacing`: the sample spacing ``(Δx, Δy)`` (or one number); the scale ``σ`` follows from it
       (Section 2.1–2.2), so the factor 2 of centred differences is never the caller's to add.
     - `mask`, `weights`, `free_constants`, `boundary_heights`, `method`: as for `reconstruct`
@@ -214,7 +223,8 @@ def reconstruct_slopes(
     """
     if y_axis not in ("down", "up"):
         raise ValueError(f"Unknown y_axis {y_axis!r}. Use y_axis='down' (image rows) or 'up'.")
-    disc = Discretization(scheme, boundary, spacing=spacing, y_axis=y_axis)
+    trapezoid = isinstance(scheme, str) and scheme.lower() in PIXEL_CENTRED
+    disc = Discretization("one-sided" if trapezoid else scheme, boundary, spacing=spacing, y_axis=y_axis)
     p = as_float_array(gx, "gx")
     q = as_float_array(gy, "gy")
     if p.shape != q.shape or p.ndim < 2:
@@ -223,12 +233,14 @@ def reconstruct_slopes(
     disc.check_shape(shape)
     static_mask = _static_mask(mask, shape)
     if static_mask is not None:  # slopes no counting equation reads may hold anything, NaN too
-        read = _pixels_read(disc, shape, static_mask)
+        read = _trapezoid_pixels_read(disc, shape, static_mask) if trapezoid else _pixels_read(disc, shape, static_mask)
         p, q = jnp.where(read, p, 0), jnp.where(read, q, 0)
     check_finite(p, "gx")
     check_finite(q, "gy")
     dtype = jnp.result_type(p.dtype, q.dtype)
     p, q = p.astype(dtype), q.astype(dtype)
+    if trapezoid:
+        p, q = _trapezoid_means(p, q, disc)
     weights_array = None if weights is None else _checked_weights(weights, shape, dtype)
     constants = None if free_constants is None else _checked_constants(free_constants, disc, shape, dtype)
     if is_concrete(p) and is_concrete(q) and p.ndim == 2:
@@ -242,6 +254,34 @@ def reconstruct_slopes(
     result = _solve_slopes(solver, p, q, outline)
     _warn_of_checkerboard(result)
     return result
+
+
+#: The names of the trapezoid rule of `reconstruct_slopes`.
+PIXEL_CENTRED = ("pixel-centred", "pixel-centered", "trapezoid")
+
+
+def _trapezoid_means(gx: jax.Array, gy: jax.Array, disc: Discretization) -> tuple[jax.Array, jax.Array]:
+    """The data of the trapezoid rule: at each one-sided difference ``h[plus] - h[minus]`` of
+    `disc` (image frame, the boundary rule's wrap or repeated end included), the mean of the slopes
+    at `plus` and `minus`."""
+    st_x, st_y = image_stencils(disc, gx.shape[-2:])
+    p = (jnp.take(gx, st_x.plus, axis=-1) + jnp.take(gx, st_x.minus, axis=-1)) / 2
+    q = (jnp.take(gy, st_y.plus, axis=-2) + jnp.take(gy, st_y.minus, axis=-2)) / 2
+    return p, q
+
+
+@functools.lru_cache(maxsize=32)
+def _trapezoid_pixels_read(disc: Discretization, shape: tuple[int, int], mask: StaticMask) -> np.ndarray:
+    """The pixels whose slopes the trapezoid rule reads under `mask`: both samples of every
+    counting difference (the one-sided rule reads only the first)."""
+    (st_x, st_y), (valid_x, valid_y) = image_stencils(disc, shape), valid_mask(disc, shape, mask.array)
+    read = np.zeros(shape, bool)
+    rows, cols = np.nonzero(valid_x)
+    read[rows, st_x.plus[cols]] = read[rows, st_x.minus[cols]] = True
+    rows, cols = np.nonzero(valid_y)
+    read[st_y.plus[rows], cols] = read[st_y.minus[rows], cols] = True
+    read.setflags(write=False)
+    return read
 
 
 @eqx.filter_jit

@@ -152,3 +152,83 @@ def test_gradient_through_reconstruct_slopes_matches_finite_differences(scheme, 
         2 * step
     )
     np.testing.assert_allclose(np.sum(grad * direction), numeric, rtol=1e-6)
+
+
+def _trapezoid_dense(gx, gy, boundary, y_axis, inside=None) -> np.ndarray:
+    """The survey's quadratic functional written by hand: one equation
+    ``h[b] - h[a] = (g[a] + g[b]) / 2`` per pair of neighbours ``a → b`` (along x, and along y in
+    the direction y grows), the wrap-around pair too under ``"wrap"``, the last pair twice under
+    Eq 7 (``"extrapolate"``); only pairs inside `inside` count. Solved by lstsq (minimum norm)."""
+    rows_n, cols_n = gx.shape
+    inside = np.ones(gx.shape, bool) if inside is None else inside
+    index = np.arange(gx.size).reshape(gx.shape)
+    rows, rhs = [], []
+
+    def pairs(n):
+        out = [(i, i + 1) for i in range(n - 1)]
+        if boundary == "wrap":
+            out.append((n - 1, 0))
+        if boundary == "extrapolate":
+            out.append((n - 2, n - 1))
+        return out
+
+    for r in range(rows_n):
+        for a, b in pairs(cols_n):
+            if inside[r, a] and inside[r, b]:
+                rows.append((index[r, b], index[r, a]))
+                rhs.append((gx[r, a] + gx[r, b]) / 2)
+    for c in range(cols_n):
+        for a, b in pairs(rows_n):
+            if y_axis == "up":  # y grows up the rows: row n-1 is the lowest y
+                a, b = rows_n - 1 - a, rows_n - 1 - b
+            if inside[a, c] and inside[b, c]:
+                rows.append((index[b, c], index[a, c]))
+                rhs.append((gy[a, c] + gy[b, c]) / 2)
+    matrix = np.zeros((len(rows), gx.size))
+    for k, (plus, minus) in enumerate(rows):
+        matrix[k, plus] += 1
+        matrix[k, minus] -= 1
+    solution, *_ = np.linalg.lstsq(matrix, np.asarray(rhs), rcond=None)
+    return solution.reshape(gx.shape)
+
+
+@pytest.mark.parametrize("y_axis", ["down", "up"])
+@pytest.mark.parametrize("boundary", ["free", "extrapolate", "wrap"])
+def test_pixel_centred_slopes_are_the_trapezoid_functional(boundary, y_axis):
+    rng = np.random.default_rng(2)
+    gx, gy = rng.normal(size=(2, 9, 11))
+    result = hr.reconstruct_slopes(gx, gy, boundary=boundary, y_axis=y_axis)  # pixel-centred by default
+    assert _modulo_mean(result.height, _trapezoid_dense(gx, gy, boundary, y_axis)) < 1e-10
+
+
+def test_pixel_centred_masked_slopes_with_nan_outside():
+    rng = np.random.default_rng(4)
+    gx, gy = rng.normal(size=(2, 14, 13))
+    yy, xx = np.mgrid[0:14, 0:13]
+    inside = (yy - 6.5) ** 2 + (xx - 6) ** 2 < 6**2
+    result = hr.reconstruct_slopes(np.where(inside, gx, np.nan), np.where(inside, gy, np.nan), mask=inside)
+    expected = _trapezoid_dense(gx, gy, "free", "down", inside)
+    assert _modulo_mean(result.height, expected, inside) < 1e-10
+    assert result.method == "cg"
+
+
+def test_pixel_centred_is_the_survey_s_hand_averaging():
+    """The default call on slopes as given equals one-sided differences on the slopes averaged by
+    hand as the survey's users do, ``gx = (q + roll(q, -1, 1)) / 2``."""
+    rng = np.random.default_rng(8)
+    gx, gy = rng.normal(size=(2, 12, 10))
+    averaged = hr.reconstruct_slopes(
+        (gx + np.roll(gx, -1, 1)) / 2, (gy + np.roll(gy, -1, 0)) / 2, "one-sided", "free"
+    ).height
+    np.testing.assert_allclose(np.asarray(hr.reconstruct_slopes(gx, gy).height), np.asarray(averaged), atol=1e-12)
+
+
+def test_pixel_centred_analytic_slopes_beat_differences_half_a_pixel_off():
+    """Analytic slopes sampled at the pixels: the trapezoid rule is second-order accurate, a
+    one-sided difference fitted to the slope at its first sample is first-order."""
+    y, x = np.mgrid[0:40, 0:48] / 8.0
+    h = np.sin(x) * np.cos(0.8 * y)
+    gx, gy = np.cos(x) * np.cos(0.8 * y) / 8.0, -0.8 * np.sin(x) * np.sin(0.8 * y) / 8.0  # per pixel
+    centred = _modulo_mean(hr.reconstruct_slopes(gx, gy).height, h)
+    one_sided = _modulo_mean(hr.reconstruct_slopes(gx, gy, "one-sided").height, h)
+    assert centred < 0.05 * one_sided, (centred, one_sided)
