@@ -123,12 +123,13 @@ def run(plan: dict, dtype, echo=print) -> list[dict]:
                     if rule == "dirichlet" and mask is not None:
                         continue
                     if rule == "dirichlet":
+                        known = h.astype(dtype)
 
-                        def call(px=px, py=py):
-                            return hr.reconstruct_slopes(px, py, boundary_heights=h.astype(dtype))
+                        def call(px=px, py=py, given=known):
+                            return hr.reconstruct_slopes(px, py, boundary_heights=given)
                     else:
 
-                        def call(px=px, py=py, rule=rule):
+                        def call(px=px, py=py, rule=rule, mask=mask):
                             return hr.reconstruct_slopes(px, py, rule, "free", mask=mask)
 
                     result, seconds = _timed(call)
