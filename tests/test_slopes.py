@@ -130,7 +130,7 @@ def test_rmse_modulo_the_null_space_removes_every_free_constant():
         hr.rmse(shifted, truth, remove="median")
 
 
-@pytest.mark.parametrize("scheme, boundary", [("one-sided", "free"), ("centred", "wrap")])
+@pytest.mark.parametrize("scheme, boundary", [("one-sided", "free"), ("centred", "wrap"), ("pixel-centred", "free")])
 def test_gradient_through_reconstruct_slopes_matches_finite_differences(scheme, boundary):
     """reconstruct_slopes sits inside optimisation pipelines: d(loss)/d(gx) by JAX against
     central finite differences."""
