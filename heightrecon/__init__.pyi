@@ -2,6 +2,9 @@
 (which reads this file: each name is imported from its submodule on first use)."""
 
 from . import conventions as conventions, io as io, surfaces as surfaces
+from ._devices import (
+    shard_batch as shard_batch,
+)
 from ._discretization import (
     Discretization as Discretization,
     seed_example as seed_example,

@@ -517,6 +517,7 @@ def test_public_names_load_on_first_use():
         "rmse",
         "rmse_modulo_null_space",
         "seed_example",
+        "shard_batch",
         "slopes_from_normals",
         "surfaces",
         "CheckerboardWarning",

@@ -1,0 +1,40 @@
+"""Stacks of maps split over the local devices, along the batch axis."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.typing import ArrayLike
+
+
+def shard_batch(maps: ArrayLike, devices: Sequence[Any] | None = None) -> jax.Array:
+    """`maps`, a stack ``(B, H, W, C)`` (normals, codes or slopes ``(B, H, W)``), placed with an
+    equal share of the batch on each of `devices`, a sequence of `jax.Device` (default: every local
+    device).
+
+    `reconstruct` on the result runs as one compiled call whose work follows the data: each device
+    solves its own maps (the FFT, DCT and DST methods; CG takes one map at a time), and the heights
+    come back split the same way. On one device this is a plain transfer. For several hosts, start
+    each process with ``jax.distributed.initialize()`` (see README, "Several devices") and shard
+    the maps each host holds over its own devices.
+
+    Raises `ValueError` if the batch does not split evenly over the devices.
+    """
+    chosen = list(jax.local_devices() if devices is None else devices)
+    if not chosen:
+        raise ValueError("devices is empty; pass None for every local device, or a list of jax devices.")
+    shape = np.shape(maps)
+    if len(shape) < 3:
+        raise ValueError(f"shard_batch takes a stack (B, H, W, ...) of maps; got shape {shape}.")
+    count = len(chosen)
+    if shape[0] % count:
+        raise ValueError(
+            f"a batch of {shape[0]} maps does not split evenly over {count} devices; pad the stack to a "
+            f"multiple of {count}, or pass devices=jax.local_devices()[:k] for a k that divides {shape[0]}."
+        )
+    mesh = Mesh(np.asarray(chosen), ("batch",))
+    return jax.device_put(maps, NamedSharding(mesh, PartitionSpec("batch")))

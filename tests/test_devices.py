@@ -1,0 +1,59 @@
+"""A stack split over devices (`shard_batch`): on 4 host devices (a fresh process with
+``--xla_force_host_platform_device_count=4``) the heights equal the single-device ones."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import heightrecon as hr
+
+_ON_FOUR_DEVICES = r"""
+import os
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+import jax
+import numpy as np
+import heightrecon as hr
+
+assert len(jax.devices()) == 4
+rng = np.random.default_rng(0)
+y, x = np.mgrid[0:48, 0:40] / 9.0
+heights = np.stack([np.sin(x + k) * np.cos(y - 0.3 * k) for k in range(8)]).astype(np.float32)
+cases = [
+    (hr.Discretization("centred", "wrap", 4.0), "codes", {}),
+    (hr.Discretization("one-sided", "free", 2.0), "normals", {}),
+    (hr.Discretization("one-sided", "free", 2.0), "normals", {"boundary_heights": heights}),
+]
+worst = 0.0
+for disc, kind, extra in cases:
+    normals = hr.normals_from_height(heights, disc)
+    maps = np.asarray(hr.encode(normals)) if kind == "codes" else np.asarray(normals)
+    single = np.asarray(hr.reconstruct(maps, disc, **extra).height)
+    result = hr.reconstruct(hr.shard_batch(maps), disc, **extra)
+    assert len(result.height.sharding.device_set) == 4, result.height.sharding
+    assert result.height.dtype == np.float32
+    worst = max(worst, float(np.max(np.abs(np.asarray(result.height) - single))))
+print(worst)
+"""
+
+
+def test_sharded_stack_equals_single_device_result():
+    done = subprocess.run([sys.executable, "-c", _ON_FOUR_DEVICES], capture_output=True, text=True, check=True)
+    assert float(done.stdout.strip()) <= 1e-6, done.stdout
+
+
+def test_uneven_and_bad_stacks_say_what_to_do():
+    import jax
+
+    one = jax.local_devices()[:1]
+    stack = np.zeros((3, 4, 5, 3), np.float32)
+    assert hr.shard_batch(stack, one).shape == stack.shape
+    with pytest.raises(ValueError, match="does not split evenly over 2 devices"):
+        hr.shard_batch(stack, one * 2)
+    with pytest.raises(ValueError, match="takes a stack"):
+        hr.shard_batch(np.zeros((4, 5)))
+    with pytest.raises(ValueError, match="devices is empty"):
+        hr.shard_batch(stack, [])
