@@ -4,6 +4,7 @@
 from . import conventions as conventions, io as io, surfaces as surfaces
 from ._devices import (
     shard_batch as shard_batch,
+    shard_rows as shard_rows,
 )
 from ._discretization import (
     Discretization as Discretization,

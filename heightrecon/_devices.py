@@ -1,4 +1,4 @@
-"""Stacks of maps split over the local devices, along the batch axis."""
+"""Maps split over the local devices: a stack along its batch axis, one map along its rows."""
 
 from __future__ import annotations
 
@@ -38,3 +38,24 @@ def shard_batch(maps: ArrayLike, devices: Sequence[Any] | None = None) -> jax.Ar
         )
     mesh = Mesh(np.asarray(chosen), ("batch",))
     return jax.device_put(maps, NamedSharding(mesh, PartitionSpec("batch")))
+
+
+def shard_rows(map_: ArrayLike, devices: Sequence[Any] | None = None) -> jax.Array:
+    """One map ``(H, W, ...)`` placed with an equal share of its rows on each of `devices`
+    (default: every local device), for ``reconstruct(..., method=FFT(split_rows=True))``.
+
+    Raises `ValueError` if the rows do not split evenly over the devices.
+    """
+    chosen = list(jax.local_devices() if devices is None else devices)
+    if not chosen:
+        raise ValueError("devices is empty; pass None for every local device, or a list of jax devices.")
+    shape = np.shape(map_)
+    if len(shape) < 2:
+        raise ValueError(f"shard_rows takes one map (H, W, ...); got shape {shape}.")
+    if shape[0] % len(chosen):
+        raise ValueError(
+            f"{shape[0]} rows do not split evenly over {len(chosen)} devices; crop or pad the map to a "
+            f"multiple of {len(chosen)} rows."
+        )
+    mesh = Mesh(np.asarray(chosen), ("rows",))
+    return jax.device_put(map_, NamedSharding(mesh, PartitionSpec("rows")))

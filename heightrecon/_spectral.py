@@ -444,3 +444,53 @@ def sine_solve(rhs: jax.Array, inverse: SeparableInverse) -> jax.Array:
     rows, cols = rhs.shape[-2:]
     coefficients = dst1(dst1(rhs, -1), -2) * inverse.at(slice(None), slice(None), rhs.dtype)
     return dst1(dst1(coefficients, -2), -1) * (4.0 / ((rows + 1) * (cols + 1)))
+
+
+# The Fourier solve of one map split over devices by rows.
+
+#: The mesh axis along which `fourier_solve_split` splits the rows.
+ROWS = "rows"
+
+
+def fourier_solve_split(rhs: jax.Array, inverse: SeparableInverse, shape: tuple[int, int], devices) -> jax.Array:
+    """`fourier_solve` of one map ``(H, W)`` with its rows split evenly over `devices`.
+
+    Each device holds ``H / n`` rows. It transforms them along the columns (`rfft`), one
+    ``all_to_all`` hands each device a block of the spectrum's columns with every row, the row
+    transform, the diagonal solve and its inverse run there, and a second ``all_to_all`` returns the
+    rows for the last column transform. No device holds more than its share of the map or of the
+    spectrum (whose ``W/2 + 1`` columns are padded to a multiple of ``n``).
+    """
+    from jax.sharding import Mesh, PartitionSpec
+
+    width = shape[1]
+    count = len(devices)
+    columns = width // 2 + 1
+    block = -(-columns // count)
+    dtype = rhs.dtype
+    # Each device's columns of the inverse, from the 1-D parts: no grid of it is stored.
+    pad = block * count - columns
+    x_part = jnp.asarray(np.pad(inverse.x_part, (0, pad)), dtype)
+    y_part = jnp.asarray(inverse.y_part, dtype)
+    x_null = None if inverse.x_null is None else jnp.asarray(np.pad(inverse.x_null, (0, pad)))
+    y_null = None if inverse.y_null is None else jnp.asarray(inverse.y_null)
+
+    def local(rows: jax.Array) -> jax.Array:
+        spectrum = jnp.fft.rfft(rows, axis=-1)
+        spectrum = jnp.pad(spectrum, ((0, 0), (0, pad)))
+        spectrum = jax.lax.all_to_all(spectrum, ROWS, split_axis=1, concat_axis=0, tiled=True)
+        spectrum = jnp.fft.fft(spectrum, axis=0)
+        start = jax.lax.axis_index(ROWS) * block
+        x = jax.lax.dynamic_slice_in_dim(x_part, start, block)
+        symbol = y_part[:, None] + x[None, :]
+        positive = symbol > 0
+        if x_null is not None and y_null is not None:
+            positive &= ~(y_null[:, None] & jax.lax.dynamic_slice_in_dim(x_null, start, block)[None, :])
+        scale = jnp.where(positive, 1 / jnp.where(positive, symbol, 1), jnp.asarray(inverse.null_value, dtype))
+        spectrum = jnp.fft.ifft(spectrum * scale, axis=0)
+        spectrum = jax.lax.all_to_all(spectrum, ROWS, split_axis=0, concat_axis=1, tiled=True)
+        return jnp.fft.irfft(spectrum[:, :columns], n=width, axis=-1)
+
+    mesh = Mesh(np.asarray(devices), (ROWS,))
+    split = PartitionSpec(ROWS, None)
+    return jax.shard_map(local, mesh=mesh, in_specs=split, out_specs=split)(rhs)

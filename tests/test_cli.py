@@ -518,6 +518,7 @@ def test_public_names_load_on_first_use():
         "rmse_modulo_null_space",
         "seed_example",
         "shard_batch",
+        "shard_rows",
         "slopes_from_normals",
         "surfaces",
         "CheckerboardWarning",

@@ -1,5 +1,7 @@
-"""A stack split over devices (`shard_batch`): on 4 host devices (a fresh process with
-``--xla_force_host_platform_device_count=4``) the heights equal the single-device ones."""
+"""Maps split over devices: a stack by `shard_batch`, one map by rows (`shard_rows` with
+``FFT(split_rows=True)``). On 4 host devices (a fresh process with
+``--xla_force_host_platform_device_count=4``) the heights equal the single-device ones, and the
+row-split solve never gathers the map onto one device."""
 
 from __future__ import annotations
 
@@ -36,6 +38,16 @@ for disc, kind, extra in cases:
     assert len(result.height.sharding.device_set) == 4, result.height.sharding
     assert result.height.dtype == np.float32
     worst = max(worst, float(np.max(np.abs(np.asarray(result.height) - single))))
+for disc in (hr.seed_example(), hr.Discretization("one-sided", "wrap", 2.0)):
+    normals = np.asarray(hr.normals_from_height(heights[0], disc))
+    for maps in (normals, np.asarray(hr.encode(normals))):
+        single = np.asarray(hr.reconstruct(maps, disc).height)
+        method = hr.FFT(split_rows=True)
+        result = hr.reconstruct(hr.shard_rows(maps), disc, method)
+        assert result.height.sharding.spec[0] == "rows", result.height.sharding
+        worst = max(worst, float(np.max(np.abs(np.asarray(result.height) - single))))
+        compiled = jax.jit(lambda m: hr.reconstruct(m, disc, method)).lower(hr.shard_rows(maps)).compile()
+        assert "all-gather" not in compiled.as_text() and "all-to-all" in compiled.as_text()
 print(worst)
 """
 
@@ -57,3 +69,18 @@ def test_uneven_and_bad_stacks_say_what_to_do():
         hr.shard_batch(np.zeros((4, 5)))
     with pytest.raises(ValueError, match="devices is empty"):
         hr.shard_batch(stack, [])
+    with pytest.raises(ValueError, match="do not split evenly over 2 devices"):
+        hr.shard_rows(np.zeros((5, 4, 3)), one * 2)
+
+
+def test_split_rows_refuses_what_it_cannot_split():
+    import jax
+
+    count = len(jax.local_devices())
+    disc = hr.Discretization("one-sided", "wrap")
+    stack = np.asarray(hr.normals_from_height(np.zeros((2, 4 * count, 6)), disc))
+    with pytest.raises(ValueError, match="splits one map"):
+        hr.reconstruct(stack, disc, hr.FFT(split_rows=True))
+    sobel = hr.Discretization("sobel", "wrap")
+    with pytest.raises(ValueError, match="not 'sobel'"):
+        hr.reconstruct(hr.normals_from_height(np.zeros((4 * count, 6)), sobel), sobel, hr.FFT(split_rows=True))

@@ -4,10 +4,15 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
 from .._discretization import GRAPH_SCHEMES, SMOOTHING
+from .._gradient import image_stencils
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
-from .._spectral import fourier_solve
+from .._spectral import SeparableInverse, fourier_solve, fourier_solve_split
 from ._common import (
     check_weight,
     default_rtol,
@@ -30,9 +35,14 @@ class FFT(AbstractMethod):
 
     - `regularization`: the weight ``λ``; `None` takes `default_weight` from the map's quantization
       step (0 for one-sided schemes and float maps).
+    - `split_rows`: split one map's FFT pair over every local device by rows
+      (`fourier_solve_split`), for a map too large for one device; the stencil passes around it
+      are partitioned by XLA after the input's placement (`shard_rows`). One map ``(H, W)``, ``H``
+      a multiple of the device count, one-sided or centred differences.
     """
 
     regularization: float | None = None
+    split_rows: bool = eqx.field(default=False, static=True)
     name: ClassVar[str] = "fft"
 
     def __check_init__(self):
@@ -47,6 +57,18 @@ class FFT(AbstractMethod):
             )
         require_plain(problem, self.name)
         refuse_boundary_heights(problem, self.name)
+        if self.split_rows:
+            count = len(jax.local_devices())
+            if problem.p.ndim != 2 or problem.shape[0] % count:
+                raise ValueError(
+                    f"FFT(split_rows=True) splits one map (H, W) by rows over {count} devices; got slopes "
+                    f"of shape {problem.p.shape}. Pass one map whose height is a multiple of {count}, or a "
+                    "stack through shard_batch without split_rows."
+                )
+            if problem.disc.scheme not in GRAPH_SCHEMES:
+                raise ValueError(
+                    f"FFT(split_rows=True) takes one-sided or centred differences, not {problem.disc.scheme!r}."
+                )
 
     def weight(self, problem: Problem) -> float:
         weight = regularization_weight(self.regularization, problem)
@@ -61,9 +83,27 @@ class FFT(AbstractMethod):
 
     def solve(self, problem: Problem) -> Reconstruction:
         weight = self.weight(problem)
-        rhs = problem.slope_divergence()
-        h = fourier_solve(rhs, inverse_symbol(problem, weight), problem.shape).astype(problem.p.dtype)
+        inverse = inverse_symbol(problem, weight)
+        if self.split_rows and isinstance(inverse, SeparableInverse):
+            rhs = circulant_divergence(problem.p, problem.q, problem.disc)
+            h = fourier_solve_split(rhs, inverse, problem.shape, jax.local_devices())
+        else:
+            h = fourier_solve(problem.slope_divergence(), inverse, problem.shape)
+        h = h.astype(problem.p.dtype)
         return finish(h, problem, method=self.name, gauge=describe_gauge(problem, weight))
+
+
+def circulant_divergence(p: jax.Array, q: jax.Array, disc) -> jax.Array:
+    """``Dᵀ(p, q)`` of a wrap-around difference scheme as shifts of whole arrays: each row of its
+    circulant table is ``h[e + P] − h[e + M]``, so ``(Dᵀ r)[i] = r[i − P] − r[i − M]``. Shifts of an
+    array split by rows are partitioned as exchanges of the neighbouring rows, where the stencil's
+    row-by-row form (`divergence`) would gather the map."""
+    parts = []
+    for st, slope, axis in zip(image_stencils(disc, p.shape[-2:]), (p, q), (-1, -2), strict=True):
+        _, _, plus, minus = st.interior()
+        parts.append(jnp.roll(slope, plus, axis) - jnp.roll(slope, minus, axis))
+    sx, sy = disc.scale
+    return sx * parts[0] + sy * parts[1]
 
 
 def describe_gauge(problem: Problem, weight: float) -> str:
