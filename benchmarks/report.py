@@ -421,25 +421,34 @@ def speed_tables(speed: dict) -> dict[str, str]:
     )
     body = []
     for r in speed.get("memory", []):
-        if "peak_rss" not in r:
-            body.append(
-                [f"{r['size']}²", f"{r['input_bytes'] / 2**30:.2f}", r.get("status", "?"), r.get("note", ""), ""]
-            )
+        if "first_above" not in r:
+            body.append([f"{r['size']}²", r.get("input", "?"), r.get("status", "?"), r.get("note", ""), "", "", ""])
             continue
+        out = r["size"] ** 2 * 4
+        target = targets.get(f"memory-{r.get('input', 'codes')}", math.inf)
+        warm = r.get("warm_above")
+        peak = r["first_above"] if warm is None else warm
         body.append(
             [
                 f"{r['size']}²",
-                f"{r['input_bytes'] / 2**30:.2f}",
-                f"{r['peak_rss'] / 2**30:.2f}",
+                r.get("input", "normals"),
+                f"{r['first_above'] / out:.2f} ({r['peak_rss'] / 2**30:.2f} GiB peak)",
+                "?" if warm is None else f"{warm / out:.2f}",
                 _seconds(r["seconds"]),
-                "yes" if r["finite"] else "no",
+                f"≤ {target:g}",
+                "yes" if peak / out <= target and r["finite"] else "no",
             ]
         )
     if body:
         tables["speed-memory"] = (
-            "Peak resident memory (VmHWM) of a child process that makes one "
-            "float32 map on the fly and solves it with the FFT method.\n\n"
-            + _markdown(["size", "map (GiB)", "peak RSS (GiB)", "solve (s)", "completed, finite"], body)
+            "Peak resident memory of `reconstruct(map, seed rule)` as users call it (eager, NumPy "
+            "8-bit codes or float32 normals, FFT), each in a fresh process, above its resident memory "
+            "just before the call, in output images (H·W float32). The first call includes compiling; "
+            "the later one is the solve's own (the peak counter reset between them).\n\n"
+            + _markdown(
+                ["size", "input", "first call (outputs)", "later call (outputs)", "first call (s)", "target", "met"],
+                body,
+            )
         )
     return tables
 

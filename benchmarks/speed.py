@@ -55,6 +55,9 @@ HOME = {
     "simchony": SEED,
 }
 TARGETS = {
+    "memory-codes": 4.0,
+    "memory-normals": 6.0,
+    "memory-16384-codes-gib": 8.0,
     "fft-codes-eager": 1.3,
     "fft-normals-eager": 1.3,
     "command-line": 1.5,
@@ -348,15 +351,26 @@ def compile_times(plan: Plan, echo) -> list[dict]:
 
 
 def memory(plan: Plan, echo) -> list[dict]:
+    """Peak memory of `reconstruct` as users call it (eager, NumPy input, the seed's rule, FFT),
+    from 8-bit codes and from float32 normals, each in a fresh process: above the process's
+    resident memory just before the call, in output images (``H W`` float32)."""
     rows = []
     for size in plan.memory_sizes:
-        result = _child(["memory", str(size)], timeout=1800)
-        result.update(size=size, input_bytes=size * size * 3 * 4)
-        rows.append(result)
-        if "peak_rss" in result:
-            echo(f"  memory fft {size:>5}²  peak {result['peak_rss'] / 2**30:.2f} GiB, solve {result['seconds']:.2f} s")
-        else:
-            echo(f"  memory fft {size:>5}²  {result}")
+        for kind in ("codes", "normals"):
+            result = _child(["memory", str(size), kind], timeout=1800)
+            result.update(size=size, input=kind)
+            rows.append(result)
+            if "first_above" in result:
+                out = size * size * 4
+                warm = result.get("warm_above")
+                echo(
+                    f"  memory {kind:<7} {size:>5}²  first call {result['first_above'] / out:.2f} outputs "
+                    f"({result['peak_rss'] / 2**30:.2f} GiB peak), later call "
+                    + ("?" if warm is None else f"{warm / out:.2f} outputs")
+                    + f", {result['seconds']:.2f} s"
+                )
+            else:
+                echo(f"  memory {kind:<7} {size:>5}²  {result}")
     return rows
 
 
@@ -371,14 +385,35 @@ def _compile_child(method: str, size: int) -> dict:
     return {"first_call": first, "later_call": later, "compile": first - later}
 
 
-def _memory_child(size: int) -> dict:
-    normals = make_normals(size, SEED)
-    function = solve_function("fft", SEED)
+def _memory_child(size: int, kind: str) -> dict:
+    """The first and a later eager call on a NumPy map (`memory`). The first includes compiling;
+    before the later one the kernel's peak counter is reset (``/proc/self/clear_refs``), so its
+    peak is the solve's own."""
+    codes = np.asarray(make_codes(size, SEED))
+    maps = codes if kind == "codes" else np.asarray(hr.decode(codes))
+    del codes
+    before = _resident()
     start = time.perf_counter()
-    height = jax.block_until_ready(function(normals))
+    height = np.asarray(hr.reconstruct(maps, SEED).height)
     seconds = time.perf_counter() - start
-    ok = bool(jnp.all(jnp.isfinite(height)))
-    return {"peak_rss": _peak_rss(), "seconds": seconds, "finite": ok, "status": "ok"}
+    result = {"peak_rss": _peak_rss(), "first_above": _peak_rss() - before, "seconds": seconds}
+    result["finite"] = bool(np.isfinite(height).all())
+    del height
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        return {**result, "status": "ok"}
+    before = _resident()
+    jax.block_until_ready(hr.reconstruct(maps, SEED).height)
+    return {**result, "warm_above": _peak_rss() - before, "status": "ok"}
+
+
+def _resident() -> int:
+    """This process's resident memory now, in bytes (``VmRSS``)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    return 0
 
 
 def _peak_rss() -> int:
@@ -447,7 +482,7 @@ def main(argv=None):
         print(json.dumps(_compile_child(argv[1], int(argv[2]))))
         return
     if argv and argv[0] == "memory":
-        print(json.dumps(_memory_child(int(argv[1]))))
+        print(json.dumps(_memory_child(int(argv[1]), argv[2])))
         return
     import argparse
 

@@ -13,7 +13,8 @@ import numpy as np
 
 from ._arrays import ColumnResiduals, Constants, Count, Flag, Height, RowResiduals, Scalar
 from ._discretization import GRAPH_SCHEMES
-from ._gradient import gradient, image_stencils, valid_mask
+from ._forward import slopes_of_normals
+from ._gradient import apply_1d, gradient, image_stencils, valid_mask
 from ._null_space import component_sums, objective_components, product_null_space
 from ._problem import Problem
 
@@ -156,9 +157,11 @@ def _plain(problem: Problem) -> bool:
 def _equation_sums(h: jax.Array | None, problem: Problem) -> tuple[tuple, tuple]:
     """Per axis, over the equations of a `_plain` problem: ``(Σ (D h − g)², Σ |g|, count)``
     (the first 0 without `h`). Which rows of an axis have equations is a vector along it, not an
-    ``(H, W)`` mask; and each sum reduces a whole-grid array (a reduction over shifted slices
-    would store each slice first)."""
+    ``(H, W)`` mask. From the map itself where the problem holds it (`_row_block_sums`); else each
+    sum reduces a whole-grid array (a reduction over shifted slices would store each slice first)."""
     st_x, st_y = image_stencils(problem.disc, problem.shape)
+    if problem.normals is not None:
+        return _row_block_sums(h, problem)
     slopes = (problem.p, problem.q) if h is None else gradient(h, problem.disc)
     sums = []
     for st, slope, fitted, rows in ((st_x, problem.p, slopes[0], (1, -1)), (st_y, problem.q, slopes[1], (-1, 1))):
@@ -168,6 +171,65 @@ def _equation_sums(h: jax.Array | None, problem: Problem) -> tuple[tuple, tuple]
         absolute = jnp.sum(jnp.where(valid, jnp.abs(slope), 0), axis=(-2, -1))
         sums.append((square, absolute, int(st.valid.sum()) * other))
     return sums[0], sums[1]
+
+
+#: Pixels per block of rows in `_row_block_sums`: large enough that each step keeps both cores
+#: busy, small enough that its temporaries are a sliver of the map.
+BLOCK_PIXELS = 1 << 18
+
+
+def _row_block_sums(h: jax.Array | None, problem: Problem) -> tuple[tuple, tuple]:
+    """`_equation_sums` from the stored map (`Problem.normals`, decoded by `Problem.decode`), a
+    block of rows at a time: each block decodes its slopes, takes the differences of `h` that its
+    equations read (the y table's rows ``plus`` and ``minus``, whatever the boundary rule) and adds
+    its sums. No slope or difference grid of the whole map is formed: the measures cost a block's
+    temporaries, not four maps'."""
+    assert problem.normals is not None
+    disc, (height, width) = problem.disc, problem.shape
+    st_x, st_y = image_stencils(disc, problem.shape)
+    sx, sy = disc.scale
+    block = max(1, min(height, BLOCK_PIXELS // max(width, 1)))
+    count = -(-height // block)
+    last = height - 1
+
+    def padded(values, fill):
+        return jnp.asarray(np.concatenate([values, np.full(count * block - height, fill, values.dtype)]))
+
+    rows_ok = padded(np.ones(height, bool), False)
+    y_valid = padded(np.asarray(st_y.valid), False)
+    y_plus, y_minus = padded(np.asarray(st_y.plus), last), padded(np.asarray(st_y.minus), last)
+    y_coef = padded(np.asarray(st_y.coef, np.float64), 0.0)
+    x_valid = jnp.asarray(st_x.valid)
+    normals, decode = problem.normals, problem.decode
+    dtype = problem.p.dtype
+    batch = normals.shape[:-3]
+
+    def step(k, totals):
+        start = k * block
+        rows = jnp.minimum(jax.lax.dynamic_slice_in_dim(jnp.arange(count * block), start, block), last)
+        ok = jax.lax.dynamic_slice_in_dim(rows_ok, start, block)[:, None]
+        stored = jnp.take(normals, rows, axis=-3)
+        p, q = slopes_of_normals(stored if decode is None else decode(stored), disc)
+        valid_x = ok & x_valid[None, :]
+        valid_y = ok & jax.lax.dynamic_slice_in_dim(y_valid, start, block)[:, None]
+        abs_p = jnp.sum(jnp.where(valid_x, jnp.abs(p), 0), axis=(-2, -1))
+        abs_q = jnp.sum(jnp.where(valid_y, jnp.abs(q), 0), axis=(-2, -1))
+        if h is None:
+            return totals[0], totals[1], totals[2] + abs_p, totals[3] + abs_q
+        h_rows = jnp.take(h, rows, axis=-2)
+        fitted_p = sx * apply_1d(st_x, h_rows, axis=-1)
+        plus = jnp.take(h, jax.lax.dynamic_slice_in_dim(y_plus, start, block), axis=-2)
+        minus = jnp.take(h, jax.lax.dynamic_slice_in_dim(y_minus, start, block), axis=-2)
+        coef = jax.lax.dynamic_slice_in_dim(y_coef, start, block).astype(dtype)[:, None]
+        fitted_q = sy * coef * (plus - minus)
+        square_p = jnp.sum(jnp.where(valid_x, fitted_p - p, 0) ** 2, axis=(-2, -1))
+        square_q = jnp.sum(jnp.where(valid_y, fitted_q - q, 0) ** 2, axis=(-2, -1))
+        return totals[0] + square_p, totals[1] + square_q, totals[2] + abs_p, totals[3] + abs_q
+
+    zero = jnp.zeros(batch, dtype)
+    square_p, square_q, abs_p, abs_q = jax.lax.fori_loop(0, count, step, (zero, zero, zero, zero))
+    count_p, count_q = int(st_x.valid.sum()) * height, int(st_y.valid.sum()) * width
+    return (square_p, abs_p, count_p), (square_q, abs_q, count_q)
 
 
 def gradient_rms(h: jax.Array, problem: Problem) -> jax.Array:

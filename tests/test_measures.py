@@ -1,0 +1,73 @@
+"""The measures of a result (`gradient_residual`, `checkerboard_limit`) of plain problems, which
+are summed from the map a block of rows at a time: against the same sums by hand (numpy, the
+ghost-cell stencil of `conftest`), in float64, with blocks of a few rows so that the boundary
+rules fall inside, across and at the ends of blocks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import ghost_defined, ghost_gradient
+
+import heightrecon as hr
+from heightrecon import _solution
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+
+def _by_hand(height, normals, disc):
+    """``(rms(D h − g) over the equations, mean|p|/σx + mean|q|/σy)`` with numpy."""
+    n = np.asarray(normals, np.float64)
+    sign = disc.normal_sign  # Eq 4, 6: p = s σ dx h
+    p, q = sign * n[..., 0] / n[..., 2], sign * n[..., 1] / n[..., 2]
+    fitted_p, fitted_q = ghost_gradient(height, disc.scheme, disc.boundary, disc.scale, disc.y_axis, fill=False)
+    rows_n, cols_n = height.shape[-2:]
+    valid_p = np.broadcast_to(ghost_defined(cols_n, disc.scheme, disc.boundary)[None, :], (rows_n, cols_n))
+    valid_q = ghost_defined(rows_n, disc.scheme, disc.boundary)
+    if disc.y_axis == "up":
+        valid_q = valid_q[::-1]
+    valid_q = np.broadcast_to(valid_q[:, None], (rows_n, cols_n))
+    squares = np.sum(np.where(valid_p, fitted_p - p, 0) ** 2, axis=(-2, -1)) + np.sum(
+        np.where(valid_q, fitted_q - q, 0) ** 2, axis=(-2, -1)
+    )
+    residual = np.sqrt(squares / (valid_p.sum() + valid_q.sum()))
+    sx, sy = disc.scale
+    limit = np.sum(np.where(valid_p, np.abs(p), 0), axis=(-2, -1)) / (sx * valid_p.sum()) + np.sum(
+        np.where(valid_q, np.abs(q), 0), axis=(-2, -1)
+    ) / (sy * valid_q.sum())
+    return residual, limit
+
+
+@pytest.mark.parametrize("codes", [False, True], ids=["normals", "codes"])
+@pytest.mark.parametrize("y_axis", ["down", "up"])
+@pytest.mark.parametrize("boundary", ["wrap", "extrapolate", "duplicate", "free"])
+@pytest.mark.parametrize("scheme", ["one-sided", "centred"])
+def test_block_sums_match_the_sums_by_hand(monkeypatch, scheme, boundary, y_axis, codes):
+    monkeypatch.setattr(_solution, "BLOCK_PIXELS", 3 * 10)  # blocks of 3 rows: the last one partial
+    rng = np.random.default_rng(1)
+    disc = hr.Discretization(scheme, boundary, (2.0, 3.0), y_axis=y_axis)
+    shape = (14, 10)
+    normals = hr.normals_from_slopes(*rng.normal(size=(2, *shape)) * 0.3, disc)  # no height fits them
+    maps = np.asarray(hr.encode(normals)) if codes else np.asarray(normals)
+    result = hr.reconstruct(maps, disc)
+    read = np.asarray(hr.decode(maps)) if codes else maps
+    assert result.height.ndim == 2
+    residual, limit = _by_hand(np.asarray(result.height), read, disc)
+    np.testing.assert_allclose(np.asarray(result.gradient_residual), residual, rtol=1e-10, atol=1e-14)
+    assert float(result.gradient_residual) > 0.1  # a residual worth comparing
+    if hr.null_space(disc, shape).dimension > 1:  # else there is no checkerboard to limit
+        np.testing.assert_allclose(np.asarray(result.checkerboard_limit), limit, rtol=1e-10)
+    else:
+        np.testing.assert_array_equal(np.asarray(result.checkerboard_limit), 0)
+
+
+def test_block_sums_of_a_stack_are_each_map_s(monkeypatch):
+    monkeypatch.setattr(_solution, "BLOCK_PIXELS", 4 * 9)
+    rng = np.random.default_rng(2)
+    disc = hr.Discretization("centred", "wrap", 2.0)
+    normals = np.asarray(hr.normals_from_slopes(*rng.normal(size=(2, 3, 10, 9)) * 0.3, disc))
+    stack = hr.reconstruct(normals, disc)
+    for k in range(3):
+        residual, limit = _by_hand(np.asarray(stack.height[k]), normals[k], disc)
+        np.testing.assert_allclose(float(stack.gradient_residual[k]), residual, rtol=1e-10)
+        np.testing.assert_allclose(float(stack.checkerboard_limit[k]), limit, rtol=1e-10)
