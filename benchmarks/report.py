@@ -379,6 +379,18 @@ def speed_tables(speed: dict) -> dict[str, str]:
             )
         )
 
+    device_rows = [r for r in speed.get("devices", []) if "per_second" in r]
+    if device_rows:
+        tables["speed-devices"] = (
+            "A stack of 8 maps (8-bit codes, the seed's rule, FFT) reconstructed in one eager call, "
+            "split over devices by `shard_batch`, in a process with 4 host devices "
+            "(`--xla_force_host_platform_device_count=4`). On a CPU the host devices share its cores.\n\n"
+            + _markdown(
+                ["size", "devices", "maps per second"],
+                [[f"{r['size']}²", n, f"{rate:.1f}"] for r in device_rows for n, rate in r["per_second"].items()],
+            )
+        )
+
     sizes = sorted({r["size"] for r in speed["sizes"] if "seconds" in r})
     methods = list(dict.fromkeys(r["method"] for r in speed["sizes"]))
     body = []

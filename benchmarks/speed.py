@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import resource
 import subprocess
 import sys
@@ -330,8 +331,8 @@ def fitted_exponent(points: list[tuple[int, float]], count: int = 3) -> float:
     return float(np.polyfit(n, t, 1)[0])
 
 
-def _child(argv: list[str], timeout: float) -> dict:
-    out = subprocess.run([sys.executable, __file__, *argv], capture_output=True, text=True, timeout=timeout)
+def _child(argv: list[str], timeout: float, env: dict | None = None) -> dict:
+    out = subprocess.run([sys.executable, __file__, *argv], capture_output=True, text=True, timeout=timeout, env=env)
     if out.returncode != 0:
         return {"status": "failed", "note": (out.stderr.strip().splitlines() or ["?"])[-1][:200]}
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -408,6 +409,30 @@ def _memory_child(size: int, kind: str) -> dict:
     return {**result, "warm_above": _peak_rss() - before, "status": "ok"}
 
 
+def devices(plan: Plan, echo) -> list[dict]:
+    """Maps per second for a stack of 8 maps on 1 and on 4 devices (`shard_batch`), in a fresh
+    process with 4 host devices (``--xla_force_host_platform_device_count=4``): on a CPU they
+    share its cores, so this measures the split's overhead more than a gain."""
+    size = plan.sizes[0]
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip()
+    result = _child(["devices", str(size)], timeout=900, env={**os.environ, "XLA_FLAGS": flags})
+    result["size"] = size
+    if "per_second" in result:
+        for count, rate in result["per_second"].items():
+            echo(f"  batch of 8 at {size}² on {count} device(s): {rate:.1f} maps/s")
+    return [result]
+
+
+def _devices_child(size: int) -> dict:
+    stack = np.stack([np.asarray(make_codes(size, SEED))] * 8)
+    rates = {}
+    for count in (1, len(jax.devices())):
+        placed = hr.shard_batch(stack, jax.devices()[:count])
+        seconds = best_time(lambda m: hr.reconstruct(m, SEED).height, placed, 3)
+        rates[str(count)] = 8 / seconds
+    return {"per_second": rates, "status": "ok"}
+
+
 def _resident() -> int:
     """This process's resident memory now, in bytes (``VmRSS``)."""
     for line in Path("/proc/self/status").read_text().splitlines():
@@ -470,6 +495,8 @@ def run(plan: Plan, echo=print) -> dict:
     result["command_line"] = command_line(plan, echo)
     echo("speed: first-call compile time")
     result["compile"] = compile_times(plan, echo)
+    echo("speed: a batch over devices")
+    result["devices"] = devices(plan, echo)
     echo("speed: peak memory")
     result["memory"] = memory(plan, echo) if available("fft", SEED) else []
     result["targets"] = TARGETS
@@ -480,6 +507,9 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "compile":
         print(json.dumps(_compile_child(argv[1], int(argv[2]))))
+        return
+    if argv and argv[0] == "devices":
+        print(json.dumps(_devices_child(int(argv[1]))))
         return
     if argv and argv[0] == "memory":
         print(json.dumps(_memory_child(int(argv[1]), argv[2])))

@@ -35,6 +35,7 @@ from ._validate import (
     check_normals,
     check_normals_shape,
     is_concrete,
+    to_device,
 )
 
 
@@ -132,6 +133,7 @@ def reconstruct(
                 "alpha channel (normals[..., :3]) or rebuild z of a two-channel map first."
             )
         check_codes(normals, codes_bits, rounding)
+        normals = to_device(normals)
         bits = codes_bits
         dtype = jnp.result_type(float)
     else:

@@ -60,7 +60,15 @@ def as_float_array(x, name: str) -> jax.Array:
             stacklevel=3,
         )
         return jnp.asarray(x, dtype=jnp.float32)
-    return jnp.asarray(x)
+    return to_device(x)
+
+
+def to_device(x) -> jax.Array:
+    """`x` as a JAX array without a copy where the device can read it in place: a NumPy array
+    goes through `jax.device_put` (on the CPU it is then shared, where ``jnp.asarray`` copies it
+    twice); the dtype is canonicalized as ``jnp.asarray`` does (float64 to float32 unless
+    ``jax_enable_x64``)."""
+    return jax.device_put(x) if isinstance(x, np.ndarray) else jnp.asarray(x)
 
 
 def _count_non_finite(values: np.ndarray) -> int:
