@@ -360,19 +360,33 @@ def speed_tables(speed: dict) -> dict[str, str]:
     if command_rows:
         target = targets.get("command-line", math.inf)
         tables["speed-command-line"] = (
-            "`heightrecon height` on an 8-bit PNG of the seed's rule, as a fresh process, against a "
-            "script that imports JAX, reads the PNG with OpenImageIO, runs one FFT pair and writes a "
-            "16-bit PNG (best of two runs each, alternating).\n\n"
+            "`heightrecon height` on an 8-bit PNG of the seed's rule (bricks), as a fresh process, "
+            "against a script that imports JAX, reads the PNG with OpenImageIO, runs one FFT pair and "
+            "writes a 16-bit PNG of a smooth field, as a height is (runs alternating). The first run "
+            "of the command starts with an empty compilation cache; the later ones (best of two) load "
+            "what it compiled. The last column is the floor as first written, which writes the 8-bit "
+            "channel back: its 256 levels compress, and write, much faster than a height's.\n\n"
             + _markdown(
-                ["size", "heightrecon height (s)", "floor script (s)", "ratio", "target", "met"],
+                [
+                    "size",
+                    "first run (s)",
+                    "later runs (s)",
+                    "floor (s)",
+                    "ratio",
+                    "target",
+                    "met",
+                    "channel-copy floor (s)",
+                ],
                 [
                     [
                         f"{r['size']}²",
+                        f"{r.get('cold_seconds', math.nan):.2f}",
                         f"{r['seconds']:.2f}",
                         f"{r['floor_seconds']:.2f}",
-                        f"{r['ratio']:.2f}",
+                        f"{r['ratio']:.2f} (first {r.get('cold_ratio', math.nan):.2f})",
                         f"≤ {target:g}",
                         "yes" if r["ratio"] <= target else "no",
+                        f"{r.get('copy_floor_seconds', math.nan):.2f}",
                     ]
                     for r in command_rows
                 ],

@@ -92,8 +92,23 @@ PLANS = {
 }
 
 #: The floor of `heightrecon height`: a script that imports JAX, reads the PNG with OpenImageIO,
-#: runs one FFT pair on a channel and writes a 16-bit PNG.
+#: runs one FFT pair on a channel and writes a 16-bit PNG. The pair divides by a Poisson-like
+#: symbol, so that what it writes is a smooth field like a height, whose PNG costs what a height's
+#: does (a copy of the 8-bit channel compresses, and writes, several times faster).
 FLOOR = """
+import sys, numpy as np, jax, jax.numpy as jnp, OpenImageIO as oiio
+source = oiio.ImageInput.open(sys.argv[1]); pixels = source.read_image(format="uint8"); source.close()
+x = jnp.asarray(pixels[..., 0], jnp.float32)
+k2 = jnp.fft.fftfreq(x.shape[0])[:, None] ** 2 + jnp.fft.rfftfreq(x.shape[1])[None, :] ** 2
+h = np.asarray(jax.jit(lambda x: jnp.fft.irfft2(jnp.fft.rfft2(x) / (1e-4 + k2), s=x.shape))(x))
+codes = np.round((h - h.min()) / (np.ptp(h) or 1) * 65535).astype(np.uint16)
+out = oiio.ImageOutput.create(sys.argv[2])
+out.open(sys.argv[2], oiio.ImageSpec(codes.shape[1], codes.shape[0], 1, "uint16")); out.write_image(codes); out.close()
+"""
+
+#: The floor as first written: the pair returns the channel itself, whose 256 levels compress, and
+#: write, several times faster than a height's 16 bits.
+FLOOR_COPY = """
 import sys, numpy as np, jax, jax.numpy as jnp, OpenImageIO as oiio
 source = oiio.ImageInput.open(sys.argv[1]); pixels = source.read_image(format="uint8"); source.close()
 x = jnp.asarray(pixels[..., 0], jnp.float32)
@@ -104,9 +119,19 @@ out.open(sys.argv[2], oiio.ImageSpec(codes.shape[1], codes.shape[0], 1, "uint16"
 """
 
 
+def command_map(size: int) -> np.ndarray:
+    """An 8-bit map of the seed's rule with detail at every size (bricks of 32 × 128 pixels), so
+    that the command line identifies its rule as a user's map would let it."""
+    height = np.asarray(hr.surfaces.bricks((size, size), rows=size // 32, columns=size // 128), np.float32)
+    seed = hr.conventions.as_convention("seed")
+    return np.asarray(hr.encode(seed.axes_to_channels(np.asarray(hr.normals_from_height(height, SEED)))))
+
+
 def command_line(plan: Plan, echo, rounds: int = 2) -> list[dict]:
-    """`heightrecon height` on an 8-bit PNG of the seed's rule, as a fresh process, against the
-    `FLOOR` script on the same file: the best of `rounds` runs of each, alternating."""
+    """`heightrecon height` on an 8-bit PNG (`command_map`) as a fresh process, against the `FLOOR`
+    script on the same file, alternating. The command's first run starts with an empty
+    compilation cache (``HEIGHTRECON_CACHE_DIR``, a temporary folder); the later ones load what it
+    compiled, as a user's later runs do. The floor's time is its best of `rounds`."""
     import tempfile
 
     from heightrecon import io
@@ -116,22 +141,35 @@ def command_line(plan: Plan, echo, rounds: int = 2) -> list[dict]:
     for size in plan.command_sizes:
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "map.png"
-            io.write_image(path, np.asarray(make_codes(size, SEED)))
-            best = {"command": math.inf, "floor": math.inf}
-            for k in range(rounds):
+            io.write_image(path, command_map(size))
+            env = {**os.environ, "HEIGHTRECON_CACHE_DIR": str(Path(folder) / "cache")}
+            env.pop("JAX_COMPILATION_CACHE_DIR", None)
+            times: dict[str, list[float]] = {"command": [], "floor": [], "copy": []}
+            for k in range(rounds + 1):
                 for label, argv in (
                     ("command", [*command, str(path), "-o", str(Path(folder) / f"h{k}.png")]),
                     ("floor", [sys.executable, "-c", FLOOR, str(path), str(Path(folder) / f"f{k}.png")]),
+                    ("copy", [sys.executable, "-c", FLOOR_COPY, str(path), str(Path(folder) / f"c{k}.png")]),
                 ):
+                    if label != "command" and k == rounds:
+                        continue
                     start = time.perf_counter()
-                    subprocess.run(argv, check=True, capture_output=True)
-                    best[label] = min(best[label], time.perf_counter() - start)
-        row = {"size": size, "seconds": best["command"], "floor_seconds": best["floor"]}
+                    subprocess.run(argv, check=True, capture_output=True, env=env)
+                    times[label].append(time.perf_counter() - start)
+        row = {
+            "size": size,
+            "cold_seconds": times["command"][0],
+            "seconds": min(times["command"][1:]),
+            "floor_seconds": min(times["floor"]),
+            "copy_floor_seconds": min(times["copy"]),
+        }
         row["ratio"] = row["seconds"] / row["floor_seconds"]
+        row["cold_ratio"] = row["cold_seconds"] / row["floor_seconds"]
         rows.append(row)
         echo(
-            f"  heightrecon height {size:>5}²  {row['seconds']:.2f} s"
-            f" = {row['ratio']:.2f} × floor ({best['floor']:.2f} s)"
+            f"  heightrecon height {size:>5}²  {row['seconds']:.2f} s = {row['ratio']:.2f} × floor "
+            f"({row['floor_seconds']:.2f} s); first run {row['cold_seconds']:.2f} s = {row['cold_ratio']:.2f} ×; "
+            f"channel-copy floor {row['copy_floor_seconds']:.2f} s"
         )
     return rows
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Generic, Literal, TypeVar, cast, get_args
@@ -387,7 +388,12 @@ def decide_convention(reading: MapReading, request: Request = Request()) -> Sett
 def identify_map(nm: NormalMap, scale, x_sign: int = 1) -> Identification:
     """`identify` on a decoded map, with the rounding it was decoded with (and the confidence of
     that rounding where it was identified from the codes)."""
-    found = identify(nm.normals, scale=scale, x_sign=x_sign, valid=nm.valid)
+    # The codes where their rounding was identified from them as `identify` identifies it (the same
+    # subsample): it decodes only what it reads. Otherwise the normals decoded by the map's rounding.
+    if nm.codes is not None and nm.rounding_confidence is not None and nm.rounding_confidence >= CONFIDENT:
+        found = identify(nm.codes, bits=nm.bits, scale=scale, x_sign=x_sign, valid=nm.valid)
+    else:
+        found = identify(nm.normals, scale=scale, x_sign=x_sign, valid=nm.valid)
     if nm.rounding is None:
         return found
     confidence = dict(found.confidence)
@@ -475,7 +481,7 @@ def reconstruct_map(
     from ._reconstruct import reconstruct
 
     path = reading.path
-    normals, valid = reading.normal_map.arranged(settings.decided_convention.value)
+    normals, valid = reading.normal_map.arranged_for_solve(settings.decided_convention.value)
     unusable = int(np.count_nonzero(~valid))
     if unusable == valid.size:
         raise ValueError(
@@ -489,6 +495,7 @@ def reconstruct_map(
             method=method,
             mask=valid if unusable else None,
             bits=reading.normal_map.bits,
+            rounding=cast(Rounding, reading.normal_map.rounding or "truncate"),
             boundary_heights=boundary_height,
         )
     converged = bool(np.all(np.asarray(result.converged)))
@@ -788,7 +795,12 @@ class NormalMap:
     """A normal map as read: decoded vectors in the file's channel order, and what was found.
 
     - `normals`: float64 ``(H, W, 3)`` in ``[-1, 1]``, channels as stored (for two-channel maps the
-      two stored channels then the rebuilt z). No convention is applied yet: see `arranged`.
+      two stored channels then the rebuilt z). No convention is applied yet: see `arranged`. For
+      a three-channel map of integer codes it is decoded from `codes` on first use only: the
+      command line hands the codes to `reconstruct`, which decodes them inside the solve.
+    - `codes`: the three stored channels of an integer map (a view of the pixels), else `None`.
+    - `decoded`: the normals decoded when the map was read (float maps, two-channel layouts), else
+      `None`.
     - `valid`: ``(H, W)`` pixels that can be used: finite, inside the mask if one was given, and
       opaque if alpha was used as a mask.
     - `bits`: 8 or 16 for integer codes, `None` for float maps.
@@ -806,7 +818,7 @@ class NormalMap:
       positive); `False` for a colour texture or a map read with the wrong layout or range.
     """
 
-    normals: np.ndarray
+    decoded: np.ndarray | None
     valid: np.ndarray
     bits: int | None
     layout: str
@@ -820,10 +832,18 @@ class NormalMap:
     notes: tuple[str, ...]
     plausible: bool = True
     path: Path | None = None
+    codes: np.ndarray | None = None
+
+    @functools.cached_property
+    def normals(self) -> np.ndarray:
+        if self.decoded is not None:
+            return self.decoded
+        assert self.codes is not None
+        return _decode_channels(self.codes, "codes", cast("Rounding | None", self.rounding))
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.normals.shape[:2]
+        return self.valid.shape
 
     def arranged(self, convention) -> tuple[np.ndarray, np.ndarray]:
         """Normals with `convention`'s channel order undone, and the pixels that are usable.
@@ -838,6 +858,24 @@ class NormalMap:
         if not valid.all():
             n = np.where(valid[..., None], n, np.array([0.0, 0.0, 1.0]))
         return n, valid
+
+    def arranged_for_solve(self, convention) -> tuple[np.ndarray, np.ndarray]:
+        """`arranged`, but the codes themselves (channels reordered, none decoded) where the map is
+        integer codes and `convention` keeps z's sign: `reconstruct` then decodes them where it
+        reads them, with `rounding`. Pixels whose z code decodes to ``z <= 0`` are not `valid`."""
+        conv = as_convention(convention)
+        if self.codes is None or self.rounding is None or conv.signs[conv.axes.index(2)] != 1:
+            return self.arranged(conv)
+        order = [conv.axes.index(axis) for axis in range(3)]  # the stored channel of x, y, z
+        codes = self.codes[..., order]
+        from ._encoding import decode
+
+        levels = np.arange(2 ** (self.bits or 8), dtype=self.codes.dtype)
+        decoded = np.asarray(
+            decode(np.stack([levels] * 3, -1), bits=self.bits or 8, rounding=cast(Rounding, self.rounding))
+        )
+        facing_code = decoded[:, 2] > 0
+        return codes, self.valid & facing_code[codes[..., 2]]
 
 
 #: Fewest pixels the statistics of `normal_map_from_pixels` read, where the map has that many.
@@ -1103,19 +1141,26 @@ def normal_map_from_pixels(
     if detected and layout == "ag" and alpha == "mask":
         raise ValueError(f"{name}: alpha holds x in the 'ag' (DXT5nm) layout, so it cannot be a mask.")
 
+    codes = None
     if layout == "rgb":
-        normals = _decode_channels(stored[..., :3], stored_range, rounding)
-        plausible = _plausible(normals[sampled])
+        if stored_range == "codes" and pixels.dtype.kind in "iu":
+            codes, normals = stored[..., :3], None  # decoded where they are read (`NormalMap.normals`)
+            sampled_normals = decoded((0, 1, 2))
+        else:
+            normals = _decode_channels(stored[..., :3], stored_range, rounding)
+            sampled_normals = normals[sampled]
+        plausible = _plausible(sampled_normals)
         if not plausible:
-            notes.append(_not_unit_note(normals[sampled], channels, bits))
+            notes.append(_not_unit_note(sampled_normals, channels, bits))
     else:
         xy = _decode_channels(stored[..., [0, 1] if layout == "rg" else [3, 1]], stored_range, rounding)
         normals, clamped = _rebuild_z(xy)
+        sampled_normals = normals[sampled]
         clipped = int(np.count_nonzero(clamped & inside))
         plausible = True
         if clipped:
             notes.append(f"{clipped} pixel(s) with x² + y² ≥ 1: z clamped to {Z_MIN:g}")
-    if not finite.all():
+    if not finite.all() and normals is not None:
         normals = np.where(finite[..., None], normals, np.nan)
     if channels == 4 and alpha == "ignore" and layout != "ag":
         notes.append(
@@ -1126,7 +1171,7 @@ def normal_map_from_pixels(
     srgb = None
     tags = tuple(c for c in info.get("png:colour_chunks", ()) if c in ("sRGB", "iCCP", "gAMA=1/2.2"))
     if stored_range in ("codes", "unit"):
-        if _srgb_check(sample, bits, layout, normals[sampled], tags, name):
+        if _srgb_check(sample, bits, layout, sampled_normals, tags, name):
             srgb = "looks"
             if not plausible:  # a normal map after all, only wrongly encoded
                 plausible = True
@@ -1138,7 +1183,8 @@ def normal_map_from_pixels(
                 "(neutral ≈ 128): read as linear data"
             )
     return NormalMap(
-        normals=normals,
+        decoded=normals,
+        codes=codes,
         valid=inside,
         bits=bits,
         layout=layout,

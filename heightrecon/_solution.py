@@ -109,17 +109,26 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
     if null_count == region_count:
         zero = jnp.zeros(h.shape[:-2], h.dtype)
         return zero, zero
-    sizes = np.bincount(null_labels[null_labels >= 0], minlength=null_count)
-    # Each null-space component lies in one region: any of its pixels names it.
-    region_of = np.zeros(null_count, int)
-    counted = null_labels >= 0
-    region_of[null_labels[counted]] = region_labels[counted]
-    region_sizes = np.bincount(region_of, weights=sizes, minlength=region_count)
+    sizes, region_of, region_sizes = _component_regions(mask, null_labels, null_count, region_labels, region_count)
     sums = component_sums(h, null_labels, null_count)
     region_sums = jnp.zeros((*h.shape[:-2], region_count), h.dtype).at[..., region_of].add(sums)
     offsets = sums / sizes - (region_sums / region_sizes)[..., region_of]
     energy = jnp.sum(jnp.asarray(sizes, h.dtype) * offsets**2, axis=-1) / int(sizes.sum())
     return jnp.sqrt(energy), _slope_steps(problem, mask).astype(h.dtype)
+
+
+def _component_regions(mask, null_labels: np.ndarray, null_count: int, region_labels: np.ndarray, region_count: int):
+    """The size of each null-space component, the region it lies in and each region's size. Without
+    a mask every pixel is in a component and there is one region: one count over the labels."""
+    if mask is None:
+        sizes = np.bincount(null_labels.ravel(), minlength=null_count)
+        return sizes, np.zeros(null_count, int), np.asarray([sizes.sum()], np.float64)
+    counted = null_labels >= 0
+    sizes = np.bincount(null_labels[counted], minlength=null_count)
+    # Each null-space component lies in one region: any of its pixels names it.
+    region_of = np.zeros(null_count, int)
+    region_of[null_labels[counted]] = region_labels[counted]
+    return sizes, region_of, np.bincount(region_of, weights=sizes, minlength=region_count)
 
 
 def _slope_steps(problem: Problem, mask) -> jax.Array:

@@ -839,11 +839,37 @@ def _silence_stdout() -> None:
     os.close(devnull)
 
 
+#: Where the command line keeps the programs it compiled, so that a later run loads them instead of
+#: compiling again; ``off`` turns the cache off.
+CACHE_VARIABLE = "HEIGHTRECON_CACHE_DIR"
+
+
+def _use_compilation_cache() -> None:
+    """Point JAX's persistent compilation cache at ``$HEIGHTRECON_CACHE_DIR`` (default
+    ``$XDG_CACHE_HOME/heightrecon/jax``, else ``~/.cache/heightrecon/jax``) for this process.
+
+    JAX reads the setting when it is imported, so this applies to a command line that has not
+    imported it yet (its own process), not to `main` called from a program that has. A cache that
+    cannot be written is skipped by JAX; the run does not depend on it."""
+    if "jax" in sys.modules or "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return
+    folder = os.environ.get(CACHE_VARIABLE)
+    if folder == "off":
+        return
+    if not folder:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        folder = os.path.join(base, "heightrecon", "jax")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+    # Programs that compile in under a tenth of a second are not worth a file each.
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+
+
 def _run(argv) -> int:
     try:
         args = build_parser().parse_args(argv)
     except _UsageError as error:
         return _fail(error)
+    _use_compilation_cache()
     debug = getattr(args, "debug", False)
     try:
         with warnings.catch_warnings():

@@ -57,6 +57,9 @@ def _start_backend_with_fast_compilation() -> None:
 
 
 def pytest_configure(config):
+    # Command lines the tests start keep no compiled programs in the user's cache folder; the test
+    # of that cache names its own folder.
+    os.environ.setdefault("HEIGHTRECON_CACHE_DIR", "off")
     _share_compilation_cache(config)
     _start_backend_with_fast_compilation()
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -639,3 +640,23 @@ def test_height_with_a_boundary_height(tmp_path, capsys):
     assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "w.npy"), *wrap]) == 2
     assert "boundary_heights needs a boundary" in _one_error_line(capsys.readouterr().err)
     assert not (tmp_path / "w.npy").exists()
+
+
+def test_a_later_run_loads_the_compiled_programs(tmp_path):
+    """The command line keeps what it compiled in ``$HEIGHTRECON_CACHE_DIR``: a second run reads
+    the programs back, compiles nothing new and writes the same bytes."""
+    _raw_map(tmp_path / "n.png")
+    cache = tmp_path / "cache"
+    outputs = []
+    for k, folder in enumerate([str(cache), str(cache)]):
+        out = tmp_path / f"h{k}.png"
+        argv = [sys.executable, "-m", "heightrecon.cli", "height", str(tmp_path / "n.png"), "-o", str(out)]
+        env = {**os.environ, "HEIGHTRECON_CACHE_DIR": folder, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+        env.pop("JAX_COMPILATION_CACHE_DIR", None)
+        subprocess.run([*argv, "--scale", "4"], check=True, capture_output=True, env=env)
+        outputs.append(out.read_bytes())
+        if k == 0:
+            stored = sorted(p.name for p in cache.iterdir())
+            assert stored, "nothing was cached"
+    assert sorted(p.name for p in cache.iterdir()) == stored  # the second run compiled nothing new
+    assert outputs[0] == outputs[1]

@@ -606,3 +606,23 @@ def test_library_messages_name_its_keywords():
     assert "rounding 'round'" not in " ".join(flat.notes)  # given: no note
     with pytest.raises(ValueError, match=r"pass alpha='ignore'"):
         io.normal_map_from_pixels(np.zeros((4, 4, 4), np.uint8), alpha="mask")
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_codes_are_kept_as_codes_and_decoded_on_first_use(bits):
+    """An integer three-channel map keeps its codes (a view of the pixels, none decoded); its
+    normals are decoded when first read; `arranged_for_solve` hands the codes, reordered, to the
+    solve, with the same usable pixels as `arranged` (z <= 0 left out)."""
+    codes = np.array(hr.encode(_normals(), bits=bits))
+    codes[2:4, 3:6] = 0  # black background: z = -1
+    nm = io.normal_map_from_pixels(codes)
+    assert nm.decoded is None and nm.codes is not None and np.shares_memory(nm.codes, codes)
+    np.testing.assert_array_equal(nm.normals, np.asarray(hr.decode(codes, rounding=nm.rounding), np.float64))
+    conv = as_convention("y-x+z+")
+    arranged, valid = nm.arranged_for_solve(conv)
+    floats, float_valid = nm.arranged(conv)
+    assert arranged.dtype == codes.dtype
+    np.testing.assert_array_equal(valid, float_valid)
+    np.testing.assert_array_equal(np.asarray(hr.decode(arranged, rounding=nm.rounding))[valid], floats[valid])
+    flipped, flipped_valid = nm.arranged_for_solve(as_convention("x+y+z-"))  # z negated: decoded floats
+    assert flipped.dtype == np.float64 and not flipped_valid[0, 0]
