@@ -10,6 +10,7 @@ from io import StringIO
 
 import numpy as np
 import pytest
+from conftest import FAST_COMPILE_FLAGS
 
 import heightrecon as hr
 from heightrecon import io
@@ -652,6 +653,7 @@ def test_a_later_run_loads_the_compiled_programs(tmp_path):
         out = tmp_path / f"h{k}.png"
         argv = [sys.executable, "-m", "heightrecon.cli", "height", str(tmp_path / "n.png"), "-o", str(out)]
         env = {**os.environ, "HEIGHTRECON_CACHE_DIR": folder, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+        env["XLA_FLAGS"] = FAST_COMPILE_FLAGS  # the two runs compile alike; the test is of the cache
         env.pop("JAX_COMPILATION_CACHE_DIR", None)
         subprocess.run([*argv, "--scale", "4"], check=True, capture_output=True, env=env)
         outputs.append(out.read_bytes())

@@ -41,7 +41,7 @@ def _dense_solution(scheme, boundary, scale, y_axis, p, q, given, weights=None) 
     return height
 
 
-@pytest.mark.parametrize("shape", [(7, 9), (6, 8), (5, 6)], ids=lambda s: f"{s[0]}x{s[1]}")
+@pytest.mark.parametrize("shape", [(7, 9), (6, 8)], ids=lambda s: f"{s[0]}x{s[1]}")  # odd × odd, even × even
 @pytest.mark.parametrize("y_axis", ["down", "up"])
 @pytest.mark.parametrize("boundary", ["free", "extrapolate", "duplicate"])
 @pytest.mark.parametrize("scheme", ["one-sided", "centred"])

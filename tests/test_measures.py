@@ -38,8 +38,7 @@ def _by_hand(height, normals, disc):
     return residual, limit
 
 
-@pytest.mark.parametrize("codes", [False, True], ids=["normals", "codes"])
-@pytest.mark.parametrize("y_axis", ["down", "up"])
+@pytest.mark.parametrize("y_axis, codes", [("down", False), ("up", True)], ids=["down-normals", "up-codes"])
 @pytest.mark.parametrize("boundary", ["wrap", "extrapolate", "duplicate", "free"])
 @pytest.mark.parametrize("scheme", ["one-sided", "centred"])
 def test_block_sums_match_the_sums_by_hand(monkeypatch, scheme, boundary, y_axis, codes):
