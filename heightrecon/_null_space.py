@@ -73,6 +73,14 @@ def separable_labels(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None
     return rows, columns
 
 
+def _period(labels: np.ndarray) -> int | None:
+    """``a`` if `labels` along an axis are ``i mod a`` with ``a`` dividing its length, else `None`."""
+    period = int(labels.max()) + 1
+    if labels.size % period or not np.array_equal(labels, np.arange(labels.size) % period):
+        return None
+    return period
+
+
 def _one_hot(labels: np.ndarray, dtype) -> jax.Array:
     return jnp.asarray(labels[:, None] == np.arange(int(labels.max()) + 1)[None, :], dtype)
 
@@ -86,6 +94,11 @@ def component_sums(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     pixels = (-2, -1)
     separable = separable_labels(labels) if count > 1 else None
     if separable is not None:
+        a, b = (_period(axis) for axis in separable)
+        if a is not None and b is not None:  # labels i mod a, j mod b (the centred parity classes)
+            height, width = h.shape[-2:]
+            blocks = h.reshape((*h.shape[:-2], height // a, a, width // b, b))
+            return jnp.sum(blocks, axis=(-4, -2)).reshape((*h.shape[:-2], count))
         rows, columns = (_one_hot(axis, h.dtype) for axis in separable)
         sums = jnp.einsum("...hw,wb,ha->...ab", h, columns, rows)
         return sums.reshape((*h.shape[:-2], count))

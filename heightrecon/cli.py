@@ -22,6 +22,7 @@ import contextlib
 import os
 import re
 import sys
+import time
 import traceback
 import warnings
 from pathlib import Path
@@ -279,13 +280,16 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
     io.check_readable(map_path)
     output = _check_output(output, [map_path, *_mask_inputs(args), *inputs], args.overwrite)
     request = _request(args, maker)
+    clock = _StageClock()
     reading = _normal_map.read_map(map_path, request)
+    clock.mark("read")
     nm = reading.normal_map
     encoding = f"{nm.bits}-bit codes" if nm.bits else f"{nm.dtype} {nm.value_range}"
     echo(f"read {map_path}: {_size(reading.pixel_shape)} {reading.dtype}, {encoding}, layout {nm.layout}")
     for note in nm.notes:
         echo(f"  {_in_flags(note)}")
     settings = _normal_map.decide_convention(reading, request)
+    clock.mark("settings")
     if settings.identification is not None and maker is None:
         echo(f"  identified: {settings.identification.describe()}")
     if settings.detection is not None:
@@ -297,6 +301,7 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
         f"scale {_source(settings.scale)})"
     )
     solved = _normal_map.reconstruct_map(reading, settings, args.method, boundary_height=args.boundary_height)
+    clock.mark("solve")
     result = solved.result
     if solved.unusable:
         echo(
@@ -317,6 +322,7 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
     written, filled = _normal_map.write_reconstruction(
         solved, output, normalize=args.normalize, bits=args.bits, overwrite=args.overwrite
     )
+    clock.mark("write")
     if filled:
         echo(
             f"  {filled} pixel(s) of unknown height written as the lowest height (a PNG has no "
@@ -329,12 +335,31 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
         )
     else:
         echo(f"wrote {written.path}: {written.source}")
+    if getattr(args, "verbose", False):
+        echo(f"  seconds: {clock.describe()}")
     return {
         "convention": conv.value,
         "method": result.method,
         "converged": solved.converged,
         "gradient_residual": solved.gradient_residual,
     }
+
+
+class _StageClock:
+    """The wall-clock seconds of each stage of one map, for ``--verbose``."""
+
+    def __init__(self):
+        self._last = time.perf_counter()
+        self.stages: list[tuple[str, float]] = []
+
+    def mark(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.stages.append((stage, now - self._last))
+        self._last = now
+
+    def describe(self) -> str:
+        total = sum(seconds for _, seconds in self.stages)
+        return ", ".join(f"{stage} {seconds:.2f}" for stage, seconds in self.stages) + f" (total {total:.2f})"
 
 
 def _source(setting) -> str:
@@ -738,6 +763,9 @@ def build_parser() -> argparse.ArgumentParser:
         "solver status and the residuals.",
         ("map", "normal map (.png, .tif, .exr, .npy)"),
         "height image to write",
+    )
+    height.add_argument(
+        "-v", "--verbose", action="store_true", help="print the seconds each stage took (read, settings, solve, write)"
     )
     _add_height_options(height)
 

@@ -662,3 +662,12 @@ def test_a_later_run_loads_the_compiled_programs(tmp_path):
             assert stored, "nothing was cached"
     assert sorted(p.name for p in cache.iterdir()) == stored  # the second run compiled nothing new
     assert outputs[0] == outputs[1]
+
+
+def test_verbose_height_prints_the_time_of_each_stage(tmp_path, capsys):
+    _raw_map(tmp_path / "n.png")
+    assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.npy"), "--scale", "4", "--verbose"]) == 0
+    line = next(line for line in capsys.readouterr().out.splitlines() if "seconds:" in line)
+    assert re.fullmatch(
+        r"  seconds: read [\d.]+, settings [\d.]+, solve [\d.]+, write [\d.]+ \(total [\d.]+\)", line
+    ), line
