@@ -149,11 +149,15 @@ print(hashlib.sha256(np.asarray(result.height).tobytes()).hexdigest(), int(resul
 def test_identical_runs_give_identical_bytes():
     """Same input, same machine: same heights and the same iteration count in two processes (a
     rounding residue divided by a 16-bit map's weight once made them differ)."""
+    import os
     import subprocess
     import sys
 
+    from conftest import FAST_COMPILE_FLAGS
+
+    env = {**os.environ, "XLA_FLAGS": FAST_COMPILE_FLAGS}  # both processes compile alike
     runs = [
-        subprocess.run([sys.executable, "-c", _RUN_TWICE], capture_output=True, text=True, check=True).stdout
+        subprocess.run([sys.executable, "-c", _RUN_TWICE], capture_output=True, text=True, check=True, env=env).stdout
         for _ in range(2)
     ]
     assert runs[0] == runs[1] and runs[0].strip()
