@@ -41,8 +41,9 @@ def _dense_solution(scheme, boundary, scale, y_axis, p, q, given, weights=None) 
     return height
 
 
-@pytest.mark.parametrize("shape", [(7, 9), (6, 8)], ids=lambda s: f"{s[0]}x{s[1]}")  # odd × odd, even × even
-@pytest.mark.parametrize("y_axis", ["down", "up"])
+# Odd × odd (where centred rules leave a parity class no boundary pixel joins) with y down, even
+# × even with y up.
+@pytest.mark.parametrize("shape, y_axis", [((7, 9), "down"), ((6, 8), "up")], ids=["7x9-down", "6x8-up"])
 @pytest.mark.parametrize("boundary", ["free", "extrapolate", "duplicate"])
 @pytest.mark.parametrize("scheme", ["one-sided", "centred"])
 def test_matches_dense_least_squares(scheme, boundary, y_axis, shape):

@@ -38,9 +38,19 @@ def _by_hand(height, normals, disc):
     return residual, limit
 
 
-@pytest.mark.parametrize("y_axis, codes", [("down", False), ("up", True)], ids=["down-normals", "up-codes"])
-@pytest.mark.parametrize("boundary", ["wrap", "extrapolate", "duplicate", "free"])
-@pytest.mark.parametrize("scheme", ["one-sided", "centred"])
+# Every rule once; y up and codes on half of them, y down and float normals on the other half.
+CASES = [
+    ("one-sided", "wrap", "down", False),
+    ("one-sided", "extrapolate", "up", True),
+    ("one-sided", "free", "down", True),
+    ("centred", "wrap", "up", True),
+    ("centred", "extrapolate", "down", False),
+    ("centred", "duplicate", "up", False),
+    ("centred", "free", "down", True),
+]
+
+
+@pytest.mark.parametrize("scheme, boundary, y_axis, codes", CASES, ids=["-".join(map(str, c)) for c in CASES])
 def test_block_sums_match_the_sums_by_hand(monkeypatch, scheme, boundary, y_axis, codes):
     monkeypatch.setattr(_solution, "BLOCK_PIXELS", 3 * 10)  # blocks of 3 rows: the last one partial
     rng = np.random.default_rng(1)

@@ -274,6 +274,11 @@ def _weighted_vjp(primals, cotangent, disc):
     return jax.vjp(lambda *args: _weighted(*args, disc), *primals)[1](cotangent)
 
 
+@functools.partial(jax.jit, static_argnums=(2,))
+def _divergence_with(p, q, disc, weights):
+    return hr.divergence(p, q, disc, weights=weights)
+
+
 @pytest.mark.parametrize("scheme, boundary, y_axis", CASES)
 def test_weighted_divergence_matches_dense_matrix(scheme, boundary, y_axis):
     """``divergence(p, q, weights=(wp, wq))`` is ``Dᵀ (wp p, wq q)`` of the reference matrix, with
@@ -289,7 +294,7 @@ def test_weighted_divergence_matches_dense_matrix(scheme, boundary, y_axis):
 
         for weights in ((wp, wq), (wp, None), (None, wq)):
             ones = [np.ones(shape) if w is None else np.asarray(w) for w in weights]
-            got = hr.divergence(p, q, disc, weights=weights)
+            got = _divergence_with(p, q, disc, weights)
             np.testing.assert_allclose(got, transpose_of(ones[0] * p, ones[1] * q), rtol=0, atol=1e-12)
 
         _, tangent = _weighted_jvp((p, q, wp, wq), (dp, dq, dwp, dwq), disc)
