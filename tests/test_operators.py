@@ -199,34 +199,40 @@ def test_right_hand_side_from_normals_matches_dense_transpose(scheme, boundary, 
             np.testing.assert_allclose(rhs[k].ravel(), expected, rtol=0, atol=1e-12)
 
 
+@functools.partial(jax.jit, static_argnums=(2,))
+def _divergences_of_codes(truncated, rounded, disc):
+    """The right-hand side from each rounding's codes, decoded where read: one compilation."""
+    return tuple(
+        Problem.outline(
+            codes.shape,
+            jnp.float64,
+            disc,
+            quantization_step=2 / 255,
+            normals=codes,
+            decode=functools.partial(decode_codes, bits=8, rounding=rounding),
+        ).slope_divergence()
+        for codes, rounding in ((truncated, "truncate"), (rounded, "round"))
+    )
+
+
 @pytest.mark.parametrize("scheme, boundary, y_axis", CASES)
-@pytest.mark.parametrize("rounding", ["truncate", "round"])
-def test_right_hand_side_from_codes_matches_dense_transpose(scheme, boundary, y_axis, rounding):
+def test_right_hand_side_from_codes_matches_dense_transpose(scheme, boundary, y_axis):
     """From 8-bit codes, each window decoded where it is read: the reference matrix's transpose
-    applied to the slopes of the codes decoded with numpy (bin centres for truncation)."""
+    applied to the slopes of the codes decoded with numpy (bin centres for truncation), for both
+    roundings."""
     disc = hr.Discretization(scheme, boundary, SCALE, left_handed=True, y_axis=y_axis)
     rng = np.random.default_rng(13)
     for shape in shapes_for(scheme):
         normals = reference_normals(rng.standard_normal(shape), scheme, boundary, SCALE, y_axis, True)
-        if rounding == "truncate":
-            codes = np.floor(127.5 * (normals + 1))
-            decoded = np.minimum((codes + 0.5) / 127.5 - 1, 1)
-        else:
-            codes = np.round(255 * (normals + 1) / 2)
-            decoded = codes / 255 * 2 - 1
-        p_ref, q_ref = decoded[..., 0] / decoded[..., 2], decoded[..., 1] / decoded[..., 2]
-        problem = Problem.outline(
-            shape,
-            jnp.float64,
-            disc,
-            quantization_step=2 / 255,
-            normals=jnp.asarray(codes.astype(np.uint8)),
-            decode=functools.partial(decode_codes, bits=8, rounding=rounding),
-        )
-        rhs = np.asarray(jax.jit(lambda pr: pr.slope_divergence())(problem))
+        truncated = np.floor(127.5 * (normals + 1))
+        rounded = np.round(255 * (normals + 1) / 2)
+        decodings = (np.minimum((truncated + 0.5) / 127.5 - 1, 1), rounded / 255 * 2 - 1)
+        codes = (jnp.asarray(truncated.astype(np.uint8)), jnp.asarray(rounded.astype(np.uint8)))
         reference = ghost_matrix(scheme, boundary, SCALE, y_axis, shape)
-        expected = reference.T @ np.concatenate([p_ref.ravel(), q_ref.ravel()])
-        np.testing.assert_allclose(rhs.ravel(), expected, rtol=0, atol=1e-12)
+        for rhs, decoded in zip(_divergences_of_codes(*codes, disc), decodings, strict=True):
+            p_ref, q_ref = decoded[..., 0] / decoded[..., 2], decoded[..., 1] / decoded[..., 2]
+            expected = reference.T @ np.concatenate([p_ref.ravel(), q_ref.ravel()])
+            np.testing.assert_allclose(np.asarray(rhs).ravel(), expected, rtol=0, atol=1e-12)
 
 
 # Compiled whole, once per shape and rule, rather than one operation at a time.
@@ -264,19 +270,14 @@ def _weighted(a, b, u, v, disc):
     return hr.divergence(a, b, disc, weights=(u, v))
 
 
-@functools.partial(jax.jit, static_argnums=(2,))
-def _weighted_jvp(primals, tangents, disc):
-    return jax.jvp(lambda *args: _weighted(*args, disc), primals, tangents)
-
-
-@functools.partial(jax.jit, static_argnums=(2,))
-def _weighted_vjp(primals, cotangent, disc):
-    return jax.vjp(lambda *args: _weighted(*args, disc), *primals)[1](cotangent)
-
-
-@functools.partial(jax.jit, static_argnums=(2,))
-def _divergence_with(p, q, disc, weights):
-    return hr.divergence(p, q, disc, weights=weights)
+@functools.partial(jax.jit, static_argnums=(6,))
+def _weighted_forms(p, q, wp, wq, tangents, cotangent, disc):
+    """The divergence with both weights, either one, its tangent and its pullback: one
+    compilation per rule and shape gives all five."""
+    plain = tuple(hr.divergence(p, q, disc, weights=w) for w in ((wp, wq), (wp, None), (None, wq)))
+    _, tangent = jax.jvp(lambda *args: _weighted(*args, disc), (p, q, wp, wq), tangents)
+    pullback = jax.vjp(lambda *args: _weighted(*args, disc), p, q, wp, wq)[1](cotangent)
+    return plain, tangent, pullback
 
 
 @pytest.mark.parametrize("scheme, boundary, y_axis", CASES)
@@ -292,17 +293,17 @@ def test_weighted_divergence_matches_dense_matrix(scheme, boundary, y_axis):
         def transpose_of(a, b, reference=reference, shape=shape):
             return (reference.T @ np.concatenate([np.ravel(a), np.ravel(b)])).reshape(shape)
 
-        for weights in ((wp, wq), (wp, None), (None, wq)):
+        cotangent = rng.standard_normal(shape)
+        plain, tangent, (gp, gq, gwp, gwq) = _weighted_forms(
+            p, q, wp, wq, (dp, dq, dwp, dwq), jnp.asarray(cotangent), disc
+        )
+        for got, weights in zip(plain, ((wp, wq), (wp, None), (None, wq)), strict=True):
             ones = [np.ones(shape) if w is None else np.asarray(w) for w in weights]
-            got = _divergence_with(p, q, disc, weights)
             np.testing.assert_allclose(got, transpose_of(ones[0] * p, ones[1] * q), rtol=0, atol=1e-12)
 
-        _, tangent = _weighted_jvp((p, q, wp, wq), (dp, dq, dwp, dwq), disc)
         expected = transpose_of(dwp * p + wp * dp, dwq * q + wq * dq)
         np.testing.assert_allclose(tangent, expected, rtol=0, atol=1e-12)
 
-        cotangent = rng.standard_normal(shape)
-        gp, gq, gwp, gwq = _weighted_vjp((p, q, wp, wq), jnp.asarray(cotangent), disc)
         dual = (reference @ cotangent.ravel()).reshape(2, *shape)
         np.testing.assert_allclose(gp, wp * dual[0], rtol=0, atol=1e-12)
         np.testing.assert_allclose(gq, wq * dual[1], rtol=0, atol=1e-12)
