@@ -35,11 +35,15 @@ _CACHE_VARIABLE = "HEIGHTRECON_TEST_COMPILATION_CACHE"
 
 # The suite compiles hundreds of small programs, and on its small grids their run time is
 # negligible beside their compile time: this process's backend compiles without LLVM's expensive
-# passes, about a third faster. The flags are read once, when the backend starts, and the
-# environment is restored after, so subprocesses (the CLI, notebook kernels) compile as users'
-# processes do. The arithmetic may differ in the last bit (contractions), which no test's tolerance
-# is tighter than. HEIGHTRECON_TEST_FAST_COMPILE=off compiles as users do here too.
-FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+# passes and with XLA's older elemental emitter instead of its fusion emitters, which together
+# halve the compile time. The flags are read once, when the backend starts, and the environment is
+# restored after, so subprocesses compile as users' processes do unless a test passes these flags
+# on (the notebook kernels, the device and cache checks). The arithmetic may differ in the last
+# bit (contractions), which no test's tolerance is tighter than. HEIGHTRECON_TEST_FAST_COMPILE=off
+# compiles as users do here too.
+FAST_COMPILE_FLAGS = (
+    "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true --xla_cpu_use_fusion_emitters=false"
+)
 
 
 def _start_backend_with_fast_compilation() -> None:
