@@ -24,38 +24,37 @@ def shard_batch(maps: ArrayLike, devices: Sequence[Any] | None = None) -> jax.Ar
 
     Raises `ValueError` if the batch does not split evenly over the devices.
     """
-    chosen = list(jax.local_devices() if devices is None else devices)
-    if not chosen:
-        raise ValueError("devices is empty; pass None for every local device, or a list of jax devices.")
     shape = np.shape(maps)
     if len(shape) < 3:
         raise ValueError(f"shard_batch takes a stack (B, H, W, ...) of maps; got shape {shape}.")
-    count = len(chosen)
-    if shape[0] % count:
-        raise ValueError(
-            f"a batch of {shape[0]} maps does not split evenly over {count} devices; pad the stack to a "
-            f"multiple of {count}, or pass devices=jax.local_devices()[:k] for a k that divides {shape[0]}."
-        )
-    mesh = Mesh(np.asarray(chosen), ("batch",))
-    return jax.device_put(maps, NamedSharding(mesh, PartitionSpec("batch")))
+    return _split(maps, devices, "batch", f"a batch of {shape[0]} maps does", "pad the stack")
 
 
 def shard_rows(map_: ArrayLike, devices: Sequence[Any] | None = None) -> jax.Array:
     """One map ``(H, W, ...)`` placed with an equal share of its rows on each of `devices`
-    (default: every local device), for ``reconstruct(..., method=FFT(split_rows=True))``.
+    (default: every local device), for ``reconstruct(..., method=FFT(split_rows=True))``, which
+    splits its solve over every local device (a map placed on fewer is moved first).
 
     Raises `ValueError` if the rows do not split evenly over the devices.
     """
-    chosen = list(jax.local_devices() if devices is None else devices)
-    if not chosen:
-        raise ValueError("devices is empty; pass None for every local device, or a list of jax devices.")
     shape = np.shape(map_)
     if len(shape) < 2:
         raise ValueError(f"shard_rows takes one map (H, W, ...); got shape {shape}.")
-    if shape[0] % len(chosen):
+    return _split(map_, devices, "rows", f"{shape[0]} rows do", "crop or pad the map")
+
+
+def _split(x: ArrayLike, devices: Sequence[Any] | None, axis: str, subject: str, fix: str) -> jax.Array:
+    """`x` placed with an equal share of its first axis on each of `devices` (every local device
+    for `None`), named `axis` in the mesh. If the shares would not be equal, `ValueError` saying
+    that `subject` not split evenly, and the `fix`."""
+    chosen = list(jax.local_devices() if devices is None else devices)
+    if not chosen:
+        raise ValueError("devices is empty; pass None for every local device, or a list of jax devices.")
+    length, count = np.shape(x)[0], len(chosen)
+    if length % count:
         raise ValueError(
-            f"{shape[0]} rows do not split evenly over {len(chosen)} devices; crop or pad the map to a "
-            f"multiple of {len(chosen)} rows."
+            f"{subject} not split evenly over {count} devices; {fix} to a multiple of {count}, "
+            f"or pass devices=jax.local_devices()[:k] for a k that divides {length}."
         )
-    mesh = Mesh(np.asarray(chosen), ("rows",))
-    return jax.device_put(map_, NamedSharding(mesh, PartitionSpec("rows")))
+    mesh = Mesh(np.asarray(chosen), (axis,))
+    return jax.device_put(x, NamedSharding(mesh, PartitionSpec(axis)))
