@@ -28,7 +28,9 @@ class Reconstruction(eqx.Module):
     - `height`: the heights, shape ``(..., H, W)``.
     - `free_constants`: the heights at `root_pixels`, one per free constant of the discretization
       (the null space of its gradient, see `null_space`), as the method fixed them.
-    - `root_pixels`: the ``(row, column)`` of each free constant.
+    - `root_pixels`: the ``(row, column)`` of each free constant. With heights given on the boundary
+      (`boundary_heights`) there is none: `free_constants` has length 0, `root_pixels` is ``()``
+      and `checkerboard` and `checkerboard_limit` are 0.
     - `gauge`: how the free constants were fixed, in words.
     - `row_residuals`, `column_residuals`: the consistency conditions of each image row, shape
       ``(..., H, k)``, and of each column, shape ``(..., k, W)`` (Eq 13, 16, 18, 20, 22, 24 and their

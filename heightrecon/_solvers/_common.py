@@ -139,31 +139,19 @@ def finish(
     """
     batch = h.shape[:-2]
     if problem.boundary_heights is not None:  # no free constant: the boundary fixes the heights
-        zero = jnp.zeros(batch, h.dtype)
-        return Reconstruction(
-            height=h,
-            free_constants=jnp.zeros((*batch, 0), h.dtype),
-            gradient_residual=gradient_rms(h, problem),
-            row_residuals=None,
-            column_residuals=None,
-            converged=jnp.ones(batch, bool) if converged is None else converged,
-            iterations=jnp.zeros(batch, jnp.int32) if iterations is None else iterations,
-            solver_residual=zero if solver_residual is None else solver_residual,
-            checkerboard=zero,
-            checkerboard_limit=zero,
-            method=method,
-            gauge=gauge,
-            root_pixels=(),
-        )
-    if problem.free_constants is not None:
-        gauge = "user-given heights at the root pixels"
-    ns = null_space(problem.disc, problem.shape)
-    if free_constants is None:
+        root_pixels: tuple[tuple[int, int], ...] = ()
+        free_constants = jnp.zeros((*batch, 0), h.dtype)
+        checkerboard = checkerboard_limit = jnp.zeros(batch, h.dtype)
+    else:
         if problem.free_constants is not None:
-            h = match_free_constants(h, problem)
-        rows, cols = np.asarray(ns.root_pixels).T
-        free_constants = h[..., rows, cols]
-    checkerboard, checkerboard_limit = checkerboard_offsets(h, problem)
+            gauge = "user-given heights at the root pixels"
+        root_pixels = null_space(problem.disc, problem.shape).root_pixels
+        if free_constants is None:
+            if problem.free_constants is not None:
+                h = match_free_constants(h, problem)
+            rows, cols = np.asarray(root_pixels).T
+            free_constants = h[..., rows, cols]
+        checkerboard, checkerboard_limit = checkerboard_offsets(h, problem)
     return Reconstruction(
         height=h,
         free_constants=free_constants,
@@ -177,5 +165,5 @@ def finish(
         checkerboard_limit=checkerboard_limit,
         method=method,
         gauge=gauge,
-        root_pixels=ns.root_pixels,
+        root_pixels=root_pixels,
     )
