@@ -226,7 +226,16 @@ def reconstruct_slopes(
     if y_axis not in ("down", "up"):
         raise ValueError(f"Unknown y_axis {y_axis!r}. Use y_axis='down' (image rows) or 'up'.")
     trapezoid = isinstance(scheme, str) and scheme.lower() in PIXEL_CENTRED
-    disc = Discretization("one-sided" if trapezoid else scheme, boundary, spacing=spacing, y_axis=y_axis)
+    try:
+        disc = Discretization("one-sided" if trapezoid else scheme, boundary, spacing=spacing, y_axis=y_axis)
+    except ValueError as error:
+        if str(error).startswith("Unknown scheme"):
+            raise ValueError(
+                f"Unknown scheme {scheme!r}. Use scheme='pixel-centred' (slopes sampled at the pixels, "
+                "the default), 'one-sided' (Eq 3) or 'centred' (Eq 5), or an operator other tools use "
+                "('sobel', 'scharr', 'prewitt', 'spectral')."
+            ) from None
+        raise
     p = as_float_array(gx, "gx")
     q = as_float_array(gy, "gy")
     if p.shape != q.shape or p.ndim < 2:
@@ -463,8 +472,9 @@ def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, roundi
         up = jnp.asarray([0, 0, 1], normals.dtype)
         normals = jnp.where(read[..., None], normals, up)
         stored, decode = normals, None
-    # Stored once: the result's measures reduce over the slopes, and a reduction that decoded them
-    # again for each sum would cost more than the solve.
+    # The slopes for the methods that read them (CG, telescoping) and for the measures of masked or
+    # weighted problems; the transform solves and the measures of plain problems read the stored
+    # map window by window, and XLA drops these where nothing reads them.
     p, q = slopes_of_normals(normals, outline.disc)
     problem = dataclasses.replace(outline, p=p, q=q, normals=stored, decode=decode)
     return solver.solve(problem), screen

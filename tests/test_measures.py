@@ -80,3 +80,20 @@ def test_block_sums_of_a_stack_are_each_map_s(monkeypatch):
         residual, limit = _by_hand(np.asarray(stack.height[k]), normals[k], disc)
         np.testing.assert_allclose(float(stack.gradient_residual[k]), residual, rtol=1e-10)
         np.testing.assert_allclose(float(stack.checkerboard_limit[k]), limit, rtol=1e-10)
+
+
+def test_block_sums_in_float32_are_the_float64_sums():
+    """At the default precision, from 8-bit codes as users pass them: the measures are the numpy
+    float64 sums of the same heights and decoded codes, to float32 rounding."""
+    import jax
+
+    rng = np.random.default_rng(6)
+    disc = hr.Discretization("centred", "wrap", 4.0)
+    with jax.enable_x64(False):
+        normals = hr.normals_from_slopes(*rng.normal(size=(2, 12, 10)).astype(np.float32) * 0.3, disc)
+        codes = np.asarray(hr.encode(normals))
+        result = hr.reconstruct(codes, disc)
+        assert result.height.dtype == np.float32
+    residual, limit = _by_hand(np.asarray(result.height, np.float64), np.asarray(hr.decode(codes)), disc)
+    np.testing.assert_allclose(float(result.gradient_residual), residual, rtol=1e-5)
+    np.testing.assert_allclose(float(result.checkerboard_limit), limit, rtol=1e-5)
