@@ -66,6 +66,7 @@ from ._solvers import (
     DCT as DCT,
     DST as DST,
     FFT as FFT,
+    Consistent as Consistent,
     NumericalPrecisionWarning as NumericalPrecisionWarning,
     Telescoping as Telescoping,
 )

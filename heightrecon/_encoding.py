@@ -84,6 +84,11 @@ def _encoded(n: jax.Array, bits: int, rounding: str) -> jax.Array:
     return jnp.clip(code, 0, top).astype(_STORAGE[bits])
 
 
+def encode_codes(n: jax.Array, bits: int, rounding: str) -> jax.Array:
+    """`encode` for finite normals: traceable, no value checks; computed in the normals' dtype."""
+    return _encoded(n, bits, rounding)
+
+
 def decode(
     codes: NormalsLike, *, bits: int | None = None, rounding: Rounding = "truncate", renormalize: bool = False
 ) -> Normals:

@@ -45,6 +45,10 @@ class Problem(eqx.Module):
     - `boundary_heights`: heights given on the first and last rows and columns (a Dirichlet
       boundary), shape ``(..., H, W)`` with the inner pixels ignored; or `None`. Given, those
       pixels are known, not unknowns, and the gradient's null space is gone.
+    - `codes`: the integer colour codes of the map, ``(..., H, W, 3)``, where the solve was given
+      them, or `None`.
+    - `storage`: ``(bits, rounding)``, how the map was stored, where known (codes, or normals with
+      `bits`); `None` for a float map.
     """
 
     p: jax.Array
@@ -58,6 +62,8 @@ class Problem(eqx.Module):
     normals: jax.Array | None = None
     decode: Callable[[jax.Array], jax.Array] | None = eqx.field(static=True, default=None)
     boundary_heights: jax.Array | None = None
+    codes: jax.Array | None = None
+    storage: tuple[int, str] | None = eqx.field(static=True, default=None)
 
     @classmethod
     def outline(
@@ -73,6 +79,7 @@ class Problem(eqx.Module):
         normals: jax.Array | None = None,
         decode: Callable[[jax.Array], jax.Array] | None = None,
         boundary_heights: jax.Array | None = None,
+        storage: tuple[int, str] | None = None,
     ) -> Problem:
         """A problem known by the shape and dtype of its slopes only, with the same `weights` on
         both equations: what methods choose and check from before any slope is computed."""
@@ -89,6 +96,8 @@ class Problem(eqx.Module):
             normals,
             decode,
             boundary_heights,
+            None,
+            storage,
         )
 
     @property

@@ -24,7 +24,7 @@ from ._solution import (
     NotConvergedError,
     Reconstruction,
 )
-from ._solvers import CG, DCT, DST, FFT, Telescoping
+from ._solvers import CG, DCT, DST, FFT, Consistent, Telescoping
 from ._solvers._common import boundary_ring
 from ._validate import (
     STEEP_Z,
@@ -50,7 +50,9 @@ def slopes_from_normals(normals: NormalsLike, disc: Discretization) -> tuple[Slo
     return slopes_of_normals(n, disc)
 
 
-METHODS: dict[str, type[AbstractMethod]] = {method.name: method for method in (Telescoping, FFT, DCT, DST, CG)}
+METHODS: dict[str, type[AbstractMethod]] = {
+    method.name: method for method in (Telescoping, FFT, DCT, DST, CG, Consistent)
+}
 
 
 def choose_method(problem: Problem) -> AbstractMethod:
@@ -158,6 +160,7 @@ def reconstruct(
         free_constants=constants,
         quantization_step=quantization_step(bits),
         boundary_heights=known,
+        storage=None if bits is None else (bits, rounding),
     )
     solver = _resolve_method(method, outline)
     solver.check(outline)
@@ -461,7 +464,7 @@ def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, roundi
     # One compiled function per (method, discretization, shape, mask), reused across calls.
     decode = None
     screen = _screen(normals, outline, codes_bits, rounding)
-    stored = normals
+    stored = given = normals
     if codes_bits is not None:
         decode = functools.partial(decode_codes, bits=codes_bits, rounding=rounding)
         normals = decode(normals)
@@ -476,5 +479,6 @@ def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, roundi
     # weighted problems; the transform solves and the measures of plain problems read the stored
     # map window by window, and XLA drops these where nothing reads them.
     p, q = slopes_of_normals(normals, outline.disc)
-    problem = dataclasses.replace(outline, p=p, q=q, normals=stored, decode=decode)
+    codes = given if codes_bits is not None else None
+    problem = dataclasses.replace(outline, p=p, q=q, normals=stored, decode=decode, codes=codes)
     return solver.solve(problem), screen

@@ -46,6 +46,9 @@ class Reconstruction(eqx.Module):
       by at most a one-pixel step on average, about half the centred difference. A larger
       `checkerboard` is not the map's height (see `heightrecon.CheckerboardWarning`).
     - `method`: the name of the method that produced it.
+    - `reencoded`: the fraction of the map's pixels whose codes the normal map of `height`
+      reproduces exactly (re-encoded by the map's own rule); `None` for methods that do not
+      measure it (only `Consistent` does).
     """
 
     height: Height
@@ -61,6 +64,7 @@ class Reconstruction(eqx.Module):
     method: str = eqx.field(static=True)
     gauge: str = eqx.field(static=True)
     root_pixels: tuple[tuple[int, int], ...] = eqx.field(static=True)
+    reencoded: Scalar | None = None
 
     @property
     def max_consistency_residual(self) -> jax.Array | None:

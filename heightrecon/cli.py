@@ -318,6 +318,8 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
     if misfit is not None:
         line += f", max consistency residual {float(misfit):.3g} (height units)"
     echo(line)
+    if result.reencoded is not None:
+        echo(f"  re-encodes to the map's codes at {100 * float(np.min(np.asarray(result.reencoded))):.3f}% of pixels")
     echo(f"  free constants: {len(result.root_pixels)}; {result.gauge}")
     written, filled = _normal_map.write_reconstruction(
         solved, output, normalize=args.normalize, bits=args.bits, overwrite=args.overwrite

@@ -643,6 +643,24 @@ def test_height_with_a_boundary_height(tmp_path, capsys):
     assert not (tmp_path / "w.npy").exists()
 
 
+def test_height_by_the_consistent_method(tmp_path, capsys):
+    """``--method consistent`` reports the share of pixels that re-encode to the map's codes."""
+    y, x = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
+    bump = 0.3 * np.sin(2 * np.pi * x / SHAPE[1]) * np.cos(2 * np.pi * y / SHAPE[0])
+    conv = as_convention("opengl")
+    disc = conv.discretization("centred", "wrap", 4.0)
+    io.write_image(tmp_path / "n.png", np.asarray(hr.encode(conv.axes_to_channels(hr.normals_from_height(bump, disc)))))
+    settings = ["--convention", "opengl", "--scheme", "centred", "--boundary", "wrap", "--scale", "4"]
+    out = tmp_path / "h.npy"
+    assert main(["height", str(tmp_path / "n.png"), "-o", str(out), *settings, "--method", "consistent"]) == 0
+    printed = capsys.readouterr().out
+    assert "method consistent" in printed
+    share = float(printed.split("re-encodes to the map's codes at ")[1].split("%")[0])
+    assert share >= 99.5
+    height = io.read_height(out).height
+    assert np.corrcoef(height.ravel(), bump.ravel())[0, 1] > 0.999
+
+
 def test_a_later_run_loads_the_compiled_programs(tmp_path):
     """The command line keeps what it compiled in ``$HEIGHTRECON_CACHE_DIR``: a second run reads
     the programs back, compiles nothing new and writes the same bytes."""

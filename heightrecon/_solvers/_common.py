@@ -128,6 +128,7 @@ def finish(
     free_constants=None,
     row_residuals=None,
     column_residuals=None,
+    reencoded=None,
 ) -> Reconstruction:
     """Package heights `h` as the `Reconstruction` of `problem`.
 
@@ -166,4 +167,5 @@ def finish(
         method=method,
         gauge=gauge,
         root_pixels=root_pixels,
+        reencoded=reencoded,
     )

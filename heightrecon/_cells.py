@@ -1,0 +1,187 @@
+"""The quantization cells of a stored map in slope space, and the heights whose map re-encodes to
+its codes.
+
+A code ``c`` of ``b`` bits stands for an interval of each normal component (see `_encoding`):
+``[2c/(2^b-1) - 1, 2(c+1)/(2^b-1) - 1)`` when truncated, ``[(2c-1)/(2^b-1) - 1, (2c+1)/(2^b-1) - 1]``
+when rounded. Through Eq 1 (``N = (s p, s q, 1) / r``, ``r = sqrt(1 + p² + q²)``) a pixel's three
+intervals are a cell of slopes ``(p, q)``:
+
+- ``N0 ∈ [a, b]``: for fixed ``q``, ``s p ∈ [T(a, q), T(b, q)]`` with ``T(c, q) = c sqrt((1 + q²) /
+  (1 - c²))``, the inverse of ``t ↦ t / sqrt(1 + t² + q²)``; ``N1`` alike with ``p`` and ``q``
+  exchanged;
+- ``N2 ∈ [a, b]``: ``sqrt(p² + q²) ∈ [sqrt(1/b² - 1), sqrt(1/a² - 1)]``, an annulus.
+
+The truncating rule's top code of ``N2`` stands for ``N2 = 1`` alone: only exactly level slopes
+re-encode to it, and its cell is the point ``p = q = 0``. Heights meet it exactly by being equal
+across the equations of such pixels (`flat_groups`, `equalize`).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._discretization import Discretization, Rounding
+from ._encoding import encode_codes
+from ._forward import channel, normals_from_slopes
+from ._gradient import gradient, image_stencils, valid_mask
+
+
+class Cells(eqx.Module):
+    """Each pixel's quantization cell: the normal-space intervals ``[x_low, x_high]`` and
+    ``[y_low, y_high]`` of its first two codes and the annulus ``radius_low <= |(p, q)| <=
+    radius_high`` its third code allows, all ``(..., H, W)``, each already narrowed by the margin
+    that keeps a projected slope re-encoding to its code in the working precision."""
+
+    x_low: jax.Array
+    x_high: jax.Array
+    y_low: jax.Array
+    y_high: jax.Array
+    radius_low: jax.Array
+    radius_high: jax.Array
+
+
+def code_intervals(codes: jax.Array, bits: int, rounding: Rounding, dtype) -> tuple[jax.Array, jax.Array]:
+    """The interval ``[low, high]`` of normal values that each code stands for, clipped to ``[-1, 1]``."""
+    half = (2**bits - 1) / 2
+    c = codes.astype(dtype)
+    if rounding == "truncate":
+        low, high = c / half - 1, (c + 1) / half - 1
+    else:
+        low, high = (c - 0.5) / half - 1, (c + 0.5) / half - 1
+    return jnp.clip(low, -1, 1), jnp.clip(high, -1, 1)
+
+
+def code_cells(codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: float) -> Cells:
+    """The `Cells` of colour codes ``(..., H, W, 3)`` stored at `bits` with `rounding`, each
+    normal interval narrowed by `margin` code steps at both ends."""
+    inset = margin * 2 / (2**bits - 1)
+
+    def narrowed(k):
+        low, high = code_intervals(channel(codes, k), bits, rounding, dtype)
+        return low + inset, high - inset, low, high
+
+    x_low, x_high, _, _ = narrowed(0)
+    y_low, y_high, _, _ = narrowed(1)
+    z_low, z_high, z_edge_low, z_edge_high = narrowed(2)
+    radius_high = jnp.sqrt(1 / jnp.maximum(z_low, jnp.finfo(dtype).tiny) ** 2 - 1)
+    radius_low = jnp.sqrt(jnp.maximum(1 / jnp.minimum(z_high, 1) ** 2 - 1, 0))
+    # N2 = 1 is level: no margin below it measures in slopes. Rounded, an interval that reaches it
+    # holds it and level slopes are allowed. Truncated, it is open at its top: the slopes stay far
+    # enough from level that N2 computes below 1 in this precision, and the top code itself
+    # (N2 = 1 exactly) allows level slopes only.
+    level = z_edge_high >= 1
+    if rounding == "truncate":
+        below_level = jnp.sqrt(8 * jnp.finfo(dtype).eps)
+        radius_low = jnp.where(level, jnp.where(z_edge_low >= 1, 0, below_level), radius_low)
+        radius_high = jnp.where(z_edge_low >= 1, 0, radius_high)
+    else:
+        radius_low = jnp.where(level, 0, radius_low)
+    return Cells(x_low, x_high, y_low, y_high, radius_low, radius_high)
+
+
+def _slope_bound(c: jax.Array, other: jax.Array) -> jax.Array:
+    """``T(c, other)``: the slope ``t`` with ``t / sqrt(1 + t² + other²) = c``."""
+    c = jnp.clip(c, -1 + 1e-7, 1 - 1e-7)
+    return c * jnp.sqrt((1 + other**2) / (1 - c**2))
+
+
+def project(p: jax.Array, q: jax.Array, cells: Cells, sign: float, rounds: int = 6) -> tuple[jax.Array, jax.Array]:
+    """The slopes in each pixel's cell nearest ``(p, q)``, by Dykstra's alternating projections onto
+    its three sets (each exact in closed form: two slabs, bent by ``sqrt(1 + other²)``, and an
+    annulus). The cells are a fraction of a code wide, where the sets are all but flat: `rounds`
+    passes place the slopes within rounding of the cell."""
+
+    def onto_x(p, q):
+        return sign * jnp.clip(sign * p, _slope_bound(cells.x_low, q), _slope_bound(cells.x_high, q)), q
+
+    def onto_y(p, q):
+        return p, sign * jnp.clip(sign * q, _slope_bound(cells.y_low, p), _slope_bound(cells.y_high, p))
+
+    def onto_annulus(p, q):
+        r = jnp.sqrt(p * p + q * q)
+        safe = jnp.where(r > 0, r, 1)
+        scale = jnp.where(r > 0, jnp.clip(r, cells.radius_low, cells.radius_high) / safe, 1)
+        return p * scale, q * scale
+
+    corrections = [(jnp.zeros_like(p), jnp.zeros_like(q)) for _ in range(3)]
+    for _ in range(rounds):
+        for k, onto in enumerate((onto_x, onto_y, onto_annulus)):
+            cp, cq = corrections[k]
+            new_p, new_q = onto(p + cp, q + cq)
+            corrections[k] = (p + cp - new_p, q + cq - new_q)
+            p, q = new_p, new_q
+    return p, q
+
+
+def level_pixels(codes: jax.Array, bits: int, rounding: Rounding) -> jax.Array:
+    """The pixels whose code stands for level slopes only: the truncating rule's top ``N2`` code."""
+    if rounding != "truncate":
+        return jnp.zeros(codes.shape[:-1], bool)
+    return channel(codes, 2) == 2**bits - 1
+
+
+def flat_groups(level: jax.Array, disc: Discretization, mask=None) -> jax.Array:
+    """Each pixel's group: the smallest flat index of the pixels joined to it by the equations of
+    `level` pixels (their differences must vanish), so heights equal over a group meet those codes
+    exactly. Found by label propagation with pointer jumping, inside compiled code."""
+    height, width = level.shape[-2:]
+    shape = (height, width)
+    st_x, st_y = image_stencils(disc, shape)
+    valid_x, valid_y = valid_mask(disc, shape, mask)
+    link_x = level & valid_x
+    link_y = level & valid_y
+    batch = level.shape[:-2]
+    labels = jnp.broadcast_to(jnp.arange(height * width).reshape(shape), (*batch, *shape))
+
+    def joined(labels):
+        plus_x, minus_x = labels[..., :, st_x.plus], labels[..., :, st_x.minus]
+        low_x = jnp.where(link_x, jnp.minimum(plus_x, minus_x), labels.size)
+        labels = labels.at[..., :, st_x.plus].min(low_x).at[..., :, st_x.minus].min(low_x)
+        plus_y, minus_y = labels[..., st_y.plus, :], labels[..., st_y.minus, :]
+        low_y = jnp.where(link_y, jnp.minimum(plus_y, minus_y), labels.size)
+        labels = labels.at[..., st_y.plus, :].min(low_y).at[..., st_y.minus, :].min(low_y)
+        flat = labels.reshape(*batch, height * width)
+        return jnp.take_along_axis(flat, flat, axis=-1).reshape(labels.shape)  # pointer jumping
+
+    def step(state):
+        labels, _ = state
+        new = joined(labels)
+        return new, jnp.any(new != labels)
+
+    labels, _ = jax.lax.while_loop(lambda state: state[1], step, (joined(labels), jnp.asarray(True)))
+    return labels
+
+
+def equalize(h: jax.Array, groups: jax.Array) -> jax.Array:
+    """`h` with each group of `flat_groups` set to its mean height."""
+    shape = h.shape[-2:]
+    size = shape[0] * shape[1]
+    flat_h = h.reshape(-1, size)
+    flat_groups_ = groups.reshape(-1, size)
+
+    def one(values, labels):
+        sums = jnp.zeros(size, values.dtype).at[labels].add(values)
+        counts = jnp.zeros(size, values.dtype).at[labels].add(1)
+        return sums[labels] / counts[labels]
+
+    return jax.vmap(one)(flat_h, flat_groups_).reshape(h.shape)
+
+
+def reencodes(h: jax.Array, codes: jax.Array, disc: Discretization, bits: int, rounding: Rounding) -> jax.Array:
+    """Whether each pixel of the normal map of `h` (Eq 3–6 with the boundary rule's fill), stored at
+    `bits` with `rounding`, equals `codes`: boolean ``(..., H, W)``."""
+    p, q = gradient(h, disc, fill=True)
+    again = encode_codes(normals_from_slopes(p, q, disc), bits, rounding)
+    return jnp.all(again == codes, axis=-1)
+
+
+def counted_pixels(disc: Discretization, shape: tuple[int, int], mask) -> np.ndarray | None:
+    """The pixels whose codes a solve answers for: all of them (`None`), or under a mask those whose
+    two slope equations both count (the others' codes depend on heights outside the mask)."""
+    if mask is None:
+        return None
+    valid_x, valid_y = valid_mask(disc, shape, mask)
+    return valid_x & valid_y

@@ -1,0 +1,207 @@
+"""Quantization-consistent least squares: a height whose normal map re-encodes to the given codes."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import ClassVar, cast
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._cells import code_cells, counted_pixels, equalize, flat_groups, level_pixels, project, reencodes
+from .._discretization import GRAPH_SCHEMES, Rounding
+from .._encoding import encode_codes
+from .._gradient import gradient, valid_mask
+from .._problem import Problem
+from .._solution import AbstractMethod, Reconstruction
+from ._common import finish
+
+
+class Consistent(AbstractMethod):
+    """Least squares constrained to the map's quantization cells (`method="consistent"`).
+
+    **Estimator.** Among the heights whose normal map, stored by the map's own rule (truncate or
+    round, 8 or 16 bits), gives back the map's codes, the one whose slopes are nearest the decoded
+    slopes ``g``::
+
+        min ‖D h − g‖²  subject to  D h ∈ C,
+
+    ``C`` the product of the pixels' cells (`heightrecon._cells`). Since ``g − D h_LS`` is orthogonal
+    to the range of ``D``, this is also the consistent height nearest the least-squares one
+    ``h_LS`` in the slopes' norm: the least-squares answer, moved no further than the codes demand.
+    With the decoded centre of each cell as data, it is unbiased wherever the least-squares
+    height already re-encodes; it adds no prior of its own.
+
+    **Solve.** ADMM on the split ``z = D h`` (scaled form, penalty ``ρ``)::
+
+        h ← argmin ‖D h − (z − u)‖²           the least-squares method of the problem (FFT, DCT, CG)
+        z ← Π_C((g + ρ (D h + u)) / (1 + ρ))  per pixel, `heightrecon._cells.project`
+        u ← u + D h − z
+
+    from ``h = h_LS``. Pixels whose ``N2`` code means level slopes (the truncating rule's top
+    code) are met exactly by equal heights across their equations (`heightrecon._cells.equalize`),
+    which ``D h`` reaches only in the limit. The loop stops when every pixel re-encodes or after
+    `max_steps` steps; `Reconstruction.reencoded` is the fraction that does, `converged` says it
+    reached `fraction`, `iterations` counts the steps and `solver_residual` is ``‖D h − z‖ / ‖z‖``.
+
+    **Gradients** are those of least squares (straight-through): the cells are constant between
+    code boundaries, so the constrained solution moves with ``g`` only through the pixels that
+    its cells leave free, and at a code boundary it jumps. ``jax.grad`` through this method
+    returns the gradient of the least-squares height ``h_LS`` of the same problem, a smooth
+    surrogate for pipelines; the heights themselves are the consistent ones.
+
+    - `least_squares`: the method of each ``h`` step; `None` picks it as ``method="auto"`` does.
+    - `penalty`: ``ρ``.
+    - `max_steps`: the most ADMM steps (each one least-squares solve).
+    - `fraction`: the share of pixels that must re-encode for `converged`.
+    - `rtol`: go on until the ADMM residual ``‖D h − z‖ / ‖z‖`` is below it as well, towards the
+      constrained optimum itself; `None` (the default) stops at the first step at which every pixel
+      re-encodes, which is in the consistent set but short of its point nearest ``g``.
+    - `margin`: the part of a code step kept clear inside each end of a code's interval, so that
+      the result re-encodes in the working precision.
+
+    Needs the map's codes (integer input, or decoded normals with `bits` and `rounding`), one-sided
+    or centred differences, and no `boundary_heights`. Masks, weights and every boundary rule work:
+    the weights weigh ``‖D h − g‖²`` pixel by pixel.
+    """
+
+    least_squares: AbstractMethod | None = None
+    penalty: float = 3.0
+    max_steps: int = eqx.field(default=50, static=True)
+    fraction: float = 0.999
+    margin: float = 0.02
+    rtol: float | None = None
+    name: ClassVar[str] = "consistent"
+
+    def __check_init__(self):
+        if not (np.isfinite(self.penalty) and self.penalty > 0):
+            raise ValueError(f"penalty must be a positive number; got {self.penalty!r}.")
+        if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
+            raise ValueError(f"max_steps must be a positive integer; got {self.max_steps!r}.")
+        if not 0 <= self.fraction <= 1:
+            raise ValueError(f"fraction must lie in [0, 1]; got {self.fraction!r}.")
+        if self.rtol is not None and not (np.isfinite(self.rtol) and self.rtol > 0):
+            raise ValueError(f"rtol must be a positive number or None; got {self.rtol!r}.")
+        if not 0 <= self.margin < 0.5:
+            raise ValueError(f"margin must lie in [0, 0.5); got {self.margin!r}.")
+        if isinstance(self.least_squares, Consistent):
+            raise ValueError("least_squares must be a least-squares method such as FFT() or CG(), not Consistent.")
+
+    def check(self, problem: Problem) -> None:
+        if problem.storage is None:
+            raise ValueError(
+                "method 'consistent' needs the map's codes: pass the integer codes (uint8, uint16), or "
+                "the decoded normals with bits= (and rounding=) as they were stored."
+            )
+        if problem.disc.scheme not in GRAPH_SCHEMES:
+            raise ValueError(
+                f"method 'consistent' takes one-sided or centred differences, not scheme={problem.disc.scheme!r}; "
+                "use method='auto' for the operators other tools use."
+            )
+        if problem.boundary_heights is not None:
+            raise ValueError("method 'consistent' takes no boundary_heights; use method='auto'.")
+        if problem.p.ndim < 2:
+            raise ValueError("method 'consistent' needs a map of shape (..., H, W, 3).")
+        self.inner(problem).check(_inner_outline(problem))
+
+    def inner(self, problem: Problem) -> AbstractMethod:
+        """The least-squares method of each step."""
+        if self.least_squares is not None:
+            return self.least_squares
+        from .._reconstruct import choose_method
+
+        return choose_method(_inner_outline(problem))
+
+    def solve(self, problem: Problem) -> Reconstruction:
+        assert problem.storage is not None
+        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
+        disc, dtype = problem.disc, problem.p.dtype
+        codes = problem.codes
+        if codes is None:  # decoded normals given: their codes are the cells' centres re-encoded
+            assert problem.normals is not None
+            codes = encode_codes(problem.normals.astype(dtype), bits, rounding)
+        mask = None if problem.mask is None else problem.mask.array
+        cells = code_cells(codes, bits, rounding, dtype, self.margin)
+        groups = flat_groups(level_pixels(codes, bits, rounding), disc, mask)
+        counted = counted_pixels(disc, problem.shape, mask)
+        inner = self.inner(problem)
+        outline = _inner_outline(problem)
+        g_p, g_q = problem.p, problem.q
+        w_p = jnp.ones((), dtype) if problem.weights_p is None else problem.weights_p
+        w_q = jnp.ones((), dtype) if problem.weights_q is None else problem.weights_q
+        rho = jnp.asarray(self.penalty, dtype)
+        sign = disc.normal_sign
+
+        valid_x, valid_y = valid_mask(disc, problem.shape, mask)
+
+        def least_squares(p, q):
+            h = inner.solve(dataclasses.replace(outline, p=p, q=q)).height
+            return h if mask is None else jnp.where(mask, h, 0)  # no NaN outside into the steps
+
+        def share_reencoded(h):
+            exact = reencodes(equalize(h, groups), codes, disc, bits, rounding)
+            if counted is None:
+                return jnp.mean(exact, axis=(-2, -1), dtype=dtype)
+            return jnp.sum(exact & counted, axis=(-2, -1), dtype=dtype) / int(counted.sum())
+
+        def z_step(h, u_p, u_q):
+            dp, dq = gradient(h, disc, fill=True)
+            target_p = (w_p * g_p + rho * (dp + u_p)) / (w_p + rho)
+            target_q = (w_q * g_q + rho * (dq + u_q)) / (w_q + rho)
+            z_p, z_q = project(target_p, target_q, cells, sign)
+            if mask is not None:  # only counting equations enter the steps
+                dp, dq = jnp.where(valid_x, dp, 0), jnp.where(valid_y, dq, 0)
+                z_p, z_q = jnp.where(valid_x, z_p, 0), jnp.where(valid_y, z_q, 0)
+            return dp, dq, z_p, z_q
+
+        def relative_residual(dp, dq, z_p, z_q):
+            primal = jnp.sqrt(_sum_squares(dp - z_p) + _sum_squares(dq - z_q))
+            return primal / jnp.maximum(jnp.sqrt(_sum_squares(z_p) + _sum_squares(z_q)), jnp.finfo(dtype).tiny)
+
+        def step(state):
+            k, h, z_p, z_q, u_p, u_q, _, _ = state
+            h = least_squares(z_p - u_p, z_q - u_q)
+            dp, dq, z_p, z_q = z_step(h, u_p, u_q)
+            u_p, u_q = u_p + dp - z_p, u_q + dq - z_q
+            return k + 1, h, z_p, z_q, u_p, u_q, share_reencoded(h), relative_residual(dp, dq, z_p, z_q)
+
+        def unfinished(state):
+            k, share, residual = state[0], state[6], state[7]
+            going = jnp.any(share < 1)
+            if self.rtol is not None:
+                going = going | jnp.any(residual > self.rtol)
+            return (k < self.max_steps) & going
+
+        h_ls = least_squares(g_p, g_q)
+        zero = jnp.zeros_like(g_p)
+        dp, dq, z_p, z_q = z_step(h_ls, zero, zero)
+        start = (jnp.asarray(0), h_ls, z_p, z_q, zero, zero, share_reencoded(h_ls), relative_residual(dp, dq, z_p, z_q))
+        steps, h, *_, share, residual = jax.lax.while_loop(unfinished, step, start)
+        h = equalize(h, groups)
+        if mask is not None:
+            h, h_ls = jnp.where(mask, h, jnp.nan), jnp.where(mask, h_ls, jnp.nan)
+        h = h_ls + jax.lax.stop_gradient(h - h_ls)  # straight-through: least squares' derivative
+        batch = g_p.shape[:-2]
+        return finish(
+            h,
+            problem,
+            method=self.name,
+            gauge=f"{inner.name} least squares' gauge, moved into the codes' cells",
+            converged=share >= self.fraction,
+            iterations=jnp.broadcast_to(steps, batch).astype(jnp.int32),
+            solver_residual=residual,
+            reencoded=share,
+        )
+
+
+def _inner_outline(problem: Problem) -> Problem:
+    """The unweighted least-squares problem of each step, on the same grid, mask and rule."""
+    return dataclasses.replace(
+        problem, weights_p=None, weights_q=None, free_constants=None, normals=None, decode=None, codes=None
+    )
+
+
+def _sum_squares(x: jax.Array) -> jax.Array:
+    return jnp.sum(x * x, axis=(-2, -1))

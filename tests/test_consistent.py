@@ -1,0 +1,241 @@
+"""`Consistent`: heights whose normal map re-encodes to the given codes, against an exact QP on a
+strip (the constrained least squares solved by bisection), the forward model's own re-encoding on
+every boundary rule and storage, masks, the straight-through gradient and bad input (float64)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.optimize
+
+import heightrecon as hr
+from heightrecon._cells import code_cells, project
+from heightrecon._gradient import valid_mask
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+SHAPE = (20, 24)
+
+
+def smooth_surface(shape=SHAPE):
+    y, x = np.mgrid[0 : shape[0], 0 : shape[1]] / 6.0
+    return 0.5 * np.sin(x + 0.3) * np.cos(0.8 * y) + 0.1 * x
+
+
+def reencoded_share(height, codes, disc, bits, rounding) -> float:
+    """The share of pixels whose codes the forward model (Eq 1–6, the seed's storage) gives back."""
+    again = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(height), disc), bits=bits, rounding=rounding))
+    return float(np.mean(np.all(again == codes, axis=-1)))
+
+
+def test_the_solution_is_the_constrained_least_squares_of_a_dense_solver():
+    """On an 8 × 8 map the method's problem, ``min ‖D h − g‖²`` with every normal of ``D h`` in
+    its code's interval (narrowed by the margin), is small enough for SLSQP on the dense stencil
+    matrix, with the constraints written in normal space from the seed's storage rule. ADMM run
+    to a tight residual reaches the same objective and heights."""
+    shape = (8, 8)
+    y, x = np.mgrid[0 : shape[0], 0 : shape[1]] * (2 * np.pi / 8)
+    truth = 0.03 * np.sin(x + 0.3) * np.cos(y)
+    disc = hr.Discretization("one-sided", "wrap", 4.0)
+    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=8))
+    least_squares = np.asarray(hr.reconstruct(codes, disc, "fft").height)
+    assert reencoded_share(least_squares, codes, disc, 8, "truncate") < 0.9  # the cells bind
+    margin = 0.02
+    result = hr.reconstruct(codes, disc, hr.Consistent(rtol=1e-12, max_steps=5000, margin=margin))
+    assert bool(result.converged) and float(result.reencoded) == 1.0
+
+    matrix = np.asarray(hr.gradient_matrix(disc, shape))
+    decoded = np.asarray(hr.decode(codes))
+    g = np.concatenate([np.ravel(slope) for slope in hr.slopes_from_normals(decoded, disc)])
+    inset = margin * 2 / 255
+    c = codes.reshape(-1, 3).astype(float)
+    # Code c holds [c/127.5 - 1, (c+1)/127.5 - 1), open at its top; N2 = 1 itself is the top code.
+    low = c / 127.5 - 1 + inset
+    high = np.minimum((c + 1) / 127.5 - 1 - inset, 1 - 4 * np.finfo(float).eps)
+    pixels = shape[0] * shape[1]
+
+    def normals_of(h):
+        d = matrix @ h
+        p, q = d[:pixels], d[pixels:]
+        r = np.sqrt(1 + p * p + q * q)
+        return np.stack([disc.normal_sign * p / r, disc.normal_sign * q / r, 1 / r], axis=-1)
+
+    reference = scipy.optimize.minimize(
+        lambda h: np.sum((matrix @ h - g) ** 2),
+        least_squares.ravel(),
+        jac=lambda h: 2 * matrix.T @ (matrix @ h - g),
+        constraints=[
+            {"type": "ineq", "fun": lambda h: (normals_of(h) - low).ravel()},
+            {"type": "ineq", "fun": lambda h: (high - normals_of(h)).ravel()},
+            {"type": "eq", "fun": lambda h: np.array([h.mean()])},
+        ],
+        method="SLSQP",
+        options={"ftol": 1e-16, "maxiter": 2000},
+    )
+    height = np.asarray(result.height).ravel()
+    objective = np.sum((matrix @ height - g) ** 2)
+    assert objective == pytest.approx(reference.fun, rel=1e-6)  # 5e-8 measured
+    np.testing.assert_allclose(height, reference.x, atol=1e-5 * np.ptp(height))  # 8e-7 measured
+
+
+def test_projection_keeps_slopes_inside_and_moves_outside_ones_into_the_cell():
+    rng = np.random.default_rng(3)
+    disc = hr.Discretization("centred", "wrap", 4.0, left_handed=True)
+    p, q = rng.normal(scale=0.15, size=(2, 4000))
+    for bits, rounding in ((8, "truncate"), (8, "round"), (16, "truncate")):
+        codes = hr.encode(hr.normals_from_slopes(jnp.asarray(p), jnp.asarray(q), disc), bits=bits, rounding=rounding)
+        cells = code_cells(codes, bits, rounding, jnp.float64, 0.0)
+        kept_p, kept_q = project(jnp.asarray(p), jnp.asarray(q), cells, disc.normal_sign)
+        np.testing.assert_allclose(np.asarray(kept_p), p, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(kept_q), q, atol=1e-12)
+        step = 2 / (2**bits - 1)
+        moved = (
+            jnp.asarray(p + rng.normal(scale=step, size=p.shape)),
+            jnp.asarray(q + rng.normal(scale=step, size=q.shape)),
+        )
+        narrowed = code_cells(codes, bits, rounding, jnp.float64, 0.02)
+        shares = []
+        for rounds in (6, 60):  # Dykstra converges slowly where the annulus cuts a corner of the slabs
+            inside = project(*moved, narrowed, disc.normal_sign, rounds)
+            again = hr.encode(hr.normals_from_slopes(*inside, disc), bits=bits, rounding=rounding)
+            shares.append(float(np.mean(np.all(np.asarray(again) == np.asarray(codes), axis=-1))))
+        assert shares[0] >= 0.99 and shares[1] >= 0.998, shares  # measured 0.991-0.993, 0.9985-0.9995
+
+
+@pytest.mark.parametrize(
+    ("scheme", "boundary"),
+    [
+        ("one-sided", "wrap"),
+        ("one-sided", "free"),
+        ("centred", "wrap"),
+        ("centred", "extrapolate"),
+        ("centred", "duplicate"),
+    ],
+)
+@pytest.mark.parametrize(("bits", "rounding"), [(8, "truncate"), (8, "round"), (16, "truncate")])
+def test_heights_re_encode_to_the_codes(scheme, boundary, bits, rounding):
+    truth = smooth_surface()
+    disc = hr.Discretization(scheme, boundary, 4.0, y_axis="up")
+    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=bits, rounding=rounding))
+    least_squares = hr.reconstruct(codes, disc, rounding=rounding)
+    result = hr.reconstruct(codes, disc, "consistent", rounding=rounding)
+    share = reencoded_share(result.height, codes, disc, bits, rounding)
+    assert float(result.reencoded) == pytest.approx(share)
+    # On a free boundary the forward model copies the last difference of each row and column;
+    # those copies are not constrained by their own pixels' cells (0.990-0.994 measured on this
+    # 20 × 24 grid, where they are 9 % of the pixels).
+    assert share >= (0.985 if boundary == "free" else 0.995)
+    assert share >= reencoded_share(least_squares.height, codes, disc, bits, rounding)
+    assert result.method == "consistent" and result.height.dtype == np.float64
+    error = np.sqrt(np.mean((np.asarray(result.height) - truth - np.mean(result.height - truth)) ** 2))
+    ls_error = np.sqrt(np.mean((np.asarray(least_squares.height) - truth - np.mean(least_squares.height - truth)) ** 2))
+    # Moved into the cells, it stays at least squares' accuracy: 0.92-1.09 of its error measured
+    # here (the benchmark has the full account).
+    assert error <= 1.25 * ls_error
+
+
+def test_level_pixels_of_the_truncating_rule_come_back_level():
+    """The truncating rule's top z code means N2 = 1 exactly: the flat plateau around a bump must
+    come back exactly level for its codes to re-encode, which least squares never does."""
+    y, x = np.mgrid[0:24, 0:24]
+    truth = np.where(
+        (x - 11.5) ** 2 + (y - 11.5) ** 2 < 30, np.cos(np.hypot(x - 11.5, y - 11.5) / 6) - np.cos(np.sqrt(30) / 6), 0
+    )
+    disc = hr.Discretization("one-sided", "wrap", 4.0)
+    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=8))
+    assert np.mean(codes[..., 2] == 255) > 0.5
+    result = hr.reconstruct(codes, disc, "consistent")
+    assert reencoded_share(hr.reconstruct(codes, disc).height, codes, disc, 8, "truncate") < 0.6
+    assert reencoded_share(result.height, codes, disc, 8, "truncate") >= 0.995
+
+
+def test_a_masked_map_re_encodes_inside_and_is_nan_outside():
+    truth = smooth_surface()
+    y, x = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
+    mask = (x - 12) ** 2 + (y - 10) ** 2 < 64
+    disc = hr.Discretization("centred", "wrap", 4.0)
+    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=8))
+    result = hr.reconstruct(codes, disc, "consistent", mask=mask)
+    height = np.asarray(result.height)
+    assert np.all(np.isnan(height[~mask])) and np.all(np.isfinite(height[mask]))
+    filled = np.where(mask, height, 0)
+    again = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(filled), disc), bits=8))
+    valid_x, valid_y = valid_mask(disc, SHAPE, mask)
+    counted = valid_x & valid_y  # pixels whose both slopes read only pixels inside
+    share = np.mean(np.all(again == codes, axis=-1)[counted])
+    assert share >= 0.995
+    assert float(result.reencoded) >= 0.99
+
+
+def test_decoded_normals_with_bits_give_the_same_heights_as_the_codes():
+    truth = smooth_surface()
+    disc = hr.Discretization("one-sided", "free", 4.0)
+    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=8, rounding="round"))
+    decoded = np.asarray(hr.decode(codes, rounding="round"))
+    from_codes = hr.reconstruct(codes, disc, "consistent", rounding="round")
+    from_normals = hr.reconstruct(decoded, disc, "consistent", bits=8, rounding="round")
+    np.testing.assert_allclose(np.asarray(from_normals.height), np.asarray(from_codes.height), atol=1e-12)
+
+
+def test_gradients_are_those_of_least_squares():
+    """The documented straight-through choice: ``jax.grad`` through `Consistent` is the gradient
+    of the least-squares height of the same problem (itself checked against finite differences
+    in test_differentiation), while the heights are the consistent ones."""
+    truth = smooth_surface((12, 14))
+    disc = hr.Discretization("centred", "wrap", 4.0)
+    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=8))
+    decoded = jnp.asarray(hr.decode(codes))
+    weights = jnp.asarray(np.random.default_rng(0).normal(size=truth.shape))
+
+    def loss(method):
+        return lambda n: jnp.sum(weights * hr.reconstruct(n, disc, method, bits=8).height)
+
+    consistent_gradient = jax.grad(loss("consistent"))(decoded)
+    least_squares_gradient = jax.grad(loss("fft"))(decoded)
+    np.testing.assert_allclose(np.asarray(consistent_gradient), np.asarray(least_squares_gradient), atol=1e-12)
+    assert np.any(np.asarray(consistent_gradient) != 0)
+
+
+def test_a_batch_is_solved_map_by_map():
+    truth = np.stack([smooth_surface(), 0.5 * smooth_surface()[::-1]])
+    disc = hr.Discretization("one-sided", "wrap", 4.0)
+    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=8))
+    result = hr.reconstruct(codes, disc, "consistent")
+    assert result.height.shape == truth.shape and result.reencoded.shape == (2,)
+    for k in range(2):
+        assert reencoded_share(result.height[k], codes[k], disc, 8, "truncate") == pytest.approx(
+            float(result.reencoded[k])
+        )
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda n, d: hr.reconstruct(n, d, "consistent"), "needs the map's codes"),
+        (
+            lambda n, d: hr.reconstruct(n, hr.Discretization("sobel", "wrap"), "consistent", bits=8),
+            "one-sided or centred",
+        ),
+        (
+            lambda n, d: hr.reconstruct(
+                n, hr.Discretization("one-sided", "free"), "consistent", bits=8, boundary_heights=0
+            ),
+            "boundary_heights",
+        ),
+        (lambda n, d: hr.Consistent(penalty=0), "penalty must be a positive number"),
+        (lambda n, d: hr.Consistent(max_steps=0), "max_steps must be a positive integer"),
+        (lambda n, d: hr.Consistent(margin=0.5), "margin must lie in"),
+        (lambda n, d: hr.Consistent(least_squares=hr.Consistent()), "least-squares method"),
+        (
+            lambda n, d: hr.reconstruct(
+                n, hr.Discretization("one-sided", "free"), hr.Consistent(least_squares=hr.FFT()), bits=8
+            ),
+            "needs a wrap-around",
+        ),
+    ],
+)
+def test_bad_settings_are_refused(call, message):
+    disc = hr.Discretization("one-sided", "wrap", 4.0)
+    normals = np.asarray(hr.normals_from_height(smooth_surface((8, 8)), disc))
+    with pytest.raises(ValueError, match=message):
+        call(normals, disc)

@@ -1,0 +1,29 @@
+"""`Consistent` at the dtype users run (float32): an 8-bit map's heights re-encode to its codes in
+float32 arithmetic, and stay at least squares' accuracy against the truth as the user sees it."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import heightrecon as hr
+
+
+@pytest.mark.parametrize(("scheme", "boundary"), [("centred", "wrap"), ("one-sided", "extrapolate")])
+def test_an_8_bit_map_re_encodes_in_float32(scheme, boundary):
+    y, x = np.mgrid[0:40, 0:48] / 8.0
+    truth = (0.5 * np.sin(x + 0.4) * np.cos(1.3 * y)).astype(np.float32)
+    disc = hr.Discretization(scheme, boundary, 4.0, left_handed=True, y_axis="up")
+    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc)))
+    least_squares = hr.reconstruct(codes, disc)
+    result = hr.reconstruct(codes, disc, "consistent")
+    height = np.asarray(result.height)
+    assert height.dtype == np.float32
+    again = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(height), disc)))
+    share = float(np.mean(np.all(again == codes, axis=-1)))
+    assert share >= 0.995 and float(result.reencoded) == pytest.approx(share)
+
+    def error(h):
+        h = np.asarray(h, np.float64)
+        return np.sqrt(np.mean((h - h.mean() - (truth - truth.mean())) ** 2))
+
+    assert error(height) <= 1.25 * error(least_squares.height)
