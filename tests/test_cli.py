@@ -485,6 +485,7 @@ def test_public_names_load_on_first_use():
     names = {
         "AbstractMethod",
         "CG",
+        "Consistent",
         "DCT",
         "DST",
         "FFT",
