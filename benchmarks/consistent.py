@@ -7,7 +7,8 @@ Each map is a benchmark surface (`cases.SURFACES`: smooth analytic, kinked analy
 made by the seed's rule (σ = 4, left-handed, y up) with one-sided or centred differences, under
 wrap-around and the non-periodic extrapolating rule (Eq 7/10), stored at 8 bits (truncate, round)
 or 16 bits (truncate). Every call is ``reconstruct`` on the codes as a user makes it, eager, in
-float32 unless `--float64`:
+float32 with the 8-bit storages, or with `--float64` in float64 with the 16-bit one (which
+`Consistent` needs float64 for; results in ``<mode>-float64/``):
 
 - ``least squares``: ``method="auto"`` (FFT under wrap-around, CG otherwise);
 - ``telescoping``: the exact inverse of Section 3;
@@ -137,8 +138,9 @@ def main(argv=None) -> None:
     name = "full" if args.full else "quick"
     size = args.size or (512 if args.full else 96)
     dtype = np.float64 if args.float64 else np.float32
-    rows = run(size, RULES if args.full else QUICK_RULES, STORAGE, dtype)
-    out = (args.out or HERE / "results" / "consistent" / name).resolve()
+    storages = tuple(s for s in STORAGE if (s[0] > 8) == bool(args.float64))
+    rows = run(size, RULES if args.full else QUICK_RULES, storages, dtype)
+    out = (args.out or HERE / "results" / "consistent" / (name + ("-float64" if args.float64 else ""))).resolve()
     out.mkdir(parents=True, exist_ok=True)
     text = table(rows)
     (out / "consistent.json").write_text(

@@ -70,12 +70,15 @@ def code_cells(codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: f
     radius_low = jnp.sqrt(jnp.maximum(1 / jnp.minimum(z_high, 1) ** 2 - 1, 0))
     # N2 = 1 is level: no margin below it measures in slopes. Rounded, an interval that reaches it
     # holds it and level slopes are allowed. Truncated, it is open at its top: the slopes stay far
-    # enough from level that N2 computes below 1 in this precision, and the top code itself
-    # (N2 = 1 exactly) allows level slopes only.
+    # enough from level that N2 computes below 1 in this precision, where that is a small part of
+    # the cell (float32 resolves N2 < 1 only from slopes of 1e-3, a third of a 16-bit cell: there
+    # the floor would bias every near-level slope, and such pixels are left to re-encode as level),
+    # and the top code itself (N2 = 1 exactly) allows level slopes only.
     level = z_edge_high >= 1
     if rounding == "truncate":
         below_level = jnp.sqrt(8 * jnp.finfo(dtype).eps)
-        radius_low = jnp.where(level, jnp.where(z_edge_low >= 1, 0, below_level), radius_low)
+        floor = jnp.where(below_level < 0.1 * radius_high, below_level, 0)
+        radius_low = jnp.where(level, jnp.where(z_edge_low >= 1, 0, floor), radius_low)
         radius_high = jnp.where(z_edge_low >= 1, 0, radius_high)
     else:
         radius_low = jnp.where(level, 0, radius_low)

@@ -27,3 +27,15 @@ def test_an_8_bit_map_re_encodes_in_float32(scheme, boundary):
         return np.sqrt(np.mean((h - h.mean() - (truth - truth.mean())) ** 2))
 
     assert error(height) <= 1.25 * error(least_squares.height)
+
+
+
+def test_16_bit_maps_in_float32_are_refused_with_the_fix():
+    """float32 resolves N2 < 1 only from slopes of about 1e-3, a third of a 16-bit cell near
+    level: the cells cannot be met in that precision (bumps came out 2-80× worse than least
+    squares), so the method asks for float64."""
+    disc = hr.Discretization("centred", "wrap", 4.0)
+    codes = np.full((8, 8, 3), 32767, np.uint16)
+    codes[..., 2] = 65535
+    with pytest.raises(ValueError, match="jax_enable_x64"):
+        hr.reconstruct(codes, disc, "consistent")

@@ -63,7 +63,8 @@ class Consistent(AbstractMethod):
       the result re-encodes in the working precision.
 
     Needs the map's codes (integer input, or decoded normals with `bits` and `rounding`), one-sided
-    or centred differences, and no `boundary_heights`. Masks, weights and every boundary rule work:
+    or centred differences, no `boundary_heights`, and float64 for 16-bit maps (float32 cannot
+    resolve their cells near level). Masks, weights and every boundary rule work:
     the weights weigh ``‖D h − g‖²`` pixel by pixel.
     """
 
@@ -102,6 +103,12 @@ class Consistent(AbstractMethod):
             )
         if problem.boundary_heights is not None:
             raise ValueError("method 'consistent' takes no boundary_heights; use method='auto'.")
+        if problem.storage[0] > 8 and jnp.dtype(problem.p.dtype) != jnp.float64:
+            raise ValueError(
+                f"method 'consistent' needs float64 for {problem.storage[0]}-bit maps: float32 tells N2 from 1 "
+                "only for slopes above about 1e-3, a third of such a code's cell near level, so the cells "
+                "cannot be met. Enable float64 (jax.config.update('jax_enable_x64', True)), or use method='auto'."
+            )
         if problem.p.ndim < 2:
             raise ValueError("method 'consistent' needs a map of shape (..., H, W, 3).")
         self.inner(problem).check(_inner_outline(problem))
