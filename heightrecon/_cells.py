@@ -43,29 +43,47 @@ class Cells(eqx.Module):
     radius_high: jax.Array
 
 
-def code_intervals(codes: jax.Array, bits: int, rounding: Rounding, dtype) -> tuple[jax.Array, jax.Array]:
-    """The interval ``[low, high]`` of normal values that each code stands for, clipped to ``[-1, 1]``."""
-    half = (2**bits - 1) / 2
+def _numerators(codes: jax.Array, bits: int, rounding: Rounding, dtype) -> tuple[jax.Array, jax.Array]:
+    """The ends of each code's interval times ``2^b - 1``: integers, exact in floating point."""
+    top = 2**bits - 1
     c = codes.astype(dtype)
     if rounding == "truncate":
-        low, high = c / half - 1, (c + 1) / half - 1
-    else:
-        low, high = (c - 0.5) / half - 1, (c + 0.5) / half - 1
-    return jnp.clip(low, -1, 1), jnp.clip(high, -1, 1)
+        return 2 * c - top, 2 * c + 2 - top
+    return 2 * c - 1 - top, 2 * c + 1 - top
+
+
+def code_intervals(codes: jax.Array, bits: int, rounding: Rounding, dtype) -> tuple[jax.Array, jax.Array]:
+    """The interval ``[low, high]`` of normal values that each code stands for, clipped to ``[-1, 1]``:
+    ``[2c - (2^b - 1), 2c + 2 - (2^b - 1)] / (2^b - 1)`` truncated, ``[2c ∓ 1 - (2^b - 1)] / (2^b - 1)``
+    rounded."""
+    top = 2**bits - 1
+    low, high = _numerators(codes, bits, rounding, dtype)
+    return jnp.clip(low / top, -1, 1), jnp.clip(high / top, -1, 1)
 
 
 def code_cells(codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: float) -> Cells:
     """The `Cells` of colour codes ``(..., H, W, 3)`` stored at `bits` with `rounding`, each
-    normal interval narrowed by `margin` code steps at both ends."""
-    inset = margin * 2 / (2**bits - 1)
+    normal interval narrowed by `margin` code steps at both ends.
+
+    Which ends lie at 0 or at 1 is decided on the integer numerators (`_numerators`): a compiler
+    may divide by ``2^b - 1`` through its reciprocal, which leaves ``255/255`` a rounding away from 1.
+    """
+    top = 2**bits - 1
+    inset = margin * 2 / top
 
     def narrowed(k):
+        # Level slopes give N0 = N1 = 0 exactly in any precision, and rounding sends that tie,
+        # (2^b - 1)/2, to the even code 2^(b-1): the low end of that code's interval needs no
+        # margin (and the code below it excludes 0).
+        low_end, high_end = _numerators(channel(codes, k), bits, rounding, dtype)
         low, high = code_intervals(channel(codes, k), bits, rounding, dtype)
-        return low + inset, high - inset, low, high
+        low = jnp.where(low_end == 0, 0, low + inset)
+        high = high - inset
+        return low, high, low_end >= top, high_end >= top
 
     x_low, x_high, _, _ = narrowed(0)
     y_low, y_high, _, _ = narrowed(1)
-    z_low, z_high, z_edge_low, z_edge_high = narrowed(2)
+    z_low, z_high, level_low, level_high = narrowed(2)
     radius_high = jnp.sqrt(1 / jnp.maximum(z_low, jnp.finfo(dtype).tiny) ** 2 - 1)
     radius_low = jnp.sqrt(jnp.maximum(1 / jnp.minimum(z_high, 1) ** 2 - 1, 0))
     # N2 = 1 is level: no margin below it measures in slopes. Rounded, an interval that reaches it
@@ -74,14 +92,13 @@ def code_cells(codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: f
     # the cell (float32 resolves N2 < 1 only from slopes of 1e-3, a third of a 16-bit cell: there
     # the floor would bias every near-level slope, and such pixels are left to re-encode as level),
     # and the top code itself (N2 = 1 exactly) allows level slopes only.
-    level = z_edge_high >= 1
     if rounding == "truncate":
         below_level = jnp.sqrt(8 * jnp.finfo(dtype).eps)
         floor = jnp.where(below_level < 0.1 * radius_high, below_level, 0)
-        radius_low = jnp.where(level, jnp.where(z_edge_low >= 1, 0, floor), radius_low)
-        radius_high = jnp.where(z_edge_low >= 1, 0, radius_high)
+        radius_low = jnp.where(level_high, jnp.where(level_low, 0, floor), radius_low)
+        radius_high = jnp.where(level_low, 0, radius_high)
     else:
-        radius_low = jnp.where(level, 0, radius_low)
+        radius_low = jnp.where(level_high, 0, radius_low)
     return Cells(x_low, x_high, y_low, y_high, radius_low, radius_high)
 
 
@@ -119,6 +136,39 @@ def project(p: jax.Array, q: jax.Array, cells: Cells, sign: float, rounds: int =
     return p, q
 
 
+def couple_copies(p: jax.Array, q: jax.Array, cells: Cells, sign: float, disc: Discretization):
+    """Slopes in the cells of the pixels whose derivative the forward model copies as well.
+
+    On a free boundary, a pixel with no equation along an axis shows its neighbour's derivative
+    (the `fill` row of that axis' table), so the neighbour's slope must lie in both pixels' slabs:
+    it is clipped to their intersection (each slab bent by its own pixel's other slope), where
+    that is not empty, and copied to the pixel that shows it."""
+    st_x, st_y = image_stencils(disc, p.shape[-2:])
+    for e in np.flatnonzero(~st_x.valid):
+        f = int(st_x.fill[e])
+        low = jnp.maximum(
+            _slope_bound(cells.x_low[..., :, f], q[..., :, f]), _slope_bound(cells.x_low[..., :, e], q[..., :, e])
+        )
+        high = jnp.minimum(
+            _slope_bound(cells.x_high[..., :, f], q[..., :, f]), _slope_bound(cells.x_high[..., :, e], q[..., :, e])
+        )
+        source = sign * p[..., :, f]
+        both = sign * jnp.where(low <= high, jnp.clip(source, low, high), source)
+        p = p.at[..., :, f].set(both).at[..., :, e].set(both)
+    for e in np.flatnonzero(~st_y.valid):
+        f = int(st_y.fill[e])
+        low = jnp.maximum(
+            _slope_bound(cells.y_low[..., f, :], p[..., f, :]), _slope_bound(cells.y_low[..., e, :], p[..., e, :])
+        )
+        high = jnp.minimum(
+            _slope_bound(cells.y_high[..., f, :], p[..., f, :]), _slope_bound(cells.y_high[..., e, :], p[..., e, :])
+        )
+        source = sign * q[..., f, :]
+        both = sign * jnp.where(low <= high, jnp.clip(source, low, high), source)
+        q = q.at[..., f, :].set(both).at[..., e, :].set(both)
+    return p, q
+
+
 def level_pixels(codes: jax.Array, bits: int, rounding: Rounding) -> jax.Array:
     """The pixels whose code stands for level slopes only: the truncating rule's top ``N2`` code."""
     if rounding != "truncate":
@@ -126,25 +176,35 @@ def level_pixels(codes: jax.Array, bits: int, rounding: Rounding) -> jax.Array:
     return channel(codes, 2) == 2**bits - 1
 
 
-def flat_groups(level: jax.Array, disc: Discretization, mask=None) -> jax.Array:
-    """Each pixel's group: the smallest flat index of the pixels joined to it by the equations of
-    `level` pixels (their differences must vanish), so heights equal over a group meet those codes
-    exactly. Found by label propagation with pointer jumping, inside compiled code."""
-    height, width = level.shape[-2:]
+def level_allowed(cells: Cells) -> tuple[jax.Array, jax.Array]:
+    """Where level slopes lie in a pixel's cell along each axis: ``p = 0`` (``q = 0``) is in the
+    closure of its first (second) interval and its third code allows ``|(p, q)| = 0``."""
+    level_z = cells.radius_low == 0
+    allowed_x = (cells.x_low <= 0) & (cells.x_high >= 0) & level_z
+    allowed_y = (cells.y_low <= 0) & (cells.y_high >= 0) & level_z
+    return allowed_x, allowed_y
+
+
+def flat_groups(link_x: jax.Array, link_y: jax.Array, disc: Discretization, mask=None) -> jax.Array:
+    """Each pixel's group: the smallest flat index of the pixels joined to it by the equations
+    `link_x` and `link_y` mark, ``(..., H, W)`` each (their differences must vanish), so heights
+    equal over a group make those differences exactly 0. Found by label propagation with pointer
+    jumping, inside compiled code."""
+    height, width = link_x.shape[-2:]
     shape = (height, width)
     st_x, st_y = image_stencils(disc, shape)
     valid_x, valid_y = valid_mask(disc, shape, mask)
-    link_x = level & valid_x
-    link_y = level & valid_y
-    batch = level.shape[:-2]
-    labels = jnp.broadcast_to(jnp.arange(height * width).reshape(shape), (*batch, *shape))
+    link_x = link_x & valid_x
+    link_y = link_y & valid_y
+    batch = link_x.shape[:-2]
+    labels = jnp.broadcast_to(jnp.arange(height * width, dtype=jnp.int32).reshape(shape), (*batch, *shape))
 
     def joined(labels):
         plus_x, minus_x = labels[..., :, st_x.plus], labels[..., :, st_x.minus]
-        low_x = jnp.where(link_x, jnp.minimum(plus_x, minus_x), labels.size)
+        low_x = jnp.where(link_x, jnp.minimum(plus_x, minus_x), height * width)
         labels = labels.at[..., :, st_x.plus].min(low_x).at[..., :, st_x.minus].min(low_x)
         plus_y, minus_y = labels[..., st_y.plus, :], labels[..., st_y.minus, :]
-        low_y = jnp.where(link_y, jnp.minimum(plus_y, minus_y), labels.size)
+        low_y = jnp.where(link_y, jnp.minimum(plus_y, minus_y), height * width)
         labels = labels.at[..., st_y.plus, :].min(low_y).at[..., st_y.minus, :].min(low_y)
         flat = labels.reshape(*batch, height * width)
         return jnp.take_along_axis(flat, flat, axis=-1).reshape(labels.shape)  # pointer jumping

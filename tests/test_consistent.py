@@ -121,10 +121,7 @@ def test_heights_re_encode_to_the_codes(scheme, boundary, bits, rounding):
     result = hr.reconstruct(codes, disc, "consistent", rounding=rounding)
     share = reencoded_share(result.height, codes, disc, bits, rounding)
     assert float(result.reencoded) == pytest.approx(share)
-    # On a free boundary the forward model copies the last difference of each row and column;
-    # those copies are not constrained by their own pixels' cells (0.990-0.994 measured on this
-    # 20 × 24 grid, where they are 9 % of the pixels).
-    assert share >= (0.985 if boundary == "free" else 0.995)
+    assert share >= 0.995
     assert share >= reencoded_share(least_squares.height, codes, disc, bits, rounding)
     assert result.method == "consistent" and result.height.dtype == np.float64
     error = np.sqrt(np.mean((np.asarray(result.height) - truth - np.mean(result.height - truth)) ** 2))
@@ -134,19 +131,25 @@ def test_heights_re_encode_to_the_codes(scheme, boundary, bits, rounding):
     assert error <= 1.25 * ls_error
 
 
-def test_level_pixels_of_the_truncating_rule_come_back_level():
-    """The truncating rule's top z code means N2 = 1 exactly: the flat plateau around a bump must
-    come back exactly level for its codes to re-encode, which least squares never does."""
+@pytest.mark.parametrize("rounding", ["truncate", "round"])
+def test_a_level_plateau_comes_back_level(rounding):
+    """Level normals sit on a cell's edge: truncated, the top z code means N2 = 1 exactly;
+    rounded, N0 = 0 is the low end of code 128, whose neighbour 127 excludes it, and around a
+    closed plateau only level slopes stay in the cells. Least squares leaves rounding errors of
+    both signs there; the consistent heights are level exactly."""
     y, x = np.mgrid[0:24, 0:24]
-    truth = np.where(
-        (x - 11.5) ** 2 + (y - 11.5) ** 2 < 30, np.cos(np.hypot(x - 11.5, y - 11.5) / 6) - np.cos(np.sqrt(30) / 6), 0
-    )
+    r = np.hypot(x - 11.5, y - 11.5)
+    truth = np.where(r**2 < 30, np.cos(r / 6) - np.cos(np.sqrt(30) / 6), 0)
     disc = hr.Discretization("one-sided", "wrap", 4.0)
-    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=8))
-    assert np.mean(codes[..., 2] == 255) > 0.5
-    result = hr.reconstruct(codes, disc, "consistent")
-    assert reencoded_share(hr.reconstruct(codes, disc).height, codes, disc, 8, "truncate") < 0.6
-    assert reencoded_share(result.height, codes, disc, 8, "truncate") >= 0.995
+    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=8, rounding=rounding))
+    level = np.all(codes == ((127, 127, 255) if rounding == "truncate" else (128, 128, 255)), axis=-1)
+    assert level.mean() > 0.5
+    least_squares = hr.reconstruct(codes, disc, rounding=rounding).height
+    assert reencoded_share(least_squares, codes, disc, 8, rounding) < 0.9
+    result = hr.reconstruct(codes, disc, "consistent", rounding=rounding)
+    assert reencoded_share(result.height, codes, disc, 8, rounding) >= 0.995
+    p, q = hr.height_gradient(result.height, disc)
+    assert np.count_nonzero((np.asarray(p)[level] == 0) & (np.asarray(q)[level] == 0)) >= 0.95 * level.sum()
 
 
 def test_a_masked_map_re_encodes_inside_and_is_nan_outside():
@@ -225,6 +228,8 @@ def test_a_batch_is_solved_map_by_map():
         (lambda n, d: hr.Consistent(penalty=0), "penalty must be a positive number"),
         (lambda n, d: hr.Consistent(max_steps=0), "max_steps must be a positive integer"),
         (lambda n, d: hr.Consistent(margin=0.5), "margin must lie in"),
+        (lambda n, d: hr.Consistent(relaxation=2.0), "relaxation must lie in"),
+        (lambda n, d: hr.Consistent(rtol=0.0), "rtol must be a positive number"),
         (lambda n, d: hr.Consistent(least_squares=hr.Consistent()), "least-squares method"),
         (
             lambda n, d: hr.reconstruct(

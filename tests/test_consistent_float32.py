@@ -29,7 +29,6 @@ def test_an_8_bit_map_re_encodes_in_float32(scheme, boundary):
     assert error(height) <= 1.25 * error(least_squares.height)
 
 
-
 def test_16_bit_maps_in_float32_are_refused_with_the_fix():
     """float32 resolves N2 < 1 only from slopes of about 1e-3, a third of a 16-bit cell near
     level: the cells cannot be met in that precision (bumps came out 2-80× worse than least

@@ -10,13 +10,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._cells import code_cells, counted_pixels, equalize, flat_groups, level_pixels, project, reencodes
+from .._cells import (
+    code_cells,
+    counted_pixels,
+    couple_copies,
+    equalize,
+    flat_groups,
+    level_allowed,
+    level_pixels,
+    project,
+    reencodes,
+)
 from .._discretization import GRAPH_SCHEMES, Rounding
 from .._encoding import encode_codes
 from .._gradient import gradient, valid_mask
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
 from ._common import finish
+from .cg import CG
+from .fft import FFT
 
 
 class Consistent(AbstractMethod):
@@ -34,17 +46,24 @@ class Consistent(AbstractMethod):
     With the decoded centre of each cell as data, it is unbiased wherever the least-squares
     height already re-encodes; it adds no prior of its own.
 
-    **Solve.** ADMM on the split ``z = D h`` (scaled form, penalty ``ρ``)::
+    **Solve.** Over-relaxed ADMM on the split ``z = D h`` (scaled form, penalty ``ρ``,
+    relaxation ``α``)::
 
-        h ← argmin ‖D h − (z − u)‖²           the least-squares method of the problem (FFT, DCT, CG)
-        z ← Π_C((g + ρ (D h + u)) / (1 + ρ))  per pixel, `heightrecon._cells.project`
-        u ← u + D h − z
+        h ← argmin ‖D h − (z − u)‖² + (λ/ρ) R(h)    the problem's least-squares method (FFT, DCT, CG)
+        r ← α D h + (1 − α) z
+        z ← Π_C((g + ρ (r + u)) / (1 + ρ))          per pixel, `heightrecon._cells.project`
+        u ← u + r − z
 
-    from ``h = h_LS``. Pixels whose ``N2`` code means level slopes (the truncating rule's top
-    code) are met exactly by equal heights across their equations (`heightrecon._cells.equalize`),
-    which ``D h`` reaches only in the limit. The loop stops when every pixel re-encodes or after
-    `max_steps` steps; `Reconstruction.reencoded` is the fraction that does, `converged` says it
-    reached `fraction`, `iterations` counts the steps and `solver_residual` is ``‖D h − z‖ / ‖z‖``.
+    from ``h = h_LS``; ``λ R`` is least squares' own regularizer (centred differences), so the
+    objective is least squares' with the cells added. Where the forward model copies a
+    derivative (a free boundary), the copied slope is held in both pixels' cells
+    (`heightrecon._cells.couple_copies`). Pixels whose ``N2`` code means level slopes (the
+    truncating rule's top code) are met exactly by equal heights across their equations
+    (`heightrecon._cells.equalize`), which ``D h`` reaches only in the limit; at the end, so are
+    near-level equations at pixels whose cell holds level slopes at its edge (`level_snap`). The
+    loop stops when every pixel re-encodes or after `max_steps` steps; `Reconstruction.reencoded`
+    is the fraction that does, `converged` says it reached `fraction`, `iterations` counts the
+    steps and `solver_residual` is ``‖D h − z‖ / ‖z‖``.
 
     **Gradients** are those of least squares (straight-through): the cells are constant between
     code boundaries, so the constrained solution moves with ``g`` only through the pixels that
@@ -53,12 +72,18 @@ class Consistent(AbstractMethod):
     surrogate for pipelines; the heights themselves are the consistent ones.
 
     - `least_squares`: the method of each ``h`` step; `None` picks it as ``method="auto"`` does.
-    - `penalty`: ``ρ``.
+    - `penalty`: ``ρ``; the steps' regularizer weight (centred differences) is least squares'
+      divided by it, so the objective stays least squares' own (CG lowers it where that weight
+      would fall below what it resolves, see `_step_method`).
+    - `relaxation`: the over-relaxation ``α`` of the projection step, in ``(0, 2)``.
     - `max_steps`: the most ADMM steps (each one least-squares solve).
     - `fraction`: the share of pixels that must re-encode for `converged`.
     - `rtol`: go on until the ADMM residual ``‖D h − z‖ / ‖z‖`` is below it as well, towards the
       constrained optimum itself; `None` (the default) stops at the first step at which every pixel
       re-encodes, which is in the consistent set but short of its point nearest ``g``.
+    - `level_snap`: at the end, equations whose slope is within this part of a code step of level,
+      at pixels whose cell holds level slopes, are made exactly level where that re-encodes more
+      pixels.
     - `margin`: the part of a code step kept clear inside each end of a code's interval, so that
       the result re-encodes in the working precision.
 
@@ -70,15 +95,19 @@ class Consistent(AbstractMethod):
 
     least_squares: AbstractMethod | None = None
     penalty: float = 3.0
+    relaxation: float = 1.5
     max_steps: int = eqx.field(default=50, static=True)
     fraction: float = 0.999
-    margin: float = 0.02
+    margin: float = 0.01
+    level_snap: float = 0.1
     rtol: float | None = None
     name: ClassVar[str] = "consistent"
 
     def __check_init__(self):
         if not (np.isfinite(self.penalty) and self.penalty > 0):
             raise ValueError(f"penalty must be a positive number; got {self.penalty!r}.")
+        if not 0 < self.relaxation < 2:
+            raise ValueError(f"relaxation must lie in (0, 2); got {self.relaxation!r}.")
         if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
             raise ValueError(f"max_steps must be a positive integer; got {self.max_steps!r}.")
         if not 0 <= self.fraction <= 1:
@@ -131,37 +160,49 @@ class Consistent(AbstractMethod):
             codes = encode_codes(problem.normals.astype(dtype), bits, rounding)
         mask = None if problem.mask is None else problem.mask.array
         cells = code_cells(codes, bits, rounding, dtype, self.margin)
-        groups = flat_groups(level_pixels(codes, bits, rounding), disc, mask)
+        level = level_pixels(codes, bits, rounding)
+        groups = flat_groups(level, level, disc, mask)
         counted = counted_pixels(disc, problem.shape, mask)
         inner = self.inner(problem)
         outline = _inner_outline(problem)
+        stepper, penalty = _step_method(inner, outline, self.penalty)
         g_p, g_q = problem.p, problem.q
         w_p = jnp.ones((), dtype) if problem.weights_p is None else problem.weights_p
         w_q = jnp.ones((), dtype) if problem.weights_q is None else problem.weights_q
-        rho = jnp.asarray(self.penalty, dtype)
+        rho = jnp.asarray(penalty, dtype)
+        alpha = jnp.asarray(self.relaxation, dtype)
+        quantization_step = 2 / (2**bits - 1)
         sign = disc.normal_sign
 
         valid_x, valid_y = valid_mask(disc, problem.shape, mask)
 
-        def least_squares(p, q):
-            h = inner.solve(dataclasses.replace(outline, p=p, q=q)).height
+        def least_squares(p, q, method=stepper):
+            h = method.solve(dataclasses.replace(outline, p=p, q=q)).height
             return h if mask is None else jnp.where(mask, h, 0)  # no NaN outside into the steps
 
-        def share_reencoded(h):
+        def share_reencoded(h, groups=groups):
             exact = reencodes(equalize(h, groups), codes, disc, bits, rounding)
             if counted is None:
                 return jnp.mean(exact, axis=(-2, -1), dtype=dtype)
             return jnp.sum(exact & counted, axis=(-2, -1), dtype=dtype) / int(counted.sum())
 
-        def z_step(h, u_p, u_q):
+        def z_step(h, u_p, u_q, previous=None):
             dp, dq = gradient(h, disc, fill=True)
-            target_p = (w_p * g_p + rho * (dp + u_p)) / (w_p + rho)
-            target_q = (w_q * g_q + rho * (dq + u_q)) / (w_q + rho)
-            z_p, z_q = project(target_p, target_q, cells, sign)
             if mask is not None:  # only counting equations enter the steps
                 dp, dq = jnp.where(valid_x, dp, 0), jnp.where(valid_y, dq, 0)
+            # Over-relaxation: the projection reads α D h + (1 − α) z, which reaches the same
+            # fixed point in fewer steps.
+            r_p, r_q = (
+                (dp, dq)
+                if previous is None
+                else (alpha * dp + (1 - alpha) * previous[0], alpha * dq + (1 - alpha) * previous[1])
+            )
+            target_p = (w_p * g_p + rho * (r_p + u_p)) / (w_p + rho)
+            target_q = (w_q * g_q + rho * (r_q + u_q)) / (w_q + rho)
+            z_p, z_q = couple_copies(*project(target_p, target_q, cells, sign), cells, sign, disc)
+            if mask is not None:
                 z_p, z_q = jnp.where(valid_x, z_p, 0), jnp.where(valid_y, z_q, 0)
-            return dp, dq, z_p, z_q
+            return dp, dq, r_p, r_q, z_p, z_q
 
         def relative_residual(dp, dq, z_p, z_q):
             primal = jnp.sqrt(_sum_squares(dp - z_p) + _sum_squares(dq - z_q))
@@ -170,8 +211,8 @@ class Consistent(AbstractMethod):
         def step(state):
             k, h, z_p, z_q, u_p, u_q, _, _ = state
             h = least_squares(z_p - u_p, z_q - u_q)
-            dp, dq, z_p, z_q = z_step(h, u_p, u_q)
-            u_p, u_q = u_p + dp - z_p, u_q + dq - z_q
+            dp, dq, r_p, r_q, z_p, z_q = z_step(h, u_p, u_q, (z_p, z_q))
+            u_p, u_q = u_p + r_p - z_p, u_q + r_q - z_q
             return k + 1, h, z_p, z_q, u_p, u_q, share_reencoded(h), relative_residual(dp, dq, z_p, z_q)
 
         def unfinished(state):
@@ -181,12 +222,25 @@ class Consistent(AbstractMethod):
                 going = going | jnp.any(residual > self.rtol)
             return (k < self.max_steps) & going
 
-        h_ls = least_squares(g_p, g_q)
+        h_ls = least_squares(g_p, g_q, inner)
         zero = jnp.zeros_like(g_p)
-        dp, dq, z_p, z_q = z_step(h_ls, zero, zero)
+        dp, dq, _, _, z_p, z_q = z_step(h_ls, zero, zero)
         start = (jnp.asarray(0), h_ls, z_p, z_q, zero, zero, share_reencoded(h_ls), relative_residual(dp, dq, z_p, z_q))
         steps, h, *_, share, residual = jax.lax.while_loop(unfinished, step, start)
-        h = equalize(h, groups)
+        # Level regions: where a pixel's cell holds level slopes only at its edge (the rounding
+        # rule's code 2^(b-1)), or the loops of a flat region force them, ADMM reaches level only
+        # in the limit, a rounding error on the wrong side of the edge. Equations within a
+        # hundredth of a step of level there are made level exactly, where that re-encodes more.
+        allowed_x, allowed_y = level_allowed(cells)
+        dp, dq = gradient(h, disc, fill=True)
+        near = self.level_snap * quantization_step
+        snapped_groups = flat_groups(
+            level | (allowed_x & (jnp.abs(dp) < near)), level | (allowed_y & (jnp.abs(dq) < near)), disc, mask
+        )
+        snapped_share = share_reencoded(h, snapped_groups)
+        better = snapped_share > share
+        h = jnp.where(_over_maps(better, h), equalize(h, snapped_groups), equalize(h, groups))
+        share = jnp.maximum(share, snapped_share)
         if mask is not None:
             h, h_ls = jnp.where(mask, h, jnp.nan), jnp.where(mask, h_ls, jnp.nan)
         h = h_ls + jax.lax.stop_gradient(h - h_ls)  # straight-through: least squares' derivative
@@ -203,11 +257,35 @@ class Consistent(AbstractMethod):
         )
 
 
+def _step_method(method: AbstractMethod, problem: Problem, penalty: float) -> tuple[AbstractMethod, float]:
+    """The method of each step and the penalty ``ρ`` it allows.
+
+    Each step minimizes ``‖D h − v‖² + (λ/ρ) R(h)``, so that the ADMM's objective is
+    ``½‖z − g‖² + ½ λ R(h)``, least squares' own. CG resolves no weight below its floor in the
+    working precision (`CG.weight_floor`): there ``ρ`` is lowered until ``λ/ρ`` meets it (to 1
+    where ``λ`` is at the floor, in float32)."""
+    if not isinstance(method, (FFT, CG)):
+        return method, penalty
+    weight = method.weight(problem)
+    if weight == 0:
+        return method, penalty
+    if isinstance(method, CG):
+        penalty = max(1.0, min(penalty, weight / method.weight_floor(problem)))
+    if penalty == 1:
+        return method, penalty
+    return dataclasses.replace(method, regularization=weight / penalty), penalty
+
+
 def _inner_outline(problem: Problem) -> Problem:
     """The unweighted least-squares problem of each step, on the same grid, mask and rule."""
     return dataclasses.replace(
         problem, weights_p=None, weights_q=None, free_constants=None, normals=None, decode=None, codes=None
     )
+
+
+def _over_maps(flag: jax.Array, h: jax.Array) -> jax.Array:
+    """A per-map flag ``(...)`` broadcast over the map's pixels ``(..., H, W)``."""
+    return flag[..., None, None]
 
 
 def _sum_squares(x: jax.Array) -> jax.Array:
