@@ -177,12 +177,10 @@ def level_pixels(codes: jax.Array, bits: int, rounding: Rounding) -> jax.Array:
 
 
 def level_allowed(cells: Cells) -> tuple[jax.Array, jax.Array]:
-    """Where level slopes lie in a pixel's cell along each axis: ``p = 0`` (``q = 0``) is in the
-    closure of its first (second) interval and its third code allows ``|(p, q)| = 0``."""
-    level_z = cells.radius_low == 0
-    allowed_x = (cells.x_low <= 0) & (cells.x_high >= 0) & level_z
-    allowed_y = (cells.y_low <= 0) & (cells.y_high >= 0) & level_z
-    return allowed_x, allowed_y
+    """Where a pixel's cell holds slopes level along each axis: ``p = 0`` (``q = 0``) is in the
+    closure of its first (second) interval (the third code may still ask for a slope along the
+    other axis)."""
+    return (cells.x_low <= 0) & (cells.x_high >= 0), (cells.y_low <= 0) & (cells.y_high >= 0)
 
 
 def flat_groups(link_x: jax.Array, link_y: jax.Array, disc: Discretization, mask=None) -> jax.Array:
