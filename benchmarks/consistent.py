@@ -66,7 +66,8 @@ def _reencoded(height, codes, disc, bits, rounding) -> float:
     return float(np.mean(np.all(again == codes, axis=-1)))
 
 
-def run(size: int, rules, storages, dtype, echo=print) -> list[dict]:
+def run(size: int, rules, storages, dtype, echo=print, keep=None) -> list[dict]:
+    """Every case's row; `keep(rows)` is called after each, so a long run leaves what it did."""
     rows = []
     for kind, names in CLASSES.items():
         for name in names:
@@ -105,6 +106,8 @@ def run(size: int, rules, storages, dtype, echo=print) -> list[dict]:
                         f"{row['iterations']} steps, {row['cost']:.1f}× LS"
                     )
                     rows.append(row)
+                    if keep is not None:
+                        keep(rows)
     return rows
 
 
@@ -139,14 +142,17 @@ def main(argv=None) -> None:
     size = args.size or (512 if args.full else 96)
     dtype = np.float64 if args.float64 else np.float32
     storages = tuple(s for s in STORAGE if (s[0] > 8) == bool(args.float64))
-    rows = run(size, RULES if args.full else QUICK_RULES, storages, dtype)
     out = (args.out or HERE / "results" / "consistent" / (name + ("-float64" if args.float64 else ""))).resolve()
     out.mkdir(parents=True, exist_ok=True)
+
+    def keep(rows):
+        (out / "consistent.json").write_text(
+            json.dumps({"dtype": np.dtype(dtype).name, "size": size, "rows": rows}, indent=1)
+        )
+        (out / "consistent.md").write_text(table(rows) + "\n")
+
+    rows = run(size, RULES if args.full else QUICK_RULES, storages, dtype, keep=keep)
     text = table(rows)
-    (out / "consistent.json").write_text(
-        json.dumps({"dtype": np.dtype(dtype).name, "size": size, "rows": rows}, indent=1)
-    )
-    (out / "consistent.md").write_text(text + "\n")
     print(text)
 
 
