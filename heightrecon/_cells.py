@@ -33,7 +33,9 @@ class Cells(eqx.Module):
     """Each pixel's quantization cell: the normal-space intervals ``[x_low, x_high]`` and
     ``[y_low, y_high]`` of its first two codes and the annulus ``radius_low <= |(p, q)| <=
     radius_high`` its third code allows, all ``(..., H, W)``, each already narrowed by the margin
-    that keeps a projected slope re-encoding to its code in the working precision."""
+    that keeps a projected slope re-encoding to its code in the working precision. `slab_x` holds
+    ``T(c) = c / sqrt(1 - c²)`` at both ends of the first interval, so that its slab is
+    ``s p ∈ T sqrt(1 + q²)`` (`slab_y` alike)."""
 
     x_low: jax.Array
     x_high: jax.Array
@@ -41,6 +43,8 @@ class Cells(eqx.Module):
     y_high: jax.Array
     radius_low: jax.Array
     radius_high: jax.Array
+    slab_x: tuple[jax.Array, jax.Array]
+    slab_y: tuple[jax.Array, jax.Array]
 
 
 def _numerators(codes: jax.Array, bits: int, rounding: Rounding, dtype) -> tuple[jax.Array, jax.Array]:
@@ -99,41 +103,75 @@ def code_cells(codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: f
         radius_high = jnp.where(level_low, 0, radius_high)
     else:
         radius_low = jnp.where(level_high, 0, radius_low)
-    return Cells(x_low, x_high, y_low, y_high, radius_low, radius_high)
+    slab_x = (_level_bound(x_low), _level_bound(x_high))
+    slab_y = (_level_bound(y_low), _level_bound(y_high))
+    return Cells(x_low, x_high, y_low, y_high, radius_low, radius_high, slab_x, slab_y)
 
 
-def _slope_bound(c: jax.Array, other: jax.Array) -> jax.Array:
-    """``T(c, other)``: the slope ``t`` with ``t / sqrt(1 + t² + other²) = c``."""
+def _level_bound(c: jax.Array) -> jax.Array:
+    """``T(c) = c / sqrt(1 - c²)``: with ``t / sqrt(1 + t² + u²) = c``, ``t = T(c) sqrt(1 + u²)``."""
     c = jnp.clip(c, -1 + 1e-7, 1 - 1e-7)
-    return c * jnp.sqrt((1 + other**2) / (1 - c**2))
+    return c / jnp.sqrt(1 - c**2)
 
 
-def project(p: jax.Array, q: jax.Array, cells: Cells, sign: float, rounds: int = 6) -> tuple[jax.Array, jax.Array]:
-    """The slopes in each pixel's cell nearest ``(p, q)``, by Dykstra's alternating projections onto
-    its three sets (each exact in closed form: two slabs, bent by ``sqrt(1 + other²)``, and an
-    annulus). The cells are a fraction of a code wide, where the sets are all but flat: `rounds`
-    passes place the slopes within rounding of the cell."""
+def project(p: jax.Array, q: jax.Array, cells: Cells, sign: float, rounds: int = 2) -> tuple[jax.Array, jax.Array]:
+    """The slopes in each pixel's cell nearest ``(p, q)``.
 
-    def onto_x(p, q):
-        return sign * jnp.clip(sign * p, _slope_bound(cells.x_low, q), _slope_bound(cells.x_high, q)), q
-
-    def onto_y(p, q):
-        return p, sign * jnp.clip(sign * q, _slope_bound(cells.y_low, p), _slope_bound(cells.y_high, p))
-
-    def onto_annulus(p, q):
-        r = jnp.sqrt(p * p + q * q)
-        safe = jnp.where(r > 0, r, 1)
-        scale = jnp.where(r > 0, jnp.clip(r, cells.radius_low, cells.radius_high) / safe, 1)
-        return p * scale, q * scale
-
-    corrections = [(jnp.zeros_like(p), jnp.zeros_like(q)) for _ in range(3)]
+    A cell is a box of slopes, its sides bent by ``sqrt(1 + other²)`` (`Cells.slab_x`), cut by
+    the annulus of its third code. With the bends taken at the current point the box is a
+    rectangle, and the nearest point of rectangle ∩ annulus is found in closed form: the point
+    clamped into the rectangle, where the annulus holds it; else the nearest, on the circle it
+    crosses, of the radial point and the circle's crossings of the rectangle's sides that lie on
+    the rectangle. `rounds` passes update the bends (the cells are a fraction of a code wide, so
+    two place the slopes within rounding of the cell)."""
+    radius_low, radius_high = cells.radius_low, cells.radius_high
+    t_p, t_q = sign * p, sign * q  # the cell's own frame: N0 = t_p / r, N1 = t_q / r
     for _ in range(rounds):
-        for k, onto in enumerate((onto_x, onto_y, onto_annulus)):
-            cp, cq = corrections[k]
-            new_p, new_q = onto(p + cp, q + cq)
-            corrections[k] = (p + cp - new_p, q + cq - new_q)
-            p, q = new_p, new_q
-    return p, q
+        bend_q, bend_p = jnp.sqrt(1 + t_q * t_q), jnp.sqrt(1 + t_p * t_p)
+        low_p, high_p = cells.slab_x[0] * bend_q, cells.slab_x[1] * bend_q
+        low_q, high_q = cells.slab_y[0] * bend_p, cells.slab_y[1] * bend_p
+        t_p, t_q = _onto_rectangle_and_annulus(
+            sign * p, sign * q, (low_p, high_p, low_q, high_q), radius_low, radius_high
+        )
+    return sign * t_p, sign * t_q
+
+
+def _onto_rectangle_and_annulus(x, y, rectangle, radius_low, radius_high):
+    """The point of ``[a, b] × [c, d]`` ∩ ``{radius_low <= |·| <= radius_high}`` nearest ``(x, y)``,
+    or the rectangle's nearest point where that intersection is empty."""
+    a, b, c, d = rectangle
+    clamped_x, clamped_y = jnp.clip(x, a, b), jnp.clip(y, c, d)
+    r = jnp.sqrt(clamped_x**2 + clamped_y**2)
+    held = (r >= radius_low) & (r <= radius_high)
+    circle = jnp.where(r > radius_high, radius_high, radius_low)
+    slack = 1e-12 + 1e-9 * (jnp.abs(b - a) + jnp.abs(d - c))
+
+    def on_rectangle(u, v):
+        return (u >= a - slack) & (u <= b + slack) & (v >= c - slack) & (v <= d + slack)
+
+    length = jnp.sqrt(x * x + y * y)
+    safe = jnp.where(length > 0, length, 1)
+    candidates = [(circle * x / safe, circle * y / safe, length > 0)]
+    for side in (a, b):  # the circle's crossings of the vertical sides
+        reach = circle**2 - side**2
+        root = jnp.sqrt(jnp.maximum(reach, 0))
+        candidates += [(side, root, reach >= 0), (side, -root, reach >= 0)]
+    for side in (c, d):
+        reach = circle**2 - side**2
+        root = jnp.sqrt(jnp.maximum(reach, 0))
+        candidates += [(root, side, reach >= 0), (-root, side, reach >= 0)]
+    best_x, best_y = clamped_x, clamped_y
+    best = jnp.full_like(x, jnp.inf)
+    for u, v, real in candidates:
+        u, v = jnp.broadcast_to(u, x.shape), jnp.broadcast_to(v, x.shape)
+        distance = (u - x) ** 2 + (v - y) ** 2
+        better = real & on_rectangle(u, v) & (distance < best)
+        best_x, best_y, best = (
+            jnp.where(better, u, best_x),
+            jnp.where(better, v, best_y),
+            jnp.where(better, distance, best),
+        )
+    return jnp.where(held, clamped_x, best_x), jnp.where(held, clamped_y, best_y)
 
 
 def couple_copies(p: jax.Array, q: jax.Array, cells: Cells, sign: float, disc: Discretization):
@@ -144,25 +182,20 @@ def couple_copies(p: jax.Array, q: jax.Array, cells: Cells, sign: float, disc: D
     it is clipped to their intersection (each slab bent by its own pixel's other slope), where
     that is not empty, and copied to the pixel that shows it."""
     st_x, st_y = image_stencils(disc, p.shape[-2:])
+    (x_low, x_high), (y_low, y_high) = cells.slab_x, cells.slab_y
     for e in np.flatnonzero(~st_x.valid):
         f = int(st_x.fill[e])
-        low = jnp.maximum(
-            _slope_bound(cells.x_low[..., :, f], q[..., :, f]), _slope_bound(cells.x_low[..., :, e], q[..., :, e])
-        )
-        high = jnp.minimum(
-            _slope_bound(cells.x_high[..., :, f], q[..., :, f]), _slope_bound(cells.x_high[..., :, e], q[..., :, e])
-        )
+        bend_f, bend_e = jnp.sqrt(1 + q[..., :, f] ** 2), jnp.sqrt(1 + q[..., :, e] ** 2)
+        low = jnp.maximum(x_low[..., :, f] * bend_f, x_low[..., :, e] * bend_e)
+        high = jnp.minimum(x_high[..., :, f] * bend_f, x_high[..., :, e] * bend_e)
         source = sign * p[..., :, f]
         both = sign * jnp.where(low <= high, jnp.clip(source, low, high), source)
         p = p.at[..., :, f].set(both).at[..., :, e].set(both)
     for e in np.flatnonzero(~st_y.valid):
         f = int(st_y.fill[e])
-        low = jnp.maximum(
-            _slope_bound(cells.y_low[..., f, :], p[..., f, :]), _slope_bound(cells.y_low[..., e, :], p[..., e, :])
-        )
-        high = jnp.minimum(
-            _slope_bound(cells.y_high[..., f, :], p[..., f, :]), _slope_bound(cells.y_high[..., e, :], p[..., e, :])
-        )
+        bend_f, bend_e = jnp.sqrt(1 + p[..., f, :] ** 2), jnp.sqrt(1 + p[..., e, :] ** 2)
+        low = jnp.maximum(y_low[..., f, :] * bend_f, y_low[..., e, :] * bend_e)
+        high = jnp.minimum(y_high[..., f, :] * bend_f, y_high[..., e, :] * bend_e)
         source = sign * q[..., f, :]
         both = sign * jnp.where(low <= high, jnp.clip(source, low, high), source)
         q = q.at[..., f, :].set(both).at[..., e, :].set(both)

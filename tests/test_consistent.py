@@ -95,11 +95,11 @@ def test_projection_keeps_slopes_inside_and_moves_outside_ones_into_the_cell():
         )
         narrowed = code_cells(codes, bits, rounding, jnp.float64, 0.02)
         shares = []
-        for rounds in (6, 60):  # Dykstra converges slowly where the annulus cuts a corner of the slabs
+        for rounds in (2, 6):  # each round updates the bends of the slabs
             inside = project(*moved, narrowed, disc.normal_sign, rounds)
             again = hr.encode(hr.normals_from_slopes(*inside, disc), bits=bits, rounding=rounding)
             shares.append(float(np.mean(np.all(np.asarray(again) == np.asarray(codes), axis=-1))))
-        assert shares[0] >= 0.99 and shares[1] >= 0.998, shares  # measured 0.991-0.993, 0.9985-0.9995
+        assert min(shares) >= 0.999, shares  # measured 0.9995-0.99975 (2 rounds), 0.99975-1 (6)
 
 
 @pytest.mark.parametrize(

@@ -61,9 +61,9 @@ class Consistent(AbstractMethod):
     truncating rule's top code) are met exactly by equal heights across their equations
     (`heightrecon._cells.equalize`), which ``D h`` reaches only in the limit; at the end, so are
     near-level equations at pixels whose cell holds level slopes at its edge (`level_snap`). The
-    loop stops when every pixel re-encodes or after `max_steps` steps; `Reconstruction.reencoded`
-    is the fraction that does, `converged` says it reached `fraction`, `iterations` counts the
-    steps and `solver_residual` is ``‖D h − z‖ / ‖z‖``.
+    loop stops when a share `fraction` of the pixels re-encodes or after `max_steps` steps;
+    `Reconstruction.reencoded` is the share that does, `converged` says it reached `fraction`,
+    `iterations` counts the steps and `solver_residual` is ``‖D h − z‖ / ‖z‖``.
 
     **Gradients** are those of least squares (straight-through): the cells are constant between
     code boundaries, so the constrained solution moves with ``g`` only through the pixels that
@@ -77,10 +77,11 @@ class Consistent(AbstractMethod):
       would fall below what it resolves, see `_step_method`).
     - `relaxation`: the over-relaxation ``α`` of the projection step, in ``(0, 2)``.
     - `max_steps`: the most ADMM steps (each one least-squares solve).
-    - `fraction`: the share of pixels that must re-encode for `converged`.
+    - `fraction`: the share of pixels that must re-encode: the loop stops there, and `converged`
+      says it was reached (1 for every pixel that can).
     - `rtol`: go on until the ADMM residual ``‖D h − z‖ / ‖z‖`` is below it as well, towards the
-      constrained optimum itself; `None` (the default) stops at the first step at which every pixel
-      re-encodes, which is in the consistent set but short of its point nearest ``g``.
+      constrained optimum itself; `None` (the default) stops at the first step at which `fraction`
+      is met, which is in the consistent set (or nearly) but short of its point nearest ``g``.
     - `level_snap`: at the end, equations whose slope is within this part of a code step of level,
       at pixels whose cell holds level slopes, are made exactly level where that re-encodes more
       pixels.
@@ -217,7 +218,7 @@ class Consistent(AbstractMethod):
 
         def unfinished(state):
             k, share, residual = state[0], state[6], state[7]
-            going = jnp.any(share < 1)
+            going = jnp.any(share < self.fraction)
             if self.rtol is not None:
                 going = going | jnp.any(residual > self.rtol)
             return (k < self.max_steps) & going
