@@ -152,8 +152,10 @@ def main(argv=None) -> None:
         (out / "consistent.md").write_text(table(rows) + "\n")
 
     rows = run(size, RULES if args.full else QUICK_RULES, storages, dtype, keep=keep)
-    text = table(rows)
-    print(text)
+    print(table(rows))
+    from run import update_consistent_tables
+
+    update_consistent_tables()  # the report's tables of this suite are these
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
 
 from ._discretization import Discretization, Rounding
 from ._encoding import encode_codes
@@ -217,36 +219,41 @@ def level_allowed(cells: Cells) -> tuple[jax.Array, jax.Array]:
 
 
 def flat_groups(link_x: jax.Array, link_y: jax.Array, disc: Discretization, mask=None) -> jax.Array:
-    """Each pixel's group: the smallest flat index of the pixels joined to it by the equations
-    `link_x` and `link_y` mark, ``(..., H, W)`` each (their differences must vanish), so heights
-    equal over a group make those differences exactly 0. Found by label propagation with pointer
-    jumping, inside compiled code."""
+    """Each pixel's group, labelled ``0 … count-1``: the connected components of the graph whose
+    edges are the equations `link_x` and `link_y` mark, ``(..., H, W)`` each (their differences
+    must vanish), so heights equal over a group make those differences exactly 0.
+
+    Found on the host (`scipy.sparse.csgraph.connected_components`, linear in the pixels) through
+    `jax.pure_callback`: label propagation inside compiled code needs as many passes as the
+    longest chain of links, 0.6 s at 512² where a snap joins long bands. The labels are integers,
+    outside differentiation."""
     height, width = link_x.shape[-2:]
     shape = (height, width)
     st_x, st_y = image_stencils(disc, shape)
     valid_x, valid_y = valid_mask(disc, shape, mask)
     link_x = link_x & valid_x
     link_y = link_y & valid_y
-    batch = link_x.shape[:-2]
-    labels = jnp.broadcast_to(jnp.arange(height * width, dtype=jnp.int32).reshape(shape), (*batch, *shape))
+    index = np.arange(height * width).reshape(shape)
+    ends = (
+        (index[:, st_x.plus], index[:, st_x.minus]),  # equation (i, e) of x joins (i, plus[e]), (i, minus[e])
+        (index[st_y.plus, :], index[st_y.minus, :]),
+    )
 
-    def joined(labels):
-        plus_x, minus_x = labels[..., :, st_x.plus], labels[..., :, st_x.minus]
-        low_x = jnp.where(link_x, jnp.minimum(plus_x, minus_x), height * width)
-        labels = labels.at[..., :, st_x.plus].min(low_x).at[..., :, st_x.minus].min(low_x)
-        plus_y, minus_y = labels[..., st_y.plus, :], labels[..., st_y.minus, :]
-        low_y = jnp.where(link_y, jnp.minimum(plus_y, minus_y), height * width)
-        labels = labels.at[..., st_y.plus, :].min(low_y).at[..., st_y.minus, :].min(low_y)
-        flat = labels.reshape(*batch, height * width)
-        return jnp.take_along_axis(flat, flat, axis=-1).reshape(labels.shape)  # pointer jumping
+    def components(links_x: np.ndarray, links_y: np.ndarray) -> np.ndarray:
+        links_x, links_y = np.asarray(links_x), np.asarray(links_y)
+        labels = np.empty(links_x.shape, np.int32)
+        for k in np.ndindex(links_x.shape[:-2]):
+            joined = [
+                (plus[links[k]], minus[links[k]]) for (plus, minus), links in zip(ends, (links_x, links_y), strict=True)
+            ]
+            rows = np.concatenate([pair[0] for pair in joined])
+            cols = np.concatenate([pair[1] for pair in joined])
+            graph = scipy.sparse.coo_matrix((np.ones(rows.size, bool), (rows, cols)), shape=(index.size, index.size))
+            labels[k] = scipy.sparse.csgraph.connected_components(graph, directed=False)[1].reshape(shape)
+        return labels
 
-    def step(state):
-        labels, _ = state
-        new = joined(labels)
-        return new, jnp.any(new != labels)
-
-    labels, _ = jax.lax.while_loop(lambda state: state[1], step, (joined(labels), jnp.asarray(True)))
-    return labels
+    result = jax.ShapeDtypeStruct(link_x.shape, jnp.int32)
+    return jax.pure_callback(components, result, link_x, link_y, vmap_method="expand_dims")
 
 
 def equalize(h: jax.Array, groups: jax.Array) -> jax.Array:

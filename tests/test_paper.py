@@ -92,6 +92,17 @@ def test_identification_tables_match_committed_results():
         assert body == (IDENTIFY_TABLES / f"{name}.md").read_text(), f"identification table {name} differs"
 
 
+CONSISTENT_RESULTS = ROOT / "benchmarks" / "results" / "consistent"
+
+
+@pytest.mark.skipif(not (CONSISTENT_RESULTS / "quick").is_dir(), reason="no committed consistency results")
+def test_consistency_tables_match_committed_results():
+    blocks = _run_module().consistent_blocks(REPORT.read_text())
+    assert {"quick", "quick-float64"} <= set(blocks)
+    for name, body in blocks.items():
+        assert body == (CONSISTENT_RESULTS / name / "consistent.md").read_text(), f"consistency table {name} differs"
+
+
 def test_run_fills_both_documents():
     assert set(_run_module().PAPER_DOCUMENTS) == {PAPER, REPORT}
 
