@@ -181,7 +181,7 @@ class Consistent(AbstractMethod):
             h = method.solve(dataclasses.replace(outline, p=p, q=q)).height
             return h if mask is None else jnp.where(mask, h, 0)  # no NaN outside into the steps
 
-        def share_reencoded(h, groups=groups):
+        def share_reencoded(h, groups):
             exact = reencodes(equalize(h, groups), codes, disc, bits, rounding)
             if counted is None:
                 return jnp.mean(exact, axis=(-2, -1), dtype=dtype)
@@ -209,15 +209,33 @@ class Consistent(AbstractMethod):
             primal = jnp.sqrt(_sum_squares(dp - z_p) + _sum_squares(dq - z_q))
             return primal / jnp.maximum(jnp.sqrt(_sum_squares(z_p) + _sum_squares(z_q)), jnp.finfo(dtype).tiny)
 
+        allowed_x, allowed_y = level_allowed(cells)
+        near = self.level_snap * quantization_step
+
+        def settled(h):
+            """`h` with its level groups equal, and its share that re-encodes. Where a pixel's cell
+            holds level slopes only at its edge (the rounding rule's code 2^(b-1)), or the loops of
+            a flat region force them, ADMM reaches level only in the limit, a rounding error on
+            the wrong side of the edge: equations within `level_snap` of a step of level there are
+            made level exactly too, where that re-encodes more."""
+            dp, dq = gradient(h, disc, fill=True)
+            snapped = flat_groups(
+                level | (allowed_x & (jnp.abs(dp) < near)), level | (allowed_y & (jnp.abs(dq) < near)), disc, mask
+            )
+            plain_share, snapped_share = share_reencoded(h, groups), share_reencoded(h, snapped)
+            better = snapped_share > plain_share
+            h = jnp.where(_over_maps(better, h), equalize(h, snapped), equalize(h, groups))
+            return h, jnp.maximum(plain_share, snapped_share)
+
         def step(state):
-            k, h, z_p, z_q, u_p, u_q, _, _ = state
+            k, h, z_p, z_q, u_p, u_q, *_ = state
             h = least_squares(z_p - u_p, z_q - u_q)
             dp, dq, r_p, r_q, z_p, z_q = z_step(h, u_p, u_q, (z_p, z_q))
             u_p, u_q = u_p + r_p - z_p, u_q + r_q - z_q
-            return k + 1, h, z_p, z_q, u_p, u_q, share_reencoded(h), relative_residual(dp, dq, z_p, z_q)
+            return k + 1, h, z_p, z_q, u_p, u_q, *settled(h), relative_residual(dp, dq, z_p, z_q)
 
         def unfinished(state):
-            k, share, residual = state[0], state[6], state[7]
+            k, share, residual = state[0], state[7], state[8]
             going = jnp.any(share < self.fraction)
             if self.rtol is not None:
                 going = going | jnp.any(residual > self.rtol)
@@ -226,22 +244,8 @@ class Consistent(AbstractMethod):
         h_ls = least_squares(g_p, g_q, inner)
         zero = jnp.zeros_like(g_p)
         dp, dq, _, _, z_p, z_q = z_step(h_ls, zero, zero)
-        start = (jnp.asarray(0), h_ls, z_p, z_q, zero, zero, share_reencoded(h_ls), relative_residual(dp, dq, z_p, z_q))
-        steps, h, *_, share, residual = jax.lax.while_loop(unfinished, step, start)
-        # Level regions: where a pixel's cell holds level slopes only at its edge (the rounding
-        # rule's code 2^(b-1)), or the loops of a flat region force them, ADMM reaches level only
-        # in the limit, a rounding error on the wrong side of the edge. Equations within a
-        # hundredth of a step of level there are made level exactly, where that re-encodes more.
-        allowed_x, allowed_y = level_allowed(cells)
-        dp, dq = gradient(h, disc, fill=True)
-        near = self.level_snap * quantization_step
-        snapped_groups = flat_groups(
-            level | (allowed_x & (jnp.abs(dp) < near)), level | (allowed_y & (jnp.abs(dq) < near)), disc, mask
-        )
-        snapped_share = share_reencoded(h, snapped_groups)
-        better = snapped_share > share
-        h = jnp.where(_over_maps(better, h), equalize(h, snapped_groups), equalize(h, groups))
-        share = jnp.maximum(share, snapped_share)
+        start = (jnp.asarray(0), h_ls, z_p, z_q, zero, zero, *settled(h_ls), relative_residual(dp, dq, z_p, z_q))
+        steps, _, _, _, _, _, h, share, residual = jax.lax.while_loop(unfinished, step, start)
         if mask is not None:
             h, h_ls = jnp.where(mask, h, jnp.nan), jnp.where(mask, h_ls, jnp.nan)
         h = h_ls + jax.lax.stop_gradient(h - h_ls)  # straight-through: least squares' derivative
