@@ -471,10 +471,16 @@ class Solved:
 
 
 def reconstruct_map(
-    reading: MapReading, settings: Settings, method="auto", *, boundary_height: float | None = None
+    reading: MapReading,
+    settings: Settings,
+    method="auto",
+    *,
+    boundary_height: float | None = None,
+    prior: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Solved:
     """Reconstruct the heights of `reading` with `settings` (convention decided) by `method`, the
-    first and last rows and columns held at `boundary_height` if given (a Dirichlet boundary).
+    first and last rows and columns held at `boundary_height` if given (a Dirichlet boundary),
+    with the depth prior ``(depth, weight)`` if given.
 
     The unusable pixels are left out by a mask; if none is usable, `ValueError`. A solve that does
     not converge warns."""
@@ -497,6 +503,7 @@ def reconstruct_map(
             bits=reading.normal_map.bits,
             rounding=cast(Rounding, reading.normal_map.rounding or "truncate"),
             boundary_heights=boundary_height,
+            prior=prior,
         )
     converged = bool(np.all(np.asarray(result.converged)))
     if not converged:

@@ -7,6 +7,7 @@ from typing import cast
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from ._discretization import Discretization
@@ -49,6 +50,10 @@ class Problem(eqx.Module):
       them, or `None`.
     - `storage`: ``(bits, rounding)``, how the map was stored, where known (codes, or normals with
       `bits`); `None` for a float map.
+    - `prior_depth`, `prior_weight`: a depth prior ``d`` and its per-pixel weight ``w``, both
+      ``(..., H, W)``, adding ``‖√w (h − d)‖²`` to the objective (screened Poisson); `None` for
+      none. `prior_uniform` is the weight where it is one number for every pixel (the transform
+      solves need it), else `None`.
     """
 
     p: jax.Array
@@ -64,6 +69,9 @@ class Problem(eqx.Module):
     boundary_heights: jax.Array | None = None
     codes: jax.Array | None = None
     storage: tuple[int, str] | None = eqx.field(static=True, default=None)
+    prior_depth: jax.Array | None = None
+    prior_weight: jax.Array | None = None
+    prior_uniform: float | None = eqx.field(static=True, default=None)
 
     @classmethod
     def outline(
@@ -80,6 +88,7 @@ class Problem(eqx.Module):
         decode: Callable[[jax.Array], jax.Array] | None = None,
         boundary_heights: jax.Array | None = None,
         storage: tuple[int, str] | None = None,
+        prior: tuple[jax.Array, jax.Array, float | None] | None = None,
     ) -> Problem:
         """A problem known by the shape and dtype of its slopes only, with the same `weights` on
         both equations: what methods choose and check from before any slope is computed."""
@@ -98,12 +107,19 @@ class Problem(eqx.Module):
             boundary_heights,
             None,
             storage,
+            *(prior if prior is not None else (None, None, None)),
         )
 
     @property
     def shape(self) -> tuple[int, int]:
         height, width = self.p.shape[-2:]
         return height, width
+
+    def prior_right_hand_side(self) -> jax.Array:
+        """``w d``, what the depth prior adds to the normal equations' right-hand side (0 where
+        the weight is 0, whatever the depth holds there)."""
+        assert self.prior_depth is not None and self.prior_weight is not None
+        return jnp.where(self.prior_weight > 0, self.prior_weight * self.prior_depth, 0)
 
     def slope_divergence(self) -> jax.Array:
         """``Dᵀ (p, q)``, the unweighted right-hand side of the normal equations. From `normals`

@@ -58,9 +58,12 @@ METHODS: dict[str, type[AbstractMethod]] = {
 def choose_method(problem: Problem) -> AbstractMethod:
     """The method ``method="auto"`` picks: the exact fast solve where a transform diagonalizes
     the problem (FFT under wrap-around, DCT for one-sided free boundaries, DST for those with the
-    heights on the boundary given), CG otherwise."""
+    heights on the boundary given; with a depth prior, where its weight is one number), CG
+    otherwise."""
     disc = problem.disc
     plain = problem.mask is None and problem.weights_p is None
+    if problem.prior_depth is not None and problem.prior_uniform is None:
+        return CG()
     if problem.boundary_heights is not None:
         return DST() if plain and disc.scheme == "one-sided" and disc.boundary == "free" else CG()
     if plain and disc.boundary == "wrap" and problem.p.ndim >= 2:
@@ -94,6 +97,7 @@ def reconstruct(
     bits: int | None = None,
     rounding: Rounding = "truncate",
     boundary_heights: HeightLike | float | None = None,
+    prior: tuple[HeightLike, HeightLike | float] | None = None,
 ) -> Reconstruction:
     """Reconstruct the height field whose normal map is `normals` under `disc`.
 
@@ -118,6 +122,13 @@ def reconstruct(
       read. The other heights are solved for, with no free constant left; the result takes the
       given ones there exactly. For rules that do not wrap around, with no mask and no
       `free_constants`; solved by DST-I (one-sided, free) or CG.
+    - `prior`: ``(depth, weight)``, a depth prior (screened Poisson): ``‖√w (h − d)‖²`` is added
+      to the objective. `depth` is ``(H, W)`` (NaN allowed where the weight is 0), `weight` one
+      number or ``(H, W)``, at least 0 (a sparse prior is a weight that is 0 but at its pixels).
+      The prior fixes the free constants of each region its weight reaches, and the gauge says so.
+      One-sided or centred differences, no `boundary_heights` or `free_constants`; solved by FFT
+      (wrap-around) or DCT (one-sided, free) where the weight is one number and there is no mask
+      or weighting, by CG otherwise.
 
     Returns a `Reconstruction`.
     """
@@ -161,6 +172,7 @@ def reconstruct(
         quantization_step=quantization_step(bits),
         boundary_heights=known,
         storage=None if bits is None else (bits, rounding),
+        prior=_checked_prior(prior, disc, normals.shape[:-1], dtype, known, constants),
     )
     solver = _resolve_method(method, outline)
     solver.check(outline)
@@ -197,6 +209,7 @@ def reconstruct_slopes(
     weights: WeightsLike | None = None,
     free_constants: ConstantsLike | None = None,
     boundary_heights: HeightLike | float | None = None,
+    prior: tuple[HeightLike, HeightLike | float] | None = None,
 ) -> Reconstruction:
     """Reconstruct the height field whose gradient field is ``(gx, gy)``.
 
@@ -217,7 +230,7 @@ def reconstruct_slopes(
         - ``"centred"``: ``(h[i+1] - h[i-1]) / 2`` fitted to the slope at ``i`` (Eq 5).
     - `spacing`: the sample spacing ``(Δx, Δy)`` (or one number); the scale ``σ`` follows from it
       (Section 2.1–2.2), so the factor 2 of centred differences is never the caller's to add.
-    - `mask`, `weights`, `free_constants`, `boundary_heights`, `method`: as for `reconstruct`
+    - `mask`, `weights`, `free_constants`, `boundary_heights`, `prior`, `method`: as for `reconstruct`
       (``boundary_heights=0`` is the normal-integration survey's DST setting).
 
     The mapping from other conventions (README, "Slopes in"): ``numpy.gradient(h)`` returns
@@ -261,7 +274,14 @@ def reconstruct_slopes(
         _warn_of_misread_slopes(np.asarray(p), np.asarray(q), disc, None if static_mask is None else static_mask.array)
     known = _checked_boundary_heights(boundary_heights, disc, p.shape, dtype, static_mask, constants)
     outline = Problem.outline(
-        p.shape, dtype, disc, weights=weights_array, mask=static_mask, free_constants=constants, boundary_heights=known
+        p.shape,
+        dtype,
+        disc,
+        weights=weights_array,
+        mask=static_mask,
+        free_constants=constants,
+        boundary_heights=known,
+        prior=_checked_prior(prior, disc, p.shape, dtype, known, constants),
     )
     solver = _resolve_method(method, outline)
     solver.check(outline)
@@ -402,6 +422,53 @@ def _checked_boundary_heights(
         )
     check_finite(given if given.ndim == 0 else jnp.where(boundary_ring((height, width)), given, 0), "boundary_heights")
     return jnp.broadcast_to(given.astype(dtype), tuple(shape))
+
+
+def _checked_prior(prior, disc: Discretization, shape: tuple[int, ...], dtype, known, constants):
+    """The user's depth prior as ``(depth, weight, uniform)``: arrays of the slopes' shape
+    ``(..., H, W)`` and the weight as one number where it is one (`None` otherwise); `None` for
+    no prior."""
+    if prior is None:
+        return None
+    if not (isinstance(prior, tuple) and len(prior) == 2):
+        raise ValueError("prior must be a pair (depth, weight): a depth map and its weight (one number or a map).")
+    depth, weight = prior
+    if disc.scheme not in GRAPH_SCHEMES:
+        raise ValueError(f"prior is defined for one-sided and centred differences, not scheme={disc.scheme!r}.")
+    if known is not None:
+        raise ValueError("prior and boundary_heights both fix the heights; pass one of them.")
+    if constants is not None:
+        raise ValueError("a prior fixes the free constants; drop free_constants.")
+    height, width = shape[-2:]
+    depth = as_float_array(depth, "prior depth")
+    if tuple(depth.shape[-2:]) != (height, width) or depth.ndim < 2:
+        raise ValueError(f"the prior's depth must have shape {(height, width)} like the map; got {tuple(depth.shape)}.")
+    uniform = None
+    if np.ndim(weight) == 0 and is_concrete(weight):
+        uniform = float(weight)
+        if not (np.isfinite(uniform) and uniform > 0):
+            raise ValueError(f"the prior's weight must be a positive number or a map of weights >= 0; got {uniform!r}.")
+    weight = as_float_array(weight, "prior weight")
+    if weight.ndim and tuple(weight.shape[-2:]) != (height, width):
+        raise ValueError(
+            f"the prior's weight must be one number or of shape {(height, width)}; got {tuple(weight.shape)}."
+        )
+    check_finite(weight, "prior weight")
+    if is_concrete(weight):
+        values = np.asarray(weight)
+        if np.any(values < 0):
+            raise ValueError("the prior's weights must be >= 0; clip them with numpy.clip(w, 0, None).")
+        if not np.any(values > 0):
+            raise ValueError("the prior's weight is 0 everywhere; give some pixels a positive weight, or drop prior.")
+    if is_concrete(depth):
+        reached = np.broadcast_to(np.asarray(weight) > 0, np.shape(depth)) if is_concrete(weight) else True
+        if not np.all(np.isfinite(np.asarray(depth))[reached]):
+            raise ValueError(
+                "the prior's depth is not finite where its weight is positive; give those pixels weight 0, "
+                "or fill the depth there."
+            )
+    depth = jnp.broadcast_to(jnp.where(jnp.isfinite(depth), depth, 0).astype(dtype), tuple(shape))
+    return depth, jnp.broadcast_to(weight.astype(dtype), tuple(shape)), uniform
 
 
 def _static_mask(mask, shape: tuple[int, ...]) -> StaticMask | None:

@@ -208,7 +208,43 @@ def _check_output(output, inputs, overwrite: bool) -> Path:
 
 
 def _mask_inputs(args) -> list:
-    return [] if args.mask in ("none", "alpha") else [args.mask]
+    files = [] if args.mask in ("none", "alpha") else [args.mask]
+    prior = getattr(args, "depth_prior", None)
+    return files if prior is None else [*files, *prior.files]
+
+
+class _PriorArgument:
+    """``--depth-prior FILE[,WEIGHT]``: a depth file, and its weight as a number (default 1) or a file of
+    weights. Pixels whose depth is not finite weigh 0 (a sparse prior is a depth that is NaN but at
+    its pixels)."""
+
+    def __init__(self, text: str):
+        path, _, weight = text.partition(",")
+        if not path:
+            raise argparse.ArgumentTypeError("give the depth file: --depth-prior FILE[,WEIGHT]")
+        self.depth_path = Path(path)
+        self.weight: float | Path
+        try:
+            self.weight = float(weight) if weight else 1.0
+        except ValueError:
+            self.weight = Path(weight)
+
+    @property
+    def files(self) -> list[Path]:
+        return [self.depth_path, *([self.weight] if isinstance(self.weight, Path) else [])]
+
+    def read(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(depth, weight)``, each ``(H, W)``."""
+        for path in self.files:
+            io.check_readable(path)
+        depth = np.asarray(_normal_map.read_height(self.depth_path).height, np.float64)
+        if isinstance(self.weight, Path):
+            weight = np.asarray(_normal_map.read_height(self.weight).height, np.float64)
+        else:
+            weight = np.full(depth.shape, self.weight)
+        if weight.shape != depth.shape:
+            raise ValueError(f"--depth-prior: the weights {self.weight} are {weight.shape}, the depth {depth.shape}.")
+        return depth, np.where(np.isfinite(depth), weight, 0.0)
 
 
 def _request(args, maker=None) -> _normal_map.Request:
@@ -300,7 +336,15 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
         f"(scheme {_source(settings.scheme)}, boundary {_source(settings.boundary)}, "
         f"scale {_source(settings.scale)})"
     )
-    solved = _normal_map.reconstruct_map(reading, settings, args.method, boundary_height=args.boundary_height)
+    prior = None if getattr(args, "depth_prior", None) is None else args.depth_prior.read()
+    if prior is not None and prior[0].shape != tuple(reading.pixel_shape[:2]):
+        raise ValueError(
+            f"--depth-prior: the depth {args.depth_prior.depth_path} is {prior[0].shape[1]} x {prior[0].shape[0]}, "
+            f"the map {reading.pixel_shape[1]} x {reading.pixel_shape[0]}; give a depth of the map's size."
+        )
+    solved = _normal_map.reconstruct_map(
+        reading, settings, args.method, boundary_height=args.boundary_height, prior=prior
+    )
     clock.mark("solve")
     result = solved.result
     if solved.unusable:
@@ -679,6 +723,14 @@ def _add_height_options(parser) -> None:
         metavar="VALUE",
         help="hold the first and last rows and columns at this height (a Dirichlet boundary, "
         "solved by dst or cg; not with wrap-around)",
+    )
+    parser.add_argument(
+        "--depth-prior",
+        type=_PriorArgument,
+        default=None,
+        metavar="FILE[,WEIGHT]",
+        help="a depth prior (screened Poisson): a depth file of the map's size and its weight, a "
+        "number (default 1) or a file of weights; pixels whose depth is NaN weigh 0",
     )
     parser.add_argument("--normalize", action="store_true", help="rescale the heights to 0..1 before writing")
     parser.add_argument(

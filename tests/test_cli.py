@@ -662,6 +662,45 @@ def test_height_by_the_consistent_method(tmp_path, capsys):
     assert np.corrcoef(height.ravel(), bump.ravel())[0, 1] > 0.999
 
 
+def test_height_with_a_depth_prior(tmp_path, capsys):
+    """``--depth-prior FILE[,WEIGHT]`` fixes the absolute height: a depth known at a few pixels (NaN
+    elsewhere) gives the true heights, offset included; a prior of another size is one line and
+    exit 2."""
+    y, x = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
+    truth = 5.0 + 0.3 * np.sin(2 * np.pi * x / SHAPE[1]) * np.cos(2 * np.pi * y / SHAPE[0])
+    conv = as_convention("opengl")
+    disc = conv.discretization("centred", "wrap", 4.0)
+    io.write_image(
+        tmp_path / "n.png", np.asarray(hr.encode(conv.axes_to_channels(hr.normals_from_height(truth, disc))))
+    )
+    known = np.full(SHAPE, np.nan)
+    known[::7, ::5] = truth[::7, ::5]
+    np.save(tmp_path / "depth.npy", known)
+    settings = ["--convention", "opengl", "--scheme", "centred", "--boundary", "wrap", "--scale", "4"]
+    out = tmp_path / "h.npy"
+    assert (
+        main(
+            [
+                "height",
+                str(tmp_path / "n.png"),
+                "-o",
+                str(out),
+                *settings,
+                "--depth-prior",
+                f"{tmp_path / 'depth.npy'},2",
+            ]
+        )
+        == 0
+    )
+    assert "depth prior" in capsys.readouterr().out
+    height = io.read_height(out).height
+    assert np.sqrt(np.mean((height - truth) ** 2)) < 5e-3  # the offset 5 comes from the prior
+    np.save(tmp_path / "small.npy", np.zeros((3, 3)))
+    small = ["--depth-prior", str(tmp_path / "small.npy")]
+    assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "s.npy"), *settings, *small]) == 2
+    assert "give a depth of the map's size" in _one_error_line(capsys.readouterr().err)
+
+
 def test_a_later_run_loads_the_compiled_programs(tmp_path):
     """The command line keeps what it compiled in ``$HEIGHTRECON_CACHE_DIR``: a second run reads
     the programs back, compiles nothing new and writes the same bytes."""

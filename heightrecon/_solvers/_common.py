@@ -38,6 +38,24 @@ def refuse_boundary_heights(problem: Problem, name: str) -> None:
         )
 
 
+def refuse_prior(problem: Problem, name: str) -> None:
+    """Methods without a depth prior term."""
+    if problem.prior_depth is not None:
+        raise ValueError(
+            f"method {name!r} takes no depth prior; use method='cg' (or 'auto'; 'fft' and 'dct' take a prior "
+            "whose weight is one number)."
+        )
+
+
+def require_uniform_prior(problem: Problem, name: str) -> None:
+    """The transform solves diagonalize ``DᵀD + w`` only for one weight at every pixel."""
+    if problem.prior_depth is not None and problem.prior_uniform is None:
+        raise ValueError(
+            f"method {name!r} takes a depth prior whose weight is one number for every pixel; for "
+            "per-pixel weights use method='cg' (or 'auto')."
+        )
+
+
 def boundary_ring(shape: tuple[int, int]) -> np.ndarray:
     """The first and last rows and columns: the pixels a Dirichlet boundary gives."""
     ring = np.ones(shape, bool)
@@ -73,6 +91,16 @@ def inverse_symbol(problem: Problem, weight: float) -> SeparableInverse | Produc
         terms, data_terms = product_terms(problem.disc, problem.shape, float(weight))
         return ProductSumInverse.build(terms, data_terms, exclude_data_null=True)
     return separable_inverse_symbol(problem, weight)
+
+
+def prior_inverse_symbol(x_part: np.ndarray, y_part: np.ndarray, prior_weight: float) -> SeparableInverse:
+    """``1 / (x + y + w)``: a separable symbol shifted by a uniform prior weight ``w > 0``, which
+    leaves no null frequency (the prior fixes the constant and the checkerboards alike)."""
+    return SeparableInverse(np.asarray(x_part, np.float64) + prior_weight, np.asarray(y_part, np.float64))
+
+
+#: The gauge text of a solve with a depth prior.
+PRIOR_GAUGE = "fixed by the depth prior"
 
 
 def separable_inverse_symbol(problem: Problem, weight: float) -> SeparableInverse:

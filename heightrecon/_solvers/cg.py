@@ -37,6 +37,7 @@ from .._spectral import (
 )
 from .._validate import is_concrete
 from ._common import (
+    PRIOR_GAUGE,
     boundary_field,
     boundary_ring,
     check_weight,
@@ -177,15 +178,24 @@ class CG(AbstractMethod):
         weights = (problem.weights_p, problem.weights_q)
         normal = objective_operator(disc, shape, mask=mask, weights=weights, weight=weight)
 
+        prior = problem.prior_weight
+        # The gauge lifts the components of the objective's null space that no prior weight
+        # reaches (all of them without a prior); the prior fixes the others.
+        free = None if prior is None else _unreached(restrict(prior), labels, count)
+
         def normal_matvec(h):
             # The gauge, μ Σ_c u_c u_cᵀ h over the objective's null space, makes the system
             # positive definite and its solution the minimum-norm one (mean 0 on each component).
             # Neither term reads a pixel outside the mask, where the operator is the identity.
             gauge = gauge_strength * component_means(h, labels, count)
-            return keep_outside(normal(h) + gauge, h)
+            if prior is None or free is None:
+                return keep_outside(normal(h) + gauge, h)
+            return keep_outside(normal(h) + free * gauge + restrict(prior * h), h)
 
         rhs = restrict(divergence(problem.p, problem.q, disc, weights=(wp, wq)))
-        if fixed_by_regularizer:
+        if prior is not None:
+            rhs = rhs + restrict(problem.prior_right_hand_side())
+        elif fixed_by_regularizer:
             rhs = rhs - component_means(rhs, null_labels, null_count)
         if self.precondition:
             precondition = self._preconditioner(problem, weight, restrict, keep_outside)
@@ -194,7 +204,7 @@ class CG(AbstractMethod):
             def precondition(r):
                 return r / min(disc.scale) ** 2
 
-        if fixed_by_regularizer and null_count <= MAX_COARSE_MODES:
+        if fixed_by_regularizer and null_count <= MAX_COARSE_MODES and prior is None:
             split = objective_operator(disc, shape, mask=mask, weights=weights, weight=weight, split=True)
             precondition = _with_coarse_correction(precondition, lambda h: split(h)[1], null_labels, null_count, dtype)
         y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs)
@@ -207,7 +217,9 @@ class CG(AbstractMethod):
             )
         else:
             gauge_text = "mean height 0"
-        if disc.scheme == "centred" and weight > 0:
+        if prior is not None:
+            gauge_text = PRIOR_GAUGE + " (a region it does not reach: mean height 0)"
+        elif disc.scheme == "centred" and weight > 0:
             gauge_text += f"; checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"
         status = {"converged": converged, "iterations": steps, "solver_residual": residual}
         return finish(h, problem, method=self.name, gauge=gauge_text, **status)
@@ -466,6 +478,12 @@ def _with_product_coarse_correction(precondition, ns, disc, weight: float, gauge
 
 # Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
 # on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
+def _unreached(prior_weight: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
+    """1 on the pixels of each component of the objective that no prior weight reaches, else 0."""
+    totals = component_means(prior_weight, labels, count)
+    return (totals == 0).astype(prior_weight.dtype)
+
+
 def _mask_functions(mask: np.ndarray | None):
     """``restrict`` (zero outside the mask) and ``keep_outside(inner, x)`` (`inner` inside, `x`
     outside: the normal operator and its preconditioner are the identity there)."""

@@ -26,7 +26,7 @@ from .._encoding import encode_codes
 from .._gradient import gradient, valid_mask
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
-from ._common import finish
+from ._common import finish, refuse_prior
 from .cg import CG
 from .fft import FFT
 
@@ -133,6 +133,7 @@ class Consistent(AbstractMethod):
             )
         if problem.boundary_heights is not None:
             raise ValueError("method 'consistent' takes no boundary_heights; use method='auto'.")
+        refuse_prior(problem, self.name)
         if problem.storage[0] > 8 and jnp.dtype(problem.p.dtype) != jnp.float64:
             raise ValueError(
                 f"method 'consistent' needs float64 for {problem.storage[0]}-bit maps: float32 tells N2 from 1 "

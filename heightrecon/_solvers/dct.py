@@ -7,7 +7,14 @@ from typing import ClassVar
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
 from .._spectral import SeparableInverse, cosine_solve, dct_eigenvalues
-from ._common import finish, refuse_boundary_heights, require_plain
+from ._common import (
+    PRIOR_GAUGE,
+    finish,
+    prior_inverse_symbol,
+    refuse_boundary_heights,
+    require_plain,
+    require_uniform_prior,
+)
 
 
 class DCT(AbstractMethod):
@@ -15,7 +22,8 @@ class DCT(AbstractMethod):
 
     ``DᵀD`` is then the Neumann Laplacian, diagonal in the orthonormal DCT-II basis:
     ``h = IDCT(DCT(Dᵀ g) / e)``, with the eigenvalues ``e`` read off the operator. The one zero
-    eigenvalue (the constant) gets coefficient 0: mean height 0.
+    eigenvalue (the constant) gets coefficient 0: mean height 0. With a depth prior of one
+    weight ``w``, ``(DᵀD + w) h = Dᵀ g + w d`` has eigenvalues ``e + w``: no free constant.
     """
 
     name: ClassVar[str] = "dct"
@@ -30,10 +38,15 @@ class DCT(AbstractMethod):
             )
         require_plain(problem, self.name)
         refuse_boundary_heights(problem, self.name)
+        require_uniform_prior(problem, self.name)
 
     def solve(self, problem: Problem) -> Reconstruction:
         ex, ey = dct_eigenvalues(problem.disc, problem.shape)
         dtype = problem.p.dtype
+        if problem.prior_uniform is not None:  # screened Poisson: DᵀD + w, no null eigenvalue
+            rhs = problem.slope_divergence() + problem.prior_right_hand_side()
+            h = cosine_solve(rhs, prior_inverse_symbol(ex, ey, problem.prior_uniform)).astype(dtype)
+            return finish(h, problem, method=self.name, gauge=PRIOR_GAUGE)
         # The constant's eigenvalue is zero up to rounding: the only one the inverse sets to 0.
         inverse = SeparableInverse.pseudo_inverse(ex, ey)
         rhs = problem.slope_divergence()

@@ -9,7 +9,7 @@ from .._objective import objective_operator
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
 from .._spectral import SeparableInverse, sine_eigenvalues, sine_solve
-from ._common import boundary_field, finish, require_plain
+from ._common import boundary_field, finish, refuse_prior, require_plain
 
 
 class DST(AbstractMethod):
@@ -40,6 +40,7 @@ class DST(AbstractMethod):
                 "(or 'auto')."
             )
         require_plain(problem, self.name)
+        refuse_prior(problem, self.name)
 
     def solve(self, problem: Problem) -> Reconstruction:
         disc, (height, width) = problem.disc, problem.shape

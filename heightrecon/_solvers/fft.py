@@ -12,15 +12,18 @@ from .._discretization import GRAPH_SCHEMES, SMOOTHING
 from .._gradient import image_stencils
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
-from .._spectral import SeparableInverse, fourier_solve, fourier_solve_split
+from .._spectral import SeparableInverse, fourier_solve, fourier_solve_split, fourier_symbols
 from ._common import (
+    PRIOR_GAUGE,
     check_weight,
     default_rtol,
     finish,
     inverse_symbol,
+    prior_inverse_symbol,
     refuse_boundary_heights,
     regularization_weight,
     require_plain,
+    require_uniform_prior,
 )
 
 
@@ -31,7 +34,8 @@ class FFT(AbstractMethod):
     normal equations are diagonal in Fourier space: ``ĥ = FFT(Dᵀ g) / (|Ŝ|² + λ R̂)``, with ``Dᵀ g``
     computed by the stencil and one rfft2/irfft2 pair. Frequencies where the symbol vanishes get
     ``ĥ = 0``: the mean height is 0, and with ``λ = 0`` each of the centred scheme's four parity
-    classes has mean 0 (the minimum-norm solution).
+    classes has mean 0 (the minimum-norm solution). With a depth prior of one weight ``w``
+    (screened Poisson), ``ĥ = FFT(Dᵀ g + w d) / (|Ŝ|² + λ R̂ + w)``: no frequency is left free.
 
     - `regularization`: the weight ``λ``; `None` takes `default_weight` from the map's quantization
       step (0 for one-sided schemes and float maps).
@@ -57,6 +61,9 @@ class FFT(AbstractMethod):
             )
         require_plain(problem, self.name)
         refuse_boundary_heights(problem, self.name)
+        require_uniform_prior(problem, self.name)
+        if self.split_rows and problem.prior_depth is not None:
+            raise ValueError("FFT(split_rows=True) takes no depth prior; drop split_rows.")
         if self.split_rows:
             count = len(jax.local_devices())
             if problem.p.ndim != 2 or problem.shape[0] % count:
@@ -83,6 +90,12 @@ class FFT(AbstractMethod):
 
     def solve(self, problem: Problem) -> Reconstruction:
         weight = self.weight(problem)
+        if problem.prior_uniform is not None:
+            # Screened Poisson: (DᵀD + λRᵀR + w) h = Dᵀg + w d, diagonal with no null frequency.
+            inverse = prior_inverse_symbol(*fourier_symbols(problem.disc, problem.shape, weight), problem.prior_uniform)
+            rhs = problem.slope_divergence() + problem.prior_right_hand_side()
+            h = fourier_solve(rhs, inverse, problem.shape).astype(problem.p.dtype)
+            return finish(h, problem, method=self.name, gauge=PRIOR_GAUGE)
         inverse = inverse_symbol(problem, weight)
         if self.split_rows and isinstance(inverse, SeparableInverse):
             rhs = circulant_divergence(problem.p, problem.q, problem.disc)

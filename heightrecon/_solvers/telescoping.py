@@ -24,7 +24,7 @@ from .._null_space import null_space
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
 from .._stencil import Stencil1D, forest_1d
-from ._common import finish, refuse_boundary_heights
+from ._common import finish, refuse_boundary_heights, refuse_prior
 
 
 class Telescoping(AbstractMethod):
@@ -41,6 +41,7 @@ class Telescoping(AbstractMethod):
 
     def check(self, problem: Problem) -> None:
         refuse_boundary_heights(problem, self.name)
+        refuse_prior(problem, self.name)
         if problem.disc.scheme not in GRAPH_SCHEMES:
             works = "'fft' or 'cg'" if problem.disc.boundary == "wrap" else "'cg'"
             raise ValueError(
