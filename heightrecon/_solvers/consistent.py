@@ -213,27 +213,34 @@ class Consistent(AbstractMethod):
         allowed_x, allowed_y = level_allowed(cells)
         near = self.level_snap * quantization_step
 
-        def settled(h):
+        def settled(h, snap=True):
             """`h` with its level groups equal, and its share that re-encodes. Where a pixel's cell
             holds level slopes only at its edge (the rounding rule's code 2^(b-1)), or the loops of
             a flat region force them, ADMM reaches level only in the limit, a rounding error on
-            the wrong side of the edge: equations within `level_snap` of a step of level there are
-            made level exactly too, where that re-encodes more."""
-            dp, dq = gradient(h, disc, fill=True)
-            snapped = flat_groups(
-                level | (allowed_x & (jnp.abs(dp) < near)), level | (allowed_y & (jnp.abs(dq) < near)), disc, mask
-            )
-            plain_share, snapped_share = share_reencoded(h, groups), share_reencoded(h, snapped)
-            better = snapped_share > plain_share
-            h = jnp.where(_over_maps(better, h), equalize(h, snapped), equalize(h, groups))
-            return h, jnp.maximum(plain_share, snapped_share)
+            the wrong side of the edge: with `snap`, equations within `level_snap` of a step of
+            level there are made level exactly too, where that re-encodes more."""
+            plain, plain_share = equalize(h, groups), share_reencoded(h, groups)
+
+            def snapped(_):
+                dp, dq = gradient(h, disc, fill=True)
+                link_x = level | (allowed_x & (jnp.abs(dp) < near))
+                link_y = level | (allowed_y & (jnp.abs(dq) < near))
+                joined = flat_groups(link_x, link_y, disc, mask)
+                share = share_reencoded(h, joined)
+                better = share > plain_share
+                return jnp.where(_over_maps(better, h), equalize(h, joined), plain), jnp.maximum(share, plain_share)
+
+            wanted = jnp.any(plain_share < self.fraction) & snap
+            return jax.lax.cond(wanted, snapped, lambda _: (plain, plain_share), None)
 
         def step(state):
             k, h, z_p, z_q, u_p, u_q, *_ = state
             h = least_squares(z_p - u_p, z_q - u_q)
             dp, dq, r_p, r_q, z_p, z_q = z_step(h, u_p, u_q, (z_p, z_q))
             u_p, u_q = u_p + r_p - z_p, u_q + r_q - z_q
-            return k + 1, h, z_p, z_q, u_p, u_q, *settled(h), relative_residual(dp, dq, z_p, z_q)
+            # The snap joins components on the host: every SNAP_EVERY steps, not each one.
+            settled_h, share = settled(h, (k + 1) % SNAP_EVERY == 0)
+            return k + 1, h, z_p, z_q, u_p, u_q, settled_h, share, relative_residual(dp, dq, z_p, z_q)
 
         def unfinished(state):
             k, share, residual = state[0], state[7], state[8]
@@ -246,7 +253,10 @@ class Consistent(AbstractMethod):
         zero = jnp.zeros_like(g_p)
         dp, dq, _, _, z_p, z_q = z_step(h_ls, zero, zero)
         start = (jnp.asarray(0), h_ls, z_p, z_q, zero, zero, *settled(h_ls), relative_residual(dp, dq, z_p, z_q))
-        steps, _, _, _, _, _, h, share, residual = jax.lax.while_loop(unfinished, step, start)
+        steps, last, _, _, _, _, h, share, residual = jax.lax.while_loop(unfinished, step, start)
+        final, final_share = settled(last)
+        better = final_share > share
+        h, share = jnp.where(_over_maps(better, h), final, h), jnp.maximum(share, final_share)
         if mask is not None:
             h, h_ls = jnp.where(mask, h, jnp.nan), jnp.where(mask, h_ls, jnp.nan)
         h = h_ls + jax.lax.stop_gradient(h - h_ls)  # straight-through: least squares' derivative
@@ -261,6 +271,10 @@ class Consistent(AbstractMethod):
             solver_residual=residual,
             reencoded=share,
         )
+
+
+#: The ADMM steps between two level snaps (each joins components on the host).
+SNAP_EVERY = 5
 
 
 def _step_method(method: AbstractMethod, problem: Problem, penalty: float) -> tuple[AbstractMethod, float]:
