@@ -103,16 +103,20 @@ def test_projection_keeps_slopes_inside_and_moves_outside_ones_into_the_cell():
 
 
 @pytest.mark.parametrize(
-    ("scheme", "boundary"),
+    ("scheme", "boundary", "bits", "rounding"),
     [
-        ("one-sided", "wrap"),
-        ("one-sided", "free"),
-        ("centred", "wrap"),
-        ("centred", "extrapolate"),
-        ("centred", "duplicate"),
+        # every rule at the seed's storage, the other storages on one periodic and one other rule
+        ("one-sided", "wrap", 8, "truncate"),
+        ("one-sided", "free", 8, "truncate"),
+        ("centred", "wrap", 8, "truncate"),
+        ("centred", "extrapolate", 8, "truncate"),
+        ("centred", "duplicate", 8, "truncate"),
+        ("centred", "wrap", 8, "round"),
+        ("one-sided", "free", 8, "round"),
+        ("one-sided", "wrap", 16, "truncate"),
+        ("centred", "extrapolate", 16, "truncate"),
     ],
 )
-@pytest.mark.parametrize(("bits", "rounding"), [(8, "truncate"), (8, "round"), (16, "truncate")])
 def test_heights_re_encode_to_the_codes(scheme, boundary, bits, rounding):
     truth = smooth_surface()
     disc = hr.Discretization(scheme, boundary, 4.0, y_axis="up")

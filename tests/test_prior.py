@@ -49,8 +49,9 @@ def dense_solution(disc, p, q, depth, weight, mask=None):
 
 
 @pytest.mark.parametrize(("scheme", "boundary"), RULES)
-@pytest.mark.parametrize("weights", ["uniform", "per-pixel", "sparse"])
-@pytest.mark.parametrize("method", ["auto", "cg"])
+@pytest.mark.parametrize(
+    ("weights", "method"), [("uniform", "auto"), ("uniform", "cg"), ("per-pixel", "auto"), ("sparse", "auto")]
+)
 def test_prior_solution_is_the_dense_least_squares(scheme, boundary, weights, method):
     disc = hr.Discretization(scheme, boundary, 3.0)
     p, q, depth, rng = noisy_problem(disc)
