@@ -37,7 +37,8 @@ class Cells(eqx.Module):
     radius_high`` its third code allows, all ``(..., H, W)``, each already narrowed by the margin
     that keeps a projected slope re-encoding to its code in the working precision. `slab_x` holds
     ``T(c) = c / sqrt(1 - c²)`` at both ends of the first interval, so that its slab is
-    ``s p ∈ T sqrt(1 + q²)`` (`slab_y` alike)."""
+    ``s p ∈ T sqrt(1 + q²)`` (`slab_y` alike). `level_x` (`level_y`) marks the codes whose
+    interval, before narrowing, holds ``N0 = 0`` (``N1 = 0``)."""
 
     x_low: jax.Array
     x_high: jax.Array
@@ -47,6 +48,8 @@ class Cells(eqx.Module):
     radius_high: jax.Array
     slab_x: tuple[jax.Array, jax.Array]
     slab_y: tuple[jax.Array, jax.Array]
+    level_x: jax.Array
+    level_y: jax.Array
 
 
 def _numerators(codes: jax.Array, bits: int, rounding: Rounding, dtype) -> tuple[jax.Array, jax.Array]:
@@ -76,20 +79,24 @@ def code_cells(codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: f
     """
     top = 2**bits - 1
     inset = margin * 2 / top
+    z_low_end, z_high_end = _numerators(channel(codes, 2), bits, rounding, dtype)
+    level_low, level_high = z_low_end >= top, z_high_end >= top  # N2 = 1 is an end of the interval
 
     def narrowed(k):
         # Level slopes give N0 = N1 = 0 exactly in any precision, and rounding sends that tie,
-        # (2^b - 1)/2, to the even code 2^(b-1): the low end of that code's interval needs no
-        # margin (and the code below it excludes 0).
+        # (2^b - 1)/2, to the even code 2^(b-1), whose interval starts at 0 (the code below it
+        # excludes 0). Where the third code allows level slopes too, that end keeps no margin, so
+        # a level region stays in its cells; elsewhere it keeps one, as every other end does.
         low_end, high_end = _numerators(channel(codes, k), bits, rounding, dtype)
         low, high = code_intervals(channel(codes, k), bits, rounding, dtype)
-        low = jnp.where(low_end == 0, 0, low + inset)
-        high = high - inset
-        return low, high, low_end >= top, high_end >= top
+        level_end = (low_end == 0) & level_high & (rounding == "round")
+        low = jnp.where(level_end, 0, low + inset)
+        return low, high - inset, (low_end <= 0) & (high_end > 0)
 
-    x_low, x_high, _, _ = narrowed(0)
-    y_low, y_high, _, _ = narrowed(1)
-    z_low, z_high, level_low, level_high = narrowed(2)
+    x_low, x_high, level_x = narrowed(0)
+    y_low, y_high, level_y = narrowed(1)
+    z_low, z_high = code_intervals(channel(codes, 2), bits, rounding, dtype)
+    z_low, z_high = z_low + inset, z_high - inset
     radius_high = jnp.sqrt(1 / jnp.maximum(z_low, jnp.finfo(dtype).tiny) ** 2 - 1)
     radius_low = jnp.sqrt(jnp.maximum(1 / jnp.minimum(z_high, 1) ** 2 - 1, 0))
     # N2 = 1 is level: no margin below it measures in slopes. Rounded, an interval that reaches it
@@ -107,7 +114,7 @@ def code_cells(codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: f
         radius_low = jnp.where(level_high, 0, radius_low)
     slab_x = (_level_bound(x_low), _level_bound(x_high))
     slab_y = (_level_bound(y_low), _level_bound(y_high))
-    return Cells(x_low, x_high, y_low, y_high, radius_low, radius_high, slab_x, slab_y)
+    return Cells(x_low, x_high, y_low, y_high, radius_low, radius_high, slab_x, slab_y, level_x, level_y)
 
 
 def _level_bound(c: jax.Array) -> jax.Array:
@@ -212,10 +219,9 @@ def level_pixels(codes: jax.Array, bits: int, rounding: Rounding) -> jax.Array:
 
 
 def level_allowed(cells: Cells) -> tuple[jax.Array, jax.Array]:
-    """Where a pixel's cell holds slopes level along each axis: ``p = 0`` (``q = 0``) is in the
-    closure of its first (second) interval (the third code may still ask for a slope along the
-    other axis)."""
-    return (cells.x_low <= 0) & (cells.x_high >= 0), (cells.y_low <= 0) & (cells.y_high >= 0)
+    """Where a pixel's code holds slopes level along each axis: ``p = 0`` (``q = 0``) is in its
+    first (second) interval (the third code may still ask for a slope along the other axis)."""
+    return cells.level_x, cells.level_y
 
 
 def flat_groups(link_x: jax.Array, link_y: jax.Array, disc: Discretization, mask=None) -> jax.Array:
