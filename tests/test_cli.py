@@ -621,15 +621,21 @@ def test_two_processes_writing_one_output(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["n.png", "same.png"]
 
 
+def _opengl_map(path, height, scheme: str, boundary: str) -> list[str]:
+    """Write the 8-bit OpenGL normal map of `height` (σ = 4) to `path`; return the settings that
+    read it back."""
+    conv = as_convention("opengl")
+    disc = conv.discretization(scheme, boundary, 4.0)
+    io.write_image(path, np.asarray(hr.encode(conv.axes_to_channels(hr.normals_from_height(height, disc)))))
+    return ["--convention", "opengl", "--scheme", scheme, "--boundary", boundary, "--scale", "4"]
+
+
 def test_height_with_a_boundary_height(tmp_path, capsys):
     """``--boundary-height`` holds the first and last rows and columns at the value given (the
     DST solve for one-sided free maps); with wrap-around it is one line and exit 2."""
     y, x = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
     bump = np.sin(np.pi * x / (SHAPE[1] - 1)) * np.sin(np.pi * y / (SHAPE[0] - 1))
-    conv = as_convention("opengl")
-    disc = conv.discretization("one-sided", "free", 4.0)
-    io.write_image(tmp_path / "n.png", np.asarray(hr.encode(conv.axes_to_channels(hr.normals_from_height(bump, disc)))))
-    settings = ["--convention", "opengl", "--scheme", "one-sided", "--boundary", "free", "--scale", "4"]
+    settings = _opengl_map(tmp_path / "n.png", bump, "one-sided", "free")
     out = tmp_path / "h.npy"
     assert main(["height", str(tmp_path / "n.png"), "-o", str(out), *settings, "--boundary-height", "0"]) == 0
     assert "dst" in capsys.readouterr().out
@@ -648,10 +654,7 @@ def test_height_by_the_consistent_method(tmp_path, capsys):
     """``--method consistent`` reports the share of pixels that re-encode to the map's codes."""
     y, x = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
     bump = 0.3 * np.sin(2 * np.pi * x / SHAPE[1]) * np.cos(2 * np.pi * y / SHAPE[0])
-    conv = as_convention("opengl")
-    disc = conv.discretization("centred", "wrap", 4.0)
-    io.write_image(tmp_path / "n.png", np.asarray(hr.encode(conv.axes_to_channels(hr.normals_from_height(bump, disc)))))
-    settings = ["--convention", "opengl", "--scheme", "centred", "--boundary", "wrap", "--scale", "4"]
+    settings = _opengl_map(tmp_path / "n.png", bump, "centred", "wrap")
     out = tmp_path / "h.npy"
     assert main(["height", str(tmp_path / "n.png"), "-o", str(out), *settings, "--method", "consistent"]) == 0
     printed = capsys.readouterr().out
@@ -668,15 +671,10 @@ def test_height_with_a_depth_prior(tmp_path, capsys):
     exit 2."""
     y, x = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
     truth = 5.0 + 0.3 * np.sin(2 * np.pi * x / SHAPE[1]) * np.cos(2 * np.pi * y / SHAPE[0])
-    conv = as_convention("opengl")
-    disc = conv.discretization("centred", "wrap", 4.0)
-    io.write_image(
-        tmp_path / "n.png", np.asarray(hr.encode(conv.axes_to_channels(hr.normals_from_height(truth, disc))))
-    )
     known = np.full(SHAPE, np.nan)
     known[::7, ::5] = truth[::7, ::5]
     np.save(tmp_path / "depth.npy", known)
-    settings = ["--convention", "opengl", "--scheme", "centred", "--boundary", "wrap", "--scale", "4"]
+    settings = _opengl_map(tmp_path / "n.png", truth, "centred", "wrap")
     out = tmp_path / "h.npy"
     assert (
         main(
