@@ -2,6 +2,12 @@
 (which reads this file: each name is imported from its submodule on first use)."""
 
 from . import conventions as conventions, io as io, surfaces as surfaces
+from ._camera import (
+    Camera as Camera,
+    DepthReconstruction as DepthReconstruction,
+    normals_from_depth as normals_from_depth,
+    reconstruct_depth as reconstruct_depth,
+)
 from ._devices import (
     shard_batch as shard_batch,
     shard_rows as shard_rows,

@@ -1,0 +1,145 @@
+"""Perspective cameras: a depth's camera-space normal map (the log-depth forward model) inverted
+exactly up to scale, analytic sphere normals ray-traced here, normals facing away left out, the
+scale fixed by a depth prior, gradients and bad input (float64; one float32 round trip)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import heightrecon as hr
+
+SHAPE = (40, 56)
+CAMERA = hr.Camera(60.0, 62.0, 27.5, 20.0)
+
+
+def wavy_depth(dtype=np.float64):
+    y, x = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
+    return (5.0 + 0.5 * np.sin(x / 9.0) * np.cos(y / 7.0) + 0.02 * x).astype(dtype)
+
+
+def relative_error_after_scale(depth, truth, where=None):
+    where = np.ones(truth.shape, bool) if where is None else where
+    depth, truth = np.asarray(depth, np.float64)[where], np.asarray(truth, np.float64)[where]
+    scale = np.exp(np.mean(np.log(truth) - np.log(depth)))
+    return float(np.max(np.abs(depth * scale - truth) / truth))
+
+
+@pytest.mark.usefixtures("x64")
+@pytest.mark.parametrize(
+    ("scheme", "boundary"), [("one-sided", "free"), ("centred", "extrapolate"), ("centred", "free")]
+)
+def test_a_depths_normal_map_is_inverted_exactly_up_to_scale(scheme, boundary):
+    truth = wavy_depth()
+    normals = hr.normals_from_depth(truth, CAMERA, scheme, boundary)
+    assert np.all(np.asarray(normals)[..., 2] < 0)  # towards the camera in the OpenCV frame
+    result = hr.reconstruct_depth(normals, CAMERA, scheme, boundary)
+    # One scale per free constant of the scheme: with centred differences on a free boundary, the
+    # four parity classes each keep their own (removed here in log depth, as rmse does).
+    disc = hr.Discretization(scheme, boundary, spacing=1.0, y_axis="down")
+    error = hr.error_modulo_null_space(jnp.log(result.depth), np.log(truth), disc)
+    assert float(jnp.max(jnp.abs(error))) < 1e-10  # 1e-15 to 3e-14 measured
+    assert result.facing_away == 0
+
+
+def sphere_normals(size: int, camera: hr.Camera, cone_degrees: float = 60.0):
+    """Ray-traced normals and depths of a sphere of radius 3 at distance 8, on the pixels whose
+    normal is within `cone_degrees` of the view direction."""
+    u, v = np.meshgrid(np.arange(size), np.arange(size))
+    ray = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones((size, size))], -1)
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
+    centre, radius = np.array([0.0, 0.0, 8.0]), 3.0
+    b = ray @ centre
+    reach = b**2 - (centre @ centre - radius**2)
+    distance = b - np.sqrt(np.maximum(reach, 0))
+    points = ray * distance[..., None]
+    normals = (points - centre) / radius
+    seen = (reach > 0) & (np.sum(normals * -ray, axis=-1) > np.cos(np.radians(cone_degrees)))
+    return np.where(seen[..., None], normals, [0.0, 0.0, -1.0]), points[..., 2], seen
+
+
+@pytest.mark.usefixtures("x64")
+def test_analytic_sphere_normals_give_its_depth():
+    camera = hr.Camera(50.0, 50.0, 63.5, 63.5)
+    normals, depth, seen = sphere_normals(128, camera)
+    result = hr.reconstruct_depth(normals, camera, "centred", "free", mask=seen)
+    assert relative_error_after_scale(result.depth, depth, seen) < 1e-3
+    assert np.all(np.isnan(np.asarray(result.depth)[~seen]))
+
+
+@pytest.mark.usefixtures("x64")
+def test_normals_facing_away_are_left_out_and_counted():
+    truth = wavy_depth()
+    normals = np.array(hr.normals_from_depth(truth, CAMERA))
+    away = np.zeros(SHAPE, bool)
+    away[5:8, 10:14] = True
+    normals[away] *= -1
+    result = hr.reconstruct_depth(normals, CAMERA)
+    assert result.facing_away == int(away.sum())
+    depth = np.asarray(result.depth)
+    assert np.all(np.isnan(depth[away])) and np.all(np.isfinite(depth[~away]))
+
+
+@pytest.mark.usefixtures("x64")
+def test_a_sparse_depth_prior_fixes_the_scale():
+    truth = wavy_depth()
+    normals = hr.normals_from_depth(truth, CAMERA, "centred", "extrapolate")
+    known = np.zeros(SHAPE, bool)
+    known[::9, ::11] = True
+    result = hr.reconstruct_depth(
+        normals, CAMERA, "centred", "extrapolate", prior_depth=np.where(known, truth, np.nan), prior_weight=known * 1.0
+    )
+    np.testing.assert_allclose(np.asarray(result.depth), truth, rtol=1e-8)  # no scale fitted
+
+
+def test_float32_round_trip():
+    truth = wavy_depth(np.float32)
+    result = hr.reconstruct_depth(hr.normals_from_depth(truth, CAMERA), CAMERA)
+    assert result.depth.dtype == np.float32
+    assert relative_error_after_scale(result.depth, truth) < 1e-4
+
+
+@pytest.mark.usefixtures("x64")
+def test_gradient_with_respect_to_the_normals():
+    truth = wavy_depth()
+    normals = jnp.asarray(hr.normals_from_depth(truth, CAMERA))
+    rng = np.random.default_rng(0)
+    probe, direction = jnp.asarray(rng.normal(size=SHAPE)), jnp.asarray(rng.normal(size=normals.shape))
+
+    def loss(n):
+        return jnp.sum(probe * hr.reconstruct_depth(n, CAMERA).depth)
+
+    step = 1e-6
+    numeric = (loss(normals + step * direction) - loss(normals - step * direction)) / (2 * step)
+    assert float(jnp.sum(jax.grad(loss)(normals) * direction)) == pytest.approx(float(numeric), rel=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: hr.Camera(0.0, 1.0, 0.0, 0.0), "fx must be a positive focal length"),
+        (lambda: hr.Camera(1.0, -2.0, 0.0, 0.0), "fy must be a positive focal length"),
+        (lambda: hr.Camera(1.0, 1.0, float("nan"), 0.0), "cx must be a finite"),
+        (lambda: hr.normals_from_depth(-wavy_depth(), CAMERA), "depth must be positive"),
+        (
+            lambda: hr.reconstruct_depth(-np.asarray(hr.normals_from_depth(wavy_depth(), CAMERA)), CAMERA),
+            "no normal faces the camera",
+        ),
+        (
+            lambda: hr.reconstruct_depth(
+                hr.normals_from_depth(wavy_depth(), CAMERA), CAMERA, mask=np.ones((2, 2), bool)
+            ),
+            "mask must have shape",
+        ),
+        (lambda: hr.reconstruct_depth(hr.normals_from_depth(wavy_depth(), CAMERA), "camera"), "heightrecon.Camera"),
+        (
+            lambda: hr.reconstruct_depth(
+                hr.normals_from_depth(wavy_depth(), CAMERA), CAMERA, prior_depth=-wavy_depth()
+            ),
+            "prior_depth must be positive",
+        ),
+    ],
+)
+def test_bad_input_is_refused(call, message):
+    with pytest.raises(ValueError, match=message):
+        call()
