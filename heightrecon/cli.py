@@ -315,6 +315,8 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
     """
     io.check_readable(map_path)
     output = _check_output(output, [map_path, *_mask_inputs(args), *inputs], args.overwrite)
+    if getattr(args, "camera", None) is not None:
+        return _reconstruct_camera_file(map_path, output, args, echo=echo)
     request = _request(args, maker)
     clock = _StageClock()
     reading = _normal_map.read_map(map_path, request)
@@ -389,6 +391,65 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
         "converged": solved.converged,
         "gradient_residual": solved.gradient_residual,
     }
+
+
+def _camera_argument(text: str):
+    """``--camera fx,fy,cx,cy``: a pinhole camera's intrinsics in pixels."""
+    from ._camera import Camera
+
+    try:
+        fx, fy, cx, cy = (float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError("give four numbers: --camera fx,fy,cx,cy (pixels)") from None
+    try:
+        return Camera(fx, fy, cx, cy)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _reconstruct_camera_file(map_path, output, args, *, echo=_echo) -> dict:
+    """``height --camera``: a camera-space normal map (OpenCV frame: x right, y down, z forward,
+    normals towards the camera, stored as ``(n + 1)/2`` codes or as raw floats) to a depth map, by
+    `heightrecon.reconstruct_depth`; the depth is known up to scale unless `--depth-prior` gives it."""
+    from ._camera import reconstruct_depth
+    from ._encoding import decode
+
+    pixels, _ = io.read_pixels(map_path)
+    if pixels.shape[-1] < 3:
+        raise ValueError(f"{map_path}: a camera normal map needs three channels (x, y, z); got {pixels.shape[-1]}.")
+    channels = pixels[..., :3]
+    if np.dtype(channels.dtype).kind in "iu":
+        normals = np.asarray(decode(channels, rounding=args.rounding or "truncate"), np.float64)
+        stored = f"{np.dtype(channels.dtype).itemsize * 8}-bit codes"
+    else:
+        normals, stored = np.asarray(channels, np.float64), "float normals"
+    length = np.linalg.norm(normals, axis=-1, keepdims=True)
+    normals = normals / np.where(length > 0, length, 1)
+    echo(f"read {map_path}: {normals.shape[1]} x {normals.shape[0]}, {stored}, camera frame (OpenCV)")
+    prior = None if getattr(args, "depth_prior", None) is None else args.depth_prior.read()
+    scheme, boundary = args.scheme or "one-sided", args.boundary or "free"
+    camera = args.camera
+    found = reconstruct_depth(
+        normals,
+        camera,
+        scheme,
+        boundary,
+        args.method,
+        prior_depth=None if prior is None else prior[0],
+        prior_weight=None if prior is None else prior[1],
+    )
+    result = found.log_depth
+    echo(
+        f"  camera fx {camera.fx:g}, fy {camera.fy:g}, cx {camera.cx:g}, cy {camera.cy:g}; log depth by "
+        f"{scheme} differences, boundary {boundary}, method {result.method}"
+    )
+    if found.facing_away:
+        echo(f"  {found.facing_away} pixel(s) with normals facing away from the camera: left out")
+    echo(f"  depth {'fixed by the depth prior' if prior is not None else 'known up to scale: ' + result.gauge}")
+    depth, _ = _normal_map.heights_to_write(found.depth, output, normalize=args.normalize)
+    written = _normal_map.write_height(output, depth, bits=args.bits, overwrite=args.overwrite)
+    echo(f"wrote {written.path}: depth")
+    return {"convention": "camera", "method": result.method, "converged": bool(np.all(np.asarray(result.converged)))}
 
 
 class _StageClock:
@@ -723,6 +784,14 @@ def _add_height_options(parser) -> None:
         metavar="VALUE",
         help="hold the first and last rows and columns at this height (a Dirichlet boundary, "
         "solved by dst or cg; not with wrap-around)",
+    )
+    parser.add_argument(
+        "--camera",
+        type=_camera_argument,
+        default=None,
+        metavar="FX,FY,CX,CY",
+        help="the map holds camera-space normals (OpenCV frame: x right, y down, z forward, towards the "
+        "camera) of a pinhole camera with these intrinsics in pixels: write its depth (up to scale)",
     )
     parser.add_argument(
         "--depth-prior",

@@ -703,6 +703,25 @@ def test_height_with_a_depth_prior(tmp_path, capsys):
     assert "give a depth of the map's size" in _one_error_line(capsys.readouterr().err)
 
 
+def test_height_of_a_camera_normal_map(tmp_path, capsys):
+    """``--camera fx,fy,cx,cy`` reads camera-space normals (OpenCV frame) and writes the depth,
+    known up to scale; bad intrinsics are one line and exit 2."""
+    y, x = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
+    depth = 4.0 + 0.3 * np.sin(x / 5.0) * np.cos(y / 4.0)
+    camera = hr.Camera(50.0, 50.0, SHAPE[1] / 2, SHAPE[0] / 2)
+    normals = np.asarray(hr.normals_from_depth(depth, camera))
+    io.write_image(tmp_path / "camera.png", np.asarray(hr.encode(normals, bits=16)))
+    out = tmp_path / "depth.npy"
+    intrinsics = f"50,50,{SHAPE[1] / 2},{SHAPE[0] / 2}"
+    assert main(["height", str(tmp_path / "camera.png"), "-o", str(out), "--camera", intrinsics]) == 0
+    assert "known up to scale" in capsys.readouterr().out
+    found = io.read_height(out).height
+    scale = np.exp(np.mean(np.log(depth) - np.log(found)))
+    assert np.max(np.abs(found * scale - depth) / depth) < 1e-3  # 16-bit codes
+    assert main(["height", str(tmp_path / "camera.png"), "-o", str(tmp_path / "d2.npy"), "--camera", "0,50,1,1"]) == 2
+    assert "positive focal length" in capsys.readouterr().err
+
+
 def test_a_later_run_loads_the_compiled_programs(tmp_path):
     """The command line keeps what it compiled in ``$HEIGHTRECON_CACHE_DIR``: a second run reads
     the programs back, compiles nothing new and writes the same bytes."""
