@@ -32,18 +32,14 @@ from ._gradient import gradient, image_stencils, valid_mask
 
 
 class Cells(eqx.Module):
-    """Each pixel's quantization cell: the normal-space intervals ``[x_low, x_high]`` and
-    ``[y_low, y_high]`` of its first two codes and the annulus ``radius_low <= |(p, q)| <=
-    radius_high`` its third code allows, all ``(..., H, W)``, each already narrowed by the margin
-    that keeps a projected slope re-encoding to its code in the working precision. `slab_x` holds
-    ``T(c) = c / sqrt(1 - c²)`` at both ends of the first interval, so that its slab is
-    ``s p ∈ T sqrt(1 + q²)`` (`slab_y` alike). `level_x` (`level_y`) marks the codes whose
-    interval, before narrowing, holds ``N0 = 0`` (``N1 = 0``)."""
+    """Each pixel's quantization cell in slope space, all ``(..., H, W)``: the annulus
+    ``radius_low <= |(p, q)| <= radius_high`` its third code allows, and the slabs of its first
+    two. `slab_x` holds ``T(c) = c / sqrt(1 - c²)`` at both ends of the first code's interval
+    ``[c_low, c_high]``, so that its slab is ``s p ∈ T sqrt(1 + q²)`` (`slab_y` alike). Every end
+    is already narrowed by the margin that keeps a projected slope re-encoding to its code in the
+    working precision. `level_x` (`level_y`) marks the codes whose interval, before narrowing,
+    holds ``N0 = 0`` (``N1 = 0``)."""
 
-    x_low: jax.Array
-    x_high: jax.Array
-    y_low: jax.Array
-    y_high: jax.Array
     radius_low: jax.Array
     radius_high: jax.Array
     slab_x: tuple[jax.Array, jax.Array]
@@ -114,7 +110,7 @@ def code_cells(codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: f
         radius_low = jnp.where(level_high, 0, radius_low)
     slab_x = (_level_bound(x_low), _level_bound(x_high))
     slab_y = (_level_bound(y_low), _level_bound(y_high))
-    return Cells(x_low, x_high, y_low, y_high, radius_low, radius_high, slab_x, slab_y, level_x, level_y)
+    return Cells(radius_low, radius_high, slab_x, slab_y, level_x, level_y)
 
 
 def _level_bound(c: jax.Array) -> jax.Array:
@@ -262,8 +258,10 @@ def flat_groups(link_x: jax.Array, link_y: jax.Array, disc: Discretization, mask
     return jax.pure_callback(components, result, link_x, link_y, vmap_method="expand_dims")
 
 
-def equalize(h: jax.Array, groups: jax.Array) -> jax.Array:
-    """`h` with each group of `flat_groups` set to its mean height."""
+def equalize(h: jax.Array, groups: jax.Array | None) -> jax.Array:
+    """`h` with each group of `flat_groups` set to its mean height (`h` itself for `None`)."""
+    if groups is None:
+        return h
     shape = h.shape[-2:]
     size = shape[0] * shape[1]
     flat_h = h.reshape(-1, size)

@@ -143,3 +143,34 @@ def test_gradient_with_respect_to_the_normals():
 def test_bad_input_is_refused(call, message):
     with pytest.raises(ValueError, match=message):
         call()
+
+
+@pytest.mark.usefixtures("x64")
+def test_the_forward_model_is_the_cross_product_of_the_surface_tangents():
+    """`normals_from_depth` against the normal of the surface ``P(u, v) = z (x̄, ȳ, 1)`` computed
+    here as ``−∂P/∂u × ∂P/∂v`` with exact derivatives (`jax.jacfwd` of an analytic depth). Centred
+    differences of log depth are second order: seen at twice the resolution (the same scene, a
+    camera of twice the focal length and twice the pixels), the error falls about 4×."""
+
+    def error(k: int) -> float:
+        camera = hr.Camera(CAMERA.fx * k, CAMERA.fy * k, CAMERA.cx * k, CAMERA.cy * k)
+
+        def depth(u, v):
+            return 5.0 + 0.5 * jnp.sin(u / (9.0 * k)) * jnp.cos(v / (7.0 * k)) + 0.02 * u / k
+
+        def point(uv):
+            u, v = uv
+            return depth(u, v) * jnp.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0])
+
+        shape = (SHAPE[0] * k, SHAPE[1] * k)
+        v, u = np.mgrid[0 : shape[0], 0 : shape[1]].astype(np.float64)
+        tangents = jax.vmap(jax.jacfwd(point))(jnp.stack([u.ravel(), v.ravel()], -1))  # (n, 3, 2)
+        normal = -jnp.cross(tangents[:, :, 0], tangents[:, :, 1])
+        normal = np.asarray(normal / jnp.linalg.norm(normal, axis=-1, keepdims=True)).reshape(*shape, 3)
+        assert np.all(normal[..., 2] < 0)  # towards the camera
+        made = np.asarray(hr.normals_from_depth(np.asarray(depth(u, v)), camera, "centred", "extrapolate"))
+        inner = (slice(1, -1), slice(1, -1))  # the boundary rows take one-sided differences
+        return float(np.max(np.abs(made[inner] - normal[inner])))
+
+    coarse, fine = error(1), error(2)
+    assert coarse < 5e-3 and fine < coarse / 3, (coarse, fine)

@@ -188,7 +188,7 @@ class CG(AbstractMethod):
             # positive definite and its solution the minimum-norm one (mean 0 on each component).
             # Neither term reads a pixel outside the mask, where the operator is the identity.
             gauge = gauge_strength * component_means(h, labels, count)
-            if prior is None or free is None:
+            if free is None:  # no prior
                 return keep_outside(normal(h) + gauge, h)
             return keep_outside(normal(h) + free * gauge + restrict(prior * h), h)
 
@@ -476,14 +476,14 @@ def _with_product_coarse_correction(precondition, ns, disc, weight: float, gauge
     return corrected
 
 
-# Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
-# on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
 def _unreached(prior_weight: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     """1 on the pixels of each component of the objective that no prior weight reaches, else 0."""
     totals = component_means(prior_weight, labels, count)
     return (totals == 0).astype(prior_weight.dtype)
 
 
+# Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
+# on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
 def _mask_functions(mask: np.ndarray | None):
     """``restrict`` (zero outside the mask) and ``keep_outside(inner, x)`` (`inner` inside, `x`
     outside: the normal operator and its preconditioner are the identity there)."""

@@ -163,7 +163,9 @@ class Consistent(AbstractMethod):
         mask = None if problem.mask is None else problem.mask.array
         cells = code_cells(codes, bits, rounding, dtype, self.margin)
         level = level_pixels(codes, bits, rounding)
-        groups = flat_groups(level, level, disc, mask)
+        # Only the truncating rule has a code of level slopes alone: the rounding rule has no
+        # groups to join before the snap.
+        groups = flat_groups(level, level, disc, mask) if rounding == "truncate" else None
         counted = counted_pixels(disc, problem.shape, mask)
         inner = self.inner(problem)
         outline = _inner_outline(problem)
@@ -182,8 +184,9 @@ class Consistent(AbstractMethod):
             h = method.solve(dataclasses.replace(outline, p=p, q=q)).height
             return h if mask is None else jnp.where(mask, h, 0)  # no NaN outside into the steps
 
-        def share_reencoded(h, groups):
-            exact = reencodes(equalize(h, groups), codes, disc, bits, rounding)
+        def share_reencoded(settled_h):
+            """The share of counted pixels whose codes heights `settled_h` (groups equalized) give back."""
+            exact = reencodes(settled_h, codes, disc, bits, rounding)
             if counted is None:
                 return jnp.mean(exact, axis=(-2, -1), dtype=dtype)
             return jnp.sum(exact & counted, axis=(-2, -1), dtype=dtype) / int(counted.sum())
@@ -219,16 +222,17 @@ class Consistent(AbstractMethod):
             a flat region force them, ADMM reaches level only in the limit, a rounding error on
             the wrong side of the edge: with `snap`, equations within `level_snap` of a step of
             level there are made level exactly too, where that re-encodes more."""
-            plain, plain_share = equalize(h, groups), share_reencoded(h, groups)
+            plain = equalize(h, groups)
+            plain_share = share_reencoded(plain)
 
             def snapped(_):
                 dp, dq = gradient(h, disc, fill=True)
                 link_x = level | (allowed_x & (jnp.abs(dp) < near))
                 link_y = level | (allowed_y & (jnp.abs(dq) < near))
-                joined = flat_groups(link_x, link_y, disc, mask)
-                share = share_reencoded(h, joined)
+                joined = equalize(h, flat_groups(link_x, link_y, disc, mask))
+                share = share_reencoded(joined)
                 better = share > plain_share
-                return jnp.where(_over_maps(better, h), equalize(h, joined), plain), jnp.maximum(share, plain_share)
+                return jnp.where(_over_maps(better, h), joined, plain), jnp.maximum(share, plain_share)
 
             wanted = jnp.any(plain_share < self.fraction) & snap
             return jax.lax.cond(wanted, snapped, lambda _: (plain, plain_share), None)
