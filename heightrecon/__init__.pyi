@@ -72,8 +72,11 @@ from ._solvers import (
     DCT as DCT,
     DST as DST,
     FFT as FFT,
+    Bilateral as Bilateral,
     Consistent as Consistent,
     NumericalPrecisionWarning as NumericalPrecisionWarning,
+    Reweighted as Reweighted,
+    Robust as Robust,
     Telescoping as Telescoping,
 )
 from ._validate import (

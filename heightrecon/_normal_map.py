@@ -45,7 +45,7 @@ from ._identify import Identification, identify, identify_rounding
 from .conventions import Convention, Detection, as_convention, detect_convention
 
 if TYPE_CHECKING:
-    from ._solution import Reconstruction
+    from ._solution import AbstractMethod, Reconstruction
 
 #: Channel layouts of a normal map: ``"rgb"``, ``"rg"`` (x, y as in BC5) or ``"ag"`` (x in alpha,
 #: y in green as in DXT5nm); ``"auto"`` detects.
@@ -473,7 +473,7 @@ class Solved:
 def reconstruct_map(
     reading: MapReading,
     settings: Settings,
-    method="auto",
+    method: str | AbstractMethod = "auto",
     *,
     boundary_height: float | None = None,
     prior: tuple[np.ndarray, np.ndarray] | None = None,

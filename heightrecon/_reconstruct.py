@@ -24,7 +24,7 @@ from ._solution import (
     NotConvergedError,
     Reconstruction,
 )
-from ._solvers import CG, DCT, DST, FFT, Consistent, Telescoping
+from ._solvers import CG, DCT, DST, FFT, Bilateral, Consistent, Robust, Telescoping
 from ._solvers._common import boundary_ring
 from ._validate import (
     STEEP_Z,
@@ -51,7 +51,7 @@ def slopes_from_normals(normals: NormalsLike, disc: Discretization) -> tuple[Slo
 
 
 METHODS: dict[str, type[AbstractMethod]] = {
-    method.name: method for method in (Telescoping, FFT, DCT, DST, CG, Consistent)
+    method.name: method for method in (Telescoping, FFT, DCT, DST, CG, Consistent, Bilateral, Robust)
 }
 
 
@@ -156,7 +156,6 @@ def reconstruct(
     shape = tuple(normals.shape[-3:-1])
     disc.check_shape(shape)
     static_mask = _static_mask(mask, shape)
-    read = None if static_mask is None else _pixels_read(disc, shape, static_mask)
     given = normals
 
     weights_array = None if weights is None else _checked_weights(weights, shape, dtype)
@@ -176,6 +175,7 @@ def reconstruct(
     )
     solver = _resolve_method(method, outline)
     solver.check(outline)
+    read = _read_set(solver, outline)
     result, screen = _solve(solver, normals, outline, codes_bits, rounding)
     if is_concrete(screen):
         lowest_z, largest = (float(value) for value in np.asarray(screen))
@@ -256,22 +256,19 @@ def reconstruct_slopes(
     q = as_float_array(gy, "gy")
     if p.shape != q.shape or p.ndim < 2:
         raise ValueError(f"gx and gy must be arrays of one shape (..., H, W); got {p.shape} and {q.shape}.")
-    shape = tuple(p.shape[-2:])
+    shape = (int(p.shape[-2]), int(p.shape[-1]))
     disc.check_shape(shape)
     static_mask = _static_mask(mask, shape)
     if static_mask is not None:  # slopes no counting equation reads may hold anything, NaN too
-        read = _trapezoid_pixels_read(disc, shape, static_mask) if trapezoid else _pixels_read(disc, shape, static_mask)
+        both = trapezoid or _reads_both_samples(method)
+        read = _trapezoid_pixels_read(disc, shape, static_mask) if both else _pixels_read(disc, shape, static_mask)
         p, q = jnp.where(read, p, 0), jnp.where(read, q, 0)
     check_finite(p, "gx")
     check_finite(q, "gy")
     dtype = jnp.result_type(p.dtype, q.dtype)
     p, q = p.astype(dtype), q.astype(dtype)
-    if trapezoid:
-        p, q = _trapezoid_means(p, q, disc)
     weights_array = None if weights is None else _checked_weights(weights, shape, dtype)
     constants = None if free_constants is None else _checked_constants(free_constants, disc, shape, dtype)
-    if is_concrete(p) and is_concrete(q) and p.ndim == 2:
-        _warn_of_misread_slopes(np.asarray(p), np.asarray(q), disc, None if static_mask is None else static_mask.array)
     known = _checked_boundary_heights(boundary_heights, disc, p.shape, dtype, static_mask, constants)
     outline = Problem.outline(
         p.shape,
@@ -285,6 +282,12 @@ def reconstruct_slopes(
     )
     solver = _resolve_method(method, outline)
     solver.check(outline)
+    # The reweighted methods read each slope as a sample at its pixel and weigh the two samples of
+    # every difference themselves; the trapezoid rule is their start.
+    if trapezoid and not solver.reads_both_samples:
+        p, q = _trapezoid_means(p, q, disc)
+    if is_concrete(p) and is_concrete(q) and p.ndim == 2:
+        _warn_of_misread_slopes(np.asarray(p), np.asarray(q), disc, None if static_mask is None else static_mask.array)
     result = _solve_slopes(solver, p, q, outline)
     _warn_of_checkerboard(result)
     return result
@@ -491,6 +494,22 @@ def _static_mask(mask, shape: tuple[int, ...]) -> StaticMask | None:
 
 
 @functools.lru_cache(maxsize=32)
+def _reads_both_samples(method) -> bool:
+    """Whether `method` (a name or an object) reads the slopes at both samples of a difference."""
+    if isinstance(method, AbstractMethod):
+        return method.reads_both_samples
+    return isinstance(method, str) and method in METHODS and METHODS[method].reads_both_samples
+
+
+def _read_set(solver: AbstractMethod, outline: Problem) -> np.ndarray | None:
+    """The pixels whose slopes `solver` reads under the problem's mask (`None`: every pixel)."""
+    if outline.mask is None:
+        return None
+    if solver.reads_both_samples:
+        return _trapezoid_pixels_read(outline.disc, outline.shape, outline.mask)
+    return _pixels_read(outline.disc, outline.shape, outline.mask)
+
+
 def _pixels_read(disc: Discretization, shape: tuple[int, int], mask: StaticMask) -> np.ndarray:
     """`pixels_read` once per structure: the checks and the compiled solve both need it."""
     read = pixels_read(disc, shape, mask.array)
@@ -508,12 +527,11 @@ def _check_values(normals, codes_bits, rounding, read) -> None:
     check_facing(z if read is None else z[..., read], "the map (decoded from its codes)", read)
 
 
-def _screen(stored: jax.Array, outline: Problem, codes_bits, rounding) -> jax.Array:
+def _screen(stored: jax.Array, outline: Problem, codes_bits, rounding, read) -> jax.Array:
     """``[lowest z, largest |component|]`` over the pixels the solve reads: both checks of the input
     in one pass inside the compiled solve. The largest is not finite if any value is not (NaN
     propagates through the maximum); codes are finite, and their lowest z is the decoded lowest
     code (decoding is monotonic)."""
-    read = None if outline.mask is None else _pixels_read(outline.disc, outline.shape, outline.mask)
     z = channel(stored, 2)
     if codes_bits is not None:
         top = jnp.iinfo(z.dtype).max
@@ -530,15 +548,15 @@ def _screen(stored: jax.Array, outline: Problem, codes_bits, rounding) -> jax.Ar
 def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding) -> tuple[Reconstruction, jax.Array]:
     # One compiled function per (method, discretization, shape, mask), reused across calls.
     decode = None
-    screen = _screen(normals, outline, codes_bits, rounding)
+    read = _read_set(solver, outline)
+    screen = _screen(normals, outline, codes_bits, rounding, read)
     stored = given = normals
     if codes_bits is not None:
         decode = functools.partial(decode_codes, bits=codes_bits, rounding=rounding)
         normals = decode(normals)
-    if outline.mask is not None:
+    if read is not None:
         # The pixels no counting equation reads may hold anything (NaN, z <= 0): a flat normal
         # there keeps it out of the arithmetic.
-        read = _pixels_read(outline.disc, outline.shape, outline.mask)
         up = jnp.asarray([0, 0, 1], normals.dtype)
         normals = jnp.where(read[..., None], normals, up)
         stored, decode = normals, None

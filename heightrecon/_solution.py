@@ -79,6 +79,9 @@ class AbstractMethod(eqx.Module):
     """A way to turn slopes into heights. Subclasses are small immutable configuration objects."""
 
     name: ClassVar[str]  # each method's name in `heightrecon.METHODS`
+    #: Reads the slope at both pixels of each difference (as samples at the pixels), not only
+    #: at the one the rule assigns it to.
+    reads_both_samples: ClassVar[bool] = False
 
     @abc.abstractmethod
     def solve(self, problem: Problem) -> Reconstruction:

@@ -345,7 +345,7 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
             f"the map {reading.pixel_shape[1]} x {reading.pixel_shape[0]}; give a depth of the map's size."
         )
     solved = _normal_map.reconstruct_map(
-        reading, settings, args.method, boundary_height=args.boundary_height, prior=prior
+        reading, settings, _method(args), boundary_height=args.boundary_height, prior=prior
     )
     clock.mark("solve")
     result = solved.result
@@ -434,7 +434,7 @@ def _reconstruct_camera_file(map_path, output, args, *, echo=_echo) -> dict:
         camera,
         scheme,
         boundary,
-        args.method,
+        _method(args),
         prior_depth=None if prior is None else prior[0],
         prior_weight=None if prior is None else prior[1],
     )
@@ -474,6 +474,25 @@ def _source(setting) -> str:
     if setting.confidence is None:
         return setting.source
     return f"{setting.source} with confidence {setting.confidence:.2f}"
+
+
+def _method(args):
+    """The method of `--method`, with the settings of the reweighted methods (`--k`, `--loss`,
+    `--jump-scale`), which only those methods take."""
+    from ._solvers import Bilateral, Robust
+
+    k, loss, scale = getattr(args, "k", None), getattr(args, "loss", None), getattr(args, "jump_scale", None)
+    if args.method == "bilateral":
+        if loss is not None or scale is not None:
+            raise ValueError("--loss and --jump-scale are settings of --method robust, not bilateral; drop them.")
+        return Bilateral() if k is None else Bilateral(k=k)
+    if args.method == "robust":
+        if k is not None:
+            raise ValueError("--k is a setting of --method bilateral; for --method robust give --jump-scale.")
+        return Robust(loss=loss or "cauchy", **({} if scale is None else {"scale": scale}))
+    if k is not None or loss is not None or scale is not None:
+        raise ValueError("--k, --loss and --jump-scale need --method bilateral (--k) or --method robust.")
+    return args.method
 
 
 def _height(args) -> int:
@@ -776,6 +795,27 @@ def _add_height_options(parser) -> None:
         metavar="METHOD",
         help="reconstruction method: auto (the exact transform where one solves the "
         "problem, else cg) or a name of heightrecon.METHODS (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--k",
+        type=float,
+        default=None,
+        metavar="K",
+        help="with --method bilateral: how sharply a pixel's slope is given to the smoother of its two "
+        "differences (bilateral normal integration's k; default 2)",
+    )
+    parser.add_argument(
+        "--loss",
+        choices=("cauchy", "huber"),
+        default=None,
+        help="with --method robust: the robust loss (default cauchy)",
+    )
+    parser.add_argument(
+        "--jump-scale",
+        type=float,
+        default=None,
+        metavar="C",
+        help="with --method robust: the slope residual beyond which a difference counts as a jump (default 0.2)",
     )
     parser.add_argument(
         "--boundary-height",

@@ -1,10 +1,13 @@
 """Height fields written from their formulas, for tests, benchmarks and the demo.
 
 Each function returns heights of shape ``(H, W)`` sampled on ``x, y ∈ [0, 1)`` (periodic surfaces)
-or ``[0, 1]`` (the others), in the working float dtype.
+or ``[0, 1]`` (the others), in the working float dtype; the scenes with depth jumps (`ledge`,
+`spiral`) return a `Scene` in pixel units, in float64 NumPy, with their exact slopes.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -117,3 +120,74 @@ def bricks(
     texture = 0.03 * np.sin(2 * np.pi * (7 * kx + 3 * ky)) * np.sin(2 * np.pi * (5 * ky - 2 * kx))
     h = 0.1 + 0.8 * profile * tone + texture * profile
     return _as_float(np.clip(h, 0.0, 1.0))
+
+
+class Scene(NamedTuple):
+    """A height field with a depth jump and its exact slopes at the pixels, in pixel units (one
+    unit of height per pixel of width), as rendering gives them: the slopes of each piece, not
+    differences across the jump.
+
+    - `height`: ``(H, W)``; `gx`, `gy`: ``∂h/∂x`` along the columns and ``∂h/∂y`` down the rows.
+    - `mask`: the pixels that belong to the surface (`None`: all of them).
+    - `jump`: the height of the jump; `across`: ``(r0, c0, r1, c1)``, index arrays of pairs of
+      pixels four apart on either side of the jump, ``h[r1, c1] − h[r0, c0]`` being `jump` plus
+      the smooth part (a method may place the cut a pixel off).
+    """
+
+    height: np.ndarray
+    gx: np.ndarray
+    gy: np.ndarray
+    mask: np.ndarray | None
+    jump: float
+    across: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _bump(x, y, centre, amplitude, width):
+    b = amplitude * np.exp(-((x - centre[0]) ** 2 + (y - centre[1]) ** 2) / (2 * width**2))
+    return b, -b * (x - centre[0]) / width**2, -b * (y - centre[1]) / width**2
+
+
+def ledge(shape: Shape, *, jump: float | None = None, end: float = 0.3, bump: float = 0.3) -> Scene:
+    """A cliff of height `jump` (default 0.15 W) down the middle column from the top row to the
+    row ``end · H``, below which it opens into a ramp that widens by half a pixel per row, on a
+    Gaussian hill of height ``bump · W``. The two sides connect around the cliff's end, so the jump
+    is what integrating around it gives, and the cliff is the shortest cut that explains it
+    (``end < 1/2``). With ``jump=0``, the hill alone."""
+    height, width = shape
+    jump = 0.15 * width if jump is None else float(jump)
+    y, x = np.mgrid[0:height, 0:width].astype(np.float64)
+    u = x - (width / 2 - 0.5)  # the cliff lies between two columns
+    w = np.maximum(0.0, y - end * height) * 0.5  # the ramp's half width; 0 is the cliff
+    opened = w > 0
+    w_safe = np.where(opened, w, 1.0)
+    t = np.where(opened, np.tanh(u / w_safe), np.sign(u))
+    sech2 = np.where(opened, 1 - t**2, 0.0)
+    b, bx, by = _bump(x, y, (0.3 * width, 0.6 * height), bump * width, 0.25 * width)
+    h = b + jump * 0.5 * (1 + t)
+    gx = bx + jump * 0.5 * sech2 / w_safe
+    gy = by + jump * np.where(opened, -0.5 * sech2 * u / w_safe**2 * 0.5, 0.0)
+    rows = np.arange(int(end * height) - 2)
+    left = np.full(rows.size, width // 2 - 1)
+    return Scene(h, gx, gy, None, jump, (rows, left - 3, rows, left + 4))
+
+
+def spiral(shape: Shape, *, jump: float | None = None, centre: float = 0.3, hole: float = 0.06) -> Scene:
+    """A spiral ramp ``jump · θ / 2π`` about a point at ``(centre · W, H/2)``, on a Gaussian hill:
+    one turn climbs `jump` (default 0.15 W), so a cliff of that height runs from the hole
+    (radius ``hole · W``, masked out) to the left edge, the shortest cut from the hole to the
+    boundary (``centre < 1/2``). The surface connects around the hole."""
+    height, width = shape
+    jump = 0.15 * width if jump is None else float(jump)
+    y, x = np.mgrid[0:height, 0:width].astype(np.float64)
+    cx, cy = centre * width, height / 2 - 0.5  # the cliff lies between two rows
+    dx, dy = x - cx, y - cy
+    r2 = dx**2 + dy**2
+    theta = np.arctan2(dy, dx)  # ±π on the ray to the left: the cut
+    b, bx, by = _bump(x, y, (0.6 * width, 0.4 * height), 0.2 * width, 0.3 * width)
+    h = b + jump * (theta + np.pi) / (2 * np.pi)
+    gx = bx + jump / (2 * np.pi) * (-dy) / r2
+    gy = by + jump / (2 * np.pi) * dx / r2
+    mask = r2 > (hole * width) ** 2
+    columns = np.arange(int(cx - hole * width) - 1)
+    above = np.full(columns.size, height // 2 - 1)
+    return Scene(h, gx, gy, mask, jump, (above - 3, columns, above + 4, columns))

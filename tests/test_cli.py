@@ -8,12 +8,13 @@ import subprocess
 import sys
 from io import StringIO
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import FAST_COMPILE_FLAGS
 
 import heightrecon as hr
-from heightrecon import io
+from heightrecon import io, surfaces
 from heightrecon.cli import main
 from heightrecon.conventions import as_convention
 from heightrecon.data import bricks_paths
@@ -486,7 +487,10 @@ def test_public_names_load_on_first_use():
         "AbstractMethod",
         "CG",
         "Camera",
+        "Bilateral",
         "Consistent",
+        "Reweighted",
+        "Robust",
         "DCT",
         "DST",
         "DepthReconstruction",
@@ -750,3 +754,30 @@ def test_verbose_height_prints_the_time_of_each_stage(tmp_path, capsys):
     assert re.fullmatch(
         r"  seconds: read [\d.]+, settings [\d.]+, solve [\d.]+, write [\d.]+ \(total [\d.]+\)", line
     ), line
+
+
+def test_height_by_the_robust_and_bilateral_methods(tmp_path, capsys):
+    """``--method robust`` keeps a ledge's cliff that least squares smears (float normals read as
+    samples at the pixels); ``--k`` goes with bilateral only, as one line and exit 2 otherwise."""
+    scene = surfaces.ledge((48, 48))
+    conv = as_convention("opengl")
+    disc = conv.discretization("one-sided", "free", 1.0)
+    gy = -scene.gy if disc.y_up else scene.gy  # the slope along the discretization's y
+    normals = conv.axes_to_channels(hr.normals_from_slopes(jnp.asarray(scene.gx), jnp.asarray(gy), disc))
+    io.write_image(tmp_path / "n.exr", np.asarray(normals, np.float32))
+    settings = ["--convention", "opengl", "--scheme", "one-sided", "--boundary", "free", "--scale", "1"]
+    errors = {}
+    for method in ("auto", "robust"):
+        out = tmp_path / f"{method}.npy"
+        assert main(["height", str(tmp_path / "n.exr"), "-o", str(out), *settings, "--method", method]) == 0
+        height = io.read_height(out).height - scene.height
+        errors[method] = float(np.mean(np.abs(height - np.median(height))))
+    assert "cauchy loss" in capsys.readouterr().out
+    assert errors["robust"] < 0.2 * errors["auto"]
+    out = tmp_path / "b.npy"
+    assert (
+        main(["height", str(tmp_path / "n.exr"), "-o", str(out), *settings, "--method", "bilateral", "--k", "3"]) == 0
+    )
+    assert "bilateral weights (k = 3)" in capsys.readouterr().out
+    assert main(["height", str(tmp_path / "n.exr"), "-o", str(tmp_path / "c.npy"), *settings, "--k", "3"]) == 2
+    assert "--k, --loss and --jump-scale need" in _one_error_line(capsys.readouterr().err)

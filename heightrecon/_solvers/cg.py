@@ -154,7 +154,12 @@ class CG(AbstractMethod):
         near_singular = problem.disc.scheme in ("centred", *SMOOTHING) and not regularized
         return default_rtol(problem.p.dtype, size, near_singular=near_singular)
 
-    def solve(self, problem: Problem) -> Reconstruction:
+    def solve(self, problem: Problem, start: jax.Array | None = None) -> Reconstruction:
+        """Solve `problem`; `start` is a warm start ``(H, W)`` for one-sided and centred
+        differences without `boundary_heights` (the tolerance stays relative to the right-hand
+        side), used by the reweighted methods."""
+        if start is not None and (problem.boundary_heights is not None or problem.disc.scheme not in GRAPH_SCHEMES):
+            raise ValueError("a warm start is taken for one-sided and centred differences without boundary_heights.")
         if problem.boundary_heights is not None:
             return self._solve_dirichlet(problem)
         if problem.disc.scheme not in GRAPH_SCHEMES:
@@ -207,7 +212,9 @@ class CG(AbstractMethod):
         if fixed_by_regularizer and null_count <= MAX_COARSE_MODES and prior is None:
             split = objective_operator(disc, shape, mask=mask, weights=weights, weight=weight, split=True)
             precondition = _with_coarse_correction(precondition, lambda h: split(h)[1], null_labels, null_count, dtype)
-        y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs)
+        if start is not None:  # where the iteration begins, not a value the answer depends on
+            start = jax.lax.stop_gradient(restrict(start))
+        y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs, start)
         h = y if mask is None else jnp.where(mask, y, jnp.asarray(self.outside, dtype))
         if mask is not None or count > 1:
             gauge_text = (
@@ -333,8 +340,9 @@ class CG(AbstractMethod):
         status = {"converged": converged, "iterations": steps, "solver_residual": residual}
         return finish(h, problem, method=self.name, gauge=gauge_text, **status)
 
-    def _run(self, problem: Problem, weight: float, normal_matvec, precondition, rhs: jax.Array):
-        """Solve ``A h = rhs`` by `PreconditionedCG` through `lineax.linear_solve`; return the
+    def _run(self, problem: Problem, weight: float, normal_matvec, precondition, rhs: jax.Array, start=None):
+        """Solve ``A h = rhs`` by `PreconditionedCG` through `lineax.linear_solve` (from `start`, if
+        given); return the
         solution, whether it converged, the steps taken and the relative root-mean-square residual
         of the normal equations (absolute for a zero rhs)."""
         structure = jax.ShapeDtypeStruct(rhs.shape, rhs.dtype)
@@ -343,7 +351,8 @@ class CG(AbstractMethod):
             rhs,
             PreconditionedCG(rtol=self._rtol(problem, regularized=weight > 0), max_steps=self.max_steps),
             options={
-                "preconditioner": lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag)
+                "preconditioner": lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag),
+                **({} if start is None else {"y0": start}),
             },
             throw=False,
         )

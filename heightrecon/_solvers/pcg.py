@@ -42,6 +42,7 @@ class PreconditionedCG(lx.AbstractLinearSolver):
     def compute(self, state, vector, options):
         operator, precondition = state, options["preconditioner"]
         zero = jnp.zeros((), vector.dtype)
+        warm = options.get("y0")
 
         # Each step preconditions its residual first and tests it, so one trace of each operator
         # serves the whole loop; the step that meets the tolerance changes nothing.
@@ -49,7 +50,8 @@ class PreconditionedCG(lx.AbstractLinearSolver):
             y, r, p, gamma_before, threshold, _, step = carry
             z = precondition.mv(r)
             gamma = jnp.vdot(z, r)
-            threshold = jnp.where(step == 0, self.rtol**2 * gamma, threshold)
+            if warm is None:
+                threshold = jnp.where(step == 0, self.rtol**2 * gamma, threshold)
             done = (gamma <= threshold) | ~jnp.isfinite(gamma)
             p = z + jnp.where(step == 0, zero, gamma / gamma_before) * p
             a_p = operator.mv(p)
@@ -60,15 +62,13 @@ class PreconditionedCG(lx.AbstractLinearSolver):
             *_, done, step = carry
             return ~done & (step < self.max_steps)
 
-        start = (
-            jnp.zeros_like(vector),
-            vector,
-            jnp.zeros_like(vector),
-            zero,
-            zero,
-            jnp.asarray(False),
-            jnp.asarray(0, jnp.int32),
-        )
+        if warm is None:
+            y0, r0, threshold0 = jnp.zeros_like(vector), vector, zero
+        else:
+            y0 = jax.lax.stop_gradient(warm).astype(vector.dtype)
+            r0 = vector - operator.mv(y0)
+            threshold0 = self.rtol**2 * jnp.vdot(precondition.mv(vector), vector)
+        start = (y0, r0, jnp.zeros_like(vector), zero, threshold0, jnp.asarray(False), jnp.asarray(0, jnp.int32))
         y, _, _, gamma, threshold, _, steps = jax.lax.while_loop(keep_going, step_once, start)
         result = lx.RESULTS.where(
             gamma <= threshold,

@@ -1,0 +1,297 @@
+"""Depth discontinuities: least squares reweighted, at every pixel, between the two differences
+along each axis that read its slope (bilateral weights, as in bilateral normal integration) or by
+a robust loss (Huber, Cauchy)."""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import functools
+from typing import ClassVar, Literal, cast
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+
+from .._gradient import gradient, image_stencils, valid_mask
+from .._problem import Problem
+from .._solution import AbstractMethod, Reconstruction
+from .._stencil import Stencil1D
+from ._common import finish
+from .cg import CG
+
+
+@dataclasses.dataclass(frozen=True)
+class _Sides:
+    """Along one axis of the image, the two differences of a one-sided rule that read each pixel's
+    slope: the one whose first sample (``minus``) it is, "ahead", and the one whose second
+    (``plus``) it is, "behind". Index arrays along the axis; a pixel at a free boundary lacks one
+    side (`has_ahead`, `has_behind`), and then its index is its own (never read)."""
+
+    axis: int
+    minus: np.ndarray
+    plus: np.ndarray
+    ahead: np.ndarray
+    behind: np.ndarray
+    has_ahead: np.ndarray
+    has_behind: np.ndarray
+
+    @classmethod
+    def of(cls, st: Stencil1D, axis: int) -> _Sides:
+        equations = np.nonzero(st.valid)[0]
+        ahead = np.arange(st.n)
+        behind = np.arange(st.n)
+        ahead[st.minus[equations]] = equations
+        behind[st.plus[equations]] = equations
+        has_ahead = np.zeros(st.n, bool)
+        has_behind = np.zeros(st.n, bool)
+        has_ahead[st.minus[equations]] = True
+        has_behind[st.plus[equations]] = True
+        return cls(axis, st.minus, st.plus, ahead, behind, has_ahead, has_behind)
+
+    def along(self, values: np.ndarray) -> np.ndarray:
+        """A 1-D array along this axis, shaped to broadcast over the image."""
+        return values if self.axis == -1 else values[:, None]
+
+    def take(self, x: jax.Array | np.ndarray, index: np.ndarray) -> jax.Array:
+        return jnp.take(x, index, axis=self.axis)
+
+
+class Reweighted(AbstractMethod):
+    """Least squares whose equations are reweighted from the current heights until they stop
+    changing: the common loop of `Bilateral` and `Robust`.
+
+    **Model.** Slopes are samples at the pixels (rendering, photometric stereo and networks give
+    them so). Along each axis a one-sided difference ``h[plus] − h[minus]`` of `disc` is read by
+    two samples, the slopes at ``minus`` and at ``plus``, each with its own weight::
+
+        E(h) = Σ_e  w_ahead[minus_e] (D h − g[minus_e])²_e  +  w_behind[plus_e] (D h − g[plus_e])²_e .
+
+    With every weight ½ this is the trapezoid rule (`reconstruct_slopes`' ``"pixel-centred"``);
+    the rules of the subclasses make the weights small on the side of a pixel where the surface
+    jumps, so that a jump is left out of the fit instead of being smeared over its neighbours.
+    Each equation's two terms are one weighted equation, weight ``a = w_ahead + w_behind`` and
+    datum the weighted mean of the two samples, so each step is a weighted least-squares solve.
+
+    **Loop.** ``h₀`` is the trapezoid rule's least squares; then ``h ← solve(weights(h))``,
+    each solve by `CG` warm-started from the last ``h`` and stopped at `step_rtol` (user
+    weights, masks and a depth prior enter every step), run as `optimistix.fixed_point` with
+    `optimistix.FixedPointIteration` until the root-mean-square change of ``h`` is below `rtol`
+    times the root-mean-square height, or for `max_steps` steps; the last weights are then
+    solved to the tolerance of `least_squares`. `Reconstruction.iterations` counts the reweighting steps
+    (one CG solve each, after the first), `converged` says that the change fell below `rtol` and
+    the last CG solve met its tolerance, and `solver_residual` is the last relative change.
+
+    **Gradients** are implicit, through the fixed point (`optimistix.ImplicitAdjoint`, solved by
+    GMRES): the derivative of the reweighted heights themselves, not of the iterations.
+
+    The weight of each sample is kept at least `floor` (a jump is cut to that weight, not
+    removed), so that the regions of the grid stay connected and their gauge stays that of CG.
+
+    Needs one-sided differences, under the free (``"free"``) or wrap-around rule: the grid's own
+    edges, read by the samples at both ends.
+    """
+
+    least_squares: CG = CG(throw=False)
+    max_steps: int = eqx.field(default=30, static=True)
+    rtol: float = 1e-3
+    step_rtol: float = 1e-3
+    floor: float = 1e-4
+    reads_both_samples: ClassVar[bool] = True
+
+    def __check_init__(self):
+        if not isinstance(self.least_squares, CG):
+            raise ValueError(f"least_squares must be a heightrecon.CG; got {type(self.least_squares).__name__}.")
+        if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
+            raise ValueError(f"max_steps must be a positive integer; got {self.max_steps!r}.")
+        if not (np.isfinite(self.rtol) and self.rtol > 0):
+            raise ValueError(f"rtol must be a positive number; got {self.rtol!r}.")
+        if not 0 < self.step_rtol < 1:
+            raise ValueError(f"step_rtol must lie in (0, 1); got {self.step_rtol!r}.")
+        if not 0 < self.floor <= 1:
+            raise ValueError(f"floor must lie in (0, 1]; got {self.floor!r}.")
+
+    @abc.abstractmethod
+    def sample_weights(
+        self, ahead: jax.Array, behind: jax.Array, sample: jax.Array, has_ahead, has_behind
+    ) -> tuple[jax.Array, jax.Array]:
+        """The weights ``(w_ahead, w_behind)`` of each pixel's slope `sample` on its two
+        differences, whose current values are `ahead` and `behind` (0 where the pixel lacks that
+        side, as `has_ahead` and `has_behind` say)."""
+
+    @property
+    @abc.abstractmethod
+    def description(self) -> str:
+        """The weights in words, for the gauge text."""
+
+    def check(self, problem: Problem) -> None:
+        disc = problem.disc
+        if disc.scheme != "one-sided" or disc.boundary not in ("free", "wrap"):
+            raise ValueError(
+                f"method {self.name!r} reads the slopes as samples at the pixels, on the grid's own edges: it "
+                f"needs scheme='one-sided' with boundary='free' (or 'wrap'); got {disc.scheme!r}, "
+                f"{disc.boundary!r}. From slopes, reconstruct_slopes(gx, gy, method={self.name!r}) reads them so."
+            )
+        if problem.boundary_heights is not None:
+            raise ValueError(f"method {self.name!r} takes no boundary_heights; use method='cg'.")
+        if problem.free_constants is not None:
+            raise ValueError(
+                f"method {self.name!r} takes no free_constants: a jump it finds separates what they would "
+                "join. Shift the result afterwards."
+            )
+        self.least_squares.check(problem)
+
+    def solve(self, problem: Problem) -> Reconstruction:
+        disc, shape, dtype = problem.disc, problem.shape, problem.p.dtype
+        st_x, st_y = image_stencils(disc, shape)
+        sides = (_Sides.of(st_x, -1), _Sides.of(st_y, -2))
+        valid = valid_mask(disc, shape, None if problem.mask is None else problem.mask.array)
+        samples = (problem.p, problem.q)
+        final = dataclasses.replace(self.least_squares, outside=0.0)
+        inner = dataclasses.replace(final, rtol=max(self.step_rtol, final._rtol(problem, regularized=False)))
+        plain = dataclasses.replace(problem, normals=None, decode=None, codes=None)
+
+        def step_problem(weights) -> Problem:
+            data, equation_weights = [], []
+            for side, counts, sample, (w_ahead, w_behind) in zip(sides, valid, samples, weights, strict=True):
+                # The weights of the samples at minus (its side ahead) and at plus (behind).
+                first = jnp.maximum(side.take(w_ahead, side.minus), self.floor)
+                second = jnp.maximum(side.take(w_behind, side.plus), self.floor)
+                a = first + second
+                datum = (first * side.take(sample, side.minus) + second * side.take(sample, side.plus)) / a
+                data.append(jnp.where(counts, datum, 0))
+                equation_weights.append(a)
+            wp, wq = equation_weights
+            if problem.weights_p is not None and problem.weights_q is not None:
+                wp, wq = wp * problem.weights_p, wq * problem.weights_q
+            return dataclasses.replace(plain, p=data[0], q=data[1], weights_p=wp, weights_q=wq)
+
+        def weights_of(h):
+            differences = gradient(h, disc)
+            weights = []
+            for side, counts, d, sample in zip(sides, valid, differences, samples, strict=True):
+                has_ahead = side.take(counts, side.ahead) & side.along(side.has_ahead)
+                has_behind = side.take(counts, side.behind) & side.along(side.has_behind)
+                ahead = jnp.where(has_ahead, side.take(d, side.ahead), 0)
+                behind = jnp.where(has_behind, side.take(d, side.behind), 0)
+                weights.append(self.sample_weights(ahead, behind, sample, has_ahead, has_behind))
+            return weights
+
+        half = jnp.full(shape, 0.5, dtype)
+        first = inner.solve(step_problem(((half, half), (half, half))))
+        h0 = first.height
+        scale = jnp.sqrt(jnp.mean(h0**2))
+        tiny = jnp.finfo(dtype).tiny
+
+        def reweighted(h, _):
+            return inner.solve(step_problem(weights_of(h)), start=h).height
+
+        solution = optx.fixed_point(
+            reweighted,
+            # atol in the default float dtype, that of optimistix's initial state (float64 when
+            # enabled, whatever the heights' dtype).
+            optx.FixedPointIteration(
+                rtol=0.0,
+                atol=cast(float, (self.rtol * jnp.maximum(scale, tiny)).astype(jnp.result_type(float))),
+                norm=optx.rms_norm,
+            ),
+            h0,
+            max_steps=self.max_steps,
+            throw=False,
+            adjoint=optx.ImplicitAdjoint(linear_solver=lx.GMRES(rtol=1e-8, atol=1e-8, restart=20, stagnation_iters=40)),
+        )
+        # The loop's solves stop at `step_rtol`; the last weights get a solve to CG's own tolerance.
+        polished = final.solve(step_problem(weights_of(solution.value)), start=solution.value)
+        h = polished.height
+        # FixedPointIteration's error is the change over atol = rtol · scale.
+        change = solution.state.relative_error * self.rtol
+        converged = (solution.result == optx.RESULTS.successful) & polished.converged
+        if problem.mask is not None:
+            h = jnp.where(problem.mask.array, h, jnp.asarray(self.least_squares.outside, dtype))
+        gauge = f"{first.gauge}; {self.description}"
+        return finish(
+            h,
+            problem,
+            method=self.name,
+            gauge=gauge,
+            converged=converged,
+            iterations=solution.stats["num_steps"],
+            solver_residual=change,
+        )
+
+
+class Bilateral(Reweighted):
+    """Bilateral normal integration (`method="bilateral"`): each pixel's slope is shared between
+    its two differences along an axis by a sigmoid of how much they differ::
+
+        w_ahead = 1 / (1 + exp(−k (behind² − ahead²))),   w_behind = 1 − w_ahead,
+
+    so a pixel next to a jump puts its weight on the side away from it, and the difference
+    across the jump is read by neither of its pixels. On smooth surfaces both sides are nearly
+    equal and the weights stay near ½: the trapezoid rule. One parameter, `k`, in the inverse
+    squared units of the differences (height per pixel, times `σ`; for `reconstruct_depth`, log
+    depth per pixel, in which a relative depth jump ``r`` is ``log(1 + r)``): a jump ``J`` is cut
+    once ``k J² ≫ 1``. The default ``k = 2`` is bilateral normal integration's (Cao et al., 2022).
+    See `Reweighted` for the loop, the stopping rule and the gradients.
+    """
+
+    k: float = 2.0
+    name: ClassVar[str] = "bilateral"
+
+    def __check_init__(self):
+        super().__check_init__()
+        if not (np.isfinite(self.k) and self.k > 0):
+            raise ValueError(f"k must be a positive number; got {self.k!r}.")
+
+    def sample_weights(self, ahead, behind, sample, has_ahead, has_behind):
+        w_ahead = jax.nn.sigmoid(self.k * (behind**2 - ahead**2))
+        return w_ahead, 1 - w_ahead
+
+    @property
+    def description(self) -> str:
+        return f"bilateral weights (k = {self.k:g})"
+
+
+def _huber(r: jax.Array, c: float) -> jax.Array:
+    return jnp.minimum(1.0, c / jnp.maximum(jnp.abs(r), jnp.finfo(r.dtype).tiny))
+
+
+def _cauchy(r: jax.Array, c: float) -> jax.Array:
+    return 1 / (1 + (r / c) ** 2)
+
+
+class Robust(Reweighted):
+    """A robust loss by iteratively reweighted least squares (`method="robust"`): each pixel's
+    slope is fitted to both of its differences along an axis with the weight
+    ``ψ(r)/r`` of its residual ``r = D h − g`` there, half of it for each side::
+
+        huber:   min(1, c / |r|)            (ρ(r) = r²/2 for |r| ≤ c, c |r| − c²/2 beyond)
+        cauchy:  1 / (1 + (r / c)²)          (ρ(r) = c²/2 · log(1 + (r / c)²))
+
+    With small residuals every weight is ½, the trapezoid rule; a difference across a jump has a
+    large residual for both its samples and drops out of the fit. One parameter, `scale` ``c``,
+    in the units of the slopes. See `Reweighted` for the loop, the stopping rule and the
+    gradients; the loop is the minimization of ``Σ ρ`` by majorization (Huber's is convex).
+    """
+
+    loss: Literal["huber", "cauchy"] = eqx.field(default="cauchy", static=True)
+    scale: float = 0.2
+    name: ClassVar[str] = "robust"
+
+    def __check_init__(self):
+        super().__check_init__()
+        if self.loss not in ("huber", "cauchy"):
+            raise ValueError(f"Unknown loss {self.loss!r}. Use loss='huber' or 'cauchy'.")
+        if not (np.isfinite(self.scale) and self.scale > 0):
+            raise ValueError(f"scale must be a positive number; got {self.scale!r}.")
+
+    def sample_weights(self, ahead, behind, sample, has_ahead, has_behind):
+        weight = functools.partial(_huber if self.loss == "huber" else _cauchy, c=self.scale)
+        return 0.5 * weight(ahead - sample), 0.5 * weight(behind - sample)
+
+    @property
+    def description(self) -> str:
+        return f"{self.loss} loss (scale = {self.scale:g}), reweighted"

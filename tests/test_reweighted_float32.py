@@ -1,0 +1,85 @@
+"""The reweighted methods in float32, as users run them: depth jumps kept, smooth surfaces no
+worse than least squares, masks, and normal maps read as samples at the pixels."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import heightrecon as hr
+from heightrecon import surfaces
+
+
+def _made(estimate, truth, mask=None) -> float:
+    """Mean absolute depth error after the best (median) offset."""
+    d = np.asarray(estimate, np.float64) - truth
+    d = d if mask is None else d[mask]
+    return float(np.mean(np.abs(d - np.median(d))))
+
+
+def _jump(estimate, scene) -> float:
+    r0, c0, r1, c1 = scene.across
+    e = np.asarray(estimate, np.float64)
+    return float(np.median(e[r1, c1] - e[r0, c0]) - np.median(scene.height[r1, c1] - scene.height[r0, c0]))
+
+
+def _noisy(scene, noise: float, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    gx = scene.gx + noise * rng.standard_normal(scene.gx.shape)
+    gy = scene.gy + noise * rng.standard_normal(scene.gy.shape)
+    if scene.mask is not None:  # outside the mask the slopes are unknown
+        gx, gy = np.where(scene.mask, gx, np.nan), np.where(scene.mask, gy, np.nan)
+    return gx.astype(np.float32), gy.astype(np.float32)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.05])
+def test_a_jump_is_kept_in_float32(noise):
+    """On a ledge whose cliff the surface connects around (96², float32, slope noise 0 and 0.05):
+    the robust method's error is at most 0.2 of least squares' and the jump within 5 % (measured
+    0.03–0.05 and 1–3 %), where least squares loses nearly all of it."""
+    scene = surfaces.ledge((96, 96))
+    gx, gy = _noisy(scene, noise)
+    plain = hr.reconstruct_slopes(gx, gy)
+    kept = hr.reconstruct_slopes(gx, gy, method="robust")
+    assert kept.height.dtype == jnp.float32
+    assert bool(kept.converged)
+    assert _made(kept.height, scene.height) <= 0.2 * _made(plain.height, scene.height)
+    assert abs(_jump(kept.height, scene)) <= 0.05 * scene.jump
+    assert abs(_jump(plain.height, scene)) > 0.5 * scene.jump
+
+
+def test_a_masked_spiral_keeps_its_jump():
+    """A spiral ramp around a masked hole (80², float32): NaN outside the mask, and the error at
+    most 0.2 of least squares' (measured 0.07)."""
+    scene = surfaces.spiral((80, 80))
+    gx, gy = _noisy(scene, 0.0)
+    plain = hr.reconstruct_slopes(gx, gy, mask=scene.mask)
+    kept = hr.reconstruct_slopes(gx, gy, mask=scene.mask, method=hr.Robust())
+    height = np.asarray(kept.height)
+    assert np.all(np.isnan(height[~scene.mask])) and np.all(np.isfinite(height[scene.mask]))
+    assert _made(height, scene.height, scene.mask) <= 0.2 * _made(plain.height, scene.height, scene.mask)
+
+
+@pytest.mark.parametrize("method", ["robust", "bilateral"])
+def test_a_smooth_noisy_surface_is_no_worse_than_least_squares(method):
+    """Without a jump (the hill alone, 96², float32, slope noise 0.05) each method is within 1.06×
+    of least squares (measured: robust 1.00, bilateral 1.05)."""
+    scene = surfaces.ledge((96, 96), jump=0.0)
+    gx, gy = _noisy(scene, 0.05, seed=1)
+    plain = _made(hr.reconstruct_slopes(gx, gy).height, scene.height)
+    assert _made(hr.reconstruct_slopes(gx, gy, method=method).height, scene.height) <= 1.06 * plain
+
+
+def test_normal_maps_are_read_as_samples_at_the_pixels():
+    """`reconstruct` of the normals of the slopes (one-sided, free) gives the heights
+    `reconstruct_slopes` gives from the slopes themselves, mask included: the method reads the
+    slopes at both pixels of a difference, whatever the rule assigns them to."""
+    scene = surfaces.spiral((40, 36))
+    disc = hr.Discretization("one-sided", "free", 1.0)
+    gx, gy = np.where(scene.mask, scene.gx, 0.0), np.where(scene.mask, scene.gy, 0.0)
+    normals = hr.normals_from_slopes(jnp.asarray(gx), jnp.asarray(gy), disc)
+    from_map = hr.reconstruct(normals, disc, "robust", mask=scene.mask).height
+    from_slopes = hr.reconstruct_slopes(gx, gy, method="robust", mask=scene.mask).height
+    inside = scene.mask
+    assert np.max(np.abs(np.asarray(from_map)[inside] - np.asarray(from_slopes)[inside])) < 1e-4 * scene.jump
