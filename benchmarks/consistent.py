@@ -153,9 +153,9 @@ def main(argv=None) -> None:
 
     rows = run(size, RULES if args.full else QUICK_RULES, storages, dtype, keep=keep)
     print(table(rows))
-    from run import update_consistent_tables
+    from run import update_suite_tables
 
-    update_consistent_tables()  # the report's tables of this suite are these
+    update_suite_tables("consistent")  # the report's tables of this suite are these
 
 
 if __name__ == "__main__":

@@ -150,28 +150,33 @@ def update_identify_tables(tables: Path = IDENTIFY_TABLES) -> None:
     _fill(_IDENTIFY_BLOCK, tables)
 
 
-#: Blocks ``<!-- consistent-table:MODE -->`` hold ``results/consistent/MODE/consistent.md``, written
-#: by `consistent.py` (``quick``, ``quick-float64``, ``full``, ``full-float64``).
-CONSISTENT_RESULTS = HERE / "results" / "consistent"
-_CONSISTENT_BLOCK = re.compile(r"(<!-- consistent-table:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /table -->)", re.S)
+#: Blocks ``<!-- SUITE-table:MODE -->`` hold ``results/SUITE/MODE/SUITE.md``, written by the
+#: suite's script: ``consistent.py`` (``quick``, ``quick-float64``, ``full``, ``full-float64``) and
+#: ``jumps.py`` (``quick``, ``full``).
+SUITES = ("consistent", "jumps")
+RESULTS = HERE / "results"
 
 
-def consistent_blocks(text: str) -> dict[str, str]:
-    """The quantization-consistency suite's tables inside one of the PAPER_DOCUMENTS, by mode."""
-    return {m["name"]: m["body"] for m in _CONSISTENT_BLOCK.finditer(text)}
+def _suite_block(suite: str) -> re.Pattern:
+    return re.compile(rf"(<!-- {suite}-table:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /table -->)", re.S)
 
 
-def update_consistent_tables(results: Path = CONSISTENT_RESULTS) -> None:
-    """Replace each ``<!-- consistent-table:MODE -->`` block of the documents by its table."""
+def suite_blocks(text: str, suite: str) -> dict[str, str]:
+    """A suite's tables inside one of the PAPER_DOCUMENTS, by mode."""
+    return {m["name"]: m["body"] for m in _suite_block(suite).finditer(text)}
+
+
+def update_suite_tables(suite: str, results: Path = RESULTS) -> None:
+    """Replace each ``<!-- SUITE-table:MODE -->`` block of the documents by its table."""
     for document in PAPER_DOCUMENTS:
         if document.exists():
             text = document.read_text()
 
             def fill(match):
-                table = results / match["name"] / "consistent.md"
+                table = results / suite / match["name"] / f"{suite}.md"
                 return match.group(1) + table.read_text() + match.group(4) if table.exists() else match.group(0)
 
-            filled = _CONSISTENT_BLOCK.sub(fill, text)
+            filled = _suite_block(suite).sub(fill, text)
             if filled != text:
                 document.write_text(filled)
 

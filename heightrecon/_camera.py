@@ -60,6 +60,21 @@ class Camera(eqx.Module):
         return jnp.broadcast_to(u[None, :], shape), jnp.broadcast_to(v[:, None], shape)
 
 
+def _in_log_depth_units(method, camera: Camera):
+    """A reweighted method (`Bilateral`, `Robust`) with its threshold moved from the surface's
+    own slope (depth per unit of lateral distance) to log depth per pixel: at depth ``z`` a pixel
+    spans ``z / f``, so a slope ``s`` is ``s / f`` of log depth per pixel, ``f = √(fx fy)``. Other
+    methods are returned as given."""
+    from ._reconstruct import METHODS
+    from ._solvers import Reweighted
+
+    if isinstance(method, str) and method in METHODS and issubclass(METHODS[method], Reweighted):
+        method = METHODS[method]()
+    if isinstance(method, Reweighted):
+        return method.rescaled(1 / float(np.sqrt(camera.fx * camera.fy)))
+    return method
+
+
 def _pixel_discretization(scheme: str, boundary: str) -> Discretization:
     """The differences of log depth per pixel, as `reconstruct_slopes` fits them (y down the rows)."""
     return Discretization(scheme, boundary, spacing=1.0, y_axis="down")
@@ -130,7 +145,9 @@ def reconstruct_depth(
     `reconstruct_slopes` with `scheme`, `boundary`, `method`, `mask` and `weights`.
 
     Pixels whose normal faces away from the camera are left out by the mask and counted in
-    `DepthReconstruction.facing_away`. With `prior_depth` (``(H, W)``, positive where
+    `DepthReconstruction.facing_away`. The threshold of a reweighted method (`Bilateral`'s `k`,
+    `Robust`'s `scale`) is read in the surface's own slope units (depth per unit of lateral
+    distance) and converted to log depth per pixel with the focal length. With `prior_depth` (``(H, W)``, positive where
     `prior_weight` is) the prior acts on ``log z`` and fixes the scale.
     """
     from ._reconstruct import reconstruct_slopes
@@ -168,7 +185,7 @@ def reconstruct_depth(
         q,
         scheme,
         boundary,
-        method,
+        _in_log_depth_units(method, camera),
         spacing=1.0,
         y_axis="down",
         mask=None if used.all() else used,

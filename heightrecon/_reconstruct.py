@@ -302,8 +302,12 @@ def _trapezoid_means(gx: jax.Array, gy: jax.Array, disc: Discretization) -> tupl
     `disc` (image frame, the boundary rule's wrap or repeated end included), the mean of the slopes
     at `plus` and `minus`."""
     st_x, st_y = image_stencils(disc, gx.shape[-2:])
-    p = (jnp.take(gx, st_x.plus, axis=-1) + jnp.take(gx, st_x.minus, axis=-1)) / 2
-    q = (jnp.take(gy, st_y.plus, axis=-2) + jnp.take(gy, st_y.minus, axis=-2)) / 2
+
+    def take(x, index, axis):  # int32 indices: one compiled gather whether float64 is enabled or not
+        return jnp.take(x, jnp.asarray(index, jnp.int32), axis=axis)
+
+    p = (take(gx, st_x.plus, -1) + take(gx, st_x.minus, -1)) / 2
+    q = (take(gy, st_y.plus, -2) + take(gy, st_y.minus, -2)) / 2
     return p, q
 
 

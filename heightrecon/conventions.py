@@ -142,11 +142,14 @@ def _parse(spec: str) -> Convention:
 
 
 #: The named conventions. OpenGL, glTF, Blender, Unity, Godot: green is +y (up the image); DirectX,
-#: Unreal, 3ds Max: green is -y; the seed's brick example: left-handed with y up (Section 2.3, 2.5).
+#: Unreal, 3ds Max: green is -y; the seed's brick example: left-handed with y up (Section 2.3, 2.5);
+#: OpenCV's camera frame (x right, y down, z forward, normals towards the camera), as photometric
+#: stereo and networks give camera-space normals: green is -y and blue -z.
 PRESETS: dict[str, Convention] = {
     "opengl": Convention((0, 1, 2), (1, 1, 1)),
     "directx": Convention((0, 1, 2), (1, -1, 1)),
     "seed": Convention((0, 1, 2), (-1, -1, 1)),
+    "opencv": Convention((0, 1, 2), (1, -1, -1)),
 }
 
 #: Other names for the presets.
@@ -159,6 +162,7 @@ ALIASES = {
     "dx": "directx",
     "unreal": "directx",
     "eberly": "seed",
+    "camera": "opencv",
 }
 
 

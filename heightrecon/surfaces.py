@@ -191,3 +191,27 @@ def spiral(shape: Shape, *, jump: float | None = None, centre: float = 0.3, hole
     columns = np.arange(int(cx - hole * width) - 1)
     above = np.full(columns.size, height // 2 - 1)
     return Scene(h, gx, gy, mask, jump, (above - 3, columns, above + 4, columns))
+
+
+def seen_by(scene: Scene, camera, distance: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """``(depth, normals)``: `scene` as a depth map in front of a perspective `camera` (a
+    `heightrecon.Camera`) and its exact camera-space unit normals (OpenCV frame, towards the
+    camera), NaN outside the scene's mask.
+
+    The surface faces the camera at `distance`, heights towards it: ``z = d (1 − h / f)``, with
+    ``f = √(fx fy)``, so that one unit of height is one pixel's lateral extent at that distance and
+    the surface's slopes are the scene's. The normals are the log-depth model's
+    (`heightrecon.normals_from_depth`) with the exact slopes of ``log z`` in place of differences.
+    """
+    focal = float(np.sqrt(camera.fx * camera.fy))
+    depth = distance * (1 - scene.height / focal)
+    if np.any(depth <= 0):
+        raise ValueError("the scene reaches the camera: raise distance or lower the heights.")
+    p = -(distance / focal) * scene.gx / depth  # ∂ log z / ∂u
+    q = -(distance / focal) * scene.gy / depth
+    v, u = np.mgrid[0 : depth.shape[0], 0 : depth.shape[1]].astype(np.float64)
+    n = np.stack([camera.fx * p, camera.fy * q, -(1 + (u - camera.cx) * p + (v - camera.cy) * q)], axis=-1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    if scene.mask is not None:
+        n[~scene.mask] = np.nan
+    return depth, n

@@ -198,3 +198,24 @@ def test_detected_convention_reconstructs_the_height():
     result = hr.reconstruct(normals, found.convention.discretization("one-sided", "wrap", 2.0), method="telescoping")
     rmse = hr.rmse_modulo_null_space(result.height, _surface((16, 12)), disc)
     assert float(rmse) < 1e-4
+
+
+def test_opencv_camera_normals_read_as_the_surface_they_show():
+    """The ``opencv`` preset (alias ``camera``): a height field seen head-on by a camera (x right,
+    y down, z forward), at ``z = d − h``, has the camera-space normal ``−(h_x, h_y, 1)`` towards
+    the camera (the cross product of the tangents ``(1, 0, −h_x)`` and ``(0, 1, −h_y)``, turned
+    to face it). Built so from one-sided differences down the rows, such normals read back through
+    the preset's discretization to the heights, up to their mean."""
+    assert as_convention("camera") is PRESETS["opencv"]
+    assert PRESETS["opencv"].spec == "x+y-z-"
+    height = np.asarray(_surface((24, 20)), np.float64)
+    scale = 4.0
+    h_x = scale * (np.roll(height, -1, axis=1) - height)  # wrap-around, y growing down the rows
+    h_y = scale * (np.roll(height, -1, axis=0) - height)
+    n_camera = -np.stack([h_x, h_y, np.ones_like(height)], axis=-1)
+    n_camera /= np.linalg.norm(n_camera, axis=-1, keepdims=True)
+    cv = PRESETS["opencv"]
+    disc = cv.discretization("one-sided", "wrap", scale)
+    read = np.asarray(hr.reconstruct(cv.channels_to_axes(n_camera), disc, "fft").height, np.float64)
+    truth = height - height.mean()
+    assert np.max(np.abs(read - read.mean() - truth)) < 1e-4 * np.ptp(truth)

@@ -38,7 +38,13 @@ pytest.importorskip("ipykernel")
 NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
 
 #: The notebooks there are. A notebook is added with the issue that brings its subject, never before.
-EXPECTED = ["01_seed_example", "02_centred_null_space", "03_differentiable", "04_identify_maker"]
+EXPECTED = [
+    "01_seed_example",
+    "02_centred_null_space",
+    "03_differentiable",
+    "04_identify_maker",
+    "05_perspective_depth",
+]
 
 #: Relative and absolute tolerance for a printed float.
 RTOL = 1e-6

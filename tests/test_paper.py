@@ -92,15 +92,18 @@ def test_identification_tables_match_committed_results():
         assert body == (IDENTIFY_TABLES / f"{name}.md").read_text(), f"identification table {name} differs"
 
 
-CONSISTENT_RESULTS = ROOT / "benchmarks" / "results" / "consistent"
+SUITE_RESULTS = ROOT / "benchmarks" / "results"
 
 
-@pytest.mark.skipif(not (CONSISTENT_RESULTS / "quick").is_dir(), reason="no committed consistency results")
-def test_consistency_tables_match_committed_results():
-    blocks = _run_module().consistent_blocks(REPORT.read_text())
-    assert {"quick", "quick-float64"} <= set(blocks)
+@pytest.mark.parametrize(
+    ("suite", "modes"), [("consistent", {"quick", "quick-float64", "full"}), ("jumps", {"quick", "full"})]
+)
+def test_suite_tables_match_committed_results(suite, modes):
+    """The tables of the consistency and depth-jump suites in the report are their committed results."""
+    blocks = _run_module().suite_blocks(REPORT.read_text(), suite)
+    assert modes <= set(blocks)
     for name, body in blocks.items():
-        assert body == (CONSISTENT_RESULTS / name / "consistent.md").read_text(), f"consistency table {name} differs"
+        assert body == (SUITE_RESULTS / suite / name / f"{suite}.md").read_text(), f"{suite} table {name} differs"
 
 
 def test_run_fills_both_documents():

@@ -99,16 +99,16 @@ def test_the_iterations_are_those_of_a_sparse_implementation(method, reference, 
 
 
 def test_gradients_match_finite_differences(x64):
-    """``jax.grad`` through the fixed point (implicit) against central differences (float64, 12²)."""
-    scene = surfaces.ledge((12, 12), jump=3.0)
+    """``jax.grad`` through the fixed point (implicit) against central differences (float64, 9²)."""
+    scene = surfaces.ledge((9, 9), jump=3.0)
     method = hr.Robust(rtol=1e-11, step_rtol=1e-12, max_steps=200)
-    weights = np.random.default_rng(1).standard_normal((12, 12))
+    weights = np.random.default_rng(1).standard_normal((9, 9))
 
     def loss(gx):
         return jnp.sum(hr.reconstruct_slopes(gx, scene.gy, method=method).height * weights)
 
     gradient = jax.grad(loss)(jnp.asarray(scene.gx))
-    direction = np.random.default_rng(2).standard_normal((12, 12))
+    direction = np.random.default_rng(2).standard_normal((9, 9))
     eps = 1e-6
     numeric = (loss(scene.gx + eps * direction) - loss(scene.gx - eps * direction)) / (2 * eps)
     assert abs(float(jnp.sum(gradient * direction)) - float(numeric)) < 1e-6 * max(1.0, abs(float(numeric)))

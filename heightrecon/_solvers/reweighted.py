@@ -127,6 +127,10 @@ class Reweighted(AbstractMethod):
     def description(self) -> str:
         """The weights in words, for the gauge text."""
 
+    @abc.abstractmethod
+    def rescaled(self, factor: float) -> Reweighted:
+        """The same method for slopes multiplied by `factor` (its threshold moved with them)."""
+
     def check(self, problem: Problem) -> None:
         disc = problem.disc
         if disc.scheme != "one-sided" or disc.boundary not in ("free", "wrap"):
@@ -254,6 +258,9 @@ class Bilateral(Reweighted):
     def description(self) -> str:
         return f"bilateral weights (k = {self.k:g})"
 
+    def rescaled(self, factor: float) -> Bilateral:
+        return dataclasses.replace(self, k=self.k / factor**2)
+
 
 def _huber(r: jax.Array, c: float) -> jax.Array:
     return jnp.minimum(1.0, c / jnp.maximum(jnp.abs(r), jnp.finfo(r.dtype).tiny))
@@ -295,3 +302,6 @@ class Robust(Reweighted):
     @property
     def description(self) -> str:
         return f"{self.loss} loss (scale = {self.scale:g}), reweighted"
+
+    def rescaled(self, factor: float) -> Robust:
+        return dataclasses.replace(self, scale=self.scale * factor)

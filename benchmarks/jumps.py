@@ -1,0 +1,241 @@
+"""Depth discontinuities: the reweighted methods against least squares on scenes with a jump.
+
+    python benchmarks/jumps.py --quick   # 128²: results/jumps/quick/
+    python benchmarks/jumps.py --full    # 512², and the robust method's time at 1024²: results/jumps/full/
+
+Scenes (`heightrecon.surfaces`, pixel units, exact slopes at the pixels as rendering gives them):
+
+- ``ledge``: a cliff of 0.15 W from the top edge to a third of the way down, where it opens into a
+  ramp, on a hill; ``spiral``: a spiral ramp climbing 0.15 W per turn around a masked hole, its
+  cliff running to the left edge. In both the surfaces connect around the end of the jump, so
+  the jump is what integrating around it gives, and the cliff is the shortest cut explaining it.
+- ``hill`` and ``masked hill``: the same scenes without their jump (smooth).
+
+Each is seen by an orthographic camera (`reconstruct_slopes` on the slopes, y down) and by a
+perspective one (`reconstruct_depth` on the camera-space normals of `surfaces.seen_by`, focal
+length W pixels, principal point at the centre, distance 3), clean and with noise of the size
+networks give (slopes: Gaussian, σ = 0.05; normals: Gaussian on each component, σ = 0.03,
+renormalized). Every call is the user's, eager, in float32:
+
+- ``least squares``: ``method="auto"`` with the trapezoid rule (``"pixel-centred"``);
+- ``bilateral``: `heightrecon.Bilateral` (bilateral normal integration's weights, k = 2);
+- ``robust``: `heightrecon.Robust` (Cauchy, scale 0.2).
+
+MADE is the mean absolute depth error after the best offset (orthographic: the median
+difference) or scale (perspective: the median ratio), over the scene's pixels (those whose noisy
+normal faces away from the camera are left out by `reconstruct_depth`, and here); ``jump`` is the
+error of the height difference across the cliff (pixels four apart) in per cent of the jump.
+Steps are the reweighting steps (one CG solve each); time is the best of two warm calls, and
+``× LS`` divides it by the least-squares call's in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import heightrecon as hr  # noqa: E402
+from heightrecon import surfaces  # noqa: E402
+
+SCENES = {
+    "ledge": lambda shape: surfaces.ledge(shape),
+    "spiral": lambda shape: surfaces.spiral(shape),
+    "hill": lambda shape: surfaces.ledge(shape, jump=0.0),
+    "masked hill": lambda shape: surfaces.spiral(shape, jump=0.0),
+}
+METHODS = {"least squares": "auto", "bilateral": hr.Bilateral(), "robust": hr.Robust()}
+NOISE = {"orthographic": 0.05, "perspective": 0.03}
+
+
+def _timed(call, repeats: int = 2):
+    result = call()
+    jax.block_until_ready(result)
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = call()
+        jax.block_until_ready(result)
+        best = min(best, time.perf_counter() - start)
+    return result, best
+
+
+def _made(estimate: np.ndarray, truth: np.ndarray, inside: np.ndarray, *, scale: bool) -> float:
+    inside = inside & np.isfinite(estimate)  # a perspective view leaves out normals facing away
+    e, t = estimate[inside], truth[inside]
+    if scale:
+        e = e * np.median(t / e)
+    else:
+        e = e - np.median(e - t)
+    return float(np.mean(np.abs(e - t)))
+
+
+def _jump_error(estimate: np.ndarray, scene: surfaces.Scene) -> float:
+    r0, c0, r1, c1 = scene.across
+    found, truth = estimate[r1, c1] - estimate[r0, c0], scene.height[r1, c1] - scene.height[r0, c0]
+    kept = np.isfinite(found)
+    return float(abs(np.median(found[kept]) - np.median(truth[kept])) / scene.jump)
+
+
+def _in_log_depth(scene: surfaces.Scene, depth: np.ndarray) -> surfaces.Scene:
+    """`scene` as the field a perspective view integrates: log depth, and its jump in it."""
+    r0, c0, r1, c1 = scene.across
+    log_depth = np.log(depth)
+    return scene._replace(height=log_depth, jump=float(abs(np.median(log_depth[r1, c1] - log_depth[r0, c0]))))
+
+
+def _orthographic(scene: surfaces.Scene, noise: float, rng):
+    gx = scene.gx + noise * rng.standard_normal(scene.gx.shape)
+    gy = scene.gy + noise * rng.standard_normal(scene.gy.shape)
+    if scene.mask is not None:
+        gx, gy = np.where(scene.mask, gx, np.nan), np.where(scene.mask, gy, np.nan)
+    gx, gy = gx.astype(np.float32), gy.astype(np.float32)
+
+    def call(method):
+        return lambda: hr.reconstruct_slopes(gx, gy, method=method, mask=scene.mask)
+
+    return call, scene.height, lambda result: np.asarray(result.height, np.float64), lambda r: r
+
+
+def _perspective(scene: surfaces.Scene, noise: float, rng):
+    width = scene.height.shape[1]
+    camera = hr.Camera(width, width, (width - 1) / 2, (scene.height.shape[0] - 1) / 2)
+    depth, normals = surfaces.seen_by(scene, camera)
+    normals = normals + noise * rng.standard_normal(normals.shape)
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    if scene.mask is not None:
+        normals = np.where(scene.mask[..., None], normals, 0.0)
+    normals = normals.astype(np.float32)
+
+    def call(method):
+        return lambda: hr.reconstruct_depth(normals, camera, "pixel-centred", method=method, mask=scene.mask)
+
+    # The depth's log is the field the methods integrate: the jump is measured on it.
+    return call, depth, lambda result: np.asarray(result.depth, np.float64), lambda r: r.log_depth
+
+
+def run(size: int, echo=print, keep=None) -> list[dict]:
+    rows = []
+    for camera, view in (("orthographic", _orthographic), ("perspective", _perspective)):
+        for name, make in SCENES.items():
+            scene = make((size, size))
+            inside = np.ones(scene.height.shape, bool) if scene.mask is None else scene.mask
+            for noise in (0.0, NOISE[camera]):
+                call, truth, values, solution = view(scene, noise, np.random.default_rng(0))
+                base = None
+                for label, method in METHODS.items():
+                    result, seconds = _timed(call(method))
+                    estimate = values(result)
+                    made = _made(estimate, truth, inside, scale=camera == "perspective")
+                    jumped = scene.jump > 0
+                    field, measured = (
+                        (np.log(estimate), _in_log_depth(scene, truth))
+                        if camera == "perspective"
+                        else (estimate, scene)
+                    )
+                    solved = solution(result)
+                    row = {
+                        "camera": camera,
+                        "scene": name,
+                        "noise": noise,
+                        "method": label,
+                        "made": made,
+                        "jump_error": _jump_error(field, measured) if jumped else None,
+                        "steps": int(np.max(np.asarray(solved.iterations))) if label != "least squares" else 0,
+                        "converged": bool(np.all(np.asarray(solved.converged))),
+                        "seconds": seconds,
+                    }
+                    if base is None:
+                        base = row
+                    row["ratio"] = made / base["made"]
+                    row["cost"] = seconds / base["seconds"]
+                    rows.append(row)
+                    echo(
+                        f"{camera:12s} {name:12s} noise {noise:<5g} {label:13s} MADE {made:.4g} "
+                        f"({row['ratio']:.3f} × LS) steps {row['steps']} {seconds:.3f} s",
+                    )
+                    if keep is not None:
+                        keep(rows)
+    return rows
+
+
+def timing(size: int, echo=print) -> list[dict]:
+    """The robust method's time on the noisy orthographic ledge at `size`, against least squares."""
+    scene = surfaces.ledge((size, size))
+    call, *_ = _orthographic(scene, NOISE["orthographic"], np.random.default_rng(0))
+    rows = []
+    _, plain = _timed(call("auto"))
+    for label, method in (
+        ("robust", hr.Robust()),
+        ("robust, final CG rtol 1e-4", hr.Robust(least_squares=hr.CG(rtol=1e-4, throw=False))),
+    ):
+        result, seconds = _timed(call(method), repeats=1)
+        rows.append(
+            {"size": size, "method": label, "seconds": seconds, "ls_seconds": plain, "steps": int(result.iterations)}
+        )
+        echo(f"{size}² {label}: {seconds:.2f} s ({int(result.iterations)} steps), least squares {plain:.3f} s")
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    lines = [
+        "| camera | scene | noise | method | MADE | × LS | jump error | steps | converged | time (s) | × LS time |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        jump = "" if r["jump_error"] is None else f"{100 * r['jump_error']:.1f}%"
+        lines.append(
+            f"| {r['camera']} | {r['scene']} | {r['noise']:g} | {r['method']} | {r['made']:.4g} | {r['ratio']:.3f} "
+            f"| {jump} | {r['steps']} | {'yes' if r['converged'] else 'no'} | {r['seconds']:.3f} | {r['cost']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def timing_table(rows: list[dict]) -> str:
+    lines = ["| size | method | steps | time (s) | least squares (s) |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['size']}² | {r['method']} | {r['steps']} | {r['seconds']:.2f} | {r['ls_seconds']:.3f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="128² (default)")
+    mode.add_argument("--full", action="store_true", help="512², and the time at 1024²")
+    parser.add_argument("--size", type=int, help="grid side (overrides the mode's)")
+    parser.add_argument("--out", type=Path, help="results folder (default results/jumps/<mode>)")
+    args = parser.parse_args(argv)
+    name = "full" if args.full else "quick"
+    size = args.size or (512 if args.full else 128)
+    out = (args.out or HERE / "results" / "jumps" / name).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+
+    def keep(rows, times=()):
+        (out / "jumps.json").write_text(json.dumps({"size": size, "rows": rows, "timing": list(times)}, indent=1))
+        text = table(rows) + "\n"
+        if times:
+            text += "\n" + timing_table(list(times)) + "\n"
+        (out / "jumps.md").write_text(text)
+
+    rows = run(size, keep=keep)
+    times = timing(1024) if args.full else []
+    keep(rows, times)
+    print(table(rows))
+    if times:
+        print(timing_table(times))
+    from run import update_suite_tables
+
+    update_suite_tables("jumps")  # the report's tables of this suite are these
+
+
+if __name__ == "__main__":
+    main()
