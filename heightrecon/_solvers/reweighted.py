@@ -98,7 +98,7 @@ class Reweighted(AbstractMethod):
     least_squares: CG = CG(throw=False)
     max_steps: int = eqx.field(default=30, static=True)
     rtol: float = 1e-3
-    step_rtol: float = 1e-3
+    step_rtol: float = 1e-4
     floor: float = 1e-4
     reads_both_samples: ClassVar[bool] = True
 
