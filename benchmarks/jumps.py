@@ -2,6 +2,7 @@
 
     python benchmarks/jumps.py --quick   # 128²: results/jumps/quick/
     python benchmarks/jumps.py --full    # 512², and the robust method's time at 1024²: results/jumps/full/
+    python benchmarks/jumps.py --full --timing-only   # the 1024² times again, the 512² rows kept
 
 Scenes (`heightrecon.surfaces`, pixel units, exact slopes at the pixels as rendering gives them):
 
@@ -168,14 +169,15 @@ def run(size: int, echo=print, keep=None) -> list[dict]:
 
 
 def timing(size: int, echo=print) -> list[dict]:
-    """The robust method's time on the noisy orthographic ledge at `size`, against least squares."""
+    """The robust method's time on the noisy orthographic ledge at `size`, against least squares,
+    with its default steps and with steps solved to 1e-3 (faster; the cut comes out softer)."""
     scene = surfaces.ledge((size, size))
     call, *_ = _orthographic(scene, NOISE["orthographic"], np.random.default_rng(0))
     rows = []
     _, plain = _timed(call("auto"))
     for label, method in (
         ("robust", hr.Robust()),
-        ("robust, final CG rtol 1e-4", hr.Robust(least_squares=hr.CG(rtol=1e-4, throw=False))),
+        ("robust, steps to 1e-3", hr.Robust(step_rtol=1e-3)),
     ):
         result, seconds = _timed(call(method), repeats=1)
         rows.append(
@@ -213,6 +215,7 @@ def main(argv=None) -> None:
     mode.add_argument("--full", action="store_true", help="512², and the time at 1024²")
     parser.add_argument("--size", type=int, help="grid side (overrides the mode's)")
     parser.add_argument("--out", type=Path, help="results folder (default results/jumps/<mode>)")
+    parser.add_argument("--timing-only", action="store_true", help="with --full: rerun the 1024² times only")
     args = parser.parse_args(argv)
     name = "full" if args.full else "quick"
     size = args.size or (512 if args.full else 128)
@@ -226,7 +229,10 @@ def main(argv=None) -> None:
             text += "\n" + timing_table(list(times)) + "\n"
         (out / "jumps.md").write_text(text)
 
-    rows = run(size, keep=keep)
+    if args.timing_only:
+        rows = json.loads((out / "jumps.json").read_text())["rows"]
+    else:
+        rows = run(size, keep=keep)
     times = timing(1024) if args.full else []
     keep(rows, times)
     print(table(rows))
