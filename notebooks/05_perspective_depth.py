@@ -123,9 +123,8 @@ for w in (1.0, 1e-1, 1e-2, 1e-3):
     kept = hr.reconstruct_depth(
         noisy, camera, "pixel-centred", method="robust", mask=inside, prior_depth=measured, prior_weight=weight
     )
-    print(
-        f"{w:<8g} {made(fixed.depth):>19.3f} {jump(fixed.depth):+7.3f} {made(kept.depth):>13.3f} {jump(kept.depth):+7.3f}"
-    )
+    plain_part = f"{made(fixed.depth):>19.3f} {jump(fixed.depth):+7.3f}"
+    print(f"{w:<8g} {plain_part} {made(kept.depth):>13.3f} {jump(kept.depth):+7.3f}")
 
 # %% [markdown]
 # With the weight at 1e-3 the robust method's depth, scale included, is within half the prior's

@@ -14,11 +14,11 @@ import heightrecon as hr
 from heightrecon import surfaces
 
 
-def _sparse_reweighting(gx, gy, sample_weights, solves: int):
+def _sparse_reweighting(gx, gy, sample_weights, solves: int, start=None):
     """The iterations written from the model with scipy.sparse: four equations per pixel (its slope
     against the difference ahead and behind, along x and along y), weights ½ first, then
     `sample_weights(ahead, behind, sample)` of the last heights, each step solved exactly. Returns
-    the heights after `solves` solves."""
+    the heights after `solves` solves. From `start` heights, the first weights are theirs."""
     height, width = gx.shape
     index = np.arange(height * width).reshape(height, width)
 
@@ -42,6 +42,11 @@ def _sparse_reweighting(gx, gy, sample_weights, solves: int):
     exists = np.concatenate([hx_ahead, hx_behind, hy_ahead, hy_behind])
     b = np.concatenate([gx.ravel(), gx.ravel(), gy.ravel(), gy.ravel()])
     w = np.full(b.size, 0.5)
+    if start is not None:
+        z = np.asarray(start, np.float64).ravel()
+        wx = sample_weights(ax_ahead @ z, ax_behind @ z, gx.ravel())
+        wy = sample_weights(ay_ahead @ z, ay_behind @ z, gy.ravel())
+        w = np.concatenate([wx[0], wx[1], wy[0], wy[1]])
     mean = np.ones((1, height * width))
     for _ in range(solves):
         weighted = a.T @ sp.diags(np.where(exists, np.maximum(w, 1e-4), 0.0)) @ a
@@ -81,15 +86,21 @@ def _huber(c):
 @pytest.mark.parametrize(
     ("method", "reference"),
     [
-        (hr.Bilateral(k=2.0, max_steps=4, step_rtol=1e-13, rtol=1e-14), _bilateral(2.0)),
-        (hr.Robust(loss="cauchy", scale=0.2, max_steps=4, step_rtol=1e-13, rtol=1e-14), _cauchy(0.2)),
-        (hr.Robust(loss="huber", scale=0.1, max_steps=4, step_rtol=1e-13, rtol=1e-14), _huber(0.1)),
+        (hr.Bilateral(k=2.0, max_steps=4, step_rtol=1e-13, early_step_rtol=None, rtol=1e-14), _bilateral(2.0)),
+        (
+            hr.Robust(loss="cauchy", scale=0.2, max_steps=4, step_rtol=1e-13, early_step_rtol=None, rtol=1e-14),
+            _cauchy(0.2),
+        ),
+        (
+            hr.Robust(loss="huber", scale=0.1, max_steps=4, step_rtol=1e-13, early_step_rtol=None, rtol=1e-14),
+            _huber(0.1),
+        ),
     ],
     ids=["bilateral", "cauchy", "huber"],
 )
 def test_the_iterations_are_those_of_a_sparse_implementation(method, reference, x64):
-    """``max_steps`` reweightings and the last solve: ``max_steps + 2`` weighted solves of the
-    sparse model, the first with every weight ½ (float64, 14×13, a ledge)."""
+    """``max_steps`` reweightings (in one run) and the last solve: ``max_steps + 2`` weighted
+    solves of the sparse model, the first with every weight ½ (float64, 14×13, a ledge)."""
     scene = surfaces.ledge((14, 13), jump=3.0)
     expected = _sparse_reweighting(scene.gx, scene.gy, reference, method.max_steps + 2)
     result = hr.reconstruct_slopes(scene.gx, scene.gy, method=method)
@@ -114,6 +125,19 @@ def test_gradients_match_finite_differences(x64):
     assert abs(float(jnp.sum(gradient * direction)) - float(numeric)) < 1e-6 * max(1.0, abs(float(numeric)))
 
 
+def test_the_two_runs_end_at_a_fixed_point(x64):
+    """The loose early run only moves the start: the heights at the end are a fixed point of the
+    reweighting, one exact sparse step from their own weights gives them back (float64, 24², a
+    ledge)."""
+    scene = surfaces.ledge((24, 24))
+    method = hr.Robust(step_rtol=1e-12, rtol=1e-11, max_steps=200)
+    result = hr.reconstruct_slopes(scene.gx, scene.gy, method=method)
+    height = np.asarray(result.height)
+    again = _sparse_reweighting(scene.gx, scene.gy, _cauchy(0.2), 1, start=height)
+    assert bool(result.converged)
+    assert np.max(np.abs((height - height.mean()) - again)) < 1e-8 * scene.jump
+
+
 def test_bad_settings_and_problems_are_refused():
     scene = surfaces.ledge((16, 16))
     with pytest.raises(ValueError, match="k must be a positive number"):
@@ -124,6 +148,8 @@ def test_bad_settings_and_problems_are_refused():
         hr.Robust(scale=-1.0)
     with pytest.raises(ValueError, match="max_steps must be a positive integer"):
         hr.Bilateral(max_steps=0)
+    with pytest.raises(ValueError, match="early_step_rtol must lie in"):
+        hr.Robust(early_step_rtol=2.0)
     with pytest.raises(ValueError, match="scheme='one-sided' with boundary='free'"):
         hr.reconstruct_slopes(scene.gx, scene.gy, scheme="centred", method="robust")
     with pytest.raises(ValueError, match="scheme='one-sided' with boundary='free'"):

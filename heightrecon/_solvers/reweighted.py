@@ -77,13 +77,17 @@ class Reweighted(AbstractMethod):
     datum the weighted mean of the two samples, so each step is a weighted least-squares solve.
 
     **Loop.** ``h₀`` is the trapezoid rule's least squares; then ``h ← solve(weights(h))``,
-    each solve by `CG` warm-started from the last ``h`` and stopped at `step_rtol` (user
-    weights, masks and a depth prior enter every step), run as `optimistix.fixed_point` with
-    `optimistix.FixedPointIteration` until the root-mean-square change of ``h`` is below `rtol`
-    times the root-mean-square height, or for `max_steps` steps; the last weights are then
-    solved to the tolerance of `least_squares`. `Reconstruction.iterations` counts the reweighting steps
-    (one CG solve each, after the first), `converged` says that the change fell below `rtol` and
-    the last CG solve met its tolerance, and `solver_residual` is the last relative change.
+    each solve by `CG` warm-started from the last ``h`` (user weights, masks and a depth prior
+    enter every step), run as `optimistix.fixed_point` with `optimistix.FixedPointIteration`
+    until the root-mean-square change of ``h`` is below `rtol` times the root-mean-square height,
+    or for `max_steps` steps. The loop runs twice: with the solves stopped at `early_step_rtol`,
+    which finds the cuts, then from there at `step_rtol`, which resolves the offset across them
+    (CG's slowest mode: stopped early, it leaves a cut soft while the loop's changes look small);
+    `early_step_rtol=None` runs the second alone. The last weights are then solved to the
+    tolerance of `least_squares`. `Reconstruction.iterations` counts the reweighting steps of both
+    runs (one CG solve each, besides the first and the last), `converged` says that the change
+    fell below `rtol` and the last CG solve met its tolerance, and `solver_residual` is the last
+    relative change.
 
     **Gradients** are implicit, through the fixed point (`optimistix.ImplicitAdjoint`, solved by
     GMRES): the derivative of the reweighted heights themselves, not of the iterations.
@@ -99,6 +103,7 @@ class Reweighted(AbstractMethod):
     max_steps: int = eqx.field(default=30, static=True)
     rtol: float = 1e-3
     step_rtol: float = 1e-4
+    early_step_rtol: float | None = 1e-3
     floor: float = 1e-4
     reads_both_samples: ClassVar[bool] = True
 
@@ -111,6 +116,8 @@ class Reweighted(AbstractMethod):
             raise ValueError(f"rtol must be a positive number; got {self.rtol!r}.")
         if not 0 < self.step_rtol < 1:
             raise ValueError(f"step_rtol must lie in (0, 1); got {self.step_rtol!r}.")
+        if self.early_step_rtol is not None and not 0 < self.early_step_rtol < 1:
+            raise ValueError(f"early_step_rtol must lie in (0, 1) or be None; got {self.early_step_rtol!r}.")
         if not 0 < self.floor <= 1:
             raise ValueError(f"floor must lie in (0, 1]; got {self.floor!r}.")
 
@@ -155,7 +162,10 @@ class Reweighted(AbstractMethod):
         valid = valid_mask(disc, shape, None if problem.mask is None else problem.mask.array)
         samples = (problem.p, problem.q)
         final = dataclasses.replace(self.least_squares, outside=0.0)
-        inner = dataclasses.replace(final, rtol=max(self.step_rtol, final._rtol(problem, regularized=False)))
+
+        def step_method(tolerance: float) -> CG:
+            return dataclasses.replace(final, rtol=max(tolerance, final._rtol(problem, regularized=False)))
+
         plain = dataclasses.replace(problem, normals=None, decode=None, codes=None)
 
         def step_problem(weights) -> Problem:
@@ -185,28 +195,37 @@ class Reweighted(AbstractMethod):
             return weights
 
         half = jnp.full(shape, 0.5, dtype)
-        first = inner.solve(step_problem(((half, half), (half, half))))
+        first = step_method(self.early_step_rtol or self.step_rtol).solve(step_problem(((half, half), (half, half))))
         h0 = first.height
         scale = jnp.sqrt(jnp.mean(h0**2))
         tiny = jnp.finfo(dtype).tiny
+        # atol in the default float dtype, that of optimistix's initial state (float64 when
+        # enabled, whatever the heights' dtype).
+        atol = cast(float, (self.rtol * jnp.maximum(scale, tiny)).astype(jnp.result_type(float)))
 
-        def reweighted(h, _):
-            return inner.solve(step_problem(weights_of(h)), start=h).height
+        def loop(start: jax.Array, tolerance: float):
+            method = step_method(tolerance)
 
-        solution = optx.fixed_point(
-            reweighted,
-            # atol in the default float dtype, that of optimistix's initial state (float64 when
-            # enabled, whatever the heights' dtype).
-            optx.FixedPointIteration(
-                rtol=0.0,
-                atol=cast(float, (self.rtol * jnp.maximum(scale, tiny)).astype(jnp.result_type(float))),
-                norm=optx.rms_norm,
-            ),
-            h0,
-            max_steps=self.max_steps,
-            throw=False,
-            adjoint=optx.ImplicitAdjoint(linear_solver=lx.GMRES(rtol=1e-8, atol=1e-8, restart=20, stagnation_iters=40)),
-        )
+            def reweighted(h, _):
+                return method.solve(step_problem(weights_of(h)), start=h).height
+
+            return optx.fixed_point(
+                reweighted,
+                optx.FixedPointIteration(rtol=0.0, atol=atol, norm=optx.rms_norm),
+                start,
+                max_steps=self.max_steps,
+                throw=False,
+                adjoint=optx.ImplicitAdjoint(
+                    linear_solver=lx.GMRES(rtol=1e-8, atol=1e-8, restart=20, stagnation_iters=40)
+                ),
+            )
+
+        steps, start = jnp.zeros((), jnp.int32), h0
+        if self.early_step_rtol is not None:
+            # The early steps find the cuts; their solves need not resolve the offset across them.
+            early = loop(h0, self.early_step_rtol)
+            steps, start = early.stats["num_steps"], jax.lax.stop_gradient(early.value)
+        solution = loop(start, self.step_rtol)
         # The loop's solves stop at `step_rtol`; the last weights get a solve to CG's own tolerance.
         polished = final.solve(step_problem(weights_of(solution.value)), start=solution.value)
         h = polished.height
@@ -222,7 +241,7 @@ class Reweighted(AbstractMethod):
             method=self.name,
             gauge=gauge,
             converged=converged,
-            iterations=solution.stats["num_steps"],
+            iterations=steps + solution.stats["num_steps"],
             solver_residual=change,
         )
 
