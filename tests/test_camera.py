@@ -1,11 +1,13 @@
 """Perspective cameras: a depth's camera-space normal map (the log-depth forward model) inverted
-exactly up to scale, analytic sphere normals ray-traced here, normals facing away left out, the
-scale fixed by a depth prior, gradients and bad input (float64; one float32 round trip)."""
+exactly up to scale, analytic sphere normals ray-traced here and a vase's from its formula, normals
+facing away left out, the scale fixed by a depth prior, gradients and bad input (float64; float32
+round trips)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.ndimage
 
 import heightrecon as hr
 
@@ -174,3 +176,38 @@ def test_the_forward_model_is_the_cross_product_of_the_surface_tangents():
 
     coarse, fine = error(1), error(2)
     assert coarse < 5e-3 and fine < coarse / 3, (coarse, fine)
+
+
+def vase_normals(size: int, camera: hr.Camera, cone_degrees: float = 60.0):
+    """The vase of `heightrecon.surfaces.vase` as a depth in front of `camera` (`surfaces.seen_by`,
+    distance 3) with its normals from the exact derivatives of its formula, on the pixels where it
+    stands and whose normal is within `cone_degrees` of the view direction."""
+    y, x = np.mgrid[0:size, 0:size] / (size - 1.0)
+    yy = 1.6 * y - 0.8
+    profile = 0.15 * (1 + np.cos(2 * np.pi * yy)) + 0.1 * np.sin(np.pi * (yy + 0.8) / 1.6) + 0.05
+    d_profile = -0.48 * np.pi * np.sin(2 * np.pi * yy) + 0.1 * np.pi * np.cos(np.pi * (yy + 0.8) / 1.6)
+    stands = profile**2 - (x - 0.5) ** 2 > 0
+    h = np.sqrt(np.where(stands, profile**2 - (x - 0.5) ** 2, 1.0))
+    # In pixel units (one unit of x is size - 1 pixels), slopes per pixel.
+    gx, gy = np.where(stands, -(x - 0.5) / h, 0.0), np.where(stands, profile * d_profile / h, 0.0)
+    scene = hr.surfaces.Scene(np.where(stands, h, 0.0) * (size - 1), gx, gy, None, 0.0, ())  # pyright: ignore[reportArgumentType]
+    depth, normals = hr.surfaces.seen_by(scene, camera)
+    u, v = np.meshgrid(np.arange(size), np.arange(size))
+    ray = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones((size, size))], -1)
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
+    seen = stands & (np.sum(normals * -ray, axis=-1) > np.cos(np.radians(cone_degrees)))
+    return np.where(seen[..., None], normals, [0.0, 0.0, -1.0]), depth, seen
+
+
+def test_analytic_vase_normals_give_its_depth():
+    """A vase's exact camera-space normals within 60° of the view, read as samples at the pixels:
+    relative depth error at most 1e-3 after the scale fit, one scale per connected region (the
+    60° cone cuts the vase into three, each known up to its own scale). Float32, 128²: 9e-5
+    measured; at 512², 7e-6."""
+    camera = hr.Camera(128.0, 128.0, 63.5, 63.5)
+    normals, depth, seen = vase_normals(128, camera)
+    result = hr.reconstruct_depth(normals, camera, "pixel-centred", mask=seen)
+    regions, count = scipy.ndimage.label(seen)
+    assert count == 3
+    for region in range(1, count + 1):
+        assert relative_error_after_scale(result.depth, depth, regions == region) < 1e-3
