@@ -22,7 +22,10 @@ Rules compared (every call is ``reconstruct_slopes`` as a user makes it, eager, 
 - ``pixel-centred``: the default (the trapezoid rule, the survey's quadratic functional);
 - ``one-sided``, ``centred``: the slopes fitted to differences at one sample;
 - ``dirichlet``: the pixel-centred rule's one-sided data with the true heights on the boundary
-  (`boundary_heights`, solved by DST-I; rectangles only, where the survey's DST applies).
+  (`boundary_heights`, solved by DST-I; rectangles only, where the survey's DST applies);
+- ``horn-brooks``: the baseline `heightrecon.baselines.horn_brooks` (Horn and Brooks' iteration on
+  the same functional as the pixel-centred rule, stopped when no height moves by 1e-6 of the
+  largest), on grids up to 320², one timed call; the steps column of `survey.json` counts sweeps.
 
 Noise is ``σ = level · max |g|`` on each component, the same draw for every rule. Times are the
 best of three eager calls after one that compiles.
@@ -35,6 +38,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -46,7 +50,9 @@ PLANS = {
     "quick": {"shapes": [(91, 228), (160, 160)], "noise": [0.0, 0.01, 0.05]},
     "full": {"shapes": [(91, 228), (320, 320), (640, 640)], "noise": [0.0, 0.005, 0.01, 0.02, 0.05]},
 }
-RULES = ("pixel-centred", "one-sided", "centred", "dirichlet")
+RULES = ("pixel-centred", "one-sided", "centred", "dirichlet", "horn-brooks")
+#: The largest grid the Horn–Brooks sweeps run on (they take of the order of width² sweeps).
+HORN_BROOKS_PIXELS = 320 * 320
 
 
 def _vase(x, y, shape):
@@ -105,8 +111,17 @@ def _timed(call, repeats: int = 3):
     return result, best
 
 
+class _Baseline(NamedTuple):
+    """A baseline's answer in the fields the table reads."""
+
+    height: jax.Array
+    iterations: jax.Array
+    method: str
+
+
 def run(plan: dict, dtype, echo=print) -> list[dict]:
     import heightrecon as hr
+    from heightrecon.baselines import horn_brooks
 
     rows = []
     rng = np.random.default_rng(0)
@@ -122,7 +137,16 @@ def run(plan: dict, dtype, echo=print) -> list[dict]:
                 for rule in RULES:
                     if rule == "dirichlet" and mask is not None:
                         continue
-                    if rule == "dirichlet":
+                    if rule == "horn-brooks" and shape[0] * shape[1] > HORN_BROOKS_PIXELS:
+                        continue
+                    repeats = 3
+                    if rule == "horn-brooks":
+                        repeats = 1
+
+                        def call(px=px, py=py, mask=mask):
+                            height, sweeps = horn_brooks(px, py, mask)
+                            return _Baseline(height, sweeps, "horn-brooks")
+                    elif rule == "dirichlet":
                         known = h.astype(dtype)
 
                         def call(px=px, py=py, given=known):
@@ -132,7 +156,7 @@ def run(plan: dict, dtype, echo=print) -> list[dict]:
                         def call(px=px, py=py, rule=rule, mask=mask):
                             return hr.reconstruct_slopes(px, py, rule, "free", mask=mask)
 
-                    result, seconds = _timed(call)
+                    result, seconds = _timed(call, repeats)
                     error = float(hr.rmse(result.height, h.astype(dtype), mask=mask))
                     row = {
                         "surface": name,

@@ -754,16 +754,23 @@ def pool(identifications: Sequence[Identification]) -> Identification:
     )
 
 
+#: The relative scales of gy that `slope_readings` tries besides 1.
+SLOPE_RATIOS = (0.25, 0.5, 2.0, 4.0)
+
+
 def slope_readings(
     p: np.ndarray, q: np.ndarray, disc: Discretization, mask: np.ndarray | None = None
 ) -> dict[str, float]:
     """The least-squares residual (the whitened interior curl) of a gradient field ``(p, q)``
-    under `disc` as given, with its components swapped, with y reversed, and both: the one far
-    below the others is the reading that made the field."""
+    under `disc` as given, with its components swapped, with y reversed, both, and with ``q``
+    scaled by each of `SLOPE_RATIOS`: the one far below the others is the reading that made the
+    field."""
     keep = np.ones(p.shape, bool) if mask is None else np.asarray(mask, bool)
     p, q = np.where(keep, p, 0.0).astype(np.float64), np.where(keep, q, 0.0).astype(np.float64)
     rows, cols = _window(p.shape[0]), _window(p.shape[1])
     readings = {"as given": (p, q), "swapped": (q, p), "y reversed": (p, -q), "swapped and y reversed": (q, -p)}
+    for factor in SLOPE_RATIOS:  # gy in other units than gx (a spacing given for one axis only)
+        readings[f"gy × {factor:g}"] = (p, factor * q)
     fits = {}
     for name, (a, b) in readings.items():
         a, b = a[np.ix_(rows, cols)], b[np.ix_(rows, cols)]

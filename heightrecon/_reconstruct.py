@@ -236,8 +236,9 @@ def reconstruct_slopes(
     The mapping from other conventions (README, "Slopes in"): ``numpy.gradient(h)`` returns
     ``(gy, gx)``, in that order; the normal-integration survey's ``(p, q)`` are ``(gy, gx)``, ``p``
     along the rows; OpenCV's 3×3 ``Sobel`` with ``dx=1`` (``dy=1``) is ``8 gx`` (``8 gy``).
-    A field whose components look swapped, or whose y direction looks reversed, warns with
-    `SlopesWarning` (the curl test of `identify`): the result is still computed as asked.
+    A field whose components look swapped, whose y direction looks reversed, or whose gy looks
+    scaled against gx (by 1/4, 1/2, 2 or 4) warns with `SlopesWarning` (the curl test of
+    `identify`): the result is still computed as asked.
     """
     if y_axis not in ("down", "up"):
         raise ValueError(f"Unknown y_axis {y_axis!r}. Use y_axis='down' (image rows) or 'up'.")
@@ -331,20 +332,26 @@ def _solve_slopes(solver: AbstractMethod, p, q, outline: Problem) -> Reconstruct
 
 
 def _warn_of_misread_slopes(p: np.ndarray, q: np.ndarray, disc: Discretization, mask) -> None:
-    """Warn if ``(gy, gx)`` or ``(gx, -gy)`` is far more integrable than the field as given: the
-    components swapped, or y read in the wrong direction (the curl test of `identify`)."""
+    """Warn if ``(gy, gx)``, ``(gx, -gy)`` or ``(gx, c gy)`` is far more integrable than the field
+    as given: the components swapped, y read in the wrong direction, or gy in other units than gx
+    (the curl test of `identify`)."""
     from ._identify import slope_readings
 
     fits = slope_readings(p, q, disc, mask)
     given = fits["as given"]
     best = min(fits, key=fits.__getitem__)
     if best != "as given" and fits[best] < 0.25 * given:
-        fix = {
+        fixes = {
             "swapped": "gx is the derivative along the columns (axis -1), gy along the rows: swap them",
             "y reversed": f"y runs the other way: pass y_axis={'up' if disc.y_axis == 'down' else 'down'!r} "
             "(or negate gy)",
             "swapped and y reversed": "swap gx and gy and negate the new gy",
-        }[best]
+        }
+        fix = fixes.get(
+            best,
+            f"gy is in other units than gx ({best} fits them): give spacing=(Δx, Δy) with each axis' own "
+            "spacing, or rescale gy",
+        )
         warnings.warn(
             f"the slopes look misread ({best}: its curl is {fits[best] / given:.2g} of the field's as given); {fix}.",
             SlopesWarning,

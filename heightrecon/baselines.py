@@ -1,18 +1,22 @@
-"""Two standard integrators from the literature, written from their published formulas.
+"""Three standard integrators from the literature, written from their published formulas.
 
 They integrate a gradient field without knowing how the normal map was made, so on a map made with
 another discretization they show what a mismatch costs. Both take the derivatives of the height
 per pixel along the columns (``gx = ∂h/∂column``) and the rows (``gy = ∂h/∂row``), shape
-``(..., H, W)``; `pixel_gradients` computes them from a normal map and its `Discretization`. Both
+``(..., H, W)``; `pixel_gradients` computes them from a normal map and its `Discretization`. They
 return the height of zero mean (their free constant).
 
 - `frankot_chellappa`: R. T. Frankot and R. Chellappa, "A method for enforcing integrability in
   shape from shading algorithms", IEEE TPAMI 10(4):439–451, 1988.
 - `simchony`: T. Simchony, R. Chellappa and M. Shao, "Direct analytical methods for solving Poisson
   equations in computer vision problems", IEEE TPAMI 12(5):435–446, 1990.
+- `horn_brooks`: B. K. P. Horn and M. J. Brooks, "The variational approach to shape from shading",
+  Computer Vision, Graphics, and Image Processing 33(2):174–208, 1986.
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +28,7 @@ from ._discretization import Discretization
 from ._reconstruct import slopes_from_normals
 from ._validate import as_float_array
 
-__all__ = ["frankot_chellappa", "pixel_gradients", "simchony"]
+__all__ = ["frankot_chellappa", "horn_brooks", "pixel_gradients", "simchony"]
 
 
 def pixel_gradients(normals: NormalsLike, disc: Discretization) -> tuple[Slope, Slope]:
@@ -108,3 +112,64 @@ def _simchony(gx: jax.Array, gy: jax.Array) -> jax.Array:
     coefficients = dctn(rhs, type=2, axes=(-2, -1), norm="ortho") / jnp.asarray(eigen, rhs.dtype)
     coefficients = coefficients.at[..., 0, 0].set(0)
     return idctn(coefficients, type=2, axes=(-2, -1), norm="ortho")
+
+
+def horn_brooks(
+    gx: HeightLike, gy: HeightLike, mask=None, *, tol: float = 1e-6, max_steps: int = 200_000
+) -> tuple[Height, jax.Array]:
+    """Horn and Brooks' iterative integration: the discrete Euler–Lagrange equation of
+    ``∬ (z_x − gx)² + (z_y − gy)²`` relaxed point by point, each height replaced by the mean of its
+    neighbours minus the divergence of the data there.
+
+    On the graph of the pixels inside `mask` (all of them by default), each pair of neighbours
+    ``a → b`` (a step along the columns or down the rows) carries the datum ``f = (g[a] + g[b]) / 2``
+    of its face, and the equation at ``a`` is ``Σ_n z_n − deg(a) z_a = div(a)``, with ``div`` the
+    face divergence (out minus in) and ``deg`` the number of neighbours inside: the natural boundary
+    condition on the domain's edge. On a rectangle this is the problem `simchony` solves directly.
+    The sweeps are Jacobi's, damped by 0.9 (``z ← 0.1 z + 0.9 z_new``): a grid's graph is bipartite,
+    so the undamped sweep keeps the alternating mode (eigenvalue −1) oscillating forever.
+
+    Stops when no height moves by more than `tol` times the largest height (or after
+    `max_steps`); returns the heights of mean 0 over the domain (NaN outside it) and the sweeps
+    taken. Convergence takes of the order of (domain width)² sweeps, as the paper says.
+    """
+    p, q = as_float_array(gx, "gx"), as_float_array(gy, "gy")
+    inside = np.ones(p.shape[-2:], bool) if mask is None else np.asarray(mask, bool)
+    return _horn_brooks(jnp.where(inside, p, 0), jnp.where(inside, q, 0), inside, tol, max_steps)
+
+
+@functools.partial(jax.jit, static_argnames=("max_steps",))
+def _horn_brooks(p: jax.Array, q: jax.Array, inside, tol, max_steps: int):
+    inside = jnp.asarray(inside)
+    # Faces between neighbours both inside, along the columns (x) and down the rows (y).
+    face_x = inside[:, :-1] & inside[:, 1:]
+    face_y = inside[:-1, :] & inside[1:, :]
+    flux_x = jnp.where(face_x, (p[:, :-1] + p[:, 1:]) / 2, 0)
+    flux_y = jnp.where(face_y, (q[:-1, :] + q[1:, :]) / 2, 0)
+    pad_x, pad_y = ((0, 0), (1, 1)), ((1, 1), (0, 0))
+    divergence = jnp.diff(jnp.pad(flux_x, pad_x), axis=1) + jnp.diff(jnp.pad(flux_y, pad_y), axis=0)
+    wx, wy = jnp.pad(face_x, pad_x).astype(p.dtype), jnp.pad(face_y, pad_y).astype(p.dtype)
+    degree = wx[:, :-1] + wx[:, 1:] + wy[:-1, :] + wy[1:, :]
+    safe = jnp.where(degree > 0, degree, 1)
+
+    def sweep(z):
+        zx, zy = jnp.pad(z, pad_x), jnp.pad(z, pad_y)
+        neighbours = wx[:, :-1] * zx[:, :-2] + wx[:, 1:] * zx[:, 2:] + wy[:-1, :] * zy[:-2, :] + wy[1:, :] * zy[2:, :]
+        return jnp.where(degree > 0, 0.1 * z + 0.9 * (neighbours - divergence) / safe, 0)
+
+    def keep_going(state):
+        _, change, scale, step = state
+        return (change > tol * scale) & (step < max_steps)
+
+    def step_once(state):
+        z, _, _, step = state
+        new = sweep(z)
+        return new, jnp.max(jnp.abs(new - z)), jnp.maximum(jnp.max(jnp.abs(new)), 1e-30), step + 1
+
+    zero = jnp.zeros((), p.dtype)
+    z, _, _, steps = jax.lax.while_loop(
+        keep_going, step_once, (jnp.zeros_like(p), jnp.asarray(jnp.inf, p.dtype), zero + 1, jnp.asarray(0))
+    )
+    count = jnp.maximum(jnp.sum(inside), 1)
+    mean = jnp.sum(jnp.where(inside, z, 0)) / count
+    return jnp.where(inside, z - mean, jnp.nan), steps

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import heightrecon as hr
-from heightrecon.baselines import frankot_chellappa, pixel_gradients, simchony
+from heightrecon.baselines import frankot_chellappa, horn_brooks, pixel_gradients, simchony
 
 
 @pytest.fixture
@@ -116,3 +116,41 @@ def test_pixel_gradients_are_derivatives_per_pixel(x64, disc):
         ey = (np.roll(h, -1, 0) - np.roll(h, 1, 0)) / 2
     np.testing.assert_allclose(np.asarray(gx), ex, atol=1e-12)
     np.testing.assert_allclose(np.asarray(gy), ey, atol=1e-12)
+
+
+def _face_lstsq(gx, gy, inside):
+    """The dense least-squares heights of the face equations ``z_b − z_a = (g[a] + g[b]) / 2`` over
+    neighbours both inside, mean 0 (the functional Horn and Brooks relax)."""
+    index = -np.ones(inside.shape, int)
+    index[inside] = np.arange(inside.sum())
+    rows, data = [], []
+    for (da, db), g in (((0, 1), gx), ((1, 0), gy)):
+        for i, j in zip(*np.nonzero(inside), strict=True):
+            k, m = i + da, j + db
+            if k < inside.shape[0] and m < inside.shape[1] and inside[k, m]:
+                row = np.zeros(inside.sum())
+                row[index[k, m]], row[index[i, j]] = 1.0, -1.0
+                rows.append(row)
+                data.append((g[i, j] + g[k, m]) / 2)
+    z = np.linalg.lstsq(np.array(rows), np.array(data), rcond=None)[0]
+    out = np.full(inside.shape, np.nan)
+    out[inside] = z - z.mean()
+    return out
+
+
+def test_horn_brooks_relaxes_to_the_direct_solutions(x64):
+    """On a rectangle the sweeps end at Simchony's direct DCT solve, and on a disc-shaped domain at
+    the dense least squares of the same face equations (float64, 1e-9 of the range)."""
+    y, x = np.mgrid[0:16, 0:12] / 4.0
+    rng = np.random.default_rng(0)
+    gx = np.cos(x) * np.cos(0.8 * y) / 4 + 0.01 * rng.standard_normal(x.shape)
+    gy = -0.8 * np.sin(x) * np.sin(0.8 * y) / 4 + 0.01 * rng.standard_normal(x.shape)
+    z, steps = horn_brooks(gx, gy, tol=1e-13)
+    direct = np.asarray(simchony(gx, gy))
+    assert 0 < int(steps) < 200_000
+    assert np.max(np.abs(np.asarray(z) - direct)) < 1e-9 * np.ptp(direct)
+    inside = (x - 1.5) ** 2 + (y - 2) ** 2 < 3.5
+    z, _ = horn_brooks(np.where(inside, gx, np.nan), np.where(inside, gy, np.nan), inside, tol=1e-13)
+    dense = _face_lstsq(gx, gy, inside)
+    assert np.all(np.isnan(np.asarray(z)[~inside]))
+    assert np.nanmax(np.abs(np.asarray(z) - dense)) < 1e-9 * np.nanmax(np.abs(dense))

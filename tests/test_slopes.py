@@ -85,6 +85,17 @@ def test_misread_slopes_warn_and_name_the_fix(given, fix):
         hr.reconstruct_slopes(*fields[given], "centred", "extrapolate")
 
 
+@pytest.mark.filterwarnings("ignore::heightrecon.CheckerboardWarning")
+@pytest.mark.parametrize("factor", [0.5, 4.0])
+def test_a_component_in_other_units_warns_and_names_the_fix(factor):
+    """gy given per a spacing other than gx's (here `factor` times its true value): the reading
+    that undoes it, gy × 1/factor, is far more integrable, and the warning names the spacing."""
+    h = _surface((40, 44))
+    gy, gx = np.gradient(h)
+    with pytest.warns(hr.SlopesWarning, match=rf"gy × {1 / factor:g} fits them.*spacing=\(Δx, Δy\)"):
+        hr.reconstruct_slopes(gx, factor * gy, "centred", "extrapolate")
+
+
 def test_slopes_as_given_do_not_warn(recwarn):
     h = _surface((40, 44))
     gy, gx = np.gradient(h)

@@ -59,9 +59,14 @@ def _reconstruct(truth, disc, method, bits):
     return np.asarray(result.height), mask, result
 
 
+#: A disc inside the grid reads no difference at its edges, so every boundary rule poses the same
+#: masked problem: the masked cases take one.
+MASKED_BOUNDARIES = ("extrapolate",)
+
 CASES = [
     (m, s, b, shape)
     for m, s, b in itertools.product(METHODS, SCHEMES, BOUNDARIES)
+    if m != "masked" or b in MASKED_BOUNDARIES
     for shape in (MASKED_SHAPES if m == "masked" else SHAPES)[s]
 ]
 
