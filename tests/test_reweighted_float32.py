@@ -83,3 +83,16 @@ def test_normal_maps_are_read_as_samples_at_the_pixels():
     from_slopes = hr.reconstruct_slopes(gx, gy, method="robust", mask=scene.mask).height
     inside = scene.mask
     assert np.max(np.abs(np.asarray(from_map)[inside] - np.asarray(from_slopes)[inside])) < 1e-4 * scene.jump
+
+
+def test_a_sparse_prior_gives_the_heights_themselves():
+    """A depth prior at 1 % of the pixels enters every reweighting step: the robust method's
+    heights, offset included (no constant removed), are those of the ledge to within 1 % of the
+    jump on average (float32, 96²; 0.4 % measured, least squares with the same prior 16 %)."""
+    scene = surfaces.ledge((96, 96))
+    gx, gy = _noisy(scene, 0.0)
+    known = np.random.default_rng(3).uniform(size=scene.height.shape) < 0.01
+    depth = np.where(known, scene.height + 10.0, np.nan)
+    result = hr.reconstruct_slopes(gx, gy, method="robust", prior=(depth, np.where(known, 1e-3, 0.0)))
+    assert "depth prior" in result.gauge
+    assert float(np.mean(np.abs(np.asarray(result.height, np.float64) - (scene.height + 10.0)))) < 0.01 * scene.jump
