@@ -193,7 +193,8 @@ def reconstruct(
 
 
 class SlopesWarning(UserWarning):
-    """A gradient field that looks swapped or read with the wrong y direction."""
+    """A gradient field that looks swapped, read with the wrong y direction, or with gy in other
+    units than gx."""
 
 
 def reconstruct_slopes(

@@ -122,12 +122,10 @@ class Reweighted(AbstractMethod):
             raise ValueError(f"floor must lie in (0, 1]; got {self.floor!r}.")
 
     @abc.abstractmethod
-    def sample_weights(
-        self, ahead: jax.Array, behind: jax.Array, sample: jax.Array, has_ahead, has_behind
-    ) -> tuple[jax.Array, jax.Array]:
+    def sample_weights(self, ahead: jax.Array, behind: jax.Array, sample: jax.Array) -> tuple[jax.Array, jax.Array]:
         """The weights ``(w_ahead, w_behind)`` of each pixel's slope `sample` on its two
         differences, whose current values are `ahead` and `behind` (0 where the pixel lacks that
-        side, as `has_ahead` and `has_behind` say)."""
+        side; such a side's weight is never read)."""
 
     @property
     @abc.abstractmethod
@@ -161,6 +159,14 @@ class Reweighted(AbstractMethod):
         sides = (_Sides.of(st_x, -1), _Sides.of(st_y, -2))
         valid = valid_mask(disc, shape, None if problem.mask is None else problem.mask.array)
         samples = (problem.p, problem.q)
+        # Which pixels have a counting difference ahead and behind: fixed by the problem's structure.
+        present = [
+            (
+                np.take(counts, side.ahead, axis=side.axis) & side.along(side.has_ahead),
+                np.take(counts, side.behind, axis=side.axis) & side.along(side.has_behind),
+            )
+            for side, counts in zip(sides, valid, strict=True)
+        ]
         final = dataclasses.replace(self.least_squares, outside=0.0)
 
         def step_method(tolerance: float) -> CG:
@@ -172,10 +178,10 @@ class Reweighted(AbstractMethod):
             data, equation_weights = [], []
             for side, counts, sample, (w_ahead, w_behind) in zip(sides, valid, samples, weights, strict=True):
                 # The weights of the samples at minus (its side ahead) and at plus (behind).
-                first = jnp.maximum(side.take(w_ahead, side.minus), self.floor)
-                second = jnp.maximum(side.take(w_behind, side.plus), self.floor)
-                a = first + second
-                datum = (first * side.take(sample, side.minus) + second * side.take(sample, side.plus)) / a
+                at_minus = jnp.maximum(side.take(w_ahead, side.minus), self.floor)
+                at_plus = jnp.maximum(side.take(w_behind, side.plus), self.floor)
+                a = at_minus + at_plus
+                datum = (at_minus * side.take(sample, side.minus) + at_plus * side.take(sample, side.plus)) / a
                 data.append(jnp.where(counts, datum, 0))
                 equation_weights.append(a)
             wp, wq = equation_weights
@@ -186,12 +192,10 @@ class Reweighted(AbstractMethod):
         def weights_of(h):
             differences = gradient(h, disc)
             weights = []
-            for side, counts, d, sample in zip(sides, valid, differences, samples, strict=True):
-                has_ahead = side.take(counts, side.ahead) & side.along(side.has_ahead)
-                has_behind = side.take(counts, side.behind) & side.along(side.has_behind)
+            for side, (has_ahead, has_behind), d, sample in zip(sides, present, differences, samples, strict=True):
                 ahead = jnp.where(has_ahead, side.take(d, side.ahead), 0)
                 behind = jnp.where(has_behind, side.take(d, side.behind), 0)
-                weights.append(self.sample_weights(ahead, behind, sample, has_ahead, has_behind))
+                weights.append(self.sample_weights(ahead, behind, sample))
             return weights
 
         half = jnp.full(shape, 0.5, dtype)
@@ -269,7 +273,7 @@ class Bilateral(Reweighted):
         if not (np.isfinite(self.k) and self.k > 0):
             raise ValueError(f"k must be a positive number; got {self.k!r}.")
 
-    def sample_weights(self, ahead, behind, sample, has_ahead, has_behind):
+    def sample_weights(self, ahead, behind, sample):
         w_ahead = jax.nn.sigmoid(self.k * (behind**2 - ahead**2))
         return w_ahead, 1 - w_ahead
 
@@ -314,7 +318,7 @@ class Robust(Reweighted):
         if not (np.isfinite(self.scale) and self.scale > 0):
             raise ValueError(f"scale must be a positive number; got {self.scale!r}.")
 
-    def sample_weights(self, ahead, behind, sample, has_ahead, has_behind):
+    def sample_weights(self, ahead, behind, sample):
         weight = functools.partial(_huber if self.loss == "huber" else _cauchy, c=self.scale)
         return 0.5 * weight(ahead - sample), 0.5 * weight(behind - sample)
 
