@@ -504,6 +504,7 @@ def reconstruct_map(
             rounding=cast(Rounding, reading.normal_map.rounding or "truncate"),
             boundary_heights=boundary_height,
             prior=prior,
+            residual=True,
         )
     converged = bool(np.all(np.asarray(result.converged)))
     if not converged:

@@ -74,11 +74,13 @@ def separable_labels(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None
 
 
 def _period(labels: np.ndarray) -> int | None:
-    """``a`` if `labels` along an axis are ``i mod a`` with ``a`` dividing its length, else `None`."""
+    """``a`` if `labels` along an axis repeat with period ``a`` dividing its length, their first
+    ``a`` a permutation of ``0 … a-1`` (the centred parity classes, in either order), else `None`."""
     period = int(labels.max()) + 1
-    if labels.size % period or not np.array_equal(labels, np.arange(labels.size) % period):
+    first = labels[:period]
+    if labels.size % period or not np.array_equal(np.sort(first), np.arange(period)):
         return None
-    return period
+    return period if np.array_equal(labels, np.tile(first, labels.size // period)) else None
 
 
 def _one_hot(labels: np.ndarray, dtype) -> jax.Array:
@@ -95,10 +97,15 @@ def component_sums(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     separable = separable_labels(labels) if count > 1 else None
     if separable is not None:
         a, b = (_period(axis) for axis in separable)
-        if a is not None and b is not None:  # labels i mod a, j mod b (the centred parity classes)
-            height, width = h.shape[-2:]
-            blocks = h.reshape((*h.shape[:-2], height // a, a, width // b, b))
-            return jnp.sum(blocks, axis=(-4, -2)).reshape((*h.shape[:-2], count))
+        if a is not None and b is not None:  # periodic labels (the centred parity classes)
+            # Rows first: a reduction over a leading axis of whole rows vectorizes, where one
+            # over the interleaved (H/a, a, W/b, b) blocks runs four times slower. The sums come
+            # by phase (i mod a, j mod b) and are put in label order.
+            batch, (height, width) = h.shape[:-2], h.shape[-2:]
+            rows = jnp.sum(h.reshape((*batch, height // a, a, width)), axis=-3)
+            phases = jnp.sum(rows.reshape((*batch, a, width // b, b)), axis=-2)
+            row_order, column_order = (np.argsort(axis[:period]) for axis, period in zip(separable, (a, b)))
+            return phases[..., row_order, :][..., column_order].reshape((*batch, count))
         rows, columns = (_one_hot(axis, h.dtype) for axis in separable)
         sums = jnp.einsum("...hw,wb,ha->...ab", h, columns, rows)
         return sums.reshape((*h.shape[:-2], count))

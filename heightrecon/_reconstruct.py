@@ -18,12 +18,7 @@ from ._forward import channel, slopes_of_normals
 from ._gradient import image_stencils, pixels_read, valid_mask
 from ._null_space import null_space
 from ._problem import Problem, StaticMask
-from ._solution import (
-    AbstractMethod,
-    CheckerboardWarning,
-    NotConvergedError,
-    Reconstruction,
-)
+from ._solution import AbstractMethod, CheckerboardWarning, NotConvergedError, Reconstruction, gradient_rms
 from ._solvers import CG, DCT, DST, FFT, Bilateral, Consistent, Robust, Telescoping
 from ._solvers._common import boundary_ring
 from ._validate import (
@@ -98,6 +93,7 @@ def reconstruct(
     rounding: Rounding = "truncate",
     boundary_heights: HeightLike | float | None = None,
     prior: tuple[HeightLike, HeightLike | float] | None = None,
+    residual: bool = False,
 ) -> Reconstruction:
     """Reconstruct the height field whose normal map is `normals` under `disc`.
 
@@ -129,6 +125,8 @@ def reconstruct(
       One-sided or centred differences, no `boundary_heights` or `free_constants`; solved by FFT
       (wrap-around) or DCT (one-sided, free) where the weight is one number and there is no mask
       or weighting, by CG otherwise.
+    - `residual`: also measure `Reconstruction.gradient_residual`, the RMS of ``D h − g``: one
+      more pass over the map (`None` without it).
 
     Returns a `Reconstruction`.
     """
@@ -176,7 +174,8 @@ def reconstruct(
     solver = _resolve_method(method, outline)
     solver.check(outline)
     read = _read_set(solver, outline)
-    result, screen = _solve(solver, normals, outline, codes_bits, rounding)
+    _check_flag(residual, "residual")
+    result, screen = _solve(solver, normals, outline, codes_bits, rounding, residual)
     if is_concrete(screen):
         lowest_z, largest = (float(value) for value in np.asarray(screen))
         if not (np.isfinite(largest) and lowest_z >= STEEP_Z):
@@ -211,6 +210,7 @@ def reconstruct_slopes(
     free_constants: ConstantsLike | None = None,
     boundary_heights: HeightLike | float | None = None,
     prior: tuple[HeightLike, HeightLike | float] | None = None,
+    residual: bool = False,
 ) -> Reconstruction:
     """Reconstruct the height field whose gradient field is ``(gx, gy)``.
 
@@ -231,7 +231,8 @@ def reconstruct_slopes(
         - ``"centred"``: ``(h[i+1] - h[i-1]) / 2`` fitted to the slope at ``i`` (Eq 5).
     - `spacing`: the sample spacing ``(Δx, Δy)`` (or one number); the scale ``σ`` follows from it
       (Section 2.1–2.2), so the factor 2 of centred differences is never the caller's to add.
-    - `mask`, `weights`, `free_constants`, `boundary_heights`, `prior`, `method`: as for `reconstruct`
+    - `mask`, `weights`, `free_constants`, `boundary_heights`, `prior`, `method`, `residual`: as for
+      `reconstruct` (the residual is over the slopes the solve fits: the trapezoid means by default)
       (``boundary_heights=0`` is the normal-integration survey's DST setting).
 
     The mapping from other conventions (README, "Slopes in"): ``numpy.gradient(h)`` returns
@@ -290,7 +291,8 @@ def reconstruct_slopes(
         p, q = _trapezoid_means(p, q, disc)
     if is_concrete(p) and is_concrete(q) and p.ndim == 2:
         _warn_of_misread_slopes(np.asarray(p), np.asarray(q), disc, None if static_mask is None else static_mask.array)
-    result = _solve_slopes(solver, p, q, outline)
+    _check_flag(residual, "residual")
+    result = _solve_slopes(solver, p, q, outline, residual)
     _warn_of_checkerboard(result)
     return result
 
@@ -328,8 +330,21 @@ def _trapezoid_pixels_read(disc: Discretization, shape: tuple[int, int], mask: S
 
 
 @eqx.filter_jit
-def _solve_slopes(solver: AbstractMethod, p, q, outline: Problem) -> Reconstruction:
-    return solver.solve(dataclasses.replace(outline, p=p, q=q))
+def _solve_slopes(solver: AbstractMethod, p, q, outline: Problem, residual: bool) -> Reconstruction:
+    problem = dataclasses.replace(outline, p=p, q=q)
+    return _measured(solver.solve(problem), problem, residual)
+
+
+def _measured(result: Reconstruction, problem: Problem, residual: bool) -> Reconstruction:
+    """`result` with its gradient residual, where asked for."""
+    if not residual:
+        return result
+    return dataclasses.replace(result, gradient_residual=gradient_rms(result.height, problem))
+
+
+def _check_flag(value, name: str) -> None:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False; got {value!r}.")
 
 
 def _warn_of_misread_slopes(p: np.ndarray, q: np.ndarray, disc: Discretization, mask) -> None:
@@ -557,7 +572,9 @@ def _screen(stored: jax.Array, outline: Problem, codes_bits, rounding, read) -> 
 
 
 @eqx.filter_jit
-def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding) -> tuple[Reconstruction, jax.Array]:
+def _solve(
+    solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding, residual: bool
+) -> tuple[Reconstruction, jax.Array]:
     # One compiled function per (method, discretization, shape, mask), reused across calls.
     decode = None
     read = _read_set(solver, outline)
@@ -578,4 +595,4 @@ def _solve(solver: AbstractMethod, normals, outline: Problem, codes_bits, roundi
     p, q = slopes_of_normals(normals, outline.disc)
     codes = given if codes_bits is not None else None
     problem = dataclasses.replace(outline, p=p, q=q, normals=stored, decode=decode, codes=codes)
-    return solver.solve(problem), screen
+    return _measured(solver.solve(problem), problem, residual), screen

@@ -35,7 +35,9 @@ class Reconstruction(eqx.Module):
     - `row_residuals`, `column_residuals`: the consistency conditions of each image row, shape
       ``(..., H, k)``, and of each column, shape ``(..., k, W)`` (Eq 13, 16, 18, 20, 22, 24 and their
       analogues), in height units; `None` for methods that do not telescope.
-    - `gradient_residual`: root-mean-square of ``D h - g`` over the equations, in slope units.
+    - `gradient_residual`: root-mean-square of ``D h - g`` over the equations, in slope units;
+      `None` unless asked for (``reconstruct(..., residual=True)``): it costs one more pass over
+      the map, a third of an FFT solve's time.
     - `converged`, `iterations`, `solver_residual`: the state of an iterative solve (direct methods
       report `True`, 0 and 0).
     - `checkerboard`: the root-mean-square offset of the gradient's null-space components from
@@ -53,7 +55,7 @@ class Reconstruction(eqx.Module):
 
     height: Height
     free_constants: Constants
-    gradient_residual: Scalar
+    gradient_residual: Scalar | None
     row_residuals: RowResiduals | None
     column_residuals: ColumnResiduals | None
     converged: Flag
@@ -140,8 +142,19 @@ def _component_regions(mask, null_labels: np.ndarray, null_count: int, region_la
     return sizes, region_of, np.bincount(region_of, weights=sizes, minlength=region_count)
 
 
+#: Equations the checkerboard limit averages over on larger plain maps. A mean of ``|slope|``
+#: that sets a warning's threshold needs a sample, not a pass over the map (which costs a fifth of
+#: an FFT solve at 2048²).
+LIMIT_SAMPLE = 1 << 18
+
+
 def _slope_steps(problem: Problem, mask) -> jax.Array:
-    """`Reconstruction.checkerboard_limit`: ``mean |p| / σx + mean |q| / σy`` over the equations."""
+    """`Reconstruction.checkerboard_limit`: ``mean |p| / σx + mean |q| / σy`` over the equations;
+    on plain maps of more than `LIMIT_SAMPLE` pixels, over the equations of a sample of that many
+    pixels drawn at random (`_sampled_slope_steps`)."""
+    height, width = problem.shape
+    if _plain(problem) and problem.normals is not None and height * width > LIMIT_SAMPLE:
+        return _sampled_slope_steps(problem)
     if _plain(problem):
         sx, sy = problem.disc.scale
         (_, abs_p, count_p), (_, abs_q, count_q) = _equation_sums(None, problem)
@@ -153,6 +166,26 @@ def _slope_steps(problem: Problem, mask) -> jax.Array:
         for slope, valid, s in ((problem.p, valid_p, sx), (problem.q, valid_q, sy))
     ]
     return steps[0] + steps[1]
+
+
+def _sampled_slope_steps(problem: Problem) -> jax.Array:
+    """`_slope_steps` over `LIMIT_SAMPLE` pixels drawn at random (with replacement, the same pixels
+    for every map of a shape): each equation's ``|slope|`` an unbiased draw of the map's mean. Whole
+    rows, or every k-th pixel, would alias with a texture whose edges run along rows (the mortar
+    lines of bricks)."""
+    assert problem.normals is not None
+    disc, (height, width) = problem.disc, problem.shape
+    st_x, st_y = image_stencils(disc, problem.shape)
+    pixels = np.random.default_rng(0).integers(0, height * width, size=LIMIT_SAMPLE)
+    rows, cols = np.divmod(pixels, width)
+    flat = problem.normals.reshape((*problem.normals.shape[:-3], height * width, problem.normals.shape[-1]))
+    stored = jnp.take(flat, jnp.asarray(pixels, jnp.int32), axis=-2)
+    p, q = slopes_of_normals(stored if problem.decode is None else problem.decode(stored), disc)
+    valid_p, valid_q = np.asarray(st_x.valid)[cols], np.asarray(st_y.valid)[rows]
+    sx, sy = disc.scale
+    abs_p = jnp.sum(jnp.where(valid_p, jnp.abs(p), 0), axis=-1)
+    abs_q = jnp.sum(jnp.where(valid_q, jnp.abs(q), 0), axis=-1)
+    return abs_p / (sx * max(int(valid_p.sum()), 1)) + abs_q / (sy * max(int(valid_q.sum()), 1))
 
 
 def _product_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:

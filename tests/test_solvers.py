@@ -393,7 +393,7 @@ def test_exact_recovery(case):
     name, disc, shape, weights, pin = case
     truth, normals = exact_normals(disc, shape, seed=shape[0] + 3 * shape[1])
     method = {"fft": hr.FFT(), "dct": hr.DCT(), "cg": hr.CG()}[name]
-    result = hr.reconstruct(normals, disc, method, weights=weights)
+    result = hr.reconstruct(normals, disc, method, weights=weights, residual=True)
     assert result.method == name
     assert float(hr.rmse_modulo_null_space(result.height, truth, disc)) < 1e-10
     # The error lies in the null space: projecting it out leaves nothing.

@@ -13,7 +13,7 @@ from .._discretization import GRAPH_SCHEMES
 from .._null_space import ProductNullSpace, null_space, objective_components
 from .._objective import default_weight
 from .._problem import Problem
-from .._solution import Reconstruction, checkerboard_offsets, gradient_rms
+from .._solution import Reconstruction, checkerboard_offsets
 from .._spectral import ProductSumInverse, SeparableInverse, fourier_symbols, product_terms
 
 
@@ -184,7 +184,7 @@ def finish(
     return Reconstruction(
         height=h,
         free_constants=free_constants,
-        gradient_residual=gradient_rms(h, problem),
+        gradient_residual=None,  # measured on request, by `reconstruct`
         row_residuals=row_residuals,
         column_residuals=column_residuals,
         converged=jnp.ones(batch, bool) if converged is None else converged,
