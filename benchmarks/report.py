@@ -327,15 +327,19 @@ def speed_tables(speed: dict) -> dict[str, str]:
             continue
         target = targets.get(r["quantity"])
         base = "forward solve" if r["quantity"] == "grad-fft" else "FFT pair"
-        ok = "" if target is None else ("yes" if r["ratio"] <= target else "no")
+        on_jitted = r.get("target_on") == "over_jitted"
+        ok = "" if target is None else ("yes" if r["over_jitted" if on_jitted else "ratio"] <= target else "no")
         faults = f"{r['faults']:.0f} / {r['base_faults']:.0f}" if "faults" in r else ""
+        ratio = f"{r['ratio']:.2f} × {base}"
+        if "over_jitted" in r:
+            ratio += f" ({r['over_jitted']:.2f} × jitted)"
         body.append(
             [
                 r["quantity"],
                 f"{r['size']}²",
                 _seconds(r["seconds"]),
-                f"{r['ratio']:.2f} × {base}",
-                f"≤ {target:g}" if target else "",
+                ratio,
+                (f"≤ {target:g} × jitted" if on_jitted else f"≤ {target:g}") if target else "",
                 ok,
                 faults,
             ]

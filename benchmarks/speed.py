@@ -5,7 +5,8 @@ gradient cost and peak memory.
   process (FFT and DCT at every size of the plan, the FFT also from the 8-bit codes themselves, CG
   on a masked map and on the linear extrapolation rule at the smallest), and ``jax.grad`` of the
   FFT solve over its forward time; with each, the minor page faults of one call and of its
-  baseline.
+  baseline. Rows ending ``-eager`` are the call users make (eager, on NumPy maps); for DCT and CG
+  their target is on their time over the jitted row's (``over_jitted``).
 - ``sizes``: time of each method from 256² up, with the exponent ``α`` of ``t ∝ n^α`` (``n`` pixels)
   fitted by least squares on the log-log points of the largest sizes. A method stops growing once
   one solve passes `Plan.budget` seconds, and CG at `Plan.cg_growth_limit`.
@@ -61,6 +62,10 @@ TARGETS = {
     "memory-16384-codes-gib": 8.0,
     "fft-codes-eager": 1.3,
     "fft-normals-eager": 1.3,
+    # eager over jitted, for the other methods
+    "dct-eager": 1.1,
+    "cg-masked-eager": 1.1,
+    "cg-extrapolate-eager": 1.1,
     "command-line": 1.5,
     "fft": 1.5,
     "dct": 3.0,
@@ -204,6 +209,15 @@ def solve_function(method: str, disc: hr.Discretization, mask=None):
     return jax.jit(lambda n: hr.reconstruct(n, disc, method=method, bits=8, mask=mask).height)
 
 
+def method_of(label: str) -> str:
+    return label.split("-")[0]
+
+
+def eager_function(method: str, disc: hr.Discretization, mask=None):
+    """`solve_function`'s call as users make it: eager, on NumPy normals."""
+    return lambda n: hr.reconstruct(n, disc, method=method, bits=8, mask=mask).height
+
+
 def fft_gradient(size: int):
     """A jitted ``jax.grad`` of a weighted sum of the FFT solve's height, over the normals."""
     weights = jnp.linspace(0, 1, size * size, dtype=jnp.float32).reshape(size, size)
@@ -294,8 +308,11 @@ def ratios(plan: Plan, echo) -> list[dict]:
             ("fft-codes-eager", "fft", SEED, None),
             ("fft-normals-eager", "fft", SEED, None),
             ("dct", "dct", HOME["dct"], None),
+            ("dct-eager", "dct", HOME["dct"], None),
             ("cg-masked", "cg", SEED, disk_mask(size)),
+            ("cg-masked-eager", "cg", SEED, disk_mask(size)),
             ("cg-extrapolate", "cg", HOME["cg"], None),
+            ("cg-extrapolate-eager", "cg", HOME["cg"], None),
         ):
             if label.startswith("cg") and size != plan.cg_size:
                 continue
@@ -306,12 +323,15 @@ def ratios(plan: Plan, echo) -> list[dict]:
             solve = solve_function(method, disc, mask)
             if label == "fft-codes":
                 maps = make_codes(size, disc)
-            if label == "fft-codes-eager":  # the call users make: NumPy codes, every field computed
+            if label == "fft-codes-eager":  # the call users make: NumPy codes, the default fields
                 maps = np.asarray(make_codes(size, disc))
                 solve = lambda c, disc=disc: hr.reconstruct(c, disc).height  # noqa: E731
             if label == "fft-normals-eager":  # NumPy float32 normals, as a script decodes them
                 maps = np.asarray(normals)
                 solve = lambda n, disc=disc: hr.reconstruct(n, disc).height  # noqa: E731
+            if label.endswith("-eager") and method_of(label) != "fft":  # the jitted row's call, eager on NumPy
+                maps = np.asarray(maps)
+                solve = eager_function(method, disc, mask)
             rows.append({"quantity": label, "size": size})
             comparisons.append((rows[-1], pair_function, normals[..., 0], solve, maps))
         if available("fft", SEED):
@@ -331,6 +351,11 @@ def ratios(plan: Plan, echo) -> list[dict]:
             base_faults=float(np.median([r.first_faults for r in row_runs])),
         )
         label, size = row["quantity"], row["size"]
+        jitted = next((r for r in rows if r["quantity"] == label.removesuffix("-eager") and r["size"] == size), None)
+        if label.endswith("-eager") and jitted is not None and "seconds" in jitted:
+            row["over_jitted"] = seconds / jitted["seconds"]
+            if method_of(label) != "fft":
+                row["target_on"] = "over_jitted"
         if label == "grad-fft":
             echo(f"  grad of fft     {size:>5}²  {seconds:.4f} s  = {seconds / base:.2f} × forward")
         else:
@@ -338,6 +363,7 @@ def ratios(plan: Plan, echo) -> list[dict]:
             echo(
                 f"  {label:<15} {size:>5}²  {seconds:.4f} s  = {seconds / base:.2f} × FFT pair"
                 f"  (page faults per call {row['faults']:.0f}, pair {row['base_faults']:.0f})"
+                + (f", {row['over_jitted']:.2f} × the jitted call" if "over_jitted" in row else "")
             )
     return rows
 
@@ -558,13 +584,19 @@ def main(argv=None):
     parser.add_argument("mode", choices=sorted(PLANS))
     parser.add_argument("out", type=Path)
     parser.add_argument(
-        "--part", choices=("memory",), help="measure only this part again, into the existing speed.json"
+        "--part", choices=("ratios", "memory"), help="measure only this part again, into the existing speed.json"
     )
     args = parser.parse_args(argv)
     echo = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
-    if args.part == "memory":
+    if args.part is not None:
         result = json.loads((args.out / "speed.json").read_text())
-        result["memory"] = memory(PLANS[args.mode], echo)
+        if args.part == "memory":
+            result["memory"] = memory(PLANS[args.mode], echo)
+        else:
+            ticks = cpu_ticks()
+            result.update(ratios=ratios(PLANS[args.mode], echo), passes=PASSES)
+            result.setdefault("steal", {})["ratios"] = steal_share(ticks, cpu_ticks())
+        result["targets"] = TARGETS
         (args.out / "speed.json").write_text(json.dumps(result, indent=1))
         return
     result = run(PLANS[args.mode], echo=echo)

@@ -104,7 +104,9 @@ def component_sums(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
             batch, (height, width) = h.shape[:-2], h.shape[-2:]
             rows = jnp.sum(h.reshape((*batch, height // a, a, width)), axis=-3)
             phases = jnp.sum(rows.reshape((*batch, a, width // b, b)), axis=-2)
-            row_order, column_order = (np.argsort(axis[:period]) for axis, period in zip(separable, (a, b)))
+            row_order, column_order = (
+                np.argsort(axis[:period]) for axis, period in zip(separable, (a, b), strict=True)
+            )
             return phases[..., row_order, :][..., column_order].reshape((*batch, count))
         rows, columns = (_one_hot(axis, h.dtype) for axis in separable)
         sums = jnp.einsum("...hw,wb,ha->...ab", h, columns, rows)

@@ -115,3 +115,25 @@ def test_error_modulo_null_space_on_a_batch():
     assert batched.shape == (3,)
     for estimate, value in zip(estimates, np.asarray(batched), strict=True):
         assert float(hr.rmse_modulo_null_space(estimate, truth, disc)) == pytest.approx(value, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "scheme, boundary, y_axis, shape",
+    [
+        ("centred", "wrap", "up", (8, 6)),  # parity classes, rows labelled 1, 0, 1, 0, …
+        ("centred", "wrap", "down", (8, 6)),
+        ("centred", "duplicate", "up", (7, 6)),  # an odd axis: not periodic
+        ("one-sided", "free", "down", (5, 4)),  # one component
+    ],
+)
+def test_component_sums_are_the_sums_by_label(scheme, boundary, y_axis, shape):
+    """`component_sums` (by rows then columns where the labels repeat) against `numpy.bincount`
+    over the labels of every pixel, for a stack of two maps."""
+    from heightrecon._null_space import component_sums, objective_components
+
+    disc = hr.Discretization(scheme, boundary, 2.0, y_axis=y_axis)
+    labels, count = objective_components(disc, shape, None, 0.0)
+    h = np.random.default_rng(7).normal(size=(2, *shape))
+    sums = np.asarray(component_sums(jnp.asarray(h), labels, count))
+    expected = [np.bincount(labels.ravel(), weights=m.ravel(), minlength=count) for m in h]
+    np.testing.assert_allclose(sums, expected, rtol=1e-12)
