@@ -152,8 +152,7 @@ def update_identify_tables(tables: Path = IDENTIFY_TABLES) -> None:
 
 #: Blocks ``<!-- SUITE-table:MODE -->`` hold ``results/SUITE/MODE/SUITE.md``, written by the
 #: suite's script: ``consistent.py`` (``quick``, ``quick-float64``, ``full``, ``full-float64``) and
-#: ``jumps.py`` (``quick``, ``full``).
-SUITES = ("consistent", "jumps")
+#: ``jumps.py`` (``quick``, ``full``). They are suites of their own, not run by this script.
 RESULTS = HERE / "results"
 
 
