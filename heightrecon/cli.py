@@ -18,15 +18,18 @@ once.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import contextlib
 import os
+import queue
 import re
 import sys
+import threading
 import time
 import traceback
 import warnings
 from pathlib import Path
-from typing import get_args
+from typing import NamedTuple, get_args
 
 import numpy as np
 
@@ -161,6 +164,16 @@ def _size_arg(text: str) -> int:
     if size < 3:
         raise argparse.ArgumentTypeError(f"expected a whole number of pixels, at least 3; got {text!r}")
     return size
+
+
+def _device_count(text: str) -> int:
+    try:
+        count = int(text)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"expected a number of devices, at least 1; got {text!r}")
+    return count
 
 
 def _format_scale(scale) -> str:
@@ -613,11 +626,17 @@ def _batch(args) -> int:
     )
     if not maps:
         raise ValueError(f"{folder}: no normal maps ({', '.join(io.SUFFIXES)}) in this folder.")
+    import jax  # after the compilation cache is set up (`main`)
+
+    devices = _batch_devices(args.devices)
     _output_folder(out, "-o")
     suffix = "." + args.format
     failed = []
     written = 0
     maker = _same_maker(maps, args) if args.same_maker else None
+    # Each map's warnings are kept with its report, so that maps solved side by side on several
+    # devices still print in the folder's order.
+    captured = threading.local()
     with _progress(len(maps), quiet=args.quiet) as bar, warnings.catch_warnings():
 
         def say(text: str, file=None) -> None:  # above the bar, which is drawn again below
@@ -625,35 +644,89 @@ def _batch(args) -> int:
             with bar.external_write_mode(file=file):
                 print(text, file=file, flush=True)
 
-        warnings.showwarning = lambda message, *_, **__: say(_warning_line(message), sys.stderr)
-        for path in maps:
-            bar.set_postfix_str(path.name)
-            target = out / f"{path.stem}_height{suffix}"
+        def show(message, *_, **__) -> None:
+            held = getattr(captured, "lines", None)
+            if held is None:
+                say(_warning_line(message), sys.stderr)
+            else:
+                held.append(_warning_line(message))
+
+        warnings.showwarning = show
+        free = queue.SimpleQueue()
+        for device in devices:
+            free.put(device)
+
+        def solve(path: Path) -> _BatchReport:
+            device = free.get()
+            name = f"{device.platform}:{device.id}"
+            captured.lines = []
             lines = []
+            target = out / f"{path.stem}_height{suffix}"
             try:
-                summary = _reconstruct_file(path, target, args, inputs=maps, echo=lines.append, maker=maker)
-            except BrokenPipeError:
-                raise
+                with jax.default_device(device):
+                    summary = _reconstruct_file(path, target, args, inputs=maps, echo=lines.append, maker=maker)
+                return _BatchReport(path, target, name, summary, None, lines, captured.lines)
             except (ValueError, OSError) as error:
-                failed.append((path.name, str(error)))
-                say(_error_line(error), sys.stderr)
-                continue
+                return _BatchReport(path, target, name, None, error, lines, captured.lines)
             finally:
+                captured.lines = None
+                free.put(device)
+
+        with concurrent.futures.ThreadPoolExecutor(len(devices)) as pool:
+            for report in pool.map(solve, maps):
+                bar.set_postfix_str(report.path.name)
                 bar.update()
-            written += 1
-            say(
-                f"{path.name} -> {target}: convention {summary['convention']}, method "
-                f"{summary['method']}, gradient RMS {summary['gradient_residual']:.3g}"
-                + ("" if summary["converged"] else ", NOT converged")
-            )
-            if args.verbose:
-                for line in lines:
-                    say("  " + line)
+                for line in report.warnings:
+                    say(line, sys.stderr)
+                if report.error is not None:
+                    failed.append((report.path.name, str(report.error)))
+                    say(_error_line(report.error), sys.stderr)
+                    continue
+                written += 1
+                summary = report.summary
+                assert summary is not None
+                say(
+                    f"{report.path.name} -> {report.target}: convention {summary['convention']}, method "
+                    f"{summary['method']}, gradient RMS {summary['gradient_residual']:.3g}"
+                    + ("" if summary["converged"] else ", NOT converged")
+                    + (f", device {report.device}" if len(devices) > 1 else "")
+                )
+                if args.verbose:
+                    for line in report.lines:
+                        say("  " + line)
     _echo(
         f"batch: {written} of {len(maps)} map(s) written to {out}"
+        + (f" by {len(devices)} devices" if len(devices) > 1 else "")
         + (f"; {len(failed)} failed: {', '.join(name for name, _ in failed)}" if failed else "")
     )
     return EXIT_SOME_FAILED if failed else 0
+
+
+class _BatchReport(NamedTuple):
+    """What one map of a batch gave: its summary, or the error that stopped it."""
+
+    path: Path
+    target: Path
+    device: str  # platform:id
+    summary: dict | None
+    error: Exception | None
+    lines: list[str]
+    warnings: list[str]
+
+
+def _batch_devices(count: int | None) -> list:
+    """The first `count` local devices (all of them by default), each solving one map at a time."""
+    import jax
+
+    local = jax.local_devices()
+    if count is None:
+        return local
+    if count > len(local):
+        raise ValueError(
+            f"--devices {count}: this machine has {len(local)} {local[0].platform} device(s); "
+            f"pass --devices {len(local)} or fewer."
+        )
+    return local[:count]
 
 
 def _same_maker(maps: list[Path], args):
@@ -972,6 +1045,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the maps share a maker: identify its convention, scheme, boundary and rounding from all "
         "of them together (printed once), and read every map with them",
+    )
+    batch.add_argument(
+        "--devices",
+        type=_device_count,
+        default=None,
+        metavar="N",
+        help="solve maps side by side on the first N local devices, one map each at a time (default: "
+        "all of them; with XLA_FLAGS=--xla_force_host_platform_device_count=N the CPU counts as N)",
     )
     batch.add_argument(
         "-q",

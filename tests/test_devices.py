@@ -86,3 +86,57 @@ def test_split_rows_refuses_what_it_cannot_split():
     sobel = hr.Discretization("sobel", "wrap")
     with pytest.raises(ValueError, match="not 'sobel'"):
         hr.reconstruct(hr.normals_from_height(np.zeros((4 * count, 6)), sobel), sobel, hr.FFT(split_rows=True))
+
+
+_BATCH_ON_FOUR_DEVICES = r"""
+import os, sys
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4 " + sys.argv[1]
+import contextlib, io as text_io
+from pathlib import Path
+import numpy as np
+import heightrecon as hr
+from heightrecon import io
+from heightrecon.cli import main
+
+folder = Path(sys.argv[2])
+(folder / "maps").mkdir()
+y, x = np.mgrid[0:24, 0:20] / 4.0
+disc = hr.Discretization("centred", "wrap", 4.0)
+for k in range(6):
+    normals = np.asarray(hr.normals_from_height(np.sin(x + k) * np.cos(y - 0.3 * k), disc))
+    io.write_image(folder / "maps" / f"m{k}.png", np.asarray(hr.encode(normals)))
+flags = ["--scheme", "centred", "--boundary", "wrap", "--scale", "4", "--convention", "opengl", "--format", "npy"]
+printed = {}
+for count in ("4", "1"):
+    out = text_io.StringIO()
+    with contextlib.redirect_stdout(out):
+        status = main(["batch", str(folder / "maps"), "-o", str(folder / count), "--devices", count, *flags])
+    assert status == 0, out.getvalue()
+    printed[count] = out.getvalue()
+lines = [line for line in printed["4"].splitlines() if " -> " in line]
+assert [line.split(" ")[0] for line in lines] == [f"m{k}.png" for k in range(6)], lines  # the folder's order
+devices = {line.rsplit("device ", 1)[1] for line in lines}
+assert "by 4 devices" in printed["4"] and "device" not in printed["1"].split("batch:")[0]
+worst = max(
+    float(np.max(np.abs(np.load(folder / "4" / f"m{k}_height.npy") - np.load(folder / "1" / f"m{k}_height.npy"))))
+    for k in range(6)
+)
+err = text_io.StringIO()
+with contextlib.redirect_stderr(err):
+    status = main(["batch", str(folder / "maps"), "-o", str(folder / "5"), "--devices", "5", *flags])
+print(worst, len(devices), status, err.getvalue().strip().splitlines()[-1])
+"""
+
+
+def test_batch_solves_maps_side_by_side_on_four_devices(tmp_path):
+    """`heightrecon batch` on 4 host devices: the maps are reported in the folder's order, on more
+    than one device, with the heights of one device; more devices than there are is exit 2."""
+    done = subprocess.run(
+        [sys.executable, "-c", _BATCH_ON_FOUR_DEVICES, FAST_COMPILE_FLAGS, str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    worst, devices, status, message = done.stdout.strip().split(" ", 3)
+    assert float(worst) <= 1e-6 and int(devices) > 1
+    assert status == "2" and "--devices 5: this machine has 4 cpu device(s); pass --devices 4 or fewer" in message
