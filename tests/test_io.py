@@ -626,3 +626,30 @@ def test_codes_are_kept_as_codes_and_decoded_on_first_use(bits):
     np.testing.assert_array_equal(np.asarray(hr.decode(arranged, rounding=nm.rounding))[valid], floats[valid])
     flipped, flipped_valid = nm.arranged_for_solve(as_convention("x+y+z-"))  # z negated: decoded floats
     assert flipped.dtype == np.float64 and not flipped_valid[0, 0]
+
+
+def _png_scanline_filters(path: Path, row_bytes: int) -> set[int]:
+    """The filter byte of every scanline of a non-interlaced PNG, from its zlib stream (IDAT)."""
+    import struct
+    import zlib
+
+    data, chunks, at = path.read_bytes(), [], 8
+    while at < len(data):
+        length, kind = struct.unpack(">I4s", data[at : at + 8])
+        if kind == b"IDAT":
+            chunks.append(data[at + 8 : at + 8 + length])
+        at += 12 + length
+    raw = zlib.decompress(b"".join(chunks))
+    return set(raw[:: row_bytes + 1])
+
+
+def test_png_heights_are_written_with_the_up_filter_and_read_back_exactly(tmp_path):
+    """16-bit heights go out with the Up filter (`io.PNG_COMPRESSION`), every row, and come back
+    bit for bit; attributes the caller passes win."""
+    rng = np.random.default_rng(0)
+    codes = (np.cumsum(rng.integers(0, 300, size=(40, 33)), axis=0) % 65536).astype(np.uint16)
+    path = io.write_image(tmp_path / "h.png", codes)
+    assert _png_scanline_filters(path, 33 * 2) == {2}
+    np.testing.assert_array_equal(io.read_image(path)[..., 0], codes)
+    other = io.write_image(tmp_path / "sub.png", codes, attributes={"png:filter": 16})
+    assert _png_scanline_filters(other, 33 * 2) == {1}
