@@ -124,23 +124,24 @@ class Solvers:
         self._baselines = {name: jax.jit(function) for name, function in BASELINES.items()}
         self._warm = set()
 
-    def _solve(self, method: str, disc_name: str, bits: int, normals):
+    def _solve(self, method: str, disc_name: str, bits: int, rounding: str, normals):
         disc = DISCRETIZATIONS[disc_name]
         if method in BASELINES:
             return {"height": self._baselines[method](*pixel_gradients(normals, disc))}
-        r = hr.reconstruct(normals, disc, method=method, bits=bits or None)
+        stored = {"bits": bits, "rounding": rounding} if bits else {}
+        r = hr.reconstruct(normals, disc, method=method, **stored)
         out = {"height": r.height, "converged": r.converged, "iterations": r.iterations}
         if r.row_residuals is not None:
             out["consistency"] = r.max_consistency_residual
         return out
 
-    def __call__(self, method: str, disc_name: str, bits: int, normals):
-        key = (method, disc_name, bits, normals.shape)
+    def __call__(self, method: str, disc_name: str, bits: int, rounding: str, normals):
+        key = (method, disc_name, bits, rounding, normals.shape)
         if key not in self._warm:
-            jax.block_until_ready(self._solve(method, disc_name, bits, normals))
+            jax.block_until_ready(self._solve(method, disc_name, bits, rounding, normals))
             self._warm.add(key)
         start = time.perf_counter()
-        out = jax.block_until_ready(self._solve(method, disc_name, bits, normals))
+        out = jax.block_until_ready(self._solve(method, disc_name, bits, rounding, normals))
         return out, time.perf_counter() - start
 
 
@@ -213,7 +214,7 @@ def run(plan: Plan, echo=print) -> tuple[list[dict], dict[str, np.ndarray]]:
         for method in method_names():
             row = dict(base, method=method, status="ok", note="")
             try:
-                out, seconds = solvers(method, case.disc, case.bits, normals)
+                out, seconds = solvers(method, case.disc, case.bits, case.rounding, normals)
             except NOT_CONVERGED as why:
                 row.update(status="not converged", note=str(why)[:200])
                 results.append(row)

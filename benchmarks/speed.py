@@ -217,6 +217,13 @@ def solve_function(method: str, disc: hr.Discretization, mask=None):
     return jax.jit(lambda n: hr.reconstruct(n, disc, method=method, bits=8, mask=mask).height)
 
 
+def users_array(values) -> np.ndarray:
+    """`values` as a user holds a map: in memory NumPy allocated (as a file reader or
+    ``numpy.load`` gives it), which is aligned to 16 bytes, not to the 64 that the CPU backend
+    reads in place (``numpy.asarray`` of a JAX array would be a view of aligned memory)."""
+    return np.array(values)
+
+
 def method_of(label: str) -> str:
     return label.split("-")[0]
 
@@ -332,13 +339,13 @@ def ratios(plan: Plan, echo) -> list[dict]:
             if label == "fft-codes":
                 maps = make_codes(size, disc)
             if label == "fft-codes-eager":  # the call users make: NumPy codes, the default fields
-                maps = np.asarray(make_codes(size, disc))
+                maps = users_array(make_codes(size, disc))
                 solve = lambda c, disc=disc: hr.reconstruct(c, disc).height  # noqa: E731
             if label == "fft-normals-eager":  # NumPy float32 normals, as a script decodes them
-                maps = np.asarray(normals)
+                maps = users_array(normals)
                 solve = lambda n, disc=disc: hr.reconstruct(n, disc).height  # noqa: E731
             if label.endswith("-eager") and method_of(label) != "fft":  # the jitted row's call, eager on NumPy
-                maps = np.asarray(maps)
+                maps = users_array(maps)
                 solve = eager_function(method, disc, mask)
             rows.append({"quantity": label, "size": size})
             comparisons.append((rows[-1], pair_function, normals[..., 0], solve, maps))
@@ -462,8 +469,8 @@ def _memory_child(size: int, kind: str) -> dict:
     """The first and a later eager call on a NumPy map (`memory`). The first includes compiling;
     before the later one the kernel's peak counter is reset (``/proc/self/clear_refs``), so its
     peak is the solve's own."""
-    codes = np.asarray(make_codes(size, SEED))
-    maps = codes if kind == "codes" else np.asarray(hr.decode(codes))
+    codes = users_array(make_codes(size, SEED))
+    maps = codes if kind == "codes" else users_array(hr.decode(codes))
     del codes
     before = _resident()
     start = time.perf_counter()
@@ -485,7 +492,7 @@ def devices(plan: Plan, echo) -> list[dict]:
     """Maps per second for a stack of 8 maps on 1 and on 4 devices (`shard_batch`), in a fresh
     process with 4 host devices (``--xla_force_host_platform_device_count=4``): on a CPU they
     share its cores, so this measures the split's overhead more than a gain."""
-    size = plan.sizes[0]
+    size = plan.ratio_sizes[0]
     flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip()
     result = _child(["devices", str(size)], timeout=900, env={**os.environ, "XLA_FLAGS": flags})
     result["size"] = size
@@ -546,13 +553,17 @@ def steal_share(before, after) -> float | None:
     return (after[0] - before[0]) / (after[1] - before[1])
 
 
-def run(plan: Plan, echo=print) -> dict:
+def run(plan: Plan, echo=print, save=None) -> dict:
+    """Every part of the suite; `save` (if given) is called with the result after each part, so
+    that a part that fails keeps the ones before it."""
+    save = save or (lambda result: None)
     echo("speed: ratios")
     ticks = cpu_ticks()
-    result = {"ratios": ratios(plan, echo), "passes": PASSES}
+    result = {"ratios": ratios(plan, echo), "passes": PASSES, "targets": TARGETS}
     result["steal"] = {"ratios": steal_share(ticks, cpu_ticks())}
     if result["steal"]["ratios"] is not None:
         echo(f"  CPU time stolen by the hypervisor during the ratios: {result['steal']['ratios']:.0%}")
+    save(result)
     echo("speed: time against size")
     ticks = cpu_ticks()
     result["sizes"] = growth(plan, echo)
@@ -563,15 +574,16 @@ def run(plan: Plan, echo=print) -> dict:
         if points:
             exponents[method] = fitted_exponent(points)
     result["exponents"] = exponents
-    echo("speed: the command line against its floor")
-    result["command_line"] = command_line(plan, echo)
-    echo("speed: first-call compile time")
-    result["compile"] = compile_times(plan, echo)
-    echo("speed: a batch over devices")
-    result["devices"] = devices(plan, echo)
-    echo("speed: peak memory")
-    result["memory"] = memory(plan, echo) if available("fft", SEED) else []
-    result["targets"] = TARGETS
+    save(result)
+    for part, title, measure in (
+        ("command_line", "the command line against its floor", command_line),
+        ("compile", "first-call compile time", compile_times),
+        ("devices", "a batch over devices", devices),
+        ("memory", "peak memory", memory),
+    ):
+        echo(f"speed: {title}")
+        result[part] = measure(plan, echo) if part != "memory" or available("fft", SEED) else []
+        save(result)
     return result
 
 
@@ -607,9 +619,12 @@ def main(argv=None):
         result["targets"] = TARGETS
         (args.out / "speed.json").write_text(json.dumps(result, indent=1))
         return
-    result = run(PLANS[args.mode], echo=echo)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "speed.json").write_text(json.dumps(result, indent=1))
+    run(
+        PLANS[args.mode],
+        echo=echo,
+        save=lambda result: (args.out / "speed.json").write_text(json.dumps(result, indent=1)),
+    )
 
 
 if __name__ == "__main__":

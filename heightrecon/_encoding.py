@@ -129,3 +129,32 @@ _decoded = jax.jit(decode_codes, static_argnums=(1, 2))
 def quantization_step(bits: int | None) -> float:
     """The width ``2/(2^b - 1)`` of one code in normal units; 0 for unquantized (float) maps."""
     return 0.0 if bits is None else 2.0 / (2**bits - 1)
+
+
+def check_decoded(normals: jax.Array, bits: int, rounding: str, read: np.ndarray | None = None) -> None:
+    """`ValueError` unless `normals` are codes decoded by `rounding` at `bits` (`decode`): each one
+    re-encodes by that rule to a code that decodes back to it, at the pixels `read`. Normals decoded
+    by the other rule sit half a code off their cells' centres, and a method that reads the cells
+    (`Consistent`) would put every slope half a code off."""
+    n = jnp.asarray(normals)
+    step = quantization_step(bits)
+
+    def misfit(rule: str) -> np.ndarray:
+        back = decode_codes(encode_codes(n, bits, rule), bits, rule).astype(n.dtype)
+        off = np.any(np.asarray(jnp.abs(back - n)) > 1e-3 * step, axis=-1)
+        return off if read is None else off[..., read]
+
+    off = misfit(rounding)
+    if not off.any():
+        return
+    other = "round" if rounding == "truncate" else "truncate"
+    hint = (
+        f"they are the {other} rule's codes: pass rounding={other!r}"
+        if not misfit(other).any()
+        else "pass the integer codes themselves, or normals from heightrecon.decode(codes, bits=, rounding=) "
+        "(not renormalized)"
+    )
+    raise ValueError(
+        f"the normals are not {bits}-bit codes decoded by the {rounding} rule: {int(off.sum())} of {off.size} "
+        f"pixels do not decode back to themselves; {hint}."
+    )

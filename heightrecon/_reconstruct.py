@@ -13,7 +13,7 @@ import numpy as np
 
 from ._arrays import ConstantsLike, HeightLike, MaskLike, NormalsLike, Slope, WeightsLike
 from ._discretization import GRAPH_SCHEMES, Discretization, Rounding
-from ._encoding import decode_codes, quantization_step, storage_bits
+from ._encoding import check_decoded, decode_codes, quantization_step, storage_bits
 from ._forward import channel, slopes_of_normals
 from ._gradient import image_stencils, pixels_read, valid_mask
 from ._null_space import null_space
@@ -30,7 +30,7 @@ from ._validate import (
     check_normals,
     check_normals_shape,
     is_concrete,
-    to_device,
+    read_in_place,
 )
 
 
@@ -144,13 +144,15 @@ def reconstruct(
                 "alpha channel (normals[..., :3]) or rebuild z of a two-channel map first."
             )
         check_codes(normals, codes_bits, rounding)
-        normals = to_device(normals)
+        stored = read_in_place(normals)
         bits = codes_bits
         dtype = jnp.result_type(float)
     else:
-        normals = as_float_array(normals, "normals")
+        if not (isinstance(normals, np.ndarray) and normals.dtype in (np.float32, np.float64)):
+            normals = as_float_array(normals, "normals")
         check_normals_shape(normals)
-        dtype = normals.dtype
+        stored = read_in_place(normals)
+        dtype = stored.dtype
     shape = tuple(normals.shape[-3:-1])
     disc.check_shape(shape)
     static_mask = _static_mask(mask, shape)
@@ -174,8 +176,10 @@ def reconstruct(
     solver = _resolve_method(method, outline)
     solver.check(outline)
     read = _read_set(solver, outline)
+    if solver.reads_codes and codes_bits is None and bits is not None and is_concrete(normals):
+        check_decoded(jnp.asarray(normals), bits, rounding, read)
     _check_flag(residual, "residual")
-    result, screen = _solve(solver, normals, outline, codes_bits, rounding, residual)
+    result, screen = _solve(solver, stored, outline, codes_bits, rounding, residual)
     if is_concrete(screen):
         lowest_z, largest = (float(value) for value in np.asarray(screen))
         if not (np.isfinite(largest) and lowest_z >= STEEP_Z):

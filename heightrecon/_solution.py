@@ -84,6 +84,8 @@ class AbstractMethod(eqx.Module):
     #: Reads the slope at both pixels of each difference (as samples at the pixels), not only
     #: at the one the rule assigns it to.
     reads_both_samples: ClassVar[bool] = False
+    #: Reads the map's codes (its quantization cells), not only the slopes they decode to.
+    reads_codes: ClassVar[bool] = False
 
     @abc.abstractmethod
     def solve(self, problem: Problem) -> Reconstruction:

@@ -64,11 +64,39 @@ def as_float_array(x, name: str) -> jax.Array:
 
 
 def to_device(x) -> jax.Array:
-    """`x` as a JAX array without a copy where the device can read it in place: a NumPy array
-    goes through `jax.device_put` (on the CPU it is then shared, where ``jnp.asarray`` copies it
-    twice); the dtype is canonicalized as ``jnp.asarray`` does (float64 to float32 unless
+    """`x` as a JAX array of its own: ``jnp.asarray``, which copies a NumPy array, so that the
+    result never changes when the caller later writes into theirs (a computation dispatched
+    asynchronously may still be reading it). The dtype is canonicalized (float64 to float32 unless
     ``jax_enable_x64``)."""
-    return jax.device_put(x) if isinstance(x, np.ndarray) else jnp.asarray(x)
+    return jnp.asarray(x)
+
+
+#: The alignment in bytes at which the CPU backend reads a NumPy array in place. NumPy aligns its
+#: allocations to 16 only, and `jax.device_put` then copies them, at half the speed of a NumPy copy.
+HOST_ALIGNMENT = 64
+
+
+def read_in_place(x) -> jax.Array:
+    """A map as the solve reads it, for a caller that waits for the solve before returning
+    (`reconstruct`): on the CPU a NumPy array in 64-byte aligned memory is read where it lies,
+    and any other is first copied into such memory (one NumPy copy, where `jax.device_put` would
+    copy at half that speed). Not for results: the array may share the caller's memory."""
+    if not (isinstance(x, np.ndarray) and x.size and _default_platform() == "cpu"):
+        return to_device(x)
+    if jax.dtypes.canonicalize_dtype(x.dtype) != x.dtype:  # converted, so copied, anyway
+        return to_device(x)
+    if not (x.flags.c_contiguous and x.ctypes.data % HOST_ALIGNMENT == 0):
+        memory = np.empty(x.nbytes + HOST_ALIGNMENT, np.uint8)
+        start = -memory.ctypes.data % HOST_ALIGNMENT
+        aligned = memory[start : start + x.nbytes].view(x.dtype).reshape(x.shape)
+        np.copyto(aligned, x)
+        x = aligned
+    return jax.device_put(x)
+
+
+def _default_platform() -> str:
+    device = getattr(jax.config, "jax_default_device", None) or jax.devices()[0]
+    return device if isinstance(device, str) else device.platform
 
 
 def _count_non_finite(values: np.ndarray) -> int:

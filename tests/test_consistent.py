@@ -215,6 +215,21 @@ def test_a_batch_is_solved_map_by_map():
         )
 
 
+def test_normals_decoded_by_another_rule_are_refused_with_the_rule_to_pass():
+    """Decoded normals must be the codes of the rule `reconstruct` is told: the other rule's sit
+    half a code off their cells (the accuracy suite measured 4–105× least squares' error that
+    way), and renormalized or undecoded normals are no code's at all."""
+    disc = hr.Discretization("one-sided", "free", 4.0)
+    codes = np.asarray(hr.encode(hr.normals_from_height(smooth_surface(), disc), bits=8, rounding="round"))
+    rounded = np.asarray(hr.decode(codes, rounding="round"))
+    with pytest.raises(ValueError, match=r"not 8-bit codes decoded by the truncate rule.*pass rounding='round'"):
+        hr.reconstruct(rounded, disc, "consistent", bits=8)
+    renormalized = np.asarray(hr.decode(codes, rounding="round", renormalize=True))
+    with pytest.raises(ValueError, match="pass the integer codes themselves"):
+        hr.reconstruct(renormalized, disc, "consistent", bits=8, rounding="round")
+    hr.reconstruct(rounded, disc, bits=8)  # least squares reads no cells: no check
+
+
 @pytest.mark.parametrize(
     ("call", "message"),
     [

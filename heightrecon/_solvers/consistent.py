@@ -103,6 +103,7 @@ class Consistent(AbstractMethod):
     level_snap: float = 0.1
     rtol: float | None = None
     name: ClassVar[str] = "consistent"
+    reads_codes: ClassVar[bool] = True
 
     def __check_init__(self):
         if not (np.isfinite(self.penalty) and self.penalty > 0):

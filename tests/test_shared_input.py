@@ -1,0 +1,61 @@
+"""How maps reach the solve: `reconstruct` reads a NumPy map where it lies when the CPU backend
+can (64-byte aligned memory), else from one aligned copy (NumPy aligns to 16 only); every other
+entry point copies, so that no JAX array the library returns shares memory the caller may write."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import heightrecon as hr
+from heightrecon._validate import HOST_ALIGNMENT, read_in_place, to_device
+
+DISC = hr.Discretization("centred", "wrap", 4.0)
+
+
+def _at(values: np.ndarray, by: int) -> np.ndarray:
+    """A C-contiguous copy of `values` whose data starts `by` bytes past a 64-byte boundary."""
+    raw = np.empty(values.nbytes + 2 * HOST_ALIGNMENT, np.uint8)
+    start = (-raw.ctypes.data) % HOST_ALIGNMENT + by
+    out = raw[start : start + values.nbytes].view(values.dtype).reshape(values.shape)
+    out[...] = values
+    assert out.ctypes.data % HOST_ALIGNMENT == by
+    return out
+
+
+def _map(kind: str) -> np.ndarray:
+    y, x = np.mgrid[0:40, 0:36] / 6.0
+    normals = np.array(hr.normals_from_height(np.sin(x) * np.cos(y), DISC), np.float32)
+    return np.array(hr.encode(normals)) if kind == "codes" else normals
+
+
+@pytest.mark.parametrize("kind", ["codes", "normals"])
+def test_an_aligned_map_is_read_in_place_and_any_other_from_an_aligned_copy(kind):
+    values = _map(kind)
+    aligned = _at(values, 0)
+    assert read_in_place(aligned).unsafe_buffer_pointer() == aligned.ctypes.data
+    for other in (_at(values, 16), _at(values, 16)[:, ::2]):  # NumPy's alignment; a strided view
+        read = read_in_place(other)
+        assert read.unsafe_buffer_pointer() % HOST_ALIGNMENT == 0
+        assert read.unsafe_buffer_pointer() != other.ctypes.data
+        np.testing.assert_array_equal(np.asarray(read), other)
+    expected = np.asarray(hr.reconstruct(aligned, DISC).height)
+    np.testing.assert_array_equal(np.asarray(hr.reconstruct(_at(values, 16), DISC).height), expected)
+
+
+def test_arrays_the_library_keeps_do_not_share_the_caller_s_memory():
+    values = _at(_map("normals"), 0)
+    kept = to_device(values)
+    values[0, 0] = 7.0
+    assert float(kept[0, 0, 0]) != 7.0
+
+
+def test_bad_pixels_of_a_copied_map_are_still_found():
+    normals = _map("normals")
+    normals[5, 7] = np.nan
+    with pytest.raises(ValueError, match="normals contains 3 non-finite value"):  # the pixel's 3 components
+        hr.reconstruct(_at(normals, 16), DISC)
+    mask = np.ones(normals.shape[:2], bool)
+    mask[3:9, 4:11] = False  # the NaN is read by no counting equation
+    height = np.asarray(hr.reconstruct(_at(normals, 16), DISC, mask=mask).height)
+    assert np.isnan(height[5, 7]) and np.isfinite(height[mask]).all()
