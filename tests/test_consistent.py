@@ -263,3 +263,23 @@ def test_bad_settings_are_refused(call, message):
     normals = np.asarray(hr.normals_from_height(smooth_surface((8, 8)), disc))
     with pytest.raises(ValueError, match=message):
         call(normals, disc)
+
+
+def test_a_noisy_map_gets_least_squares():
+    """Noise makes the codes no height's: the loop stops short, re-encoding fewer pixels than least
+    squares, whose heights are then returned (the last iterate was up to 22× least squares' error
+    in the accuracy suite), with `converged` False and the share they re-encode, checked here by
+    re-encoding them."""
+    disc = hr.Discretization("centred", "extrapolate", 4.0)
+    truth = np.asarray(hr.surfaces.bricks((64, 64), rows=4, columns=2))
+    normals = np.asarray(hr.normals_from_height(truth, disc))
+    normals = normals + np.random.default_rng(0).normal(scale=0.03, size=normals.shape)
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    codes = np.asarray(hr.encode(normals, rounding="round"))
+    result = hr.reconstruct(codes, disc, hr.Consistent(max_steps=20), rounding="round")
+    least_squares = hr.reconstruct(codes, disc, rounding="round")
+    assert not bool(result.converged)
+    error = float(hr.rmse_modulo_null_space(result.height, truth, disc))
+    assert error <= 1.01 * float(hr.rmse_modulo_null_space(least_squares.height, truth, disc))
+    again = np.asarray(hr.encode(hr.normals_from_height(result.height, disc), rounding="round"))
+    np.testing.assert_allclose(float(result.reencoded), np.mean(np.all(again == codes, axis=-1)), atol=1e-12)

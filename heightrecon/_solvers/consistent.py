@@ -65,6 +65,13 @@ class Consistent(AbstractMethod):
     `Reconstruction.reencoded` is the share that does, `converged` says it reached `fraction`,
     `iterations` counts the steps and `solver_residual` is ``‖D h − z‖ / ‖z‖``.
 
+    **Noisy maps.** The method is for maps whose only error is their quantization. The codes of a
+    noisy map are no height's, the loop stops at `max_steps` short of `fraction`, and its last
+    iterate re-encodes fewer pixels than least squares does (measured: 0.5–7 % against 2–18 % at
+    8 bits, 0 against 0 at 16 bits, with noise 0.01–0.03 on the normals) while its error grows to
+    3–22 times least squares'. There the result is least squares' heights (their level groups
+    made level), with `converged` False and their own `reencoded`.
+
     **Gradients** are those of least squares (straight-through): the cells are constant between
     code boundaries, so the constrained solution moves with ``g`` only through the pixels that
     its cells leave free, and at a code boundary it jumps. ``jax.grad`` through this method
@@ -257,11 +264,16 @@ class Consistent(AbstractMethod):
         h_ls = least_squares(g_p, g_q, inner)
         zero = jnp.zeros_like(g_p)
         dp, dq, _, _, z_p, z_q = z_step(h_ls, zero, zero)
-        start = (jnp.asarray(0), h_ls, z_p, z_q, zero, zero, *settled(h_ls), relative_residual(dp, dq, z_p, z_q))
+        settled_ls, ls_share = settled(h_ls)
+        start = (jnp.asarray(0), h_ls, z_p, z_q, zero, zero, settled_ls, ls_share, relative_residual(dp, dq, z_p, z_q))
         steps, last, _, _, _, _, h, share, residual = jax.lax.while_loop(unfinished, step, start)
         final, final_share = settled(last)
         better = final_share > share
         h, share = jnp.where(_over_maps(better, h), final, h), jnp.maximum(share, final_share)
+        # Codes that no height gives (a noisy map) leave the loop short of `fraction` with fewer
+        # pixels re-encoding than least squares gives: then least squares is the answer.
+        fell_back = (share < self.fraction) & (share <= ls_share)
+        h, share = jnp.where(_over_maps(fell_back, h), settled_ls, h), jnp.where(fell_back, ls_share, share)
         if mask is not None:
             h, h_ls = jnp.where(mask, h, jnp.nan), jnp.where(mask, h_ls, jnp.nan)
         h = h_ls + jax.lax.stop_gradient(h - h_ls)  # straight-through: least squares' derivative
