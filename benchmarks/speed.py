@@ -467,11 +467,13 @@ def _compile_child(method: str, size: int) -> dict:
 
 def _memory_child(size: int, kind: str) -> dict:
     """The first and a later eager call on a NumPy map (`memory`). The first includes compiling;
-    before the later one the kernel's peak counter is reset (``/proc/self/clear_refs``), so its
-    peak is the solve's own."""
+    before each the kernel's peak counter is reset (``/proc/self/clear_refs``), so that each peak
+    is the call's own, not that of making the map."""
     codes = users_array(make_codes(size, SEED))
     maps = codes if kind == "codes" else users_array(hr.decode(codes))
     del codes
+    jax.block_until_ready(jnp.zeros(3))  # the backend up before the baseline
+    _reset_peak()  # the peak of making the map is not the call's
     before = _resident()
     start = time.perf_counter()
     height = np.asarray(hr.reconstruct(maps, SEED).height)
@@ -479,13 +481,21 @@ def _memory_child(size: int, kind: str) -> dict:
     result = {"peak_rss": _peak_rss(), "first_above": _peak_rss() - before, "seconds": seconds}
     result["finite"] = bool(np.isfinite(height).all())
     del height
-    try:
-        Path("/proc/self/clear_refs").write_text("5")
-    except OSError:
+    if not _reset_peak():
         return {**result, "status": "ok"}
     before = _resident()
     jax.block_until_ready(hr.reconstruct(maps, SEED).height)
     return {**result, "warm_above": _peak_rss() - before, "status": "ok"}
+
+
+def _reset_peak() -> bool:
+    """Reset the kernel's high-water mark of this process (``/proc/self/clear_refs``); False
+    where it cannot be."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        return False
+    return True
 
 
 def devices(plan: Plan, echo) -> list[dict]:

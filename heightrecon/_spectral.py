@@ -162,7 +162,10 @@ class SeparableInverse:
         symbol = y[:, None] + x[None, :]
         positive = symbol > 0
         if self.x_null is not None and self.y_null is not None:
-            positive &= ~(self.y_null[rows][:, None] & self.x_null[cols][None, :])
+            # An outer product of the two axes' masks in the compiled graph: formed in NumPy it
+            # would be a constant the size of the spectrum (33 MB at 8192²) in the program.
+            y_null, x_null = jnp.asarray(self.y_null[rows]), jnp.asarray(self.x_null[cols])
+            positive &= ~(y_null[:, None] & x_null[None, :])
         return jnp.where(positive, 1 / jnp.where(positive, symbol, 1), jnp.asarray(self.null_value, dtype))
 
 
