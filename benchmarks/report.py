@@ -457,7 +457,10 @@ def speed_tables(speed: dict) -> dict[str, str]:
         out = r["size"] ** 2 * 4
         target = targets.get(f"memory-{r.get('input', 'codes')}", math.inf)
         warm = r.get("warm_above")
-        peak = r["first_above"] if warm is None else warm
+
+        def met(above) -> str:
+            return "?" if above is None else ("yes" if above / out <= target and r["finite"] else "no")
+
         body.append(
             [
                 f"{r['size']}²",
@@ -466,17 +469,26 @@ def speed_tables(speed: dict) -> dict[str, str]:
                 "?" if warm is None else f"{warm / out:.2f}",
                 _seconds(r["seconds"]),
                 f"≤ {target:g}",
-                "yes" if peak / out <= target and r["finite"] else "no",
+                f"{met(r['first_above'])} / {met(warm)}",
             ]
         )
     if body:
         tables["speed-memory"] = (
             "Peak resident memory of `reconstruct(map, seed rule)` as users call it (eager, NumPy "
             "8-bit codes or float32 normals, FFT), each in a fresh process, above its resident memory "
-            "just before the call, in output images (H·W float32). The first call includes compiling; "
-            "the later one is the solve's own (the peak counter reset between them).\n\n"
+            "just before the call, in output images (H·W float32), the peak counter reset before each "
+            "call. The first call includes compiling; the later one is the solve's own. NumPy-allocated "
+            "maps are copied once into aligned memory (0.75 outputs for codes, 3 for normals).\n\n"
             + _markdown(
-                ["size", "input", "first call (outputs)", "later call (outputs)", "first call (s)", "target", "met"],
+                [
+                    "size",
+                    "input",
+                    "first call (outputs)",
+                    "later call (outputs)",
+                    "first call (s)",
+                    "target",
+                    "met (first / later)",
+                ],
                 body,
             )
         )
