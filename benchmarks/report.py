@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -457,10 +458,7 @@ def speed_tables(speed: dict) -> dict[str, str]:
         out = r["size"] ** 2 * 4
         target = targets.get(f"memory-{r.get('input', 'codes')}", math.inf)
         warm = r.get("warm_above")
-
-        def met(above) -> str:
-            return "?" if above is None else ("yes" if above / out <= target and r["finite"] else "no")
-
+        met = functools.partial(_memory_met, out=out, target=target, finite=r["finite"])
         body.append(
             [
                 f"{r['size']}²",
@@ -493,6 +491,10 @@ def speed_tables(speed: dict) -> dict[str, str]:
             )
         )
     return tables
+
+
+def _memory_met(above, *, out: int, target: float, finite: bool) -> str:
+    return "?" if above is None else ("yes" if above / out <= target and finite else "no")
 
 
 def speed_figure(speed: dict, path: Path) -> None:
