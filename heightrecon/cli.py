@@ -156,24 +156,23 @@ def _convention_or_auto(text: str):
     return "auto" if text.strip().lower() == "auto" else _convention_arg(text)
 
 
-def _size_arg(text: str) -> int:
-    try:
-        size = int(text)
-    except ValueError:
-        size = 0
-    if size < 3:
-        raise argparse.ArgumentTypeError(f"expected a whole number of pixels, at least 3; got {text!r}")
-    return size
+def _whole_number(what: str, least: int):
+    """An argparse type: a whole number of `what`, at least `least`."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = least - 1
+        if value < least:
+            raise argparse.ArgumentTypeError(f"expected a whole number of {what}, at least {least}; got {text!r}")
+        return value
+
+    return parse
 
 
-def _device_count(text: str) -> int:
-    try:
-        count = int(text)
-    except ValueError:
-        count = 0
-    if count < 1:
-        raise argparse.ArgumentTypeError(f"expected a number of devices, at least 1; got {text!r}")
-    return count
+_size_arg = _whole_number("pixels", 3)
+_device_count = _whole_number("devices", 1)
 
 
 def _format_scale(scale) -> str:
