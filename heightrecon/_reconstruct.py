@@ -30,6 +30,7 @@ from ._validate import (
     check_normals,
     check_normals_shape,
     is_concrete,
+    native,
     read_in_place,
 )
 
@@ -136,6 +137,7 @@ def reconstruct(
             "Discretization('centred', 'wrap', scale=4.0)."
         )
     codes_bits = None
+    normals = native(normals)
     if isinstance(normals, (np.ndarray, jax.Array)) and np.dtype(normals.dtype).kind in "iu":
         codes_bits = storage_bits(normals.dtype, bits)
         if normals.ndim < 3 or normals.shape[-1] != 3:

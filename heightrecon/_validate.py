@@ -33,13 +33,22 @@ def is_concrete(x) -> bool:
 
 
 def as_array(x, name: str) -> np.ndarray | jax.Array:
-    """`x` itself if it is a NumPy or JAX array (a tracer included), else ``numpy.asarray(x)``."""
-    if isinstance(x, (np.ndarray, jax.Array)):
+    """`x` itself if it is a NumPy or JAX array (a tracer included), else ``numpy.asarray(x)``;
+    in the machine's byte order (`native`)."""
+    if isinstance(x, jax.Array):
         return x
     try:
-        return np.asarray(x)
+        return native(np.asarray(x))
     except (TypeError, ValueError) as error:
         raise ValueError(f"{name} must be an array of numbers; got {type(x).__name__}.") from error
+
+
+def native(x):
+    """A NumPy array of the other byte order (big-endian data read from a file) converted to the
+    machine's, which is the only one JAX takes; anything else as it is."""
+    if isinstance(x, np.ndarray) and not x.dtype.isnative:
+        return x.astype(x.dtype.newbyteorder("="))
+    return x
 
 
 def as_float_array(x, name: str) -> jax.Array:

@@ -59,3 +59,21 @@ def test_bad_pixels_of_a_copied_map_are_still_found():
     mask[3:9, 4:11] = False  # the NaN is read by no counting equation
     height = np.asarray(hr.reconstruct(_at(normals, 16), DISC, mask=mask).height)
     assert np.isnan(height[5, 7]) and np.isfinite(height[mask]).all()
+
+
+def test_big_endian_arrays_are_read_as_the_native_ones():
+    """Arrays of the other byte order (big-endian data from a file) give the native arrays'
+    results, where JAX alone refuses them."""
+    normals = _map("normals")
+    for native, swapped in (
+        (normals, normals.astype(">f4")),
+        (np.array(hr.encode(normals)), np.array(hr.encode(normals)).astype(">u1")),
+        (np.array(hr.encode(normals, bits=16)), np.array(hr.encode(normals, bits=16)).astype(">u2")),
+    ):
+        expected = np.asarray(hr.reconstruct(native, DISC).height)
+        np.testing.assert_array_equal(np.asarray(hr.reconstruct(swapped, DISC).height), expected)
+    gx, gy = np.gradient(np.asarray(hr.surfaces.peaks((20, 18))))[::-1]
+    expected = np.asarray(hr.reconstruct_slopes(gx, gy).height)
+    np.testing.assert_array_equal(
+        np.asarray(hr.reconstruct_slopes(gx.astype(">f8"), gy.astype(">f8")).height), expected
+    )
