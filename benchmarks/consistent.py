@@ -22,7 +22,6 @@ multiple of the least-squares call's.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -35,6 +34,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import suite_options  # noqa: E402
 from cases import SURFACES, Unavailable  # noqa: E402
 
 import heightrecon as hr  # noqa: E402
@@ -128,22 +128,18 @@ def table(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--quick", action="store_true", help="96², every surface and storage, two rules (default)")
-    mode.add_argument("--full", action="store_true", help="512², the issue's setting")
+    parser = suite_options.parser(
+        __doc__, "consistent", quick="96², every surface and storage, two rules", full="512², the issue's setting"
+    )
     parser.add_argument("--size", type=int, help="grid side (overrides the mode's)")
     parser.add_argument("--float64", action="store_true", help="compute in float64")
-    parser.add_argument("--out", type=Path, help="results folder (default results/consistent/<mode>)")
     args = parser.parse_args(argv)
     if args.float64:
         jax.config.update("jax_enable_x64", True)
-    name = "full" if args.full else "quick"
     size = args.size or (512 if args.full else 96)
     dtype = np.float64 if args.float64 else np.float32
     storages = tuple(s for s in STORAGE if (s[0] > 8) == bool(args.float64))
-    out = (args.out or HERE / "results" / "consistent" / (name + ("-float64" if args.float64 else ""))).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = suite_options.folder(args, "consistent", suite_options.mode(args) + ("-float64" if args.float64 else ""))
 
     def keep(rows):
         (out / "consistent.json").write_text(

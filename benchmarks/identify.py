@@ -24,7 +24,6 @@ the map of ``-h`` under both signs flipped is the same map) is given to `identif
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import datetime
@@ -45,6 +44,7 @@ sys.path.insert(0, str(HERE))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+import suite_options  # noqa: E402
 from cases import SURFACES, Unavailable  # noqa: E402
 
 import heightrecon as hr  # noqa: E402
@@ -747,16 +747,13 @@ def meta(mode: str) -> dict:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    group = parser.add_mutually_exclusive_group()
-    group.add_argument("--quick", action="store_true", help="small sizes, a balanced fraction (default)")
-    group.add_argument("--full", action="store_true", help="every combination, larger sizes")
-    parser.add_argument("--out", type=Path, help="results folder (default results/identify/<mode>)")
+    parser = suite_options.parser(
+        __doc__, "identify", quick="small sizes, a balanced fraction", full="every combination, larger sizes"
+    )
     args = parser.parse_args(argv)
-    mode = "full" if args.full else "quick"
+    mode = suite_options.mode(args)
     plan = PLANS[mode]
-    out = (args.out or HERE / "results" / "identify" / mode).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = suite_options.folder(args, "identify")
     info = meta(mode)
     started = time.perf_counter()
     seconds = {}

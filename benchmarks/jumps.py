@@ -32,7 +32,6 @@ Steps are the reweighting steps (one CG solve each); time is the best of two war
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -43,6 +42,8 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+
+import suite_options  # noqa: E402
 
 import heightrecon as hr  # noqa: E402
 from heightrecon import surfaces  # noqa: E402
@@ -209,18 +210,12 @@ def timing_table(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--quick", action="store_true", help="128² (default)")
-    mode.add_argument("--full", action="store_true", help="512², and the time at 1024²")
+    parser = suite_options.parser(__doc__, "jumps", quick="128²", full="512², and the time at 1024²")
     parser.add_argument("--size", type=int, help="grid side (overrides the mode's)")
-    parser.add_argument("--out", type=Path, help="results folder (default results/jumps/<mode>)")
     parser.add_argument("--timing-only", action="store_true", help="with --full: rerun the 1024² times only")
     args = parser.parse_args(argv)
-    name = "full" if args.full else "quick"
     size = args.size or (512 if args.full else 128)
-    out = (args.out or HERE / "results" / "jumps" / name).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = suite_options.folder(args, "jumps")
 
     def keep(rows, times=()):
         (out / "jumps.json").write_text(json.dumps({"size": size, "rows": rows, "timing": list(times)}, indent=1))

@@ -33,18 +33,15 @@ best of three eager calls after one that compiles.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
-from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-HERE = Path(__file__).resolve().parent
+import suite_options
 
 PLANS = {
     "quick": {"shapes": [(91, 228), (160, 160)], "noise": [0.0, 0.01, 0.05]},
@@ -194,20 +191,15 @@ def table(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--quick", action="store_true", help="small grids (default)")
-    mode.add_argument("--full", action="store_true", help="larger grids and more noise levels")
+    parser = suite_options.parser(__doc__, "survey", quick="small grids", full="larger grids and more noise levels")
     parser.add_argument("--float64", action="store_true", help="compute in float64 (the survey's precision)")
-    parser.add_argument("--out", type=Path, help="results folder (default results/survey/<mode>)")
     args = parser.parse_args(argv)
-    name = "full" if args.full else "quick"
+    name = suite_options.mode(args)
     jax.config.update("jax_enable_x64", True)  # the surfaces' slopes are taken in float64
     dtype = np.float64 if args.float64 else np.float32
     if not args.float64:
         jax.config.update("jax_enable_x64", False)
-    out = (args.out or HERE / "results" / "survey" / name).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = suite_options.folder(args, "survey")
     print(f"survey suite ({name}, {np.dtype(dtype).name})", flush=True)
     start = time.perf_counter()
     rows = run(PLANS[name], dtype)
