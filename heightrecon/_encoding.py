@@ -131,7 +131,7 @@ def quantization_step(bits: int | None) -> float:
     return 0.0 if bits is None else 2.0 / (2**bits - 1)
 
 
-def check_decoded(normals: jax.Array, bits: int, rounding: str, read: np.ndarray | None = None) -> None:
+def check_decoded(normals: FloatNormalsLike, bits: int, rounding: str, read: np.ndarray | None = None) -> None:
     """`ValueError` unless `normals` are codes decoded by `rounding` at `bits` (`decode`): each one
     re-encodes by that rule to a code that decodes back to it, at the pixels `read`. Normals decoded
     by the other rule sit half a code off their cells' centres, and a method that reads the cells

@@ -179,7 +179,7 @@ def reconstruct(
     solver.check(outline)
     read = _read_set(solver, outline)
     if solver.reads_codes and codes_bits is None and bits is not None and is_concrete(normals):
-        check_decoded(jnp.asarray(normals), bits, rounding, read)
+        check_decoded(normals, bits, rounding, read)
     _check_flag(residual, "residual")
     result, screen = _solve(solver, stored, outline, codes_bits, rounding, residual)
     if is_concrete(screen):
