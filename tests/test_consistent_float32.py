@@ -38,3 +38,19 @@ def test_16_bit_maps_in_float32_are_refused_with_the_fix():
     codes[..., 2] = 65535
     with pytest.raises(ValueError, match="jax_enable_x64"):
         hr.reconstruct(codes, disc, "consistent")
+
+
+def test_a_noisy_8_bit_map_gets_least_squares_in_float32():
+    """As in float64 (`test_consistent.py`): noise makes the codes no height's, and the heights are
+    least squares', within 1 % of its error against the truth."""
+    disc = hr.Discretization("centred", "extrapolate", 4.0)
+    truth = np.asarray(hr.surfaces.bricks((64, 64), rows=4, columns=2), np.float32)
+    normals = np.asarray(hr.normals_from_height(truth, disc))
+    normals = normals + np.random.default_rng(0).normal(scale=0.03, size=normals.shape).astype(np.float32)
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    codes = np.asarray(hr.encode(normals, rounding="round"))
+    result = hr.reconstruct(codes, disc, hr.Consistent(max_steps=20), rounding="round")
+    assert result.height.dtype == np.float32 and not bool(result.converged)
+    least_squares = hr.reconstruct(codes, disc, rounding="round")
+    error = float(hr.rmse_modulo_null_space(result.height, truth, disc))
+    assert error <= 1.01 * float(hr.rmse_modulo_null_space(least_squares.height, truth, disc))

@@ -148,3 +148,20 @@ def test_the_limit_of_a_larger_map_is_a_sample_s_estimate(monkeypatch, texture):
     _, limit = _by_hand(np.asarray(result.height), normals, disc)
     np.testing.assert_allclose(float(result.checkerboard_limit), limit, rtol=0.1)
     assert float(result.checkerboard_limit) != pytest.approx(limit, rel=1e-6)  # a sample, not the whole
+
+
+def test_the_sampled_limit_in_float32_is_the_float64_mean(monkeypatch):
+    """The sampled limit at the default precision, from 8-bit codes: within 5 % of the numpy float64
+    mean over every equation (the sample's standard error here is about 1 %)."""
+    import jax
+
+    monkeypatch.setattr(_solution, "LIMIT_SAMPLE", 2048)
+    rng = np.random.default_rng(8)
+    disc = hr.Discretization("centred", "wrap", 4.0)
+    with jax.enable_x64(False):
+        normals = hr.normals_from_slopes(*rng.normal(size=(2, 96, 80)).astype(np.float32) * 0.3, disc)
+        codes = np.asarray(hr.encode(normals))
+        result = hr.reconstruct(codes, disc)
+        assert result.checkerboard_limit.dtype == np.float32
+    _, limit = _by_hand(np.asarray(result.height, np.float64), np.asarray(hr.decode(codes)), disc)
+    np.testing.assert_allclose(float(result.checkerboard_limit), limit, rtol=0.05)
