@@ -25,10 +25,10 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
-from ._discretization import Discretization, Rounding
+from ._discretization import SMOOTHING, Discretization, Rounding
 from ._encoding import encode_codes
 from ._forward import channel, normals_from_slopes
-from ._gradient import gradient, image_stencils, valid_mask
+from ._gradient import gradient, image_stencils, smoothings, valid_mask
 
 
 class Cells(eqx.Module):
@@ -183,28 +183,45 @@ def couple_copies(p: jax.Array, q: jax.Array, cells: Cells, sign: float, disc: D
     """Slopes in the cells of the pixels whose derivative the forward model copies as well.
 
     On a free boundary, a pixel with no equation along an axis shows its neighbour's derivative
-    (the `fill` row of that axis' table), so the neighbour's slope must lie in both pixels' slabs:
-    it is clipped to their intersection (each slab bent by its own pixel's other slope), where
-    that is not empty, and copied to the pixel that shows it."""
-    st_x, st_y = image_stencils(disc, p.shape[-2:])
-    (x_low, x_high), (y_low, y_high) = cells.slab_x, cells.slab_y
-    for e in np.flatnonzero(~st_x.valid):
-        f = int(st_x.fill[e])
-        bend_f, bend_e = jnp.sqrt(1 + q[..., :, f] ** 2), jnp.sqrt(1 + q[..., :, e] ** 2)
-        low = jnp.maximum(x_low[..., :, f] * bend_f, x_low[..., :, e] * bend_e)
-        high = jnp.minimum(x_high[..., :, f] * bend_f, x_high[..., :, e] * bend_e)
-        source = sign * p[..., :, f]
-        both = sign * jnp.where(low <= high, jnp.clip(source, low, high), source)
-        p = p.at[..., :, f].set(both).at[..., :, e].set(both)
-    for e in np.flatnonzero(~st_y.valid):
-        f = int(st_y.fill[e])
-        bend_f, bend_e = jnp.sqrt(1 + p[..., f, :] ** 2), jnp.sqrt(1 + p[..., e, :] ** 2)
-        low = jnp.maximum(y_low[..., f, :] * bend_f, y_low[..., e, :] * bend_e)
-        high = jnp.minimum(y_high[..., f, :] * bend_f, y_high[..., e, :] * bend_e)
-        source = sign * q[..., f, :]
-        both = sign * jnp.where(low <= high, jnp.clip(source, low, high), source)
-        q = q.at[..., f, :].set(both).at[..., e, :].set(both)
+    (the `fill` row of that axis' table; for a smoothed operator also the `fill` row of the
+    smoothing across it), so the neighbour's slope must lie in both pixels' slabs: it is clipped
+    to their intersection (each slab bent by its own pixel's other slope), where that is not
+    empty, and copied to the pixel that shows it."""
+    for component, axis, shown, source in _copies(disc, (p.shape[-2], p.shape[-1])):
+        slab = cells.slab_x if component == 0 else cells.slab_y
+        value, other = (p, q) if component == 0 else (q, p)
+        bend_source = jnp.sqrt(1 + _line(other, source, axis) ** 2)
+        bend_shown = jnp.sqrt(1 + _line(other, shown, axis) ** 2)
+        low = jnp.maximum(_line(slab[0], source, axis) * bend_source, _line(slab[0], shown, axis) * bend_shown)
+        high = jnp.minimum(_line(slab[1], source, axis) * bend_source, _line(slab[1], shown, axis) * bend_shown)
+        slope = sign * _line(value, source, axis)
+        both = sign * jnp.where(low <= high, jnp.clip(slope, low, high), slope)
+        value = _set_line(_set_line(value, source, axis, both), shown, axis, both)
+        p, q = (value, q) if component == 0 else (p, value)
     return p, q
+
+
+def _copies(disc: Discretization, shape: tuple[int, int]) -> list[tuple[int, int, int, int]]:
+    """``(component, axis, shown, source)`` for each line of a slope (0: ``p``, 1: ``q``) that the
+    forward model copies from another along an image axis (-1: columns, -2: rows)."""
+    if disc.scheme == "spectral":  # wrap-around only: nothing is copied
+        return []
+    st_x, st_y = image_stencils(disc, shape)
+    copies = [(0, -1, int(e), int(st_x.fill[e])) for e in np.flatnonzero(~st_x.valid)]
+    copies += [(1, -2, int(e), int(st_y.fill[e])) for e in np.flatnonzero(~st_y.valid)]
+    if disc.scheme in SMOOTHING:  # the smoothing across the difference copies rows of its own
+        sm_x, sm_y = smoothings(disc, shape)
+        copies += [(0, -2, int(e), int(sm_y.fill[e])) for e in np.flatnonzero(~sm_y.valid)]
+        copies += [(1, -1, int(e), int(sm_x.fill[e])) for e in np.flatnonzero(~sm_x.valid)]
+    return copies
+
+
+def _line(x: jax.Array, index: int, axis: int) -> jax.Array:
+    return x[..., :, index] if axis == -1 else x[..., index, :]
+
+
+def _set_line(x: jax.Array, index: int, axis: int, value: jax.Array) -> jax.Array:
+    return x.at[..., :, index].set(value) if axis == -1 else x.at[..., index, :].set(value)
 
 
 def level_pixels(codes: jax.Array, bits: int, rounding: Rounding) -> jax.Array:

@@ -115,6 +115,11 @@ def test_projection_keeps_slopes_inside_and_moves_outside_ones_into_the_cell():
         ("one-sided", "free", 8, "round"),
         ("one-sided", "wrap", 16, "truncate"),
         ("centred", "extrapolate", 16, "truncate"),
+        # the operators other tools use: the smoothing's own copies on a free boundary, a ghost
+        # rule, and the spectral derivative's global stencil
+        ("sobel", "free", 8, "round"),
+        ("scharr", "extrapolate", 8, "truncate"),
+        ("spectral", "wrap", 8, "round"),
     ],
 )
 def test_heights_re_encode_to_the_codes(scheme, boundary, bits, rounding):
@@ -235,8 +240,10 @@ def test_normals_decoded_by_another_rule_are_refused_with_the_rule_to_pass():
     [
         (lambda n, d: hr.reconstruct(n, d, "consistent"), "needs the map's codes"),
         (
-            lambda n, d: hr.reconstruct(n, hr.Discretization("sobel", "wrap"), "consistent", bits=8),
-            "one-sided or centred",
+            lambda n, d: hr.reconstruct(
+                n, hr.Discretization("sobel", "free"), "consistent", bits=8, mask=np.ones(n.shape[:2], bool)
+            ),
+            "a mask with one-sided or centred differences only",
         ),
         (
             lambda n, d: hr.reconstruct(

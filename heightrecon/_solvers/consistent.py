@@ -95,10 +95,12 @@ class Consistent(AbstractMethod):
     - `margin`: the part of a code step kept clear inside each end of a code's interval, so that
       the result re-encodes in the working precision.
 
-    Needs the map's codes (integer input, or decoded normals with `bits` and `rounding`), one-sided
-    or centred differences, no `boundary_heights`, and float64 for 16-bit maps (float32 cannot
-    resolve their cells near level). Masks, weights and every boundary rule work:
-    the weights weigh ``‖D h − g‖²`` pixel by pixel.
+    Needs the map's codes (integer input, or decoded normals with `bits` and `rounding`), no
+    `boundary_heights`, and float64 for 16-bit maps (float32 cannot resolve their cells near
+    level). Every scheme and boundary rule works, and weights (which weigh ``‖D h − g‖²`` pixel by
+    pixel); masks with one-sided or centred differences. Since it finds a height whose map is the
+    given one, it also tells whether an operator explains a map's bytes at all: `reencoded` 1
+    under two operators means that the map cannot tell them apart.
     """
 
     least_squares: AbstractMethod | None = None
@@ -134,10 +136,10 @@ class Consistent(AbstractMethod):
                 "method 'consistent' needs the map's codes: pass the integer codes (uint8, uint16), or "
                 "the decoded normals with bits= (and rounding=) as they were stored."
             )
-        if problem.disc.scheme not in GRAPH_SCHEMES:
+        if problem.mask is not None and problem.disc.scheme not in GRAPH_SCHEMES:
             raise ValueError(
-                f"method 'consistent' takes one-sided or centred differences, not scheme={problem.disc.scheme!r}; "
-                "use method='auto' for the operators other tools use."
+                f"method 'consistent' takes a mask with one-sided or centred differences only, not with "
+                f"scheme={problem.disc.scheme!r}; drop the mask, or use scheme='centred' or 'one-sided'."
             )
         if problem.boundary_heights is not None:
             raise ValueError("method 'consistent' takes no boundary_heights; use method='auto'.")
@@ -171,9 +173,12 @@ class Consistent(AbstractMethod):
         mask = None if problem.mask is None else problem.mask.array
         cells = code_cells(codes, bits, rounding, dtype, self.margin)
         level = level_pixels(codes, bits, rounding)
+        # Equal heights make a difference of one-sided or centred differences level; a smoothed or
+        # spectral operator's slope reads more samples than two, and is left to the iteration.
+        joins = disc.scheme in GRAPH_SCHEMES
         # Only the truncating rule has a code of level slopes alone: the rounding rule has no
         # groups to join before the snap.
-        groups = flat_groups(level, level, disc, mask) if rounding == "truncate" else None
+        groups = flat_groups(level, level, disc, mask) if rounding == "truncate" and joins else None
         counted = counted_pixels(disc, problem.shape, mask)
         inner = self.inner(problem)
         outline = _inner_outline(problem)
@@ -242,6 +247,8 @@ class Consistent(AbstractMethod):
                 better = share > plain_share
                 return jnp.where(_over_maps(better, h), joined, plain), jnp.maximum(share, plain_share)
 
+            if not joins:
+                return plain, plain_share
             wanted = jnp.any(plain_share < self.fraction) & snap
             return jax.lax.cond(wanted, snapped, lambda _: (plain, plain_share), None)
 
