@@ -1,10 +1,10 @@
 """Identification suite: does `identify` tell how a normal map was made?
 
-    python benchmarks/identify.py --quick            # about two minutes: results/identify/quick/
+    python benchmarks/identify.py --quick            # about eleven minutes: results/identify/quick/
     python benchmarks/identify.py --full             # every combination: results/identify/full/
     python benchmarks/identify.py --quick --out DIR
 
-Four studies, one run (see benchmarks/README.md, "Identification suite"):
+Five studies, one run (see benchmarks/README.md, "Identification suite"):
 
 1. **grid**: normal maps made by every maker (the seed's tool, `numpy.gradient`, and each scheme
    with each boundary rule it has), in the OpenGL and DirectX conventions, truncated or rounded
@@ -14,7 +14,11 @@ Four studies, one run (see benchmarks/README.md, "Identification suite"):
 2. **height**: for a subset, the Pearson correlation with the true heights of the reconstruction
    with (a) the identified settings, (b) the old default (centred, wrap-around, truncating decoder,
    convention known), (c) the true settings and (d) Frankot-Chellappa.
-3. **cost**: `identify` on one large 8-bit map against a jitted `rfft2` + `irfft2` pair of the
+3. **explained**: for each map whose scheme or boundary `identify` got wrong, a height whose map
+   gives back its bytes (`Consistent`, float64) under the maker's operator and under the
+   identified one, and the share of pixels each gives back, counted by re-encoding. Where the
+   identified operator gives back every byte, the map cannot tell the two operators apart.
+4. **cost**: `identify` on one large 8-bit map against a jitted `rfft2` + `irfft2` pair of the
    same size, in the same process.
 
 The scale σ cannot be told from normals and is never scored; the x sign (which no data can tell:
@@ -397,6 +401,60 @@ def heights_study(plan: Plan, normals: Normals, names: list[str], echo=print) ->
 
 
 # --------------------------------------------------------------------------------------------
+# Study 4: the misses, explained?
+
+#: The most steps `Consistent` takes to find a height whose map is a missed map's bytes.
+EXPLAIN_STEPS = 400
+
+
+def _consistent_height(codes, convention: Convention, disc: hr.Discretization, bits: int, rounding: str):
+    """A height whose map under `disc`, stored by `rounding`, is `codes` (float64), or the nearest
+    `Consistent` finds in `EXPLAIN_STEPS`; with the share of pixels whose bytes it gives back,
+    counted here from the forward model and the encoder, not from the method's own report."""
+    with jax.enable_x64(True):
+        decoded = convention.channels_to_axes(np.asarray(hr.decode(jnp.asarray(codes), rounding=rounding), np.float64))
+        method = hr.Consistent(max_steps=EXPLAIN_STEPS, fraction=1.0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            h = hr.reconstruct(jnp.asarray(decoded), disc, method, bits=bits, rounding=rounding).height
+        again = encode(np.asarray(hr.normals_from_height(h, disc)), convention, bits, rounding)
+    return float(np.mean(np.all(again == codes, axis=-1)))
+
+
+def explained_study(rows: list[dict], normals: Normals, names: list[str], echo=print) -> list[dict]:
+    """For each map whose scheme or boundary `identify` got wrong: the share of its pixels whose
+    bytes a height gives back under the maker's operator and under the identified one. Where the
+    identified operator gives back every byte, no measurement of the map can tell the two apart."""
+    out = []
+    for row in rows:
+        if row["right_scheme"] and row["right_boundary"]:
+            continue
+        shape = (row["height"], row["width"])
+        convention = maker_convention(row["maker"], row["convention"])
+        made = normals(shape, row["maker"], row["maker_boundary"], convention)[names.index(row["surface"])]
+        codes = encode(made, convention, row["bits"], row["rounding"])
+        true_disc = maker_disc(row["maker"], row["maker_boundary"], convention)
+        found_disc = convention.discretization(row["found_scheme"], row["found_boundary"], SCALE)
+        true_share = _consistent_height(codes, convention, true_disc, row["bits"], row["rounding"])
+        found_share = _consistent_height(codes, convention, found_disc, row["bits"], row["rounding"])
+        out.append(
+            {
+                **{key: row[key] for key in ("surface", "height", "width", "maker", "maker_boundary", "convention")},
+                **{key: row[key] for key in ("bits", "rounding", "found_scheme", "found_boundary", "conf_scheme")},
+                "reencoded_true": true_share,
+                "reencoded_identified": found_share,
+                "identified_explains_all": int(found_share == 1.0),
+            }
+        )
+        echo(
+            f"  explained {row['maker']}/{row['maker_boundary']} {row['surface']} {shape[0]}x{shape[1]} "
+            f"{row['rounding']}: true {true_share:.4f}, identified {found_share:.4f}",
+            flush=True,
+        )
+    return out
+
+
+# --------------------------------------------------------------------------------------------
 # Study 3: cost
 
 
@@ -666,6 +724,57 @@ def height_table(rows) -> Table:
     return headers, out
 
 
+def _share(x: float) -> str:
+    """A share in per cent, rounded down: only every pixel reads 100%."""
+    return "100%" if x == 1.0 else f"{np.floor(x * 1e4) / 100:.2f}%"
+
+
+def explained_table(rows) -> Table:
+    headers = [
+        "maker/boundary",
+        "surface",
+        "size",
+        "stored",
+        "identified",
+        "scheme confidence",
+        "bytes given back: maker's operator",
+        "identified operator",
+        "every byte under the identified",
+    ]
+    out = [
+        [
+            f"{r['maker']}/{r['maker_boundary']}",
+            r["surface"],
+            f"{r['height']}x{r['width']}",
+            f"{r['bits']}-bit {r['rounding']}",
+            f"{r['found_scheme']}/{r['found_boundary']}",
+            r["conf_scheme"],
+            _share(r["reencoded_true"]),
+            _share(r["reencoded_identified"]),
+            "yes" if r["identified_explains_all"] else "no",
+        ]
+        for r in rows
+    ]
+    return headers, out
+
+
+def explained_summary(grid_rows, explained_rows) -> Table:
+    """Accuracy of all four settings over every map, and over the maps that can be told: those
+    no other operator explains byte for byte (the misses whose identified operator does are not)."""
+    told_apart = [r for r in explained_rows if not r["identified_explains_all"]]
+    undecidable = len(explained_rows) - len(told_apart)
+    right = sum(r["right_all"] for r in grid_rows)
+    headers = [
+        "maps",
+        "right (all four)",
+        "misses",
+        "misses explained byte for byte",
+        "right on the maps that can be told",
+    ]
+    n = len(grid_rows)
+    return headers, [[n, _pct(right, n), n - right, undecidable, _pct(right, n - undecidable)]]
+
+
 def cost_table(rows) -> Table:
     headers = [
         "size",
@@ -792,6 +901,10 @@ def main(argv=None) -> None:
     t = time.perf_counter()
     height_rows = heights_study(plan, normals, names)
     seconds["heights"] = round(time.perf_counter() - t, 1)
+    print("== explained", flush=True)
+    t = time.perf_counter()
+    explained_rows = explained_study(rows, normals, names)
+    seconds["explained"] = round(time.perf_counter() - t, 1)
     print("== cost", flush=True)
     t = time.perf_counter()
     cost_rows = cost_study(plan)
@@ -805,6 +918,8 @@ def main(argv=None) -> None:
         "identify_by_maker": cell_table(rows),
         "identify_confident_wrong": confident_wrong_table(rows),
         "identify_heights": height_table(height_rows),
+        "identify_explained": explained_table(explained_rows),
+        "identify_explained_summary": explained_summary(rows, explained_rows),
         "identify_cost": cost_table(cost_rows),
     }
     titles = {
@@ -815,11 +930,14 @@ def main(argv=None) -> None:
         "identify_by_maker": "Accuracy per maker and boundary rule",
         "identify_confident_wrong": f"Confident (≥ {CONFIDENT}) and wrong: the maps (first 20)",
         "identify_heights": "Height correlation with the truth (Pearson r), 8-bit",
+        "identify_explained": "The misses: bytes a height gives back under each operator (Consistent, float64)",
+        "identify_explained_summary": "Accuracy on the maps that can be told",
         "identify_cost": "Cost: identify against one rfft2+irfft2 pair (float32), same process",
     }
     write_csv(out / "identify.csv", rows)
     write_csv(out / "heights.csv", height_rows)
     write_csv(out / "cost.csv", cost_rows)
+    write_csv(out / "explained.csv", explained_rows)
     document = [f"# identify ({mode}): {len(rows)} maps\n"]
     for name, table in tables.items():
         write_table(out, name, table)
