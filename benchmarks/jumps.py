@@ -171,20 +171,36 @@ def run(size: int, echo=print, keep=None) -> list[dict]:
 
 def timing(size: int, echo=print) -> list[dict]:
     """The robust method's time on the noisy orthographic ledge at `size`, against least squares,
-    with its default steps and with steps solved to 1e-3 (faster; the cut comes out softer)."""
+    with its default steps, with steps solved to 1e-3 (faster; the cut comes out softer), and with
+    a weight floor of 1e-5 (a cut left weaker): each with its MADE (× least squares') and jump
+    error, since at this size the floor decides how much of the jump leaks through the cut."""
     scene = surfaces.ledge((size, size))
-    call, *_ = _orthographic(scene, NOISE["orthographic"], np.random.default_rng(0))
+    call, truth, values, _ = _orthographic(scene, NOISE["orthographic"], np.random.default_rng(0))
+    inside = np.ones(scene.height.shape, bool)
+    plain_result, plain = _timed(call("auto"))
+    plain_made = _made(values(plain_result), truth, inside, scale=False)
     rows = []
-    _, plain = _timed(call("auto"))
     for label, method in (
         ("robust", hr.Robust()),
         ("robust, steps to 1e-3", hr.Robust(step_rtol=1e-3)),
+        ("robust, floor 1e-5", hr.Robust(floor=1e-5)),
     ):
         result, seconds = _timed(call(method), repeats=1)
-        rows.append(
-            {"size": size, "method": label, "seconds": seconds, "ls_seconds": plain, "steps": int(result.iterations)}
+        estimate = values(result)
+        row = {
+            "size": size,
+            "method": label,
+            "seconds": seconds,
+            "ls_seconds": plain,
+            "steps": int(result.iterations),
+            "ratio": _made(estimate, truth, inside, scale=False) / plain_made,
+            "jump_error": _jump_error(estimate, scene),
+        }
+        rows.append(row)
+        echo(
+            f"{size}² {label}: {seconds:.2f} s ({row['steps']} steps), least squares {plain:.3f} s; "
+            f"MADE {row['ratio']:.3f} × LS, jump error {row['jump_error']:.1%}"
         )
-        echo(f"{size}² {label}: {seconds:.2f} s ({int(result.iterations)} steps), least squares {plain:.3f} s")
     return rows
 
 
@@ -203,9 +219,15 @@ def table(rows: list[dict]) -> str:
 
 
 def timing_table(rows: list[dict]) -> str:
-    lines = ["| size | method | steps | time (s) | least squares (s) |", "|---|---|---|---|---|"]
+    lines = [
+        "| size | method | steps | time (s) | least squares (s) | MADE × LS | jump error |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['size']}² | {r['method']} | {r['steps']} | {r['seconds']:.2f} | {r['ls_seconds']:.3f} |")
+        lines.append(
+            f"| {r['size']}² | {r['method']} | {r['steps']} | {r['seconds']:.2f} | {r['ls_seconds']:.3f} "
+            f"| {r['ratio']:.3f} | {r['jump_error']:.1%} |"
+        )
     return "\n".join(lines)
 
 

@@ -94,6 +94,9 @@ class Reweighted(AbstractMethod):
 
     The weight of each sample is kept at least `floor` (a jump is cut to that weight, not
     removed), so that the regions of the grid stay connected and their gauge stays that of CG.
+    What a cut lets through grows with its length: on the benchmark's ledge (a cliff down a third
+    of the grid) the default keeps the jump within 2 % at 512² but loses 22 % of it at 1024², where
+    ``floor=1e-5`` keeps it within 1 % at 2.5 times the cost (the solves converge more slowly).
 
     Needs one-sided differences, under the free (``"free"``) or wrap-around rule: the grid's own
     edges, read by the samples at both ends.
