@@ -457,17 +457,19 @@ def speed_tables(speed: dict) -> dict[str, str]:
             continue
         out = r["size"] ** 2 * 4
         target = targets.get(f"memory-{r.get('input', 'codes')}", math.inf)
-        warm = r.get("warm_above")
+        warm, total, retained = r.get("warm_above"), r.get("warm_total"), r.get("retained")
         met = functools.partial(_memory_met, out=out, target=target, finite=r["finite"])
         body.append(
             [
                 f"{r['size']}²",
                 r.get("input", "normals"),
                 f"{r['first_above'] / out:.2f} ({r['peak_rss'] / 2**30:.2f} GiB peak)",
+                "?" if retained is None else f"{retained / out:.2f}",
                 "?" if warm is None else f"{warm / out:.2f}",
+                "?" if total is None else f"{total / out:.2f}",
                 _seconds(r["seconds"]),
                 f"≤ {target:g}",
-                f"{met(r['first_above'])} / {met(warm)}",
+                f"{met(r['first_above'])} / {met(total)}",
             ]
         )
     if body:
@@ -475,14 +477,19 @@ def speed_tables(speed: dict) -> dict[str, str]:
             "Peak resident memory of `reconstruct(map, seed rule)` as users call it (eager, NumPy "
             "8-bit codes or float32 normals, FFT), each in a fresh process, above its resident memory "
             "just before the call, in output images (H·W float32), the peak counter reset before each "
-            "call. The first call includes compiling; the later one is the solve's own. NumPy-allocated "
-            "maps are copied once into aligned memory (0.75 outputs for codes, 3 for normals).\n\n"
+            "call. The first call includes compiling. The runtime keeps the pages of the buffers it "
+            "frees, and a later call reuses those the first left resident: its own peak counts only "
+            "the pages beyond them, so it is also given in all, above the state before the first call, "
+            "and the targets are read on that. NumPy-allocated maps are copied once into aligned memory "
+            "(0.75 outputs for codes, 3 for normals).\n\n"
             + _markdown(
                 [
                     "size",
                     "input",
                     "first call (outputs)",
-                    "later call (outputs)",
+                    "left resident",
+                    "later call, beyond that",
+                    "later call, in all",
                     "first call (s)",
                     "target",
                     "met (first / later)",

@@ -443,10 +443,12 @@ def memory(plan: Plan, echo) -> list[dict]:
             if "first_above" in result:
                 out = size * size * 4
                 warm = result.get("warm_above")
+                total = result.get("warm_total")
                 echo(
                     f"  memory {kind:<7} {size:>5}²  first call {result['first_above'] / out:.2f} outputs "
-                    f"({result['peak_rss'] / 2**30:.2f} GiB peak), later call "
-                    + ("?" if warm is None else f"{warm / out:.2f} outputs")
+                    f"({result['peak_rss'] / 2**30:.2f} GiB peak), {result['retained'] / out:.2f} left resident; "
+                    "later call "
+                    + ("?" if warm is None or total is None else f"{warm / out:.2f} more, {total / out:.2f} in all")
                     + f", {result['seconds']:.2f} s"
                 )
             else:
@@ -481,11 +483,16 @@ def _memory_child(size: int, kind: str) -> dict:
     result = {"peak_rss": _peak_rss(), "first_above": _peak_rss() - before, "seconds": seconds}
     result["finite"] = bool(np.isfinite(height).all())
     del height
+    # What the first call leaves resident once its result is gone: the runtime keeps the pages
+    # of the buffers it freed, and a later call reuses them, so its own peak counts only pages
+    # beyond those; both peaks are also reported above the state before the first call.
+    result["retained"] = _resident() - before
     if not _reset_peak():
         return {**result, "status": "ok"}
-    before = _resident()
+    warm_before = _resident()
     jax.block_until_ready(hr.reconstruct(maps, SEED).height)
-    return {**result, "warm_above": _peak_rss() - before, "status": "ok"}
+    warm = _peak_rss() - warm_before
+    return {**result, "warm_above": warm, "warm_total": warm_before - before + warm, "status": "ok"}
 
 
 def _reset_peak() -> bool:

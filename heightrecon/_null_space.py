@@ -68,9 +68,16 @@ def separable_labels(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None
         return None
     width_count = int(labels[0].max() - labels[0].min()) + 1
     columns, rows = labels[0] % width_count, labels[:, 0] // width_count
-    if not np.array_equal(labels, rows[:, None] * width_count + columns[None, :]):
-        return None
+    # Checked a band of rows at a time: the labels of a large map are not copied whole.
+    for start in range(0, labels.shape[0], _BAND):
+        band = slice(start, start + _BAND)
+        if not np.array_equal(labels[band], rows[band, None] * width_count + columns[None, :]):
+            return None
     return rows, columns
+
+
+#: Rows per band of `separable_labels`' check.
+_BAND = 256
 
 
 def _period(labels: np.ndarray) -> int | None:
@@ -140,7 +147,13 @@ def component_means(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     ``0 … count-1``, or -1 for a pixel in none, which gets 0. `h` may have leading batch axes."""
     if count == 1 and (labels == 0).all():
         return jnp.broadcast_to(jnp.mean(h, axis=(-2, -1), keepdims=True), h.shape)
-    sizes = np.maximum(np.bincount(labels[labels >= 0], minlength=count), 1)
+    separable = separable_labels(labels)
+    if separable is not None:  # each component is a product of the axes' components
+        rows, columns = separable
+        sizes = np.outer(np.bincount(rows), np.bincount(columns)).reshape(-1)
+    else:
+        sizes = np.bincount(labels[labels >= 0], minlength=count)
+    sizes = np.maximum(sizes, 1)
     means = component_sums(h, labels, count) / jnp.asarray(sizes, h.dtype)
     return spread_components(means, labels, count)
 
@@ -175,10 +188,25 @@ def graph_null_space(disc: Discretization, shape: tuple[int, int]) -> NullSpace:
     if disc.y_up:
         lab_y = lab_y[::-1]
         roots_y = [height - 1 - r for r in roots_y]
-    labels = lab_y[:, None] * n_x + lab_x[None, :]
-    labels.setflags(write=False)
     roots = tuple((ry, rx) for ry in roots_y for rx in roots_x)
+    # Held for the process (cached): one byte a pixel where the count allows, not eight.
+    dtype = _label_dtype(len(roots))
+    labels = lab_y.astype(dtype)[:, None] * dtype(n_x) + lab_x.astype(dtype)[None, :]
+    labels.setflags(write=False)
     return NullSpace(labels, roots)
+
+
+def _label_dtype(count: int) -> type[np.signedinteger]:
+    """The smallest signed integer type for labels ``-1 … count-1``."""
+    for dtype in (np.int8, np.int16, np.int32):
+        if count <= np.iinfo(dtype).max:
+            return dtype
+    return np.int64
+
+
+def single_component(shape: tuple[int, int]) -> np.ndarray:
+    """Label 0 on every pixel: a read-only broadcast of one byte, not an image of labels."""
+    return np.broadcast_to(np.int8(0), shape)
 
 
 def objective_components(disc: Discretization, shape, mask: np.ndarray | None, weight: float):
@@ -209,9 +237,7 @@ def _objective_components(disc: Discretization, shape, packed_mask: bytes | None
         # gradient's whole null space, which has no labels (see `ProductNullSpace`).
         if weight == 0:
             raise ValueError(f"the null space of scheme={disc.scheme!r} is not a set of components.")
-        one = np.zeros(shape, int)
-        one.setflags(write=False)
-        return one, 1
+        return single_component(shape), 1
     if mask is None and (weight == 0 or disc.periodic):
         # Under wrap-around the regularizer is circulant: it maps the complement of the
         # gradient's null space to itself, so the exact solution has no component in that null
@@ -219,9 +245,7 @@ def _objective_components(disc: Discretization, shape, packed_mask: bytes | None
         ns = graph_null_space(disc, shape)
         return np.asarray(ns.labels), ns.dimension
     if mask is None:
-        one = np.zeros(shape, int)
-        one.setflags(write=False)
-        return one, 1
+        return single_component(shape), 1
     m = np.asarray(mask, bool)
     index = np.arange(height * width).reshape(shape)
     st_x, st_y = axis_stencils(disc, shape)

@@ -15,7 +15,7 @@ from ._arrays import ColumnResiduals, Constants, Count, Flag, Height, RowResidua
 from ._discretization import GRAPH_SCHEMES
 from ._forward import slopes_of_normals
 from ._gradient import apply_1d, gradient, image_stencils, valid_mask
-from ._null_space import component_sums, objective_components, product_null_space
+from ._null_space import component_sums, objective_components, product_null_space, single_component
 from ._problem import Problem
 
 
@@ -118,7 +118,7 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
     null_labels, null_count = objective_components(disc, shape, mask, 0.0)
     region_labels, region_count = objective_components(disc, shape, mask, 1.0)
     if mask is None:  # one region, whatever the gauge of an unmasked wrap-around rule takes
-        region_labels, region_count = np.zeros(shape, int), 1
+        region_labels, region_count = single_component(shape), 1
     if null_count == region_count:
         zero = jnp.zeros(h.shape[:-2], h.dtype)
         return zero, zero

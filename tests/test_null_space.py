@@ -137,3 +137,16 @@ def test_component_sums_are_the_sums_by_label(scheme, boundary, y_axis, shape):
     sums = np.asarray(component_sums(jnp.asarray(h), labels, count))
     expected = [np.bincount(labels.ravel(), weights=m.ravel(), minlength=count) for m in h]
     np.testing.assert_allclose(sums, expected, rtol=1e-12)
+
+
+def test_labels_held_for_the_process_are_small():
+    """The labels cached for a discretization and shape live as long as the process: the graph's
+    in one byte a pixel, a single component as a broadcast of one byte (no image of labels)."""
+    from heightrecon._null_space import graph_null_space, objective_components
+
+    shape = (64, 48)
+    labels = graph_null_space(hr.Discretization("centred", "wrap"), shape).labels
+    assert labels.dtype == np.int8 and labels.nbytes == shape[0] * shape[1]
+    assert sorted(np.unique(labels)) == [0, 1, 2, 3]
+    single, count = objective_components(hr.Discretization("one-sided", "free"), shape, None, 1.0)
+    assert count == 1 and single.shape == shape and single.strides == (0, 0) and not single.any()
