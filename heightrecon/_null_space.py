@@ -32,18 +32,40 @@ class NullSpace:
     """The free constants of a discretization on a shape: the null space of its gradient.
 
     The gradient is the weighted incidence matrix of a graph on the pixels (see `_stencil`), so its
-    null space is spanned by the indicators of the graph's connected components: `labels` gives
-    each pixel's component, `root_pixels` the ``(row, column)`` where the telescoping inverse
-    takes each component's constant. For wrap-around centred differences on an even grid these
-    are the seed's ``h00, h10, h01, h11`` (Section 3.2).
+    null space is spanned by the indicators of the graph's connected components. The graph is the
+    product of a row's and a column's, so a component is a pair of 1-D ones: `row_labels` ``(H,)``
+    and `column_labels` ``(W,)`` name them, `labels` ``(H, W)`` (made when first read) each
+    pixel's, ``row · n + column``. `root_pixels` are the ``(row, column)`` where the telescoping
+    inverse takes each component's constant. For wrap-around centred differences on an even grid
+    these are the seed's ``h00, h10, h01, h11`` (Section 3.2).
     """
 
-    labels: np.ndarray
+    row_labels: np.ndarray
+    column_labels: np.ndarray
     root_pixels: tuple[tuple[int, int], ...]
 
     @property
     def dimension(self) -> int:
         return len(self.root_pixels)
+
+    @functools.cached_property
+    def labels(self) -> np.ndarray:
+        # One byte a pixel where the count allows: the null space is cached for the process.
+        dtype = _label_dtype(self.dimension)
+        columns = dtype(int(self.column_labels.max()) + 1)
+        labels = self.row_labels.astype(dtype)[:, None] * columns + self.column_labels.astype(dtype)[None, :]
+        labels.setflags(write=False)
+        return labels
+
+    def sizes(self) -> np.ndarray:
+        """The number of pixels of each component, ``(dimension,)``."""
+        return np.outer(np.bincount(self.row_labels), np.bincount(self.column_labels)).reshape(-1)
+
+    def sums(self, h: jax.Array) -> jax.Array:
+        """``Uᵀ h``, `component_sums` from the two factors (no image of labels is made)."""
+        if self.dimension == 1:
+            return jnp.sum(h, axis=(-2, -1))[..., None]
+        return _separable_sums(h, (self.row_labels, self.column_labels), self.dimension)
 
     def basis(self, dtype=np.float64) -> np.ndarray:
         """An orthonormal basis, shape ``(dimension, H, W)``."""
@@ -103,27 +125,30 @@ def component_sums(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     pixels = (-2, -1)
     separable = separable_labels(labels) if count > 1 else None
     if separable is not None:
-        a, b = (_period(axis) for axis in separable)
-        if a is not None and b is not None:  # periodic labels (the centred parity classes)
-            # Rows first: a reduction over a leading axis of whole rows vectorizes, where one
-            # over the interleaved (H/a, a, W/b, b) blocks runs four times slower. The sums come
-            # by phase (i mod a, j mod b) and are put in label order.
-            batch, (height, width) = h.shape[:-2], h.shape[-2:]
-            rows = jnp.sum(h.reshape((*batch, height // a, a, width)), axis=-3)
-            phases = jnp.sum(rows.reshape((*batch, a, width // b, b)), axis=-2)
-            row_order, column_order = (
-                np.argsort(axis[:period]) for axis, period in zip(separable, (a, b), strict=True)
-            )
-            return phases[..., row_order, :][..., column_order].reshape((*batch, count))
-        rows, columns = (_one_hot(axis, h.dtype) for axis in separable)
-        sums = jnp.einsum("...hw,wb,ha->...ab", h, columns, rows)
-        return sums.reshape((*h.shape[:-2], count))
+        return _separable_sums(h, separable, count)
     if count <= FEW_COMPONENTS:
         return jnp.stack([jnp.sum(jnp.where(labels == c, h, 0), axis=pixels) for c in range(count)], axis=-1)
     # Pixels in no component are summed into an extra segment, which is dropped.
     ids = np.where(labels >= 0, labels, count).reshape(-1)
     flat = jnp.moveaxis(h.reshape((*h.shape[:-2], -1)), -1, 0)
     return jnp.moveaxis(jax.ops.segment_sum(flat, ids, count + 1)[:count], 0, -1)
+
+
+def _separable_sums(h: jax.Array, separable: tuple[np.ndarray, np.ndarray], count: int) -> jax.Array:
+    """`component_sums` of labels ``rows[:, None] · n + columns``, given as ``(rows, columns)``."""
+    a, b = (_period(axis) for axis in separable)
+    if a is not None and b is not None:  # periodic labels (the centred parity classes)
+        # Rows first: a reduction over a leading axis of whole rows vectorizes, where one
+        # over the interleaved (H/a, a, W/b, b) blocks runs four times slower. The sums come
+        # by phase (i mod a, j mod b) and are put in label order.
+        batch, (height, width) = h.shape[:-2], h.shape[-2:]
+        rows = jnp.sum(h.reshape((*batch, height // a, a, width)), axis=-3)
+        phases = jnp.sum(rows.reshape((*batch, a, width // b, b)), axis=-2)
+        row_order, column_order = (np.argsort(axis[:period]) for axis, period in zip(separable, (a, b), strict=True))
+        return phases[..., row_order, :][..., column_order].reshape((*batch, count))
+    rows, columns = (_one_hot(axis, h.dtype) for axis in separable)
+    sums = jnp.einsum("...hw,wb,ha->...ab", h, columns, rows)
+    return sums.reshape((*h.shape[:-2], count))
 
 
 def spread_components(values: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
@@ -189,11 +214,7 @@ def graph_null_space(disc: Discretization, shape: tuple[int, int]) -> NullSpace:
         lab_y = lab_y[::-1]
         roots_y = [height - 1 - r for r in roots_y]
     roots = tuple((ry, rx) for ry in roots_y for rx in roots_x)
-    # Held for the process (cached): one byte a pixel where the count allows, not eight.
-    dtype = _label_dtype(len(roots))
-    labels = lab_y.astype(dtype)[:, None] * dtype(n_x) + lab_x.astype(dtype)[None, :]
-    labels.setflags(write=False)
-    return NullSpace(labels, roots)
+    return NullSpace(lab_y, lab_x, roots)
 
 
 def _label_dtype(count: int) -> type[np.signedinteger]:

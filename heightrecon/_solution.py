@@ -15,7 +15,7 @@ from ._arrays import ColumnResiduals, Constants, Count, Flag, Height, RowResidua
 from ._discretization import GRAPH_SCHEMES
 from ._forward import slopes_of_normals
 from ._gradient import apply_1d, gradient, image_stencils, valid_mask
-from ._null_space import component_sums, objective_components, product_null_space, single_component
+from ._null_space import component_sums, graph_null_space, objective_components, product_null_space
 from ._problem import Problem
 
 
@@ -115,27 +115,30 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
     mask = None if problem.mask is None else problem.mask.array
     if disc.scheme not in GRAPH_SCHEMES:
         return _product_offsets(h, problem)
-    null_labels, null_count = objective_components(disc, shape, mask, 0.0)
-    region_labels, region_count = objective_components(disc, shape, mask, 1.0)
     if mask is None:  # one region, whatever the gauge of an unmasked wrap-around rule takes
-        region_labels, region_count = single_component(shape), 1
-    if null_count == region_count:
-        zero = jnp.zeros(h.shape[:-2], h.dtype)
-        return zero, zero
-    sizes, region_of, region_sizes = _component_regions(mask, null_labels, null_count, region_labels, region_count)
-    sums = component_sums(h, null_labels, null_count)
+        ns = graph_null_space(disc, shape)  # sums from its two factors: no image of labels
+        if ns.dimension == 1:
+            zero = jnp.zeros(h.shape[:-2], h.dtype)
+            return zero, zero
+        sizes, sums = ns.sizes(), ns.sums(h)
+        region_of, region_sizes, region_count = np.zeros(ns.dimension, int), np.asarray([sizes.sum()], np.float64), 1
+    else:
+        null_labels, null_count = objective_components(disc, shape, mask, 0.0)
+        region_labels, region_count = objective_components(disc, shape, mask, 1.0)
+        if null_count == region_count:
+            zero = jnp.zeros(h.shape[:-2], h.dtype)
+            return zero, zero
+        sizes, region_of, region_sizes = _component_regions(null_labels, null_count, region_labels, region_count)
+        sums = component_sums(h, null_labels, null_count)
     region_sums = jnp.zeros((*h.shape[:-2], region_count), h.dtype).at[..., region_of].add(sums)
     offsets = sums / sizes - (region_sums / region_sizes)[..., region_of]
     energy = jnp.sum(jnp.asarray(sizes, h.dtype) * offsets**2, axis=-1) / int(sizes.sum())
     return jnp.sqrt(energy), _slope_steps(problem, mask).astype(h.dtype)
 
 
-def _component_regions(mask, null_labels: np.ndarray, null_count: int, region_labels: np.ndarray, region_count: int):
-    """The size of each null-space component, the region it lies in and each region's size. Without
-    a mask every pixel is in a component and there is one region: one count over the labels."""
-    if mask is None:
-        sizes = np.bincount(null_labels.ravel(), minlength=null_count)
-        return sizes, np.zeros(null_count, int), np.asarray([sizes.sum()], np.float64)
+def _component_regions(null_labels: np.ndarray, null_count: int, region_labels: np.ndarray, region_count: int):
+    """The size of each null-space component of a masked grid, the region it lies in and each
+    region's size."""
     counted = null_labels >= 0
     sizes = np.bincount(null_labels[counted], minlength=null_count)
     # Each null-space component lies in one region: any of its pixels names it.
