@@ -120,7 +120,10 @@ def test_gradients_match_finite_differences(x64):
 
     gradient = jax.grad(loss)(jnp.asarray(scene.gx))
     direction = np.random.default_rng(2).standard_normal((9, 9))
-    eps = 1e-6
+    # The step balances the central difference's two errors: its truncation, measured 2e-7 at
+    # 1e-4 (so 2e-9 here), and the loop's stopping, which moves the loss by ~1e-12 between the two
+    # points (2e-6 at a step of 1e-6 under the suite's compiler flags, at most 2e-7 here).
+    eps = 1e-5
     numeric = (loss(scene.gx + eps * direction) - loss(scene.gx - eps * direction)) / (2 * eps)
     assert abs(float(jnp.sum(gradient * direction)) - float(numeric)) < 1e-6 * max(1.0, abs(float(numeric)))
 
