@@ -173,10 +173,10 @@ def component_means(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     if count == 1 and (labels == 0).all():
         return jnp.broadcast_to(jnp.mean(h, axis=(-2, -1), keepdims=True), h.shape)
     separable = separable_labels(labels)
-    if separable is not None:  # each component is a product of the axes' components
-        rows, columns = separable
-        sizes = np.outer(np.bincount(rows), np.bincount(columns)).reshape(-1)
-    else:
+    # Each component a product of the axes' components: its size from theirs, without a copy of
+    # the labels (every label present, as in a null space; otherwise counted pixel by pixel).
+    sizes = None if separable is None else np.outer(*(np.bincount(axis) for axis in separable)).reshape(-1)
+    if sizes is None or sizes.size != count:
         sizes = np.bincount(labels[labels >= 0], minlength=count)
     sizes = np.maximum(sizes, 1)
     means = component_sums(h, labels, count) / jnp.asarray(sizes, h.dtype)

@@ -150,3 +150,19 @@ def test_labels_held_for_the_process_are_small():
     assert sorted(np.unique(labels)) == [0, 1, 2, 3]
     single, count = objective_components(hr.Discretization("one-sided", "free"), shape, None, 1.0)
     assert count == 1 and single.shape == shape and single.strides == (0, 0) and not single.any()
+
+
+@pytest.mark.parametrize(
+    ("scheme", "boundary", "y_axis", "shape"),
+    [("centred", "wrap", "up", (6, 8)), ("centred", "free", "down", (7, 5)), ("one-sided", "wrap", "down", (4, 6))],
+)
+def test_sums_and_sizes_from_the_factors_match_the_labels(scheme, boundary, y_axis, shape):
+    """`NullSpace.sums` and `sizes`, read from the two 1-D factors, against NumPy over the image of
+    labels (float64)."""
+    from heightrecon._null_space import graph_null_space
+
+    ns = graph_null_space(hr.Discretization(scheme, boundary, y_axis=y_axis), shape)
+    h = np.random.default_rng(0).standard_normal((2, *shape))
+    expected = np.stack([[h[k][ns.labels == c].sum() for c in range(ns.dimension)] for k in range(2)])
+    np.testing.assert_allclose(np.asarray(ns.sums(jnp.asarray(h))), expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(ns.sizes(), np.bincount(ns.labels.ravel(), minlength=ns.dimension))
