@@ -171,9 +171,10 @@ def run(size: int, echo=print, keep=None) -> list[dict]:
 
 def timing(size: int, echo=print) -> list[dict]:
     """The robust method's time on the noisy orthographic ledge at `size`, against least squares,
-    with its default steps, with steps solved to 1e-3 (faster; the cut comes out softer), and with
-    a weight floor of 1e-5 (a cut left weaker): each with its MADE (× least squares') and jump
-    error, since at this size the floor decides how much of the jump leaks through the cut."""
+    with its defaults (the weight floor scaled to the grid: 5e-5 at 1024²), with steps solved to
+    1e-3 (faster; the cut comes out softer), and with the floor of a 512² grid, 1e-4: each with
+    its MADE (× least squares') and jump error, since the floor decides how much of the jump
+    leaks through the cut."""
     scene = surfaces.ledge((size, size))
     call, truth, values, _ = _orthographic(scene, NOISE["orthographic"], np.random.default_rng(0))
     inside = np.ones(scene.height.shape, bool)
@@ -183,7 +184,7 @@ def timing(size: int, echo=print) -> list[dict]:
     for label, method in (
         ("robust", hr.Robust()),
         ("robust, steps to 1e-3", hr.Robust(step_rtol=1e-3)),
-        ("robust, floor 1e-5", hr.Robust(floor=1e-5)),
+        ("robust, floor 1e-4", hr.Robust(floor=1e-4)),
     ):
         result, seconds = _timed(call(method), repeats=1)
         estimate = values(result)

@@ -153,6 +153,8 @@ def test_bad_settings_and_problems_are_refused():
         hr.Bilateral(max_steps=0)
     with pytest.raises(ValueError, match="early_step_rtol must lie in"):
         hr.Robust(early_step_rtol=2.0)
+    with pytest.raises(ValueError, match=r"floor must lie in \(0, 1\] or be None"):
+        hr.Robust(floor=0.0)
     with pytest.raises(ValueError, match="scheme='one-sided' with boundary='free'"):
         hr.reconstruct_slopes(scene.gx, scene.gy, scheme="centred", method="robust")
     with pytest.raises(ValueError, match="scheme='one-sided' with boundary='free'"):
@@ -161,6 +163,15 @@ def test_bad_settings_and_problems_are_refused():
         hr.reconstruct_slopes(scene.gx, scene.gy, method="robust", boundary_heights=0.0)
     with pytest.raises(ValueError, match="takes no free_constants"):
         hr.reconstruct_slopes(scene.gx, scene.gy, method="robust", free_constants=[0.0])
+
+
+def test_the_default_floor_falls_as_the_grid_grows():
+    """A cut's leak grows with its length times the floor: by default the floor is 1e-4 up to
+    512 pixels a side and shrinks as 1/n beyond (n the longer side); a floor given is kept."""
+    assert hr.Robust().weight_floor((14, 13)) == 1e-4
+    assert hr.Robust().weight_floor((512, 300)) == 1e-4
+    assert hr.Bilateral().weight_floor((700, 1024)) == pytest.approx(5e-5)
+    assert hr.Robust(floor=1e-3).weight_floor((2048, 2048)) == 1e-3
 
 
 def test_float32_slopes_stay_float32_with_float64_enabled(x64):

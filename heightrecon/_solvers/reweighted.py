@@ -60,6 +60,11 @@ class _Sides:
         return jnp.take(x, index, axis=self.axis)
 
 
+#: The weight floor of `Reweighted` on grids of up to `FLOOR_SIDE` pixels a side.
+FLOOR = 1e-4
+FLOOR_SIDE = 512
+
+
 class Reweighted(AbstractMethod):
     """Least squares whose equations are reweighted from the current heights until they stop
     changing: the common loop of `Bilateral` and `Robust`.
@@ -94,9 +99,11 @@ class Reweighted(AbstractMethod):
 
     The weight of each sample is kept at least `floor` (a jump is cut to that weight, not
     removed), so that the regions of the grid stay connected and their gauge stays that of CG.
-    What a cut lets through grows with its length: on the benchmark's ledge (a cliff down a third
-    of the grid) the default keeps the jump within 2 % at 512² but loses 22 % of it at 1024², where
-    ``floor=1e-5`` keeps it within 1 % at 2.5 times the cost (the solves converge more slowly).
+    What a cut lets through grows with its length times that weight, so by default the floor falls
+    as the grid grows (`weight_floor`): 1e-4 up to 512 pixels a side, ``1e-4 · 512 / n`` beyond.
+    Measured on the benchmark's ledge (a cliff down a third of the grid) at 1024², a floor of 1e-4
+    loses 22 % of the jump and 5e-5 keeps it within 1.5 %, at 1.5 times the time (the solves
+    converge more slowly as the weights spread).
 
     Needs one-sided differences, under the free (``"free"``) or wrap-around rule: the grid's own
     edges, read by the samples at both ends.
@@ -107,7 +114,7 @@ class Reweighted(AbstractMethod):
     rtol: float = 1e-3
     step_rtol: float = 1e-4
     early_step_rtol: float | None = 1e-3
-    floor: float = 1e-4
+    floor: float | None = None
     reads_both_samples: ClassVar[bool] = True
 
     def __check_init__(self):
@@ -121,8 +128,16 @@ class Reweighted(AbstractMethod):
             raise ValueError(f"step_rtol must lie in (0, 1); got {self.step_rtol!r}.")
         if self.early_step_rtol is not None and not 0 < self.early_step_rtol < 1:
             raise ValueError(f"early_step_rtol must lie in (0, 1) or be None; got {self.early_step_rtol!r}.")
-        if not 0 < self.floor <= 1:
-            raise ValueError(f"floor must lie in (0, 1]; got {self.floor!r}.")
+        if self.floor is not None and not 0 < self.floor <= 1:
+            raise ValueError(f"floor must lie in (0, 1] or be None; got {self.floor!r}.")
+
+    def weight_floor(self, shape: tuple[int, int]) -> float:
+        """`floor`, or by default `FLOOR` on grids of up to `FLOOR_SIDE` pixels a side and
+        ``FLOOR · FLOOR_SIDE / n`` on larger ones, ``n`` the longer side: the most a cut can
+        grow with the grid, so that what it lets through does not."""
+        if self.floor is not None:
+            return self.floor
+        return FLOOR * min(1.0, FLOOR_SIDE / max(shape))
 
     @abc.abstractmethod
     def sample_weights(self, ahead: jax.Array, behind: jax.Array, sample: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -171,6 +186,7 @@ class Reweighted(AbstractMethod):
             for side, counts in zip(sides, valid, strict=True)
         ]
         final = dataclasses.replace(self.least_squares, outside=0.0)
+        floor = self.weight_floor(shape)
 
         def step_method(tolerance: float) -> CG:
             return dataclasses.replace(final, rtol=max(tolerance, final._rtol(problem, regularized=False)))
@@ -181,8 +197,8 @@ class Reweighted(AbstractMethod):
             data, equation_weights = [], []
             for side, counts, sample, (w_ahead, w_behind) in zip(sides, valid, samples, weights, strict=True):
                 # The weights of the samples at minus (its side ahead) and at plus (behind).
-                at_minus = jnp.maximum(side.take(w_ahead, side.minus), self.floor)
-                at_plus = jnp.maximum(side.take(w_behind, side.plus), self.floor)
+                at_minus = jnp.maximum(side.take(w_ahead, side.minus), floor)
+                at_plus = jnp.maximum(side.take(w_behind, side.plus), floor)
                 a = at_minus + at_plus
                 datum = (at_minus * side.take(sample, side.minus) + at_plus * side.take(sample, side.plus)) / a
                 data.append(jnp.where(counts, datum, 0))
