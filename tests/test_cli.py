@@ -617,7 +617,10 @@ def test_two_processes_writing_one_output(tmp_path):
         "--scale",
         "4",
     ]
-    processes = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    env = {**os.environ, "XLA_FLAGS": FAST_COMPILE_FLAGS}  # the test is of the race, not the compile
+    processes = [
+        subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)
+    ]
     outputs = [p.communicate(timeout=300) for p in processes]
     results = sorted((p.returncode, *output) for p, output in zip(processes, outputs, strict=True))
     (won, out, _), (lost, _, err) = results
