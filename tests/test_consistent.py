@@ -115,10 +115,9 @@ def test_projection_keeps_slopes_inside_and_moves_outside_ones_into_the_cell():
         ("one-sided", "free", 8, "round"),
         ("one-sided", "wrap", 16, "truncate"),
         ("centred", "extrapolate", 16, "truncate"),
-        # the operators other tools use: the smoothing's own copies on a free boundary, and the
-        # spectral derivative's global stencil
+        # an operator other tools use: the smoothing's own copies on a free boundary (the float32
+        # suite adds the spectral derivative's global stencil)
         ("sobel", "free", 8, "round"),
-        ("spectral", "wrap", 8, "round"),
     ],
 )
 def test_heights_re_encode_to_the_codes(scheme, boundary, bits, rounding):

@@ -8,7 +8,9 @@ import pytest
 import heightrecon as hr
 
 
-@pytest.mark.parametrize(("scheme", "boundary"), [("centred", "wrap"), ("one-sided", "extrapolate")])
+@pytest.mark.parametrize(
+    ("scheme", "boundary"), [("centred", "wrap"), ("one-sided", "extrapolate"), ("sobel", "free"), ("spectral", "wrap")]
+)
 def test_an_8_bit_map_re_encodes_in_float32(scheme, boundary):
     y, x = np.mgrid[0:40, 0:48] / 8.0
     truth = (0.5 * np.sin(x + 0.4) * np.cos(1.3 * y)).astype(np.float32)
