@@ -407,10 +407,10 @@ def heights_study(plan: Plan, normals: Normals, names: list[str], echo=print) ->
 EXPLAIN_STEPS = 400
 
 
-def _consistent_height(codes, convention: Convention, disc: hr.Discretization, bits: int, rounding: str):
-    """A height whose map under `disc`, stored by `rounding`, is `codes` (float64), or the nearest
-    `Consistent` finds in `EXPLAIN_STEPS`; with the share of pixels whose bytes it gives back,
-    counted here from the forward model and the encoder, not from the method's own report."""
+def _share_given_back(codes, convention: Convention, disc: hr.Discretization, bits: int, rounding: str):
+    """The share of pixels whose bytes `codes` the height `Consistent` finds under `disc` (float64,
+    at most `EXPLAIN_STEPS` steps, every pixel asked) gives back, stored by `rounding`: counted
+    here from the forward model and the encoder, not from the method's own report."""
     with jax.enable_x64(True):
         decoded = convention.channels_to_axes(np.asarray(hr.decode(jnp.asarray(codes), rounding=rounding), np.float64))
         method = hr.Consistent(max_steps=EXPLAIN_STEPS, fraction=1.0)
@@ -435,8 +435,8 @@ def explained_study(rows: list[dict], normals: Normals, names: list[str], echo=p
         codes = encode(made, convention, row["bits"], row["rounding"])
         true_disc = maker_disc(row["maker"], row["maker_boundary"], convention)
         found_disc = convention.discretization(row["found_scheme"], row["found_boundary"], SCALE)
-        true_share = _consistent_height(codes, convention, true_disc, row["bits"], row["rounding"])
-        found_share = _consistent_height(codes, convention, found_disc, row["bits"], row["rounding"])
+        true_share = _share_given_back(codes, convention, true_disc, row["bits"], row["rounding"])
+        found_share = _share_given_back(codes, convention, found_disc, row["bits"], row["rounding"])
         out.append(
             {
                 **{key: row[key] for key in ("surface", "height", "width", "maker", "maker_boundary", "convention")},

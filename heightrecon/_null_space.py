@@ -170,7 +170,7 @@ def spread_components(values: jax.Array, labels: np.ndarray, count: int) -> jax.
 def component_means(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     """Each pixel's mean of `h` over its component: `labels` ``(H, W)`` names components
     ``0 … count-1``, or -1 for a pixel in none, which gets 0. `h` may have leading batch axes."""
-    if count == 1 and (labels == 0).all():
+    if count == 1 and labels.min() == 0:  # every pixel in the one component (no image of booleans)
         return jnp.broadcast_to(jnp.mean(h, axis=(-2, -1), keepdims=True), h.shape)
     separable = separable_labels(labels)
     # Each component a product of the axes' components: its size from theirs, without a copy of

@@ -115,10 +115,10 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
     mask = None if problem.mask is None else problem.mask.array
     if disc.scheme not in GRAPH_SCHEMES:
         return _product_offsets(h, problem)
+    zero = jnp.zeros(h.shape[:-2], h.dtype)
     if mask is None:  # one region, whatever the gauge of an unmasked wrap-around rule takes
         ns = graph_null_space(disc, shape)  # sums from its two factors: no image of labels
         if ns.dimension == 1:
-            zero = jnp.zeros(h.shape[:-2], h.dtype)
             return zero, zero
         sizes, sums = ns.sizes(), ns.sums(h)
         region_of, region_sizes, region_count = np.zeros(ns.dimension, int), np.asarray([sizes.sum()], np.float64), 1
@@ -126,7 +126,6 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
         null_labels, null_count = objective_components(disc, shape, mask, 0.0)
         region_labels, region_count = objective_components(disc, shape, mask, 1.0)
         if null_count == region_count:
-            zero = jnp.zeros(h.shape[:-2], h.dtype)
             return zero, zero
         sizes, region_of, region_sizes = _component_regions(null_labels, null_count, region_labels, region_count)
         sums = component_sums(h, null_labels, null_count)
