@@ -7,6 +7,8 @@ divergence reads them."""
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +17,7 @@ import numpy as np
 from ._arrays import Grey, HeightLike, ImageLike, Normals, Slope
 from ._discretization import Discretization
 from ._gradient import divergence_of, gradient, padded_divergence
-from ._validate import as_array, as_float_array, check_finite
+from ._validate import STEEP_Z, as_array, as_float_array, check_finite
 
 #: The seed's luminance weights for R, G and B (Section 2.5).
 INTENSITY_WEIGHTS = (0.2125, 0.7154, 0.0721)
@@ -43,12 +45,29 @@ def normals_from_slopes(p: Slope, q: Slope, disc: Discretization) -> Normals:
     return jnp.stack([s * p * inv_length, s * q * inv_length, inv_length], axis=-1)
 
 
-def slopes_of_normals(n: jax.Array, disc: Discretization) -> tuple[jax.Array, jax.Array]:
+def slopes_of_normals(n: jax.Array, disc: Discretization, *, poison: bool = False) -> tuple[jax.Array, jax.Array]:
     """The inverse of `normals_from_slopes`: ``p = s N0 / N2``, ``q = s N1 / N2`` (Section 3), on
-    unit normals already checked. `heightrecon.slopes_from_normals` is the checked public form."""
+    unit normals already checked. `heightrecon.slopes_from_normals` is the checked public form.
+
+    With `poison`, the slopes of a normal whose z the input checks refuse (below `STEEP_Z`, or
+    NaN) are NaN, as those of a non-finite normal are: a solve that spreads every slope to every
+    height then shows a bad pixel in any one height (`reconstruct` reads one instead of the map).
+    """
     s = disc.normal_sign
     x, y, z = (channel(n, k) for k in range(3))
+    if poison:
+        z = jnp.where(z >= STEEP_Z, z, jnp.nan)
     return s * x / z, s * y / z
+
+
+class PoisonedDecode(NamedTuple):
+    """A stored map's `decode` (`None` for float normals) whose slopes are poisoned
+    (`slopes_of_normals`) where they are decoded window by window."""
+
+    decode: Callable[[jax.Array], jax.Array] | None
+
+    def __call__(self, stored: jax.Array) -> jax.Array:
+        return stored if self.decode is None else self.decode(stored)
 
 
 def channel(n: jax.Array, k: int) -> jax.Array:
@@ -62,7 +81,8 @@ def channel(n: jax.Array, k: int) -> jax.Array:
 
 
 def _decoded_slopes(normals: jax.Array, disc: Discretization, decode) -> tuple[jax.Array, jax.Array]:
-    return slopes_of_normals(normals if decode is None else decode(normals), disc)
+    poison = isinstance(decode, PoisonedDecode)
+    return slopes_of_normals(normals if decode is None else decode(normals), disc, poison=poison)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))

@@ -14,7 +14,7 @@ import numpy as np
 from ._arrays import ConstantsLike, HeightLike, MaskLike, NormalsLike, Slope, WeightsLike
 from ._discretization import GRAPH_SCHEMES, Discretization, Rounding
 from ._encoding import check_decoded, decode_codes, quantization_step, storage_bits
-from ._forward import channel, slopes_of_normals
+from ._forward import PoisonedDecode, channel, slopes_of_normals
 from ._gradient import image_stencils, pixels_read, valid_mask
 from ._null_space import null_space
 from ._problem import Problem, StaticMask
@@ -181,11 +181,12 @@ def reconstruct(
     if solver.reads_codes and codes_bits is None and bits is not None and is_concrete(normals):
         check_decoded(normals, bits, rounding, read)
     _check_flag(residual, "residual")
-    result, screen = _solve(solver, stored, outline, codes_bits, rounding, residual)
-    if is_concrete(screen):
-        lowest_z, largest = (float(value) for value in np.asarray(screen))
-        if not (np.isfinite(largest) and lowest_z >= STEEP_Z):
-            _check_values(given, codes_bits, rounding, read)
+    by_spread = is_concrete(stored) and _checks_by_spread(solver, outline, read)
+    result, suspect = _solve(solver, stored, outline, codes_bits, rounding, residual, by_spread)
+    if is_concrete(suspect) and bool(suspect):
+        _check_values(given, codes_bits, rounding, read)  # raises, or warns of steep normals
+        if by_spread:  # steep normals are solved as asked: not through the poisoned decode
+            result, _ = _solve(solver, stored, outline, codes_bits, rounding, residual, False)
     converged = result.converged
     if getattr(solver, "throw", False) and is_concrete(converged) and not bool(np.all(converged)):
         raise NotConvergedError(
@@ -552,12 +553,28 @@ def _pixels_read(disc: Discretization, shape: tuple[int, int], mask: StaticMask)
 
 def _check_values(normals, codes_bits, rounding, read) -> None:
     """The value checks of `reconstruct`'s input, on the host, with the count and place of each bad
-    pixel: run when the compiled screen (`_screen`) finds one."""
+    pixel: run when the compiled solve finds one (`_solve`)."""
     if codes_bits is None:
         check_normals(normals, mask=read)
         return
     z = np.asarray(decode_codes(jnp.asarray(normals[..., 2]), codes_bits, rounding))
     check_facing(z if read is None else z[..., read], "the map (decoded from its codes)", read)
+
+
+def _checks_by_spread(solver: AbstractMethod, outline: Problem, read) -> bool:
+    """Whether the input checks can read one height of the solve and the map's edge instead of a
+    pass over the map: a solve whose every height depends on every slope of the inner pixels, of a
+    map read whole, with a pixel whose height is solved for (the centre; with `boundary_heights`,
+    the boundary's are given)."""
+    height, width = outline.shape
+    solved_centre = outline.boundary_heights is None or min(height, width) >= 3
+    return solver.spreads_every_slope and read is None and solved_centre
+
+
+def _suspect(screen: jax.Array) -> jax.Array:
+    """Whether `_screen` found a value the checks would refuse."""
+    lowest_z, largest = screen[..., 0], screen[..., 1]
+    return ~(jnp.isfinite(largest) & (lowest_z >= STEEP_Z))
 
 
 def _screen(stored: jax.Array, outline: Problem, codes_bits, rounding, read) -> jax.Array:
@@ -579,15 +596,27 @@ def _screen(stored: jax.Array, outline: Problem, codes_bits, rounding, read) -> 
 
 @eqx.filter_jit
 def _solve(
-    solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding, residual: bool
+    solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding, residual: bool, by_spread: bool
 ) -> tuple[Reconstruction, jax.Array]:
+    """The solve and whether its input needs the host's checks: from a screen of the map, or, where
+    `by_spread`, from the map's edge and one height of a solve that the refused values poison
+    (`slopes_of_normals`), which saves a pass over the map."""
     # One compiled function per (method, discretization, shape, mask), reused across calls.
     decode = None
     read = _read_set(solver, outline)
-    screen = _screen(normals, outline, codes_bits, rounding, read)
     stored = given = normals
     if codes_bits is not None:
         decode = functools.partial(decode_codes, bits=codes_bits, rounding=rounding)
+    if by_spread:
+        decode = PoisonedDecode(decode)
+        # Without a mask a solve may leave the slopes of a pixel on the map's edge out (the last
+        # column's under one-sided differences), or read them only where the heights are given:
+        # the edge is screened as a strip.
+        rows, columns = np.nonzero(boundary_ring(outline.shape))
+        suspect = _suspect(_screen(normals[..., rows, columns, :], outline, codes_bits, rounding, None))
+    else:
+        suspect = _suspect(_screen(normals, outline, codes_bits, rounding, read))
+    if decode is not None:
         normals = decode(normals)
     if read is not None:
         # The pixels no counting equation reads may hold anything (NaN, z <= 0): a flat normal
@@ -598,7 +627,11 @@ def _solve(
     # The slopes for the methods that read them (CG, telescoping) and for the measures of masked or
     # weighted problems; the transform solves and the measures of plain problems read the stored
     # map window by window, and XLA drops these where nothing reads them.
-    p, q = slopes_of_normals(normals, outline.disc)
+    p, q = slopes_of_normals(normals, outline.disc, poison=by_spread)
     codes = given if codes_bits is not None else None
     problem = dataclasses.replace(outline, p=p, q=q, normals=stored, decode=decode, codes=codes)
-    return _measured(solver.solve(problem), problem, residual), screen
+    result = _measured(solver.solve(problem), problem, residual)
+    if by_spread:
+        height, width = outline.shape
+        suspect = suspect | ~jnp.all(jnp.isfinite(result.height[..., height // 2, width // 2]))
+    return result, suspect

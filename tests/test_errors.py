@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import ghost_matrix
 
 import heightrecon as hr
 
@@ -389,3 +390,75 @@ def test_unknown_rounding(call):
 def test_encode_non_finite():
     with pytest.raises(ValueError, match=r"normals contains 1 non-finite value\(s\)"):
         hr.encode(np.array([0.0, np.nan, 1.0]))
+
+
+# Input checks of the transform solves, read from one height of the solve ---------------------
+
+TRANSFORM_CASES = {
+    "fft": (hr.Discretization("centred", "wrap", 2.0), {}),
+    "dct": (hr.Discretization("one-sided", "free", 2.0), {}),
+    "dst": (hr.Discretization("one-sided", "free", 2.0), {"boundary_heights": 0.0}),
+}
+
+
+def _tilted_normals(disc, shape):
+    """The normal map of a tilted plane plus a bump: no pixel flat, so that a poisoned pixel is
+    not hidden by a zero slope."""
+    y, x = np.mgrid[: shape[0], : shape[1]].astype(np.float64)
+    return np.array(hr.normals_from_height(0.05 * x - 0.03 * y + 0.1 * np.sin(x + y), disc))
+
+
+@pytest.mark.parametrize("method", sorted(TRANSFORM_CASES))
+@pytest.mark.parametrize(
+    "where, value, message",
+    [
+        ((1, 2, 0), np.nan, r"normals contains 1 non-finite value\(s\)"),
+        ((5, 0, 1), np.inf, r"normals contains 1 non-finite value\(s\)"),
+        ((0, 4, 2), np.nan, r"normals contains 1 non-finite value\(s\)"),
+        ((3, 3, 2), -0.5, r"normals has 1 pixel\(s\) with z <= 0"),
+        ((6, 5, 2), 0.0, r"normals has 1 pixel\(s\) with z <= 0"),
+    ],
+)
+def test_transform_solves_refuse_each_bad_pixel(method, where, value, message):
+    """A transform solve spreads every slope to every height, so `reconstruct` finds a bad pixel
+    from one height; each is still refused with the host's message, wherever it lies (a corner,
+    an edge, the centre's neighbour), one map of a stack too."""
+    disc, options = TRANSFORM_CASES[method]
+    normals = _tilted_normals(disc, (7, 6))
+    normals[where] = value
+    with pytest.raises(ValueError, match=message):
+        hr.reconstruct(normals, disc, method, **options)
+    stack = np.stack([_tilted_normals(disc, (7, 6)), normals])
+    with pytest.raises(ValueError, match=message):
+        hr.reconstruct(stack, disc, method, **options)
+
+
+@pytest.mark.parametrize("method", sorted(TRANSFORM_CASES))
+def test_transform_solves_refuse_codes_facing_away(method):
+    disc, options = TRANSFORM_CASES[method]
+    codes = np.asarray(hr.encode(_tilted_normals(disc, (7, 6)))).copy()
+    codes[6, 5, 2] = 100  # decodes to z < 0
+    with pytest.raises(ValueError, match=r"the map \(decoded from its codes\) has 1 pixel\(s\) with z <= 0"):
+        hr.reconstruct(codes, disc, method, **options)
+
+
+@pytest.mark.parametrize("method", sorted(TRANSFORM_CASES))
+def test_transform_solves_take_steep_normals_as_asked(method):
+    """A near-horizontal normal (0 < z < 0.01) warns and is solved as given: finite heights, the
+    minimum-norm least-squares solution of the slopes it encodes (a dense lstsq; with the boundary's
+    heights given as 0, over the inner pixels)."""
+    disc, options = TRANSFORM_CASES[method]
+    shape = (7, 6)
+    normals = _tilted_normals(disc, shape)
+    normals[2, 4] = (np.sqrt(1 - 0.005**2), 0.0, 0.005)
+    solver = hr.FFT(regularization=0.0) if method == "fft" else method
+    with pytest.warns(hr.SteepNormalsWarning, match="near-horizontal"):
+        height = np.asarray(hr.reconstruct(normals, disc, solver, **options).height)
+    d = ghost_matrix(disc.scheme, disc.boundary, disc.scale, disc.y_axis, shape)
+    g = -np.concatenate([(normals[..., 0] / normals[..., 2]).ravel(), (normals[..., 1] / normals[..., 2]).ravel()])
+    solved = np.ones(shape, bool)
+    if "boundary_heights" in options:
+        solved[[0, -1], :] = solved[:, [0, -1]] = False
+    expected = np.zeros(shape)
+    expected[solved] = np.linalg.lstsq(d[:, solved.ravel()], g, rcond=None)[0]
+    np.testing.assert_allclose(height, expected, rtol=0, atol=1e-5 * np.abs(expected).max())

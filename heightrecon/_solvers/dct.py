@@ -27,6 +27,7 @@ class DCT(AbstractMethod):
     """
 
     name: ClassVar[str] = "dct"
+    spreads_every_slope: ClassVar[bool] = True
 
     def check(self, problem: Problem) -> None:
         disc = problem.disc

@@ -25,6 +25,7 @@ class DST(AbstractMethod):
     """
 
     name: ClassVar[str] = "dst"
+    spreads_every_slope: ClassVar[bool] = True
 
     def check(self, problem: Problem) -> None:
         disc = problem.disc

@@ -48,6 +48,7 @@ class FFT(AbstractMethod):
     regularization: float | None = None
     split_rows: bool = eqx.field(default=False, static=True)
     name: ClassVar[str] = "fft"
+    spreads_every_slope: ClassVar[bool] = True
 
     def __check_init__(self):
         check_weight(self.regularization)
