@@ -151,8 +151,10 @@ def _component_regions(null_labels: np.ndarray, null_count: int, region_labels: 
 
 #: Equations the checkerboard limit averages over on larger plain maps. A mean of ``|slope|``
 #: that sets a warning's threshold needs a sample, not a pass over the map (which costs a fifth of
-#: an FFT solve at 2048²).
-LIMIT_SAMPLE = 1 << 18
+#: an FFT solve at 2048²). Over 65536 draws its standard error is 1 % of the map's mean where
+#: ``|slope|`` varies with a coefficient of variation of 2.5; they take 1 ms at 2048², where four
+#: times as many took 5.
+LIMIT_SAMPLE = 1 << 16
 
 
 def _slope_steps(problem: Problem, mask) -> jax.Array:
@@ -183,7 +185,8 @@ def _sampled_slope_steps(problem: Problem) -> jax.Array:
     assert problem.normals is not None
     disc, (height, width) = problem.disc, problem.shape
     st_x, st_y = image_stencils(disc, problem.shape)
-    pixels = np.random.default_rng(0).integers(0, height * width, size=LIMIT_SAMPLE)
+    # In memory order, the draws are read in one sweep of the map (the mean is the same).
+    pixels = np.sort(np.random.default_rng(0).integers(0, height * width, size=LIMIT_SAMPLE))
     rows, cols = np.divmod(pixels, width)
     flat = problem.normals.reshape((*problem.normals.shape[:-3], height * width, problem.normals.shape[-1]))
     stored = jnp.take(flat, jnp.asarray(pixels, jnp.int32), axis=-2)

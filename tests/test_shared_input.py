@@ -43,6 +43,19 @@ def test_an_aligned_map_is_read_in_place_and_any_other_from_an_aligned_copy(kind
     np.testing.assert_array_equal(np.asarray(hr.reconstruct(_at(values, 16), DISC).height), expected)
 
 
+@pytest.mark.parametrize("kind", ["codes", "normals"])
+def test_a_copy_in_pieces_splitting_values_is_exact(monkeypatch, kind):
+    """The aligned copy goes piece by piece; pieces that end inside a value (1000 bytes, not a
+    multiple of 3 channels of 4 bytes) still give back every byte."""
+    from heightrecon import _validate
+
+    monkeypatch.setattr(_validate, "COPY_PIECE", 1000)
+    values = _at(_map(kind), 16)
+    read = read_in_place(values)
+    assert read.unsafe_buffer_pointer() % HOST_ALIGNMENT == 0
+    np.testing.assert_array_equal(np.asarray(read).view(np.uint8), values.view(np.uint8))
+
+
 def test_arrays_the_library_keeps_do_not_share_the_caller_s_memory():
     values = _at(_map("normals"), 0)
     kept = to_device(values)
