@@ -571,6 +571,13 @@ def _checks_by_spread(solver: AbstractMethod, outline: Problem, read) -> bool:
     return solver.spreads_every_slope and read is None and solved_centre
 
 
+def _edge(stored: jax.Array) -> jax.Array:
+    """The first and last rows and columns of a map ``(..., H, W, 3)`` as ``(..., 2 (H + W), 3)``
+    (the corners twice), by slices."""
+    lines = (stored[..., :1, :, :], stored[..., -1:, :, :], stored[..., :, :1, :], stored[..., :, -1:, :])
+    return jnp.concatenate([line.reshape((*stored.shape[:-3], -1, stored.shape[-1])) for line in lines], axis=-2)
+
+
 def _suspect(screen: jax.Array) -> jax.Array:
     """Whether `_screen` found a value the checks would refuse."""
     lowest_z, largest = screen[..., 0], screen[..., 1]
@@ -612,8 +619,7 @@ def _solve(
         # Without a mask a solve may leave the slopes of a pixel on the map's edge out (the last
         # column's under one-sided differences), or read them only where the heights are given:
         # the edge is screened as a strip.
-        rows, columns = np.nonzero(boundary_ring(outline.shape))
-        suspect = _suspect(_screen(normals[..., rows, columns, :], outline, codes_bits, rounding, None))
+        suspect = _suspect(_screen(_edge(normals), outline, codes_bits, rounding, None))
     else:
         suspect = _suspect(_screen(normals, outline, codes_bits, rounding, read))
     if decode is not None:
