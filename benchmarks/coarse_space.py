@@ -62,6 +62,16 @@ def cut_weights(scene: str, n: int, floor: float) -> tuple[np.ndarray, np.ndarra
     return wx, wy
 
 
+class _StepCounter:
+    """A CG callback that counts its calls (one per step)."""
+
+    def __init__(self):
+        self.steps = 0
+
+    def __call__(self, _):
+        self.steps += 1
+
+
 def study(n: int, block: int, scene: str) -> dict:
     floor = hr.Robust().weight_floor((n, n))
     eye = sparse.identity(n, format="csr")
@@ -105,14 +115,13 @@ def study(n: int, block: int, scene: str) -> dict:
         ("blocks", two_level(block_of)),
         ("cut blocks", two_level(part_of)),
     ):
-        steps = [0]
+        counter = _StepCounter()
         preconditioner = sparse_linalg.LinearOperator(a.shape, apply)
-        _, info = sparse_linalg.cg(
-            a, rhs, rtol=RTOL, maxiter=5000, M=preconditioner, callback=lambda _: steps.__setitem__(0, steps[0] + 1)
-        )
-        row[name] = steps[0] if info == 0 else None
+        _, info = sparse_linalg.cg(a, rhs, rtol=RTOL, maxiter=5000, M=preconditioner, callback=counter)
+        steps = counter.steps
+        row[name] = steps if info == 0 else None
         row[f"{name} dimension"] = dimension
-        print(f"  {scene:<8} {n:>5}²  b={block:<3} {name:<11} {steps[0]:>5} steps  (coarse {dimension})", flush=True)
+        print(f"  {scene:<8} {n:>5}²  b={block:<3} {name:<11} {steps:>5} steps  (coarse {dimension})", flush=True)
     return row
 
 
