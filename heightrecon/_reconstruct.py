@@ -181,7 +181,7 @@ def reconstruct(
     if solver.reads_codes and codes_bits is None and bits is not None and is_concrete(normals):
         check_decoded(normals, bits, rounding, read)
     _check_flag(residual, "residual")
-    by_spread = is_concrete(stored) and _checks_by_spread(solver, outline, read)
+    by_spread = is_concrete(stored) and _checks_by_spread(solver, read)
     result, suspect = _solve(solver, stored, outline, codes_bits, rounding, residual, by_spread)
     if is_concrete(suspect) and bool(suspect):
         _check_values(given, codes_bits, rounding, read)  # raises, or warns of steep normals
@@ -561,14 +561,11 @@ def _check_values(normals, codes_bits, rounding, read) -> None:
     check_facing(z if read is None else z[..., read], "the map (decoded from its codes)", read)
 
 
-def _checks_by_spread(solver: AbstractMethod, outline: Problem, read) -> bool:
-    """Whether the input checks can read one height of the solve and the map's edge instead of a
-    pass over the map: a solve whose every height depends on every slope of the inner pixels, of a
-    map read whole, with a pixel whose height is solved for (the centre; with `boundary_heights`,
-    the boundary's are given)."""
-    height, width = outline.shape
-    solved_centre = outline.boundary_heights is None or min(height, width) >= 3
-    return solver.spreads_every_slope and read is None and solved_centre
+def _checks_by_spread(solver: AbstractMethod, read) -> bool:
+    """Whether the input checks can read the map's edge and one height of the solve (the centre,
+    solved for even where `boundary_heights` gives the edge's) instead of a pass over the map: a
+    solve whose every height depends on every slope of the inner pixels, of a map read whole."""
+    return solver.spreads_every_slope and read is None
 
 
 def _edge(stored: jax.Array) -> jax.Array:
