@@ -59,7 +59,7 @@ class NullSpace:
 
     def sizes(self) -> np.ndarray:
         """The number of pixels of each component, ``(dimension,)``."""
-        return np.outer(np.bincount(self.row_labels), np.bincount(self.column_labels)).reshape(-1)
+        return _separable_sizes((self.row_labels, self.column_labels))
 
     def sums(self, h: jax.Array) -> jax.Array:
         """``Uᵀ h``, `component_sums` from the two factors (no image of labels is made)."""
@@ -134,6 +134,13 @@ def component_sums(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     return jnp.moveaxis(jax.ops.segment_sum(flat, ids, count + 1)[:count], 0, -1)
 
 
+def _separable_sizes(separable: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """The pixel count of each label ``rows[:, None] · n + columns``, given as ``(rows, columns)``,
+    from the counts along each axis."""
+    rows, columns = separable
+    return np.outer(np.bincount(rows), np.bincount(columns)).reshape(-1)
+
+
 def _separable_sums(h: jax.Array, separable: tuple[np.ndarray, np.ndarray], count: int) -> jax.Array:
     """`component_sums` of labels ``rows[:, None] · n + columns``, given as ``(rows, columns)``."""
     a, b = (_period(axis) for axis in separable)
@@ -175,7 +182,7 @@ def component_means(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     separable = separable_labels(labels)
     # Each component a product of the axes' components: its size from theirs, without a copy of
     # the labels (every label present, as in a null space; otherwise counted pixel by pixel).
-    sizes = None if separable is None else np.outer(*(np.bincount(axis) for axis in separable)).reshape(-1)
+    sizes = None if separable is None else _separable_sizes(separable)
     if sizes is None or sizes.size != count:
         sizes = np.bincount(labels[labels >= 0], minlength=count)
     sizes = np.maximum(sizes, 1)

@@ -86,8 +86,9 @@ class AbstractMethod(eqx.Module):
     reads_both_samples: ClassVar[bool] = False
     #: Reads the map's codes (its quantization cells), not only the slopes they decode to.
     reads_codes: ClassVar[bool] = False
-    #: Every height depends on every slope (a transform solve), so that one non-finite slope
-    #: makes every height non-finite: `reconstruct` then checks its input by reading one height.
+    #: Every height depends on every slope of the inner pixels (a transform solve), so that one
+    #: non-finite slope makes every height non-finite: `reconstruct` then checks its input by
+    #: reading one height and the map's edge.
     spreads_every_slope: ClassVar[bool] = False
 
     @abc.abstractmethod

@@ -1,5 +1,6 @@
 """Bad input fails early with a ValueError that names the problem and the fix."""
 
+import jax
 import numpy as np
 import pytest
 from conftest import ghost_matrix
@@ -442,18 +443,22 @@ def test_transform_solves_refuse_codes_facing_away(method):
         hr.reconstruct(codes, disc, method, **options)
 
 
+@pytest.mark.parametrize("x64, tolerance", [(False, 1e-5), (True, 1e-9)], ids=["float32", "float64"])
 @pytest.mark.parametrize("method", sorted(TRANSFORM_CASES))
-def test_transform_solves_take_steep_normals_as_asked(method):
+def test_transform_solves_take_steep_normals_as_asked(method, x64, tolerance):
     """A near-horizontal normal (0 < z < 0.01) warns and is solved as given: finite heights, the
     minimum-norm least-squares solution of the slopes it encodes (a dense lstsq; with the boundary's
-    heights given as 0, over the inner pixels)."""
+    heights given as 0, over the inner pixels), in float32 as users run it and in float64."""
     disc, options = TRANSFORM_CASES[method]
     shape = (7, 6)
-    normals = _tilted_normals(disc, shape)
-    normals[2, 4] = (np.sqrt(1 - 0.005**2), 0.0, 0.005)
     solver = hr.FFT(regularization=0.0) if method == "fft" else method
-    with pytest.warns(hr.SteepNormalsWarning, match="near-horizontal"):
-        height = np.asarray(hr.reconstruct(normals, disc, solver, **options).height)
+    with jax.enable_x64(x64):
+        normals = _tilted_normals(disc, shape)  # in the working precision
+        normals[2, 4] = (np.sqrt(1 - 0.005**2), 0.0, 0.005)
+        with pytest.warns(hr.SteepNormalsWarning, match="near-horizontal"):
+            result = hr.reconstruct(normals, disc, solver, **options)
+        assert result.height.dtype == (np.float64 if x64 else np.float32)
+        height = np.asarray(result.height, np.float64)
     d = ghost_matrix(disc.scheme, disc.boundary, disc.scale, disc.y_axis, shape)
     g = -np.concatenate([(normals[..., 0] / normals[..., 2]).ravel(), (normals[..., 1] / normals[..., 2]).ravel()])
     solved = np.ones(shape, bool)
@@ -461,4 +466,4 @@ def test_transform_solves_take_steep_normals_as_asked(method):
         solved[[0, -1], :] = solved[:, [0, -1]] = False
     expected = np.zeros(shape)
     expected[solved] = np.linalg.lstsq(d[:, solved.ravel()], g, rcond=None)[0]
-    np.testing.assert_allclose(height, expected, rtol=0, atol=1e-5 * np.abs(expected).max())
+    np.testing.assert_allclose(height, expected, rtol=0, atol=tolerance * np.abs(expected).max())
