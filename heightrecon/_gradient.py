@@ -218,21 +218,42 @@ def valid_mask(disc: Discretization, shape: tuple[int, int], mask=None) -> tuple
 
 def _other_valid_mask(disc: Discretization, shape, mask) -> tuple[np.ndarray, np.ndarray]:
     """`valid_mask` of the operators other tools use: an x slope exists where the centred x
-    difference and the y smoothing both do (and the other way round); all under wrap-around."""
-    if mask is not None:
-        raise ValueError(
-            f"a mask is not supported with scheme={disc.scheme!r} yet; use scheme='centred' or "
-            "'one-sided' for masked maps, or fill the unknown pixels and weight them down with weights=."
-        )
+    difference and the y smoothing both do (and the other way round), and under a mask where
+    every sample it reads is inside (`smoothed_reads`)."""
     height, width = disc.check_shape(shape)
     if disc.scheme == "spectral":
+        if mask is not None:
+            raise ValueError(
+                "the spectral derivative reads every pixel of its row or column, so under a mask no "
+                "equation would count; use scheme='sobel', 'scharr', 'prewitt' or 'centred' for a "
+                "masked map, or fill the unknown pixels and weight them down with weights=."
+            )
         everywhere = np.ones((height, width), bool)
         return everywhere, everywhere.copy()
-    st_x, st_y = axis_stencils(disc, shape)
+    (valid_x, reads_x), (valid_y, reads_y) = smoothed_reads(disc, shape)
+    if mask is None:
+        return valid_x.copy(), valid_y.copy()
+    m = np.asarray(mask, bool)
+    inside = [
+        valid & np.all([m[rows, cols] for rows, cols in reads], axis=0)
+        for valid, reads in ((valid_x, reads_x), (valid_y, reads_y))
+    ]
+    return inside[0], inside[1]
+
+
+def smoothed_reads(disc: Discretization, shape) -> tuple[tuple[np.ndarray, list], tuple[np.ndarray, list]]:
+    """For the x and the y slopes of a smoothed operator: where the rule defines an equation
+    (``(H, W)``, image frame) and the pixels each equation reads with a nonzero coefficient, as
+    index pairs ``(rows, cols)`` broadcasting to ``(H, W)``: the two samples of the centred
+    difference on each of the three the smoothing reads (`Smoothing1D.reads`)."""
+    st_x, st_y = image_stencils(disc, shape)
     sm_x, sm_y = smoothings(disc, shape)
-    mx = sm_y.valid[:, None] & st_x.valid[None, :]
-    my = y_frame(disc, st_y.valid[:, None] & sm_x.valid[None, :])
-    return np.array(mx), np.array(my)
+    across_x, across_y = sm_y.reads(), sm_x.reads()
+    reads_x = [(across_x[:, k, None], cols[None, :]) for k in range(3) for cols in (st_x.plus, st_x.minus)]
+    reads_y = [(rows[:, None], across_y[None, :, k]) for k in range(3) for rows in (st_y.plus, st_y.minus)]
+    valid_x = sm_y.valid[:, None] & st_x.valid[None, :]
+    valid_y = st_y.valid[:, None] & sm_x.valid[None, :]
+    return (valid_x, reads_x), (valid_y, reads_y)
 
 
 def pixels_read(disc: Discretization, shape: tuple[int, int], mask) -> np.ndarray:

@@ -22,7 +22,7 @@ import scipy.sparse
 import scipy.sparse.csgraph
 
 from ._discretization import GRAPH_SCHEMES, Discretization
-from ._gradient import axis_stencils, valid_mask, y_frame
+from ._gradient import axis_stencils, smoothed_reads, valid_mask, y_frame
 from ._objective import SECOND_DIFFERENCE, curvature_counts
 from ._stencil import components_1d
 
@@ -262,10 +262,13 @@ def _objective_components(disc: Discretization, shape, packed_mask: bytes | None
     if disc.scheme not in GRAPH_SCHEMES:
         # No graph: with the regularizer only the constant is free (the curvature's null space,
         # the affine functions, meets the gradient's in the constants alone); without it, the
-        # gradient's whole null space, which has no labels (see `ProductNullSpace`).
+        # gradient's whole null space, which has no labels (see `ProductNullSpace`). Under a
+        # mask each region that the counted equations and second differences join keeps its
+        # constant.
         if weight == 0:
             raise ValueError(f"the null space of scheme={disc.scheme!r} is not a set of components.")
-        return single_component(shape), 1
+        if mask is None:
+            return single_component(shape), 1
     if mask is None and (weight == 0 or disc.periodic):
         # Under wrap-around the regularizer is circulant: it maps the complement of the
         # gradient's null space to itself, so the exact solution has no component in that null
@@ -276,12 +279,7 @@ def _objective_components(disc: Discretization, shape, packed_mask: bytes | None
         return single_component(shape), 1
     m = np.asarray(mask, bool)
     index = np.arange(height * width).reshape(shape)
-    st_x, st_y = axis_stencils(disc, shape)
-    mx, my = valid_mask(disc, shape, m)
-    rows_y = y_frame(disc, index)
-    my_frame = y_frame(disc, my)
-    a = [index[:, st_x.plus][mx], rows_y[st_y.plus, :][my_frame]]
-    b = [index[:, st_x.minus][mx], rows_y[st_y.minus, :][my_frame]]
+    a, b = _equation_edges(disc, shape, m, index)
     if weight > 0:
         for axis, counts in zip((1, 0), curvature_counts(disc, m), strict=True):
             for offset, _ in SECOND_DIFFERENCE:
@@ -298,6 +296,27 @@ def _objective_components(disc: Discretization, shape, packed_mask: bytes | None
     labels = np.where(m, relabel[labels], -1)
     labels.setflags(write=False)
     return labels, inside.size
+
+
+def _equation_edges(disc: Discretization, shape, mask: np.ndarray, index: np.ndarray) -> tuple[list, list]:
+    """The pairs of pixels (flat `index`) that a counted slope equation joins: its two samples,
+    or for a smoothed operator each sample it reads and its first (`smoothed_reads`)."""
+    mx, my = valid_mask(disc, shape, mask)
+    if disc.scheme not in GRAPH_SCHEMES:
+        a, b = [], []
+        for valid, (_, reads) in zip((mx, my), smoothed_reads(disc, shape), strict=True):
+            first = np.broadcast_to(index[reads[0]], shape)[valid]
+            for rows, cols in reads[1:]:
+                a.append(first)
+                b.append(np.broadcast_to(index[rows, cols], shape)[valid])
+        return a, b
+    st_x, st_y = axis_stencils(disc, shape)
+    rows_y = y_frame(disc, index)
+    my_frame = y_frame(disc, my)
+    return [index[:, st_x.plus][mx], rows_y[st_y.plus, :][my_frame]], [
+        index[:, st_x.minus][mx],
+        rows_y[st_y.minus, :][my_frame],
+    ]
 
 
 # --------------------------------------------------------------------------------------------

@@ -107,7 +107,8 @@ def reconstruct(
     - `free_constants`: heights at the root pixels of `null_space(disc, (H, W))`, one per free
       constant; with them a noise-free reconstruction is exact, not only up to the null space.
     - `weights`: per-pixel weights ``(H, W)`` on both slope equations, for least-squares methods.
-    - `mask`: boolean ``(H, W)``; only differences whose samples are all inside count. Normals
+    - `mask`: boolean ``(H, W)``; only differences whose samples are all inside count (for a
+      smoothed operator, the six pixels it reads; the spectral derivative takes no mask). Normals
       are read, and checked, only at the pixels whose slopes such a difference uses (with
       centred differences a pixel just outside the mask is one of them); the others may hold
       anything, NaN included. Pixels outside the mask get NaN heights.

@@ -227,6 +227,24 @@ class Smoothing1D:
         m[~self.valid] = 0.0
         return m
 
+    def reads(self) -> np.ndarray:
+        """The samples each row reads with a nonzero coefficient, ``(n, 3)``, a row's own sample
+        repeating where it reads fewer (the ghost rules of the end rows may cancel a tap:
+        linear extrapolation leaves ``(a + 2b) h[0]`` alone)."""
+        b, a, _ = self.taps
+        e = np.arange(self.n)
+        reads = np.stack([e - 1, e, e + 1], axis=1)
+        for row in {0, self.n - 1}:
+            coefficients: dict[int, float] = {}
+            for offset, tap in ((-1, b), (0, a), (1, b)):
+                k = row + offset
+                ghost = ((k, 1.0),) if 0 <= k < self.n else (self.low if k < 0 else self.high)
+                for sample, coefficient in ghost:
+                    coefficients[sample] = coefficients.get(sample, 0.0) + tap * coefficient
+            read = [k for k, c in sorted(coefficients.items()) if abs(c) > 1e-12] or [row]
+            reads[row] = (read + [row] * 3)[:3]
+        return reads
+
 
 @functools.lru_cache(maxsize=256)
 def smoothing_1d(scheme: str, boundary: str, n: int) -> Smoothing1D:

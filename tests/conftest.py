@@ -229,3 +229,42 @@ def seed_frame(x: np.ndarray, y_axis: str) -> np.ndarray:
     """Image rows → the seed's ``j`` index (y grows with ``j``): reversed rows for y up."""
     x = np.asarray(x)
     return x[..., ::-1, :] if y_axis == "up" else x
+
+
+def disk_mask(shape, radius):
+    """A disc of `radius` pixels about the grid's centre."""
+    rows, cols = np.indices(shape)
+    return (rows - shape[0] / 2 + 0.5) ** 2 + (cols - shape[1] / 2 + 0.5) ** 2 < radius**2
+
+
+def second_difference_rows(n, periodic):
+    """The rows of the second difference on `n` samples that the rule defines (all when `periodic`)."""
+    r = np.zeros((n, n))
+    for e in range(n) if periodic else range(1, n - 1):
+        r[e, [(e - 1) % n, e, (e + 1) % n]] += [1.0, -2.0, 1.0]
+    return r
+
+
+def masked_lstsq(disc, shape, mask, p, q, weight):
+    """The minimum-norm least squares of the counted rows, by `numpy.linalg.lstsq` on the dense
+    matrix: a slope row counts where every pixel it reads with a nonzero coefficient is inside the
+    mask, a second difference where its three samples are (and lie on the grid unless the rule
+    wraps); the unknowns are the pixels inside."""
+    from heightrecon import gradient_matrix
+
+    height, width = shape
+    d = gradient_matrix(disc, shape)
+    inside = mask.ravel()
+    rows = np.any(d != 0, axis=1) & ~np.any(d[:, ~inside] != 0, axis=1)  # defined, reading only inside
+    curvature = np.concatenate(
+        [
+            np.kron(np.eye(height), second_difference_rows(width, disc.periodic)),
+            np.kron(second_difference_rows(height, disc.periodic), np.eye(width)),
+        ]
+    )
+    curvature = curvature[(curvature[:, ~inside] == 0).all(axis=1) & (curvature != 0).any(axis=1)]
+    matrix = np.concatenate([d[rows][:, inside], np.sqrt(weight) * curvature[:, inside]])
+    g = np.concatenate([np.concatenate([p.ravel(), q.ravel()])[rows], np.zeros(len(curvature))])
+    out = np.full(shape, np.nan)
+    out[mask] = np.linalg.lstsq(matrix, g, rcond=None)[0]
+    return out

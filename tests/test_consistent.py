@@ -159,11 +159,12 @@ def test_a_level_plateau_comes_back_level(rounding):
     assert np.count_nonzero((np.asarray(p)[level] == 0) & (np.asarray(q)[level] == 0)) >= 0.95 * level.sum()
 
 
-def test_a_masked_map_re_encodes_inside_and_is_nan_outside():
+@pytest.mark.parametrize(("scheme", "boundary"), [("centred", "wrap"), ("sobel", "free")])
+def test_a_masked_map_re_encodes_inside_and_is_nan_outside(scheme, boundary):
     truth = smooth_surface()
     y, x = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
     mask = (x - 12) ** 2 + (y - 10) ** 2 < 64
-    disc = hr.Discretization("centred", "wrap", 4.0)
+    disc = hr.Discretization(scheme, boundary, 4.0)
     codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), bits=8))
     result = hr.reconstruct(codes, disc, "consistent", mask=mask)
     height = np.asarray(result.height)
@@ -239,9 +240,9 @@ def test_normals_decoded_by_another_rule_are_refused_with_the_rule_to_pass():
         (lambda n, d: hr.reconstruct(n, d, "consistent"), "needs the map's codes"),
         (
             lambda n, d: hr.reconstruct(
-                n, hr.Discretization("sobel", "free"), "consistent", bits=8, mask=np.ones(n.shape[:2], bool)
+                n, hr.Discretization("spectral", "wrap"), "consistent", bits=8, mask=np.ones(n.shape[:2], bool)
             ),
-            "a mask with one-sided or centred differences only",
+            "spectral derivative reads every pixel",
         ),
         (
             lambda n, d: hr.reconstruct(

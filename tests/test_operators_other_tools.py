@@ -14,9 +14,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.ndimage
+from conftest import disk_mask, masked_lstsq
 
 import heightrecon as hr
 from heightrecon._gradient import divergence, gradient
+from heightrecon._solvers.cg import masked_smoothing_weight
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -265,30 +267,80 @@ def test_telescoping_is_refused(scheme):
         hr.reconstruct(normals, hr.Discretization(scheme if scheme != "spectral" else "sobel", "free"), "telescoping")
 
 
-def test_mask_is_refused_clearly():
+@pytest.mark.parametrize("boundary", BOUNDARIES)
+@pytest.mark.parametrize("scheme", SMOOTHED)
+def test_a_masked_map_is_the_least_squares_of_the_rows_inside(scheme, boundary):
+    """The rows that count, the regularizer's and the gauge (the minimum-norm solution: mean 0 on
+    each region) against a dense solver, on a disc that touches the grid's left edge."""
+    shape = (12, 11)
+    disc = hr.Discretization(scheme, boundary, (1.5, 0.75), y_axis="up")
+    mask = disk_mask(shape, 4.6)
+    mask[2:9, :2] = True
+    rng = np.random.default_rng(9)
+    p, q = (np.asarray(s) for s in hr.height_gradient(rng.standard_normal(shape), disc))
+    p, q = p + 0.05 * rng.standard_normal(shape), q + 0.05 * rng.standard_normal(shape)
+    normals = hr.normals_from_slopes(jnp.asarray(p), jnp.asarray(q), disc)
+    result = hr.reconstruct(normals, disc, hr.CG(regularization=1e-3), mask=mask)
+    reference = masked_lstsq(disc, shape, mask, p, q, 1e-3)
+    np.testing.assert_allclose(np.asarray(result.height)[mask], reference[mask], atol=1e-8)
+    assert np.all(np.isnan(np.asarray(result.height)[~mask]))
+    assert "mean height 0 on each connected region" in result.gauge
+
+
+def test_a_masked_float_map_is_regularized_enough_to_resolve():
+    """Float maps have no quantization step, so the default weight is 0; under a mask the
+    smoothed operators' null space needs the regularizer, at a weight CG resolves: the default
+    call is the dense solution at `masked_smoothing_weight`."""
+    shape = (12, 12)
     disc = hr.Discretization("sobel", "free")
-    normals = hr.normals_from_height(_height((6, 6)), disc)
-    with pytest.raises(ValueError, match="mask is not supported"):
-        hr.reconstruct(normals, disc, mask=np.ones((6, 6), bool))
+    mask = disk_mask(shape, 5.5)
+    h = np.asarray(hr.surfaces.sinusoid(shape))
+    result = hr.reconstruct(hr.normals_from_height(h, disc), disc, mask=mask)
+    weight = masked_smoothing_weight(disc)
+    assert f"lambda = {weight:.3g}" in result.gauge
+    p, q = (np.asarray(s) for s in hr.height_gradient(h, disc))
+    np.testing.assert_allclose(
+        np.asarray(result.height)[mask], masked_lstsq(disc, shape, mask, p, q, weight)[mask], atol=1e-9
+    )
 
 
-@pytest.mark.parametrize("case", [("sobel", "wrap"), ("scharr", "extrapolate")], ids=_ids)
+def test_masks_that_cannot_be_solved_are_refused_clearly():
+    normals = hr.normals_from_height(_height((6, 6)), hr.Discretization("sobel", "free"))
+    mask = np.ones((6, 6), bool)
+    with pytest.raises(ValueError, match=r"needs regularization > 0.*regularization=None"):
+        hr.reconstruct(normals, hr.Discretization("sobel", "free"), hr.CG(regularization=0.0), mask=mask)
+    spectral = hr.Discretization("spectral", "wrap")
+    with pytest.raises(ValueError, match=r"spectral derivative reads every pixel.*scheme='sobel'"):
+        hr.reconstruct(hr.normals_from_height(_height((6, 6)), spectral), spectral, mask=mask)
+
+
+@pytest.mark.parametrize(
+    "case",
+    [("sobel", "wrap", False), ("scharr", "extrapolate", False), ("prewitt", "free", True)],
+    ids=["sobel-wrap", "scharr-extrapolate", "prewitt-free-masked"],
+)
 def test_gradient_through_reconstruct_matches_finite_differences(case):
-    scheme, boundary = case
+    scheme, boundary, masked = case
     disc = hr.Discretization(scheme, boundary, 2.0)
     shape = (7, 8)
     rng = np.random.default_rng(8)
     base = 0.3 * rng.standard_normal(shape)
-    weights = jnp.asarray(rng.standard_normal(shape))
+    mask = np.ones(shape, bool)
+    if masked:
+        mask[0, :3] = mask[-2:, -1] = False
+    weights = jnp.asarray(np.where(mask, rng.standard_normal(shape), 0.0))
 
     @jax.jit
     def loss(h):
-        return jnp.sum(weights * hr.reconstruct(hr.normals_from_height(h, disc), disc).height)
+        height = hr.reconstruct(hr.normals_from_height(h, disc), disc, mask=mask if masked else None).height
+        return jnp.sum(weights * jnp.where(mask, height, 0.0))
 
     grad = np.asarray(jax.grad(loss)(jnp.asarray(base)))
     assert np.all(np.isfinite(grad))
     direction = rng.standard_normal(shape)
-    eps = 1e-6
+    # The loss is linear in h (the slopes of its normals are its differences), so a wide step has
+    # no truncation error and divides the solves' own error (1e-12 relative) the least.
+    eps = 1e-4
     fd = (loss(jnp.asarray(base + eps * direction)) - loss(jnp.asarray(base - eps * direction))) / (2 * eps)
     np.testing.assert_allclose(float(np.sum(grad * direction)), float(fd), rtol=1e-6, atol=1e-8)
 

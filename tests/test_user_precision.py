@@ -19,7 +19,7 @@ import itertools
 import jax
 import numpy as np
 import pytest
-from conftest import BOUNDARIES, SCHEMES
+from conftest import BOUNDARIES, SCHEMES, masked_lstsq
 
 import heightrecon as hr
 from heightrecon.surfaces import sinusoid
@@ -86,6 +86,28 @@ def test_float32_maps_reconstruct_as_the_user_sees_them(method, scheme, boundary
     if mask is None and method != "telescoping":
         modulo = float(hr.rmse_modulo_null_space(heights[8], truth, disc))
         assert errors[8] <= 1.25 * modulo, (errors[8], modulo)
+
+
+@pytest.mark.parametrize("scheme", ["sobel", "scharr", "prewitt"])
+def test_masked_maps_of_the_smoothed_operators_in_float32(scheme):
+    """The default masked call in float32 against `numpy.linalg.lstsq` of the same objective in
+    float64. The regularizer alone fixes the modes on the mask's edge, so at 16 bits the exact
+    solution is not much better than at 8 (2.4x to 24x here); the yardstick is that float32 adds
+    next to nothing to the error of the exact solution, at either depth."""
+    shape = MASKED_SHAPES["centred"][0]
+    disc = hr.Discretization(scheme, "extrapolate", scale=4.0)
+    truth = np.asarray(sinusoid(shape), np.float64)
+    mask = _disk(shape)
+    for bits in (8, 16):
+        codes = hr.encode(hr.normals_from_height(truth, disc), bits=bits)
+        result = hr.reconstruct(codes, disc, mask=mask)
+        assert result.height.dtype == np.float32
+        weight = float(result.gauge.rsplit("lambda = ", 1)[1].rstrip(")"))
+        decoded = np.asarray(hr.decode(codes, bits=bits), np.float32)
+        p, q = (np.asarray(s, np.float64) for s in hr.slopes_from_normals(decoded, disc))
+        exact = masked_lstsq(disc, shape, mask, p, q, weight)
+        error, exact_error = (user_visible_error(h, truth, mask) for h in (np.asarray(result.height), exact))
+        assert error <= 1.03 * exact_error, (bits, error, exact_error)
 
 
 @pytest.mark.parametrize("method", ["auto", "cg"])

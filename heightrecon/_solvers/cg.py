@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import functools
 import warnings
-from collections.abc import Callable
 from typing import ClassVar
 
 import jax
@@ -21,7 +20,13 @@ from .._null_space import (
     product_null_space,
     spread_components,
 )
-from .._objective import SECOND_DIFFERENCE, normal_operator, objective_operator, second_difference_term
+from .._objective import (
+    SECOND_DIFFERENCE,
+    curvature_counts,
+    normal_operator,
+    objective_operator,
+    second_difference_term,
+)
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
 from .._spectral import (
@@ -100,6 +105,14 @@ class CG(AbstractMethod):
                 "free_constants name heights at the root pixels of the full grid; with a mask, "
                 "drop free_constants and shift each region of the result afterwards."
             )
+        if problem.mask is not None and problem.disc.scheme not in GRAPH_SCHEMES:
+            valid_mask(problem.disc, problem.shape, problem.mask.array)  # the spectral derivative: refused
+            if self.regularization == 0:
+                raise ValueError(
+                    f"a masked map under scheme={problem.disc.scheme!r} needs regularization > 0: the "
+                    "gradient's null space under a mask has modes on the mask's edge that only the "
+                    "regularizer fixes. Leave regularization=None (the default) or pass a positive weight."
+                )
         if problem.p.ndim != 2:
             raise ValueError(
                 f"method 'cg' solves one map at a time; got slopes of shape {problem.p.shape}. "
@@ -152,7 +165,12 @@ class CG(AbstractMethod):
             return self.rtol
         size = problem.shape[0] * problem.shape[1]
         near_singular = problem.disc.scheme in ("centred", *SMOOTHING) and not regularized
-        return default_rtol(problem.p.dtype, size, near_singular=near_singular)
+        rtol = default_rtol(problem.p.dtype, size, near_singular=near_singular)
+        if problem.mask is not None and problem.disc.scheme in SMOOTHING:
+            # The regularizer alone fixes the modes on the mask's edge; at 1e-5 they are still off
+            # by the 16-bit map's own error (a 25 x 23 disc), at 1e-6 by 1/30 of it.
+            rtol = min(rtol, default_rtol(problem.p.dtype, size, near_singular=False, floor=1e-6))
+        return rtol
 
     def solve(self, problem: Problem, start: jax.Array | None = None) -> Reconstruction:
         """Solve `problem`; `start` is a warm start ``(H, W)`` for one-sided and centred
@@ -280,18 +298,12 @@ class CG(AbstractMethod):
         disc, shape = problem.disc, problem.shape
         dtype = problem.p.dtype
         weight = self.weight(problem)
+        if problem.mask is not None:
+            return self._solve_masked_product(problem, weight, problem.mask.array)
         ns = product_null_space(disc, shape)
         wp, wq = problem.weights_p, problem.weights_q
         gauge_strength = sum(s**2 for s in disc.scale)
-        regularizer: Callable[[jax.Array], jax.Array] | None = None
-        if weight:
-            regularizer = normal_operator(
-                tuple(
-                    second_difference_term(n, axis, disc.periodic, weight)
-                    for n, axis in zip(shape[::-1], (-1, -2), strict=True)
-                ),
-                shape,
-            )
+        regularizer = _curvature_operator(disc, shape, weight, None)
 
         def gauge(h):
             if weight:  # the objective's null space is the constant
@@ -337,6 +349,53 @@ class CG(AbstractMethod):
             )
         else:
             gauge_text = "minimum norm: no component in the gradient's null space"
+        status = {"converged": converged, "iterations": steps, "solver_residual": residual}
+        return finish(h, problem, method=self.name, gauge=gauge_text, **status)
+
+    def _solve_masked_product(self, problem: Problem, weight: float, mask: np.ndarray) -> Reconstruction:
+        """A smoothed operator under `mask`: the equations whose every sample is inside count
+        (`valid_mask`), the regularizer's second differences likewise, and each region they join
+        gets mean height 0 (the gauge). Besides the checkerboards, the gradient's null space under
+        a mask has modes on the mask's edge with no closed form, so only the regularizer fixes
+        them: the default ``λ`` is at least `masked_smoothing_weight`. Preconditioned by the
+        transform solve of the unmasked, unweighted problem, restricted to the mask."""
+        disc, shape = problem.disc, problem.shape
+        dtype = problem.p.dtype
+        if self.regularization is None:
+            weight = max(weight, masked_smoothing_weight(disc))
+        restrict, keep_outside = _mask_functions(mask)
+        wp, wq = (
+            jnp.where(valid, 1 if weights is None else weights, 0).astype(dtype)
+            for valid, weights in zip(
+                valid_mask(disc, shape, mask), (problem.weights_p, problem.weights_q), strict=True
+            )
+        )
+        labels, count = objective_components(disc, shape, mask, weight)
+        gauge_strength = sum(s**2 for s in disc.scale)
+        curvature = _curvature_operator(disc, shape, weight, mask)
+
+        def normal_matvec(h):
+            p, q = gradient(restrict(h), disc)
+            out = padded_divergence(wp * p, wq * q, disc) + gauge_strength * component_means(h, labels, count)
+            return keep_outside(out if curvature is None else out + curvature(h), h)
+
+        rhs = restrict(padded_divergence(wp * problem.p, wq * problem.q, disc))
+        terms, data_terms = product_terms(disc, shape, weight, cosine=not disc.periodic)
+        inverse = ProductSumInverse.build(terms, data_terms, exclude_data_null=False, null_value=1.0 / gauge_strength)
+
+        def precondition(r):
+            if not self.precondition:
+                return r / min(disc.scale) ** 2
+            r_inside = restrict(r)
+            solved = fourier_solve(r_inside, inverse, shape) if disc.periodic else cosine_solve(r_inside, inverse)
+            return keep_outside(solved.astype(dtype), r)
+
+        y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs)
+        h = jnp.where(mask, y, jnp.asarray(self.outside, dtype))
+        gauge_text = (
+            f"mean height 0 on each connected region; the rest of the {disc.scheme} null space fixed by "
+            f"the curvature regularizer (lambda = {weight:.3g})"
+        )
         status = {"converged": converged, "iterations": steps, "solver_residual": residual}
         return finish(h, problem, method=self.name, gauge=gauge_text, **status)
 
@@ -398,6 +457,31 @@ class CG(AbstractMethod):
             return keep_outside(solve(restrict(r), inverse).astype(dtype), r)
 
         return precondition
+
+
+def masked_smoothing_weight(disc: Discretization) -> float:
+    """The least default ``λ`` of a smoothed operator under a mask: `CG.weight_floor` in float32,
+    ``1e-5 (σx² + σy²)``, in every precision. The modes the mask leaves in the gradient's null space
+    (on the mask's edge; Sobel's Nyquist lines, clipped to it) have no closed form to lift, so
+    the regularizer alone fixes them, and conjugate gradients resolve them only above this
+    weight: at the float64 floor, a sinusoid's Sobel map came back with stripes of 3 % of its
+    range."""
+    sx, sy = disc.scale
+    return default_rtol(jnp.float32) * (sx**2 + sy**2)
+
+
+def _curvature_operator(disc: Discretization, shape: tuple[int, int], weight: float, mask: np.ndarray | None):
+    """``h ↦ λ Rᵀ U R h``, the curvature regularizer over the second differences that count under
+    `mask` (`curvature_counts`); `None` when ``λ = 0``."""
+    if not weight:
+        return None
+    return normal_operator(
+        tuple(
+            second_difference_term(n, axis, disc.periodic, weight, counts)
+            for n, axis, counts in zip(shape[::-1], (-1, -2), curvature_counts(disc, mask), strict=True)
+        ),
+        shape,
+    )
 
 
 def _sine_preconditioner(disc: Discretization, shape: tuple[int, int], weight: float, dtype, *, exact: bool):

@@ -98,8 +98,9 @@ class Consistent(AbstractMethod):
     Needs the map's codes (integer input, or decoded normals with `bits` and `rounding`), no
     `boundary_heights`, and float64 for 16-bit maps (float32 cannot resolve their cells near
     level). Every scheme and boundary rule works, and weights (which weigh ``‖D h − g‖²`` pixel by
-    pixel); masks with one-sided or centred differences. Since it finds a height whose map is the
-    given one, it also tells whether an operator explains a map's bytes at all: `reencoded` 1
+    pixel) and masks (not with the spectral derivative, which reads whole rows). Since it finds a
+    height whose map is the given one, it also tells whether an operator explains a map's bytes at
+    all: `reencoded` 1
     under two operators means that the map cannot tell them apart.
     """
 
@@ -135,11 +136,6 @@ class Consistent(AbstractMethod):
             raise ValueError(
                 "method 'consistent' needs the map's codes: pass the integer codes (uint8, uint16), or "
                 "the decoded normals with bits= (and rounding=) as they were stored."
-            )
-        if problem.mask is not None and problem.disc.scheme not in GRAPH_SCHEMES:
-            raise ValueError(
-                f"method 'consistent' takes a mask with one-sided or centred differences only, not with "
-                f"scheme={problem.disc.scheme!r}; drop the mask, or use scheme='centred' or 'one-sided'."
             )
         if problem.boundary_heights is not None:
             raise ValueError("method 'consistent' takes no boundary_heights; use method='auto'.")
