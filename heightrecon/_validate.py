@@ -6,6 +6,10 @@ shapes are checked, so check inputs once outside the compiled function.
 
 from __future__ import annotations
 
+import concurrent.futures
+import functools
+import itertools
+import os
 import warnings
 from typing import get_args
 
@@ -108,16 +112,48 @@ def read_in_place(x) -> jax.Array:
 
 #: Bytes per copy in `_copy_in_pieces`.
 COPY_PIECE = 1 << 20
+#: Copies of at least this many bytes are shared among the threads of `_copy_threads`.
+SHARED_COPY = 8 << 20
 
 
 def _copy_in_pieces(destination: np.ndarray, source: np.ndarray) -> None:
     """``destination[...] = source`` for C-contiguous arrays of one dtype, `COPY_PIECE` bytes at a
     time. One copy of a large block between addresses of different alignment (NumPy's 16 bytes,
     the backend's 64) runs at a third of the speed of the same bytes copied in pieces: 95 ms
-    against 34 for a 4096² map of float32 normals."""
+    against 34 for a 4096² map of float32 normals.
+
+    From `SHARED_COPY` bytes on, each of `_copy_threads` copies a run of whole pieces: about half
+    of one thread's time goes to the page faults of the fresh destination, and those run in
+    parallel (a 2048² map of float32 normals on two cores: 5.1 ms against 10.8)."""
     into, out_of = destination.reshape(-1).view(np.uint8), source.reshape(-1).view(np.uint8)
-    for start in range(0, into.size, COPY_PIECE):
-        into[start : start + COPY_PIECE] = out_of[start : start + COPY_PIECE]
+
+    def copy(lo: int, hi: int) -> None:
+        for start in range(lo, hi, COPY_PIECE):
+            end = min(start + COPY_PIECE, hi)
+            into[start:end] = out_of[start:end]
+
+    threads = _copy_threads() if into.size >= SHARED_COPY else None
+    if threads is None:
+        copy(0, into.size)
+        return
+    pool, count = threads
+    pieces = -(-into.size // COPY_PIECE)
+    bounds = [min(into.size, COPY_PIECE * (pieces * k // count)) for k in range(count + 1)]
+    for done in [pool.submit(copy, lo, hi) for lo, hi in itertools.pairwise(bounds)]:
+        done.result()
+
+
+@functools.cache
+def _copy_threads() -> tuple[concurrent.futures.ThreadPoolExecutor, int] | None:
+    """The threads that share a large copy, and how many: one per core this process may run on,
+    up to 4; `None` on one core."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    count = min(4, cores)
+    return (
+        (concurrent.futures.ThreadPoolExecutor(count, thread_name_prefix="heightrecon-copy"), count)
+        if count > 1
+        else None
+    )
 
 
 def _default_platform() -> str:

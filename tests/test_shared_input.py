@@ -44,12 +44,15 @@ def test_an_aligned_map_is_read_in_place_and_any_other_from_an_aligned_copy(kind
 
 
 @pytest.mark.parametrize("kind", ["codes", "normals"])
-def test_a_copy_in_pieces_splitting_values_is_exact(monkeypatch, kind):
-    """The aligned copy goes piece by piece; pieces that end inside a value (1000 bytes, not a
-    multiple of 3 channels of 4 bytes) still give back every byte."""
+@pytest.mark.parametrize("shared", [False, True], ids=["one thread", "threads"])
+def test_a_copy_in_pieces_splitting_values_is_exact(monkeypatch, kind, shared):
+    """The aligned copy goes piece by piece, by one thread or shared among several; pieces that
+    end inside a value (1000 bytes, not a multiple of 3 channels of 4 bytes) still give back every
+    byte."""
     from heightrecon import _validate
 
     monkeypatch.setattr(_validate, "COPY_PIECE", 1000)
+    monkeypatch.setattr(_validate, "SHARED_COPY", 1 if shared else 1 << 62)
     values = _at(_map(kind), 16)
     read = read_in_place(values)
     assert read.unsafe_buffer_pointer() % HOST_ALIGNMENT == 0
