@@ -156,6 +156,10 @@ def _copy_threads() -> tuple[concurrent.futures.ThreadPoolExecutor, int] | None:
     )
 
 
+if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's threads: it starts its own
+    os.register_at_fork(after_in_child=_copy_threads.cache_clear)
+
+
 def _default_platform() -> str:
     device = getattr(jax.config, "jax_default_device", None) or jax.devices()[0]
     return device if isinstance(device, str) else device.platform

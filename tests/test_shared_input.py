@@ -93,3 +93,29 @@ def test_big_endian_arrays_are_read_as_the_native_ones():
     np.testing.assert_array_equal(
         np.asarray(hr.reconstruct_slopes(gx.astype(">f8"), gy.astype(">f8")).height), expected
     )
+
+
+@pytest.mark.filterwarnings("ignore:os.fork")
+def test_a_forked_child_copies_with_its_own_threads(monkeypatch):
+    """A child forked after a shared copy has none of the parent's threads, and may hold their
+    queue's lock as it was at the fork: its copies must start threads of their own, not wait."""
+    import os
+    import time
+
+    from heightrecon import _validate
+
+    monkeypatch.setattr(_validate, "SHARED_COPY", 1)
+    values = _at(_map("normals"), 16)
+    read_in_place(values)  # the parent's threads exist now
+    child = os.fork()
+    if child == 0:  # pragma: no cover (the child)
+        exact = np.array_equal(np.asarray(read_in_place(values)).view(np.uint8), values.view(np.uint8))
+        os._exit(0 if exact else 1)
+    deadline = time.monotonic() + 60
+    while (status := os.waitpid(child, os.WNOHANG))[0] == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if status[0] == 0:
+        os.kill(child, 9)
+        os.waitpid(child, 0)
+        pytest.fail("the forked child's copy did not finish in 60 s")
+    assert os.waitstatus_to_exitcode(status[1]) == 0
