@@ -29,8 +29,13 @@ import numpy as np
 import heightrecon as hr
 
 PLANS = {"quick": (64, ("sinusoid", "author-bricks")), "full": (256, ("sinusoid", "gaussian-bumps", "author-bricks"))}
-RULES = [("one-sided", b) for b in ("wrap", "extrapolate", "free")] + [
-    ("centred", b) for b in ("wrap", "extrapolate", "duplicate", "free")
+RULES = [
+    *(("one-sided", b) for b in ("wrap", "extrapolate", "free")),
+    *(("centred", b) for b in ("wrap", "extrapolate", "duplicate", "free")),
+    # The operators other tools use, each once, with a rule that wraps and two that do not.
+    ("sobel", "free"),
+    ("scharr", "extrapolate"),
+    ("prewitt", "wrap"),
 ]
 COLUMNS = (
     "surface",

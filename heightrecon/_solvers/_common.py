@@ -121,10 +121,10 @@ def regularization_weight(regularization: float | None, problem: Problem) -> flo
 def default_rtol(dtype, size: int = 1, *, near_singular: bool = False, floor: float = 1e-5) -> float:
     """Relative tolerance of iterative solves (on the preconditioned residual) on `size` pixels.
 
-    Tight in float64. In float32 as tight as rounding allows: 1e-5 (or a given `floor`), or 1e-4 for `near_singular`
-    problems (centred differences without regularization, whose near-checkerboard modes put the
-    floor at about 5e-5), and never below ``3e-8 √size``, as the floor grows with the grid
-    (measured: 1e-5 is met at 2048², not at 4096²).
+    Tight in float64. In float32 as tight as rounding allows: 1e-5 (or a given `floor`), or 1e-4
+    for `near_singular` problems (centred differences without regularization, whose
+    near-checkerboard modes put the floor at about 5e-5), and never below ``3e-8 √size``, as the
+    floor grows with the grid (measured: 1e-5 is met at 2048², not at 4096²).
     """
     if jnp.dtype(dtype) == jnp.float64:
         return 1e-12

@@ -100,8 +100,7 @@ class Consistent(AbstractMethod):
     level). Every scheme and boundary rule works, and weights (which weigh ``‖D h − g‖²`` pixel by
     pixel) and masks (not with the spectral derivative, which reads whole rows). Since it finds a
     height whose map is the given one, it also tells whether an operator explains a map's bytes at
-    all: `reencoded` 1
-    under two operators means that the map cannot tell them apart.
+    all: `reencoded` 1 under two operators means that the map cannot tell them apart.
     """
 
     least_squares: AbstractMethod | None = None
