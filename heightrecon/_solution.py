@@ -117,10 +117,19 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
     """
     disc, shape = problem.disc, problem.shape
     mask = None if problem.mask is None else problem.mask.array
-    if disc.scheme not in GRAPH_SCHEMES:
+    if disc.scheme not in GRAPH_SCHEMES and mask is None:
         return _product_offsets(h, problem)
     zero = jnp.zeros(h.shape[:-2], h.dtype)
-    if mask is None:  # one region, whatever the gauge of an unmasked wrap-around rule takes
+    if mask is not None and disc.scheme not in GRAPH_SCHEMES:
+        # A mask leaves no closed form of a smoothed operator's null space, but its four parity
+        # classes in each region are in it, as for centred differences.
+        region_labels, region_count = objective_components(disc, shape, mask, 1.0)
+        rows, cols = np.indices(shape)
+        null_labels = np.where(mask, 4 * region_labels + 2 * (rows % 2) + cols % 2, -1)
+        present, null_labels[mask] = np.unique(null_labels[mask], return_inverse=True)
+        sizes, region_of, region_sizes = _component_regions(null_labels, present.size, region_labels, region_count)
+        sums = component_sums(h, null_labels, present.size)
+    elif mask is None:  # one region, whatever the gauge of an unmasked wrap-around rule takes
         ns = graph_null_space(disc, shape)  # sums from its two factors: no image of labels
         if ns.dimension == 1:
             return zero, zero

@@ -304,6 +304,26 @@ def test_a_masked_float_map_is_regularized_enough_to_resolve():
     )
 
 
+@pytest.mark.parametrize("scheme", SMOOTHED)
+def test_a_masked_map_reports_its_parity_classes_offsets(scheme):
+    """Under a mask `checkerboard` is the RMS offset of the four parity classes' means from the
+    region's mean (one region here), taken by hand from the heights."""
+    shape = (14, 13)
+    disc = hr.Discretization(scheme, "extrapolate", 2.0)
+    mask = disk_mask(shape, 6.2)
+    rng = np.random.default_rng(3)
+    normals = hr.normals_from_height(rng.standard_normal(shape), disc)
+    result = hr.reconstruct(normals, disc, hr.CG(regularization=1e-3), mask=mask)
+    height = np.asarray(result.height)
+    rows, cols = np.indices(shape)
+    classes = [mask & (rows % 2 == a) & (cols % 2 == b) for a in (0, 1) for b in (0, 1)]
+    offsets = [height[c].mean() - height[mask].mean() for c in classes]
+    expected = np.sqrt(sum(c.sum() * o**2 for c, o in zip(classes, offsets, strict=True)) / mask.sum())
+    assert expected > 1e-3  # random heights: the classes do differ
+    np.testing.assert_allclose(float(result.checkerboard), expected, rtol=1e-10)
+    assert np.isfinite(float(result.checkerboard_limit)) and float(result.checkerboard_limit) > 0
+
+
 def test_masks_that_cannot_be_solved_are_refused_clearly():
     normals = hr.normals_from_height(_height((6, 6)), hr.Discretization("sobel", "free"))
     mask = np.ones((6, 6), bool)

@@ -118,17 +118,17 @@ def regularization_weight(regularization: float | None, problem: Problem) -> flo
     return default_weight(problem.disc, problem.quantization_step)
 
 
-def default_rtol(dtype, size: int = 1, *, near_singular: bool = False, floor: float = 1e-5) -> float:
+def default_rtol(dtype, size: int = 1, *, near_singular: bool = False) -> float:
     """Relative tolerance of iterative solves (on the preconditioned residual) on `size` pixels.
 
-    Tight in float64. In float32 as tight as rounding allows: 1e-5 (or a given `floor`), or 1e-4
-    for `near_singular` problems (centred differences without regularization, whose
-    near-checkerboard modes put the floor at about 5e-5), and never below ``3e-8 √size``, as the
-    floor grows with the grid (measured: 1e-5 is met at 2048², not at 4096²).
+    Tight in float64. In float32 as tight as rounding allows: 1e-5, or 1e-4 for `near_singular`
+    problems (centred differences without regularization, whose near-checkerboard modes put the
+    floor at about 5e-5), and never below ``3e-8 √size``, as the floor grows with the grid
+    (measured: 1e-5 is met at 2048², not at 4096²).
     """
     if jnp.dtype(dtype) == jnp.float64:
         return 1e-12
-    return max(1e-4 if near_singular else floor, 3e-8 * float(np.sqrt(size)))
+    return max(1e-4 if near_singular else 1e-5, 3e-8 * float(np.sqrt(size)))
 
 
 def match_free_constants(h: jax.Array, problem: Problem) -> jax.Array:

@@ -165,12 +165,13 @@ class CG(AbstractMethod):
             return self.rtol
         size = problem.shape[0] * problem.shape[1]
         near_singular = problem.disc.scheme in ("centred", *SMOOTHING) and not regularized
-        rtol = default_rtol(problem.p.dtype, size, near_singular=near_singular)
-        if problem.mask is not None and problem.disc.scheme in SMOOTHING:
-            # The regularizer alone fixes the modes on the mask's edge; at 1e-5 they are still off
-            # by the 16-bit map's own error (a 25 x 23 disc), at 1e-6 by 1/30 of it.
-            rtol = min(rtol, default_rtol(problem.p.dtype, size, near_singular=False, floor=1e-6))
-        return rtol
+        if problem.mask is not None and problem.disc.scheme in SMOOTHING and jnp.dtype(problem.p.dtype) == jnp.float32:
+            # The regularizer alone fixes the modes on the mask's edge, and they converge last: at
+            # the default tolerance a 16-bit map of the author's bricks under Scharr's operator came
+            # back 5x (256 x 224) to 15x (1024²) worse than in float64; at 1e-6, within 1 % of it
+            # (converged at 2048² too). Beyond 2048² the floor grows with the grid, as elsewhere.
+            return 1e-6 * max(1.0, float(np.sqrt(size)) / 2048)
+        return default_rtol(problem.p.dtype, size, near_singular=near_singular)
 
     def solve(self, problem: Problem, start: jax.Array | None = None) -> Reconstruction:
         """Solve `problem`; `start` is a warm start ``(H, W)`` for one-sided and centred
