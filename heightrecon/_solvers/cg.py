@@ -464,9 +464,9 @@ def masked_smoothing_weight(disc: Discretization) -> float:
     """The least default ``λ`` of a smoothed operator under a mask: `CG.weight_floor` in float32,
     ``1e-5 (σx² + σy²)``, in every precision. The modes the mask leaves in the gradient's null space
     (on the mask's edge; Sobel's Nyquist lines, clipped to it) have no closed form to lift, so
-    the regularizer alone fixes them, and conjugate gradients resolve them only above this
-    weight: at the float64 floor, a sinusoid's Sobel map came back with stripes of 3 % of its
-    range."""
+    the regularizer alone fixes them, and conjugate gradients resolve them only at a weight
+    like this: on a sinusoid's Sobel map (12 × 12 disc, float64), CG met its tolerance 5.8e-4 away
+    from the dense solution at the float64 floor (3e-11), 1e-11 away at this weight (2e-5)."""
     sx, sy = disc.scale
     return default_rtol(jnp.float32) * (sx**2 + sy**2)
 
