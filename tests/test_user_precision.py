@@ -183,10 +183,12 @@ def test_identical_runs_give_identical_bytes():
     from conftest import FAST_COMPILE_FLAGS
 
     env = {**os.environ, "XLA_FLAGS": FAST_COMPILE_FLAGS}  # both processes compile alike
-    runs = [
-        subprocess.run([sys.executable, "-c", _RUN_TWICE], capture_output=True, text=True, check=True, env=env).stdout
+    processes = [  # side by side: neither waits for the other to start
+        subprocess.Popen([sys.executable, "-c", _RUN_TWICE], stdout=subprocess.PIPE, text=True, env=env)
         for _ in range(2)
     ]
+    runs = [process.communicate(timeout=300)[0] for process in processes]
+    assert all(process.returncode == 0 for process in processes)
     assert runs[0] == runs[1] and runs[0].strip()
 
 
