@@ -378,7 +378,11 @@ def _reconstruct_file(map_path, output, args, *, inputs=(), echo=_echo, maker=No
     echo(line)
     if result.reencoded is not None:
         echo(f"  re-encodes to the map's codes at {100 * float(np.min(np.asarray(result.reencoded))):.3f}% of pixels")
-    echo(f"  free constants: {len(result.root_pixels)}; {result.gauge}")
+    # Under a mask (and no prior to fix them) each connected region keeps its own mean, not the
+    # whole grid's free constants.
+    masked = solved.unusable and prior is None
+    constants = "one per connected region of the mask" if masked else str(len(result.root_pixels))
+    echo(f"  free constants: {constants}; {result.gauge}")
     written, filled = _normal_map.write_reconstruction(
         solved, output, normalize=args.normalize, bits=args.bits, overwrite=args.overwrite
     )

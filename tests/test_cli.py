@@ -175,6 +175,7 @@ def test_height_with_a_mask_file(tmp_path, capsys):
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "16 of 896 pixels unusable" in captured.out
+    assert "free constants: one per connected region of the mask; mean height 0 on each" in captured.out
     h = io.read_height(tmp_path / "h.png").height
     assert h.min() == 0 and h.max() == pytest.approx(1)
 
