@@ -17,7 +17,7 @@ import scipy.ndimage
 from conftest import disk_mask, masked_lstsq
 
 import heightrecon as hr
-from heightrecon._gradient import divergence, gradient
+from heightrecon._gradient import divergence, gradient, valid_mask
 from heightrecon._solvers.cg import masked_smoothing_weight
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -265,6 +265,22 @@ def test_telescoping_is_refused(scheme):
         hr.reconstruct(normals, disc, method="telescoping")
     with pytest.raises(ValueError, match=r"method='cg'"):
         hr.reconstruct(normals, hr.Discretization(scheme if scheme != "spectral" else "sobel", "free"), "telescoping")
+
+
+@pytest.mark.parametrize("y_axis", ["down", "up"])
+@pytest.mark.parametrize("boundary", BOUNDARIES)
+@pytest.mark.parametrize("scheme", SMOOTHED)
+def test_masked_equations_are_the_rows_that_read_only_the_inside(scheme, boundary, y_axis):
+    """`valid_mask` under a mask: exactly the rows of the dense matrix that the rule defines and
+    whose nonzero coefficients all fall inside (a disc that touches the grid's left edge)."""
+    shape = (12, 11)
+    disc = hr.Discretization(scheme, boundary, (1.5, 0.75), y_axis=y_axis)
+    mask = disk_mask(shape, 4.6)
+    mask[2:9, :2] = True
+    d = hr.gradient_matrix(disc, shape)
+    expected = np.any(d != 0, axis=1) & ~np.any(d[:, ~mask.ravel()] != 0, axis=1)
+    valid_p, valid_q = valid_mask(disc, shape, mask)
+    np.testing.assert_array_equal(np.concatenate([valid_p.ravel(), valid_q.ravel()]), expected)
 
 
 @pytest.mark.parametrize("boundary", BOUNDARIES)
