@@ -225,8 +225,8 @@ def _other_valid_mask(disc: Discretization, shape, mask) -> tuple[np.ndarray, np
         if mask is not None:
             raise ValueError(
                 "the spectral derivative reads every pixel of its row or column, so under a mask no "
-                "equation would count; use scheme='sobel', 'scharr', 'prewitt' or 'centred' for a "
-                "masked map, or fill the unknown pixels and weight them down with weights=."
+                "equation would count; for a masked map choose another scheme (sobel, scharr, prewitt "
+                "or centred), or drop the mask."
             )
         everywhere = np.ones((height, width), bool)
         return everywhere, everywhere.copy()

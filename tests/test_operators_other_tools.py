@@ -346,7 +346,7 @@ def test_masks_that_cannot_be_solved_are_refused_clearly():
     with pytest.raises(ValueError, match=r"needs regularization > 0.*regularization=None"):
         hr.reconstruct(normals, hr.Discretization("sobel", "free"), hr.CG(regularization=0.0), mask=mask)
     spectral = hr.Discretization("spectral", "wrap")
-    with pytest.raises(ValueError, match=r"spectral derivative reads every pixel.*scheme='sobel'"):
+    with pytest.raises(ValueError, match=r"spectral derivative reads every pixel.*another scheme \(sobel"):
         hr.reconstruct(hr.normals_from_height(_height((6, 6)), spectral), spectral, mask=mask)
 
 
@@ -393,6 +393,26 @@ def test_cli_normals_and_height_with_sobel(tmp_path):
     back = np.load(height)
     disc = hr.Discretization("sobel", "wrap", 4.0)
     assert float(hr.rmse_modulo_null_space(back, h, disc)) < 0.05 * np.ptp(h)
+
+
+def test_cli_masked_maps_with_the_smoothed_and_spectral_operators(tmp_path, capsys):
+    """A mask file with Sobel's operator solves; with the spectral derivative it is one line and
+    exit 2, and no output is written."""
+    from heightrecon import io
+    from heightrecon.cli import main
+
+    h = np.asarray(hr.surfaces.sinusoid((24, 24)))
+    source, normal_map, mask_file = tmp_path / "h.npy", tmp_path / "n.png", tmp_path / "mask.png"
+    np.save(source, h)
+    assert main(["normals", str(source), "-o", str(normal_map), "--scheme", "sobel", "--scale", "4"]) == 0
+    io.write_image(mask_file, (255 * disk_mask((24, 24), 10.5)).astype(np.uint8))
+    common = ["height", str(normal_map), "--scale", "4", "--boundary", "wrap", "--mask", str(mask_file)]
+    assert main([*common, "-o", str(tmp_path / "sobel.npy"), "--scheme", "sobel"]) == 0
+    assert "one per connected region of the mask" in capsys.readouterr().out
+    assert main([*common, "-o", str(tmp_path / "spectral.npy"), "--scheme", "spectral"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and "choose another scheme (sobel" in error
+    assert not (tmp_path / "spectral.npy").exists()
 
 
 def test_min_samples():
