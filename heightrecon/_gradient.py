@@ -221,13 +221,9 @@ def _other_valid_mask(disc: Discretization, shape, mask) -> tuple[np.ndarray, np
     difference and the y smoothing both do (and the other way round), and under a mask where
     every sample it reads is inside (`smoothed_reads`)."""
     height, width = disc.check_shape(shape)
+    if mask is not None:
+        check_takes_mask(disc)
     if disc.scheme == "spectral":
-        if mask is not None:
-            raise ValueError(
-                "the spectral derivative reads every pixel of its row or column, so under a mask no "
-                "equation would count; for a masked map choose another scheme (sobel, scharr, prewitt "
-                "or centred), or drop the mask."
-            )
         everywhere = np.ones((height, width), bool)
         return everywhere, everywhere.copy()
     (valid_x, reads_x), (valid_y, reads_y) = smoothed_reads(disc, shape)
@@ -239,6 +235,16 @@ def _other_valid_mask(disc: Discretization, shape, mask) -> tuple[np.ndarray, np
         for valid, reads in ((valid_x, reads_x), (valid_y, reads_y))
     ]
     return inside[0], inside[1]
+
+
+def check_takes_mask(disc: Discretization) -> None:
+    """Raise `ValueError` for a scheme no mask can be applied to: the spectral derivative."""
+    if disc.scheme == "spectral":
+        raise ValueError(
+            "the spectral derivative reads every pixel of its row or column, so under a mask no "
+            "equation would count; for a masked map choose another scheme (sobel, scharr, prewitt "
+            "or centred), or drop the mask."
+        )
 
 
 def smoothed_reads(disc: Discretization, shape) -> tuple[tuple[np.ndarray, list], tuple[np.ndarray, list]]:

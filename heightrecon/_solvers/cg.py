@@ -12,7 +12,7 @@ import lineax as lx
 import numpy as np
 
 from .._discretization import GRAPH_SCHEMES, SMOOTHING, Discretization
-from .._gradient import divergence, gradient, padded_divergence, valid_mask
+from .._gradient import check_takes_mask, divergence, gradient, padded_divergence, valid_mask
 from .._null_space import (
     component_means,
     component_sums,
@@ -106,7 +106,7 @@ class CG(AbstractMethod):
                 "drop free_constants and shift each region of the result afterwards."
             )
         if problem.mask is not None and problem.disc.scheme not in GRAPH_SCHEMES:
-            valid_mask(problem.disc, problem.shape, problem.mask.array)  # the spectral derivative: refused
+            check_takes_mask(problem.disc)
             if self.regularization == 0:
                 raise ValueError(
                     f"a masked map under scheme={problem.disc.scheme!r} needs regularization > 0: the "
@@ -323,24 +323,7 @@ class CG(AbstractMethod):
         # Dᵀ W g has no component in the gradient's null space; its rounding residue there is
         # what the regularizer would otherwise fit, at ε / λ.
         rhs = ns.project_out(rhs)
-        if self.precondition:
-            terms, data_terms = product_terms(disc, shape, weight, cosine=not disc.periodic)
-            inverse = ProductSumInverse.build(
-                terms, data_terms, exclude_data_null=not weight, null_value=1.0 / gauge_strength
-            )
-
-            def transform_solve(r):
-                solved = fourier_solve(r, inverse, shape) if disc.periodic else cosine_solve(r, inverse)
-                return solved.astype(dtype)
-
-            nearest = transform_solve
-        else:
-
-            def scaled(r):
-                return r / min(disc.scale) ** 2
-
-            nearest = scaled
-
+        nearest = self._product_nearest(disc, shape, weight, gauge_strength, dtype)
         corrected = _with_product_coarse_correction(nearest, ns, disc, weight, gauge_strength, dtype)
         h, converged, steps, residual = self._run(problem, weight, normal_matvec, corrected, rhs)
         if weight:
@@ -381,15 +364,10 @@ class CG(AbstractMethod):
             return keep_outside(out if curvature is None else out + curvature(h), h)
 
         rhs = restrict(padded_divergence(wp * problem.p, wq * problem.q, disc))
-        terms, data_terms = product_terms(disc, shape, weight, cosine=not disc.periodic)
-        inverse = ProductSumInverse.build(terms, data_terms, exclude_data_null=False, null_value=1.0 / gauge_strength)
+        nearest = self._product_nearest(disc, shape, weight, gauge_strength, dtype)
 
         def precondition(r):
-            if not self.precondition:
-                return r / min(disc.scale) ** 2
-            r_inside = restrict(r)
-            solved = fourier_solve(r_inside, inverse, shape) if disc.periodic else cosine_solve(r_inside, inverse)
-            return keep_outside(solved.astype(dtype), r)
+            return keep_outside(nearest(restrict(r)), r)
 
         y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs)
         h = jnp.where(mask, y, jnp.asarray(self.outside, dtype))
@@ -399,6 +377,23 @@ class CG(AbstractMethod):
         )
         status = {"converged": converged, "iterations": steps, "solver_residual": residual}
         return finish(h, problem, method=self.name, gauge=gauge_text, **status)
+
+    def _product_nearest(self, disc: Discretization, shape, weight: float, gauge_strength: float, dtype):
+        """The preconditioner of the operators other tools use: the exact FFT (wrap-around) or DCT
+        (otherwise) solve of the unmasked, unweighted problem with the same smoothing, whose
+        inverse on the null modes is ``1/μ``; without `precondition`, a scaling by ``1/σ²``."""
+        if not self.precondition:
+            return lambda r: r / min(disc.scale) ** 2
+        terms, data_terms = product_terms(disc, shape, weight, cosine=not disc.periodic)
+        inverse = ProductSumInverse.build(
+            terms, data_terms, exclude_data_null=not weight, null_value=1.0 / gauge_strength
+        )
+
+        def transform_solve(r):
+            solved = fourier_solve(r, inverse, shape) if disc.periodic else cosine_solve(r, inverse)
+            return solved.astype(dtype)
+
+        return transform_solve
 
     def _run(self, problem: Problem, weight: float, normal_matvec, precondition, rhs: jax.Array, start=None):
         """Solve ``A h = rhs`` by `PreconditionedCG` through `lineax.linear_solve` (from `start`, if
