@@ -50,6 +50,7 @@ import scipy.fft
 import scipy.sparse as sparse
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as sparse_linalg
+from tables import markdown
 
 import heightrecon as hr
 from heightrecon import surfaces
@@ -249,16 +250,32 @@ def study(n: int, block: int, scene: str) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    lines = [
-        "| scene | size | block | floor | transform | blocks | cut blocks | cut blocks' dimension | multigrid |",
-        "|---|---|---|---|---|---|---|---|---|",
+    headers = [
+        "scene",
+        "size",
+        "block",
+        "floor",
+        "transform",
+        "blocks",
+        "cut blocks",
+        "cut blocks' dimension",
+        "multigrid",
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['scene']} | {r['size']}² | {r['block']} | {r['floor']:.2g} | {r['transform']} | {r['blocks']} "
-            f"| {r['cut blocks']} | {r['cut blocks dimension']} | {r['multigrid']} |"
-        )
-    return "\n".join(lines) + "\n"
+    cells = [
+        [
+            r["scene"],
+            f"{r['size']}²",
+            r["block"],
+            f"{r['floor']:.2g}",
+            r["transform"],
+            r["blocks"],
+            r["cut blocks"],
+            r["cut blocks dimension"],
+            r["multigrid"],
+        ]
+        for r in rows
+    ]
+    return markdown(headers, cells) + "\n"
 
 
 def main(argv: list[str]) -> None:

@@ -36,6 +36,7 @@ sys.path.insert(0, str(HERE))
 
 import suite_options  # noqa: E402
 from cases import SURFACES, Unavailable  # noqa: E402
+from tables import markdown  # noqa: E402
 
 import heightrecon as hr  # noqa: E402
 
@@ -112,19 +113,27 @@ def run(size: int, rules, storages, dtype, echo=print, keep=None) -> list[dict]:
 
 
 def table(rows: list[dict]) -> str:
-    head = (
-        "| class | surface | rule | storage | LS RMSE | consistent / LS | telescoping / consistent "
-        "| re-encodes (LS) | re-encodes (consistent) | steps | cost (× LS) |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|"
-    )
-    lines = [head]
-    for r in rows:
-        lines.append(
-            f"| {r['class']} | {r['surface']} | {r['rule']} | {r['bits']}-bit {r['rounding']} | {r['ls_rmse']:.3g} "
-            f"| {r['ratio_ls']:.3f} | {r['gain_telescoping']:.2f} | {100 * r['ls_reencoded']:.2f}% "
-            f"| {100 * r['consistent_reencoded']:.3f}% | {r['iterations']} | {r['cost']:.1f} |"
-        )
-    return "\n".join(lines)
+    headers = [
+        *("class", "surface", "rule", "storage", "LS RMSE", "consistent / LS", "telescoping / consistent"),
+        *("re-encodes (LS)", "re-encodes (consistent)", "steps", "cost (× LS)"),
+    ]
+    cells = [
+        [
+            r["class"],
+            r["surface"],
+            r["rule"],
+            f"{r['bits']}-bit {r['rounding']}",
+            f"{r['ls_rmse']:.3g}",
+            f"{r['ratio_ls']:.3f}",
+            f"{r['gain_telescoping']:.2f}",
+            f"{100 * r['ls_reencoded']:.2f}%",
+            f"{100 * r['consistent_reencoded']:.3f}%",
+            r["iterations"],
+            f"{r['cost']:.1f}",
+        ]
+        for r in rows
+    ]
+    return markdown(headers, cells)
 
 
 def main(argv=None) -> None:

@@ -49,6 +49,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import suite_options  # noqa: E402
+import tables  # noqa: E402
 from cases import SURFACES, Unavailable  # noqa: E402
 
 import heightrecon as hr  # noqa: E402
@@ -521,9 +522,7 @@ def _fmt(value) -> str:
 
 def markdown(table: Table) -> str:
     headers, rows = table
-    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    lines += ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
+    return tables.markdown(headers, ([_fmt(v) for v in row] for row in rows)) + "\n"
 
 
 def _pct(right: int, n: int) -> str:

@@ -44,6 +44,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import suite_options  # noqa: E402
+from tables import markdown  # noqa: E402
 
 import heightrecon as hr  # noqa: E402
 from heightrecon import surfaces  # noqa: E402
@@ -206,30 +207,44 @@ def timing(size: int, echo=print) -> list[dict]:
 
 
 def table(rows: list[dict]) -> str:
-    lines = [
-        "| camera | scene | noise | method | MADE | × LS | jump error | steps | converged | time (s) | × LS time |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+    headers = [
+        *("camera", "scene", "noise", "method", "MADE", "× LS", "jump error"),
+        *("steps", "converged", "time (s)", "× LS time"),
     ]
-    for r in rows:
-        jump = "" if r["jump_error"] is None else f"{100 * r['jump_error']:.1f}%"
-        lines.append(
-            f"| {r['camera']} | {r['scene']} | {r['noise']:g} | {r['method']} | {r['made']:.4g} | {r['ratio']:.3f} "
-            f"| {jump} | {r['steps']} | {'yes' if r['converged'] else 'no'} | {r['seconds']:.3f} | {r['cost']:.1f} |"
-        )
-    return "\n".join(lines)
+    cells = [
+        [
+            r["camera"],
+            r["scene"],
+            f"{r['noise']:g}",
+            r["method"],
+            f"{r['made']:.4g}",
+            f"{r['ratio']:.3f}",
+            "" if r["jump_error"] is None else f"{100 * r['jump_error']:.1f}%",
+            r["steps"],
+            "yes" if r["converged"] else "no",
+            f"{r['seconds']:.3f}",
+            f"{r['cost']:.1f}",
+        ]
+        for r in rows
+    ]
+    return markdown(headers, cells)
 
 
 def timing_table(rows: list[dict]) -> str:
-    lines = [
-        "| size | method | steps | time (s) | least squares (s) | MADE × LS | jump error |",
-        "|---|---|---|---|---|---|---|",
+    headers = ["size", "method", "steps", "time (s)", "least squares (s)", "MADE × LS", "jump error"]
+    cells = [
+        [
+            f"{r['size']}²",
+            r["method"],
+            r["steps"],
+            f"{r['seconds']:.2f}",
+            f"{r['ls_seconds']:.3f}",
+            f"{r['ratio']:.3f}",
+            f"{r['jump_error']:.1%}",
+        ]
+        for r in rows
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['size']}² | {r['method']} | {r['steps']} | {r['seconds']:.2f} | {r['ls_seconds']:.3f} "
-            f"| {r['ratio']:.3f} | {r['jump_error']:.1%} |"
-        )
-    return "\n".join(lines)
+    return markdown(headers, cells)
 
 
 def main(argv=None) -> None:

@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import suite_options
+from tables import markdown
 
 PLANS = {
     "quick": {"shapes": [(91, 228), (160, 160)], "noise": [0.0, 0.01, 0.05]},
@@ -177,8 +178,8 @@ def run(plan: dict, dtype, echo=print) -> list[dict]:
 def table(rows: list[dict]) -> str:
     """Markdown: one line per surface, size and noise; each rule's RMSE (and time)."""
     keys = sorted({(r["surface"], r["shape"], r["noise"]) for r in rows}, key=lambda k: (k[0], k[1], k[2]))
-    head = "| surface | size | noise | " + " | ".join(f"{rule} RMSE (ms)" for rule in RULES) + " |"
-    lines = [head, "|" + "---|" * (3 + len(RULES))]
+    headers = ["surface", "size", "noise", *(f"{rule} RMSE (ms)" for rule in RULES)]
+    lines = []
     for surface, shape, noise in keys:
         cells = []
         for rule in RULES:
@@ -186,8 +187,8 @@ def table(rows: list[dict]) -> str:
                 r for r in rows if (r["surface"], r["shape"], r["noise"], r["rule"]) == (surface, shape, noise, rule)
             ]
             cells.append(f"{found[0]['rmse']:.3g} ({found[0]['ms']:.0f})" if found else "—")
-        lines.append(f"| {surface} | {shape} | {noise:g} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        lines.append([surface, shape, f"{noise:g}", *cells])
+    return markdown(headers, lines)
 
 
 def main(argv=None) -> None:
