@@ -13,6 +13,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from tables import markdown
 
 from heightrecon import quantization_step
 
@@ -50,9 +51,7 @@ def _methods(rows: list[dict]) -> list[str]:
 
 
 def _markdown(header: list[str], body: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(cells) + " |" for cells in body]
-    return "\n".join(lines) + "\n"
+    return markdown(header, body) + "\n"
 
 
 def _encoding(row: dict) -> str:
