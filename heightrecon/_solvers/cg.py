@@ -348,22 +348,23 @@ class CG(AbstractMethod):
         if self.regularization is None:
             weight = max(weight, masked_smoothing_weight(disc))
         restrict, keep_outside = _mask_functions(mask)
-        wp, wq = (
-            jnp.where(valid, 1 if weights is None else weights, 0).astype(dtype)
-            for valid, weights in zip(
-                valid_mask(disc, shape, mask), (problem.weights_p, problem.weights_q), strict=True
-            )
-        )
+        mx, my = valid_mask(disc, shape, mask)
+        wp = _equation_weights(mx, problem.weights_p, dtype)
+        wq = _equation_weights(my, problem.weights_q, dtype)
+
+        def weighted(p, q):
+            return (p if wp is None else wp * p), (q if wq is None else wq * q)
+
         labels, count = objective_components(disc, shape, mask, weight)
         gauge_strength = sum(s**2 for s in disc.scale)
         curvature = _curvature_operator(disc, shape, weight, mask)
 
         def normal_matvec(h):
-            p, q = gradient(restrict(h), disc)
-            out = padded_divergence(wp * p, wq * q, disc) + gauge_strength * component_means(h, labels, count)
+            out = padded_divergence(*weighted(*gradient(restrict(h), disc)), disc)
+            out = out + gauge_strength * component_means(h, labels, count)
             return keep_outside(out if curvature is None else out + curvature(h), h)
 
-        rhs = restrict(padded_divergence(wp * problem.p, wq * problem.q, disc))
+        rhs = restrict(padded_divergence(*weighted(problem.p, problem.q), disc))
         nearest = self._product_nearest(disc, shape, weight, gauge_strength, dtype)
 
         def precondition(r):
