@@ -320,6 +320,29 @@ def test_a_masked_float_map_is_regularized_enough_to_resolve():
     )
 
 
+def test_every_solve_of_a_masked_smoothed_map_keeps_the_weight_cg_resolves():
+    """`masked_smoothing_weight` is CG's floor under a mask (`CG.weight_floor`), so it holds
+    wherever the floor does: an explicit weight below it is warned of, and `Consistent`'s steps,
+    whose penalty ρ is lowered until ``λ / ρ`` meets the floor, keep at least that weight (an
+    8-bit map's default ``λ`` alone, 5e-6, is below it)."""
+    from heightrecon._problem import Problem, StaticMask
+    from heightrecon._solvers.consistent import _step_method
+
+    shape = (12, 12)
+    disc = hr.Discretization("sobel", "free")
+    mask = disk_mask(shape, 5.5)
+    problem = Problem.outline(shape, jnp.float64, disc, mask=StaticMask(mask), quantization_step=2 / 255)
+    floor = masked_smoothing_weight(disc)
+    assert hr.CG().weight_floor(problem) == floor
+    assert hr.CG().weight(problem) == floor
+    step, penalty = _step_method(hr.CG(), problem, hr.Consistent().penalty)
+    assert step.weight(problem) >= floor * (1 - 1e-12)
+    assert penalty == 1
+    h = np.asarray(hr.surfaces.sinusoid(shape))
+    with pytest.warns(hr.NumericalPrecisionWarning, match="below the smallest weight"):
+        hr.reconstruct(hr.normals_from_height(h, disc), disc, hr.CG(regularization=floor / 10), mask=mask)
+
+
 @pytest.mark.parametrize("scheme", SMOOTHED)
 def test_a_masked_map_reports_its_parity_classes_offsets(scheme):
     """Under a mask `checkerboard` is the RMS offset of the four parity classes' means from the

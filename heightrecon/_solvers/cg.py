@@ -141,7 +141,10 @@ class CG(AbstractMethod):
                     stacklevel=2,
                 )
             return weight
-        return max(weight, self.weight_floor(problem)) if weight > 0 else 0.0
+        # A smoothed operator under a mask needs the regularizer even on a float map (see
+        # `masked_smoothing_weight`).
+        needs_regularizer = problem.mask is not None and problem.disc.scheme in SMOOTHING
+        return max(weight, self.weight_floor(problem)) if weight > 0 or needs_regularizer else 0.0
 
     def weight_floor(self, problem: Problem) -> float:
         """The smallest regularizer weight this solve resolves in its working precision.
@@ -156,9 +159,16 @@ class CG(AbstractMethod):
         4e-11 in float64. The default 8-bit weight at σ = 4 is 8.2e-5; the float64 solutions at
         both weights differ by 1e-3 of their error. Below the floor, a 16-bit map in float32 came
         out as a checkerboard.
+
+        A smoothed operator under a mask leaves modes on the mask's edge that only the
+        regularizer fixes, and CG resolves them only from `masked_smoothing_weight` on: there the
+        floor is at least that.
         """
         sx, sy = problem.disc.scale
-        return self._rtol(problem, regularized=True) * (sx**2 + sy**2)
+        floor = self._rtol(problem, regularized=True) * (sx**2 + sy**2)
+        if problem.mask is not None and problem.disc.scheme in SMOOTHING:
+            floor = max(floor, masked_smoothing_weight(problem.disc))
+        return floor
 
     def _rtol(self, problem: Problem, *, regularized: bool) -> float:
         if self.rtol is not None:
@@ -341,12 +351,10 @@ class CG(AbstractMethod):
         (`valid_mask`), the regularizer's second differences likewise, and each region they join
         gets mean height 0 (the gauge). Besides the checkerboards, the gradient's null space under
         a mask has modes on the mask's edge with no closed form, so only the regularizer fixes
-        them: the default ``λ`` is at least `masked_smoothing_weight`. Preconditioned by the
+        them: the default ``λ`` is at least `masked_smoothing_weight` (`weight_floor`). Preconditioned by the
         transform solve of the unmasked, unweighted problem, restricted to the mask."""
         disc, shape = problem.disc, problem.shape
         dtype = problem.p.dtype
-        if self.regularization is None:
-            weight = max(weight, masked_smoothing_weight(disc))
         restrict, keep_outside = _mask_functions(mask)
         mx, my = valid_mask(disc, shape, mask)
         wp = _equation_weights(mx, problem.weights_p, dtype)
