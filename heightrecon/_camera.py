@@ -92,7 +92,12 @@ def normals_from_depth(
     check_finite(z, "depth")
     if is_concrete(z) and np.any(np.asarray(z) <= 0):
         raise ValueError("depth must be positive everywhere (z > 0 in front of the camera).")
-    p, q = gradient(jnp.log(z), _pixel_discretization(scheme, boundary), fill=True)
+    return _normals_of_depth(z, camera, _pixel_discretization(scheme, boundary))
+
+
+@eqx.filter_jit  # one program per camera, rule and shape: eagerly each slice would be compiled
+def _normals_of_depth(z: jax.Array, camera: Camera, disc: Discretization) -> jax.Array:
+    p, q = gradient(jnp.log(z), disc, fill=True)
     x_bar, y_bar = camera.rays(z.shape, z.dtype)
     n = jnp.stack([camera.fx * p, camera.fy * q, -(1 + camera.fx * x_bar * p + camera.fy * y_bar * q)], axis=-1)
     return n / jnp.linalg.norm(n, axis=-1, keepdims=True)
@@ -109,6 +114,10 @@ def log_depth_slopes(normals: jax.Array, camera: Camera) -> tuple[jax.Array, jax
     p = jnp.where(facing, n1 / (safe * camera.fx), 0)
     q = jnp.where(facing, n2 / (safe * camera.fy), 0)
     return p, q, facing
+
+
+#: `log_depth_slopes` as one program per camera and shape.
+_log_depth_slopes = eqx.filter_jit(log_depth_slopes)
 
 
 class DepthReconstruction(eqx.Module):
@@ -159,7 +168,7 @@ def reconstruct_depth(
     if n.ndim != 3:
         raise ValueError(f"normals must have shape (H, W, 3) for one camera; got {tuple(n.shape)}.")
     check_finite(n, "normals")
-    p, q, facing = log_depth_slopes(n, camera)
+    p, q, facing = _log_depth_slopes(n, camera)
     shape = tuple(n.shape[:2])
     inside = np.ones(shape, bool) if mask is None else np.asarray(mask, bool)
     if inside.shape != shape:

@@ -27,7 +27,7 @@ import scipy.sparse.csgraph
 
 from ._discretization import SMOOTHING, Discretization, Rounding
 from ._encoding import encode_codes
-from ._forward import channel, normals_from_slopes
+from ._forward import channel, unit_normals
 from ._gradient import gradient, image_stencils, smoothings, valid_mask
 
 
@@ -296,7 +296,7 @@ def reencodes(h: jax.Array, codes: jax.Array, disc: Discretization, bits: int, r
     """Whether each pixel of the normal map of `h` (Eq 3–6 with the boundary rule's fill), stored at
     `bits` with `rounding`, equals `codes`: boolean ``(..., H, W)``."""
     p, q = gradient(h, disc, fill=True)
-    again = encode_codes(normals_from_slopes(p, q, disc), bits, rounding)
+    again = encode_codes(unit_normals(p, q, disc), bits, rounding)
     return jnp.all(again == codes, axis=-1)
 
 

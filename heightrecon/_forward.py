@@ -33,12 +33,24 @@ def height_gradient(height: HeightLike, disc: Discretization) -> tuple[Slope, Sl
     if h.ndim < 2:
         raise ValueError(f"height must have shape (H, W); got shape {h.shape}.")
     check_finite(h, "height")
+    return _gradient_of_height(h, disc)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _gradient_of_height(h: jax.Array, disc: Discretization) -> tuple[jax.Array, jax.Array]:
+    # One compiled function per shape and rule, as `_normals_of_height`.
     return gradient(h, disc, fill=True)
 
 
 def normals_from_slopes(p: Slope, q: Slope, disc: Discretization) -> Normals:
     """Unit normals ``(s p, s q, 1) / sqrt(1 + p² + q²)`` (Eq 1), ``s = -1``, or ``+1`` if
     left-handed (Section 2.3). Returns shape ``(..., H, W, 3)``."""
+    return unit_normals(as_float_array(p, "p"), as_float_array(q, "q"), disc)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def unit_normals(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
+    """`normals_from_slopes` of float arrays, compiled once per shape and rule."""
     s = disc.normal_sign
     one = jnp.ones_like(p)
     inv_length = 1 / jnp.sqrt(p * p + q * q + one)
@@ -119,7 +131,7 @@ def _normals_of_height(h: jax.Array, disc: Discretization) -> jax.Array:
     # One compiled function per shape and rule: eagerly, each slice and boundary row would be
     # compiled, and run, on its own.
     p, q = gradient(h, disc, fill=True)
-    return normals_from_slopes(p, q, disc)
+    return unit_normals(p, q, disc)
 
 
 def intensity(rgb: ImageLike, *, bits: int | None = None) -> Grey:

@@ -321,7 +321,7 @@ def divergence(
     """
     present = tuple(w is not None for w in weights)
     fields = (p, q, *tuple(w for w in weights if w is not None))
-    return _divergence(fields, disc, present)
+    return _compiled_divergence(fields, disc, present)
 
 
 def _weighted_slopes(present: tuple[bool, bool]):
@@ -348,6 +348,11 @@ def padded_divergence(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.A
     st_x, st_y = image_stencils(disc, p.shape[-2:])
     sx, sy = disc.scale
     return _transpose_1d(st_x, sx * p, p.ndim - 1) + _transpose_1d(st_y, sy * q, p.ndim - 2)
+
+
+#: `_divergence` compiled once per shape and rule where it is called eagerly (its windows would
+#: each be compiled and run on their own); inside a trace, a call that is inlined.
+_compiled_divergence = jax.jit(_divergence, static_argnums=(1, 2))
 
 
 @_divergence.defjvp

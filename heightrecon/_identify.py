@@ -639,7 +639,7 @@ def identify(
     if not small:
         # The Fourier derivative of the whole map (periodic, or it loses), read in the same window.
         curl = _spectral_curl_function()(raw, usable, convention=reading, bits=depth, rounding=rounding, scale=sigma)
-        window = np.asarray(curl[window_rows[_MARGIN:-_MARGIN]][:, window_cols[_MARGIN:-_MARGIN]], np.float64)
+        window = np.asarray(curl, np.float64)[np.ix_(window_rows[_MARGIN:-_MARGIN], window_cols[_MARGIN:-_MARGIN])]
         inside["spectral"] = interior(p, q, "spectral", window)
     candidates = [
         Candidate(reading, scheme, rule, inside[scheme], _rule_residual(edges, edge_scheme, rule, sigma))

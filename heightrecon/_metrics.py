@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Literal
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,16 +25,33 @@ def error_modulo_null_space(estimate: HeightLike, truth: HeightLike, disc: Discr
     constants), so errors are compared after projecting it out: each component's mean error is
     subtracted.
     """
-    estimate = as_float_array(estimate, "estimate")
-    truth = as_float_array(truth, "truth")
-    if estimate.shape[-2:] != truth.shape[-2:]:
-        raise ValueError(f"estimate {estimate.shape} and truth {truth.shape} must have one shape.")
-    return null_space(disc, tuple(truth.shape[-2:])).project_out(estimate - truth)
+    estimate, truth = _checked_pair(estimate, truth)
+    return _error_modulo_null_space(estimate, truth, disc)
 
 
 def rmse_modulo_null_space(estimate: HeightLike, truth: HeightLike, disc: Discretization) -> Scalar:
     """Root-mean-square of `error_modulo_null_space`."""
-    error = error_modulo_null_space(estimate, truth, disc)
+    estimate, truth = _checked_pair(estimate, truth)
+    return _rmse_modulo_null_space(estimate, truth, disc)
+
+
+def _checked_pair(estimate: HeightLike, truth: HeightLike):
+    estimate = as_float_array(estimate, "estimate")
+    truth = as_float_array(truth, "truth")
+    if estimate.shape[-2:] != truth.shape[-2:]:
+        raise ValueError(f"estimate {estimate.shape} and truth {truth.shape} must have one shape.")
+    return estimate, truth
+
+
+# Each compiled once per shape and rule: eagerly, every sum and spread of the projection would be.
+@functools.partial(jax.jit, static_argnums=2)
+def _error_modulo_null_space(estimate: jax.Array, truth: jax.Array, disc: Discretization) -> jax.Array:
+    return null_space(disc, tuple(truth.shape[-2:])).project_out(estimate - truth)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _rmse_modulo_null_space(estimate: jax.Array, truth: jax.Array, disc: Discretization) -> jax.Array:
+    error = _error_modulo_null_space(estimate, truth, disc)
     return jnp.sqrt(jnp.mean(error**2, axis=(-2, -1)))
 
 

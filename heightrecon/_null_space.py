@@ -75,7 +75,17 @@ class NullSpace:
     def project_out(self, h: jax.Array) -> jax.Array:
         """`h` minus its orthogonal projection on the null space (each component's mean removed),
         on any leading batch axes."""
+        return _projected_out(self, h)
+
+    def _minus_projection(self, h: jax.Array) -> jax.Array:
         return h - component_means(h, self.labels, self.dimension)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _projected_out(space: NullSpace | ProductNullSpace, h: jax.Array) -> jax.Array:
+    """`project_out`, compiled once per null space (each is made once per rule and shape, and
+    hashed by identity) and input shape: eagerly, each sum and spread would be compiled alone."""
+    return space._minus_projection(h)  # pyright: ignore[reportPrivateUsage]
 
 
 #: Up to this many components, masked sums replace a scatter and a gather (slow on CPU).
@@ -462,11 +472,22 @@ class ProductNullSpace:
 
     def project_out(self, h: jax.Array) -> jax.Array:
         """`h` minus its orthogonal projection on the null space."""
+        return _projected_out(self, h)
+
+    def _minus_projection(self, h: jax.Array) -> jax.Array:
         return h - self.project(h)
 
     def basis(self, dtype=np.float64) -> np.ndarray:
-        """An orthonormal basis, shape ``(dimension, H, W)``."""
-        return np.asarray(self.spread(jnp.eye(self.dimension, dtype=jnp.result_type(float))), dtype)
+        """An orthonormal basis, shape ``(dimension, H, W)``: `spread` of each coordinate vector,
+        in float64 on the host."""
+        height, width = self.shape
+        basis, start = np.zeros((self.dimension, height, width)), 0
+        for (u, v), (a, b) in zip(self.blocks, self._sizes(), strict=True):
+            coords = self.coords[start : start + a * b].reshape(a, b, self.dimension)
+            start += a * b
+            rows, columns = (np.eye(height) if u is None else u), (np.eye(width) if v is None else v)
+            basis += np.einsum("ijd,hi,wj->dhw", coords, rows, columns, optimize=True)
+        return basis.astype(dtype)
 
     def separable_gram(self, kx: np.ndarray, ky: np.ndarray) -> np.ndarray:
         """``Qᵀ (I ⊗ kx + ky ⊗ I) Q`` in float64 for symmetric 1-D operators `kx` (W × W, along

@@ -43,7 +43,12 @@ def slopes_from_normals(normals: NormalsLike, disc: Discretization) -> tuple[Slo
     """
     n = as_float_array(normals, "normals")
     check_normals(n)
-    return slopes_of_normals(n, disc)
+    return _slopes_of_checked_normals(n, disc)
+
+
+#: `slopes_of_normals` compiled once per shape and rule (eagerly, each channel and quotient would
+#: be compiled on its own).
+_slopes_of_checked_normals = jax.jit(slopes_of_normals, static_argnums=1)
 
 
 METHODS: dict[str, type[AbstractMethod]] = {
@@ -309,6 +314,7 @@ def reconstruct_slopes(
 PIXEL_CENTRED = ("pixel-centred", "pixel-centered", "trapezoid")
 
 
+@functools.partial(jax.jit, static_argnums=2)  # one program, not a gather and a sum compiled each
 def _trapezoid_means(gx: jax.Array, gy: jax.Array, disc: Discretization) -> tuple[jax.Array, jax.Array]:
     """The data of the trapezoid rule: at each one-sided difference ``h[plus] - h[minus]`` of
     `disc` (image frame, the boundary rule's wrap or repeated end included), the mean of the slopes

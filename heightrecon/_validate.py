@@ -60,6 +60,8 @@ def as_float_array(x, name: str) -> jax.Array:
     x = as_array(x, name)
     dtype = np.dtype(x.dtype)
     if dtype.kind in "iub":
+        if isinstance(x, np.ndarray):  # converted on the host: a conversion on the device compiles per shape
+            return jax.device_put(x.astype(jnp.result_type(float)))
         return jnp.asarray(x, dtype=jnp.result_type(float))
     if dtype.kind != "f" and dtype != jnp.bfloat16:
         raise ValueError(f"{name} must be real-valued; got dtype {dtype}.")
@@ -77,11 +79,19 @@ def as_float_array(x, name: str) -> jax.Array:
 
 
 def to_device(x) -> jax.Array:
-    """`x` as a JAX array of its own: ``jnp.asarray``, which copies a NumPy array, so that the
-    result never changes when the caller later writes into theirs (a computation dispatched
-    asynchronously may still be reading it). The dtype is canonicalized (float64 to float32 unless
-    ``jax_enable_x64``)."""
-    return jnp.asarray(x)
+    """`x` as a JAX array of its own: a NumPy array is copied, so that the result never changes
+    when the caller later writes into theirs (a computation dispatched asynchronously may still be
+    reading it). The dtype is canonicalized (float64 to float32 unless ``jax_enable_x64``).
+
+    A NumPy array is put on the device by `jax.device_put`, which ``jnp.asarray`` is not: that
+    compiles a program per shape and dtype. On the CPU `jax.device_put` may read an aligned
+    array where it lies, so it is given a copy in aligned memory (`aligned_copy`); a conversion
+    of dtype is a copy already."""
+    if not isinstance(x, np.ndarray) or isinstance(x, np.ma.MaskedArray):
+        return jnp.asarray(x)
+    if x.size and _default_platform() == "cpu" and jax.dtypes.canonicalize_dtype(x.dtype) == x.dtype:
+        x = aligned_copy(x)
+    return jax.device_put(x)
 
 
 #: The alignment in bytes at which the CPU backend reads a NumPy array in place. NumPy aligns its
@@ -99,15 +109,20 @@ def read_in_place(x) -> jax.Array:
     if jax.dtypes.canonicalize_dtype(x.dtype) != x.dtype:  # converted, so copied, anyway
         return to_device(x)
     if not (x.flags.c_contiguous and x.ctypes.data % HOST_ALIGNMENT == 0):
-        memory = np.empty(x.nbytes + HOST_ALIGNMENT, np.uint8)
-        start = -memory.ctypes.data % HOST_ALIGNMENT
-        aligned = memory[start : start + x.nbytes].view(x.dtype).reshape(x.shape)
-        if x.flags.c_contiguous:
-            _copy_in_pieces(aligned, x)
-        else:
-            np.copyto(aligned, x)
-        x = aligned
+        x = aligned_copy(x)
     return jax.device_put(x)
+
+
+def aligned_copy(x: np.ndarray) -> np.ndarray:
+    """A C-contiguous copy of `x` in memory aligned to `HOST_ALIGNMENT`."""
+    memory = np.empty(x.nbytes + HOST_ALIGNMENT, np.uint8)
+    start = -memory.ctypes.data % HOST_ALIGNMENT
+    aligned = memory[start : start + x.nbytes].view(x.dtype).reshape(x.shape)
+    if x.flags.c_contiguous:
+        _copy_in_pieces(aligned, x)
+    else:
+        np.copyto(aligned, x)
+    return aligned
 
 
 #: Bytes per copy in `_copy_in_pieces`.

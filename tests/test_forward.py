@@ -116,6 +116,37 @@ def test_jit_with_static_discretization():
     assert len(traces) == 2
 
 
+_LOWERED = "/jax/core/compile/jaxpr_to_mlir_module_duration"
+_programs: list[str] = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda event, duration, **kwargs: _programs.append(event) if event == _LOWERED else None
+)
+
+
+def test_eager_array_functions_compile_one_program_each():
+    """The public array functions called eagerly on a new shape compile one program each (a
+    program is counted when it is lowered, whether or not a cache then holds its binary), not
+    one per slice and sum: a first call costs one compilation."""
+    shape = (9, 13)  # a shape no other test of these functions uses
+    rng = np.random.default_rng(3)
+    h, truth = (rng.standard_normal(shape) for _ in range(2))
+    calls = {
+        "height_gradient": lambda disc: hr.height_gradient(h, disc),
+        "divergence": lambda disc: hr.divergence(h, truth, disc),
+        "normals_from_slopes": lambda disc: hr.normals_from_slopes(h, truth, disc),
+        "slopes_from_normals": lambda disc: hr.slopes_from_normals(hr.normals_from_slopes(h, truth, disc), disc),
+        "rmse_modulo_null_space": lambda disc: hr.rmse_modulo_null_space(h, truth, disc),
+        "project_out": lambda disc: hr.null_space(disc, shape).project_out(h),
+        "normals_from_depth": lambda disc: hr.normals_from_depth(np.exp(h / 10), hr.Camera(50.0, 50.0, 6.0, 4.0)),
+    }
+    for disc in (hr.Discretization("centred", "extrapolate", 4.0), hr.Discretization("sobel", "free", 4.0)):
+        for name, call in calls.items():
+            before = len(_programs)
+            jax.block_until_ready(call(disc))
+            expected = 2 if name == "slopes_from_normals" else 1  # the normals are made first
+            assert len(_programs) - before <= expected, (name, disc.scheme, len(_programs) - before)
+
+
 def test_batched_normals():
     disc = hr.Discretization("one-sided", "free", (1.0, 2.0))
     h = np.random.default_rng(16).standard_normal((2, 4, 5))
