@@ -287,17 +287,31 @@ def transpose_core(st: Stencil1D) -> tuple[int, int]:
     return a, b
 
 
-def _transpose_at(st: Stencil1D, row_of, indices: range, axis: int) -> jax.Array:
+def _transpose_at(st: Stencil1D, lines_of, indices: range, axis: int) -> jax.Array:
     """Samples `indices` of the transpose along `axis`, each the sum of the rows of the input
-    (``row_of(e)``, length 1 along `axis`) that the table sends there: a frame sample outside
-    `transpose_core`."""
+    that the table sends there: a frame sample outside `transpose_core`. ``lines_of(lines)``
+    returns the input's rows `lines` (increasing indices), in that order along `axis`: all that
+    the samples read are read at once, so rows decoded on the fly are decoded once."""
+    terms = {
+        k: [
+            (int(e), float(st.plus[e] == k) - float(st.minus[e] == k))
+            for e in np.nonzero(st.valid & ((st.plus == k) | (st.minus == k)))[0]
+        ]
+        for k in indices
+    }
+    terms = {k: [(e, sign * float(st.coef[e])) for e, sign in read if sign] for k, read in terms.items()}
+    lines = sorted({e for read in terms.values() for e, _ in read})
+    block = lines_of(tuple(lines or (0,)))
+    position = {e: i for i, e in enumerate(lines)}
+
+    def line(e: int) -> jax.Array:
+        return jax.lax.slice_in_dim(block, position[e], position[e] + 1, axis=axis)
+
     pieces = []
     for k in indices:
-        total = jnp.zeros_like(row_of(0))
-        for e in np.nonzero(st.valid & ((st.plus == k) | (st.minus == k)))[0]:
-            sign = float(st.plus[e] == k) - float(st.minus[e] == k)
-            if sign:
-                total = total + sign * float(st.coef[e]) * row_of(int(e))
+        total = jnp.zeros_like(jax.lax.slice_in_dim(block, 0, 1, axis=axis))
+        for e, weight in terms[k]:
+            total = total + weight * line(e)
         pieces.append(total)
     return jnp.concatenate(pieces, axis=axis)
 
@@ -362,9 +376,24 @@ def _divergence_jvp(disc, present, primals, tangents):
     return _divergence(fields, disc, present), padded_divergence(dp, dq, disc)
 
 
-def _window(field: jax.Array, ndim: int, rows: slice, cols: slice) -> jax.Array:
-    """The pixels ``rows × cols`` of `field`, whose pixel axes are ``ndim - 2`` and ``ndim - 1``."""
-    return field[(Ellipsis, rows, cols) + (slice(None),) * (field.ndim - ndim)]
+def _window(field: jax.Array, ndim: int, rows: slice | tuple[int, ...], cols: slice | tuple[int, ...]) -> jax.Array:
+    """The pixels ``rows × cols`` of `field`, whose pixel axes are ``ndim - 2`` and ``ndim - 1``;
+    each a slice or increasing indices (read as the runs of consecutive ones)."""
+    for axis, lines in ((ndim - 2, rows), (ndim - 1, cols)):
+        if isinstance(lines, tuple):
+            field = _lines(field, axis, lines)
+    picked = tuple(slice(None) if isinstance(lines, tuple) else lines for lines in (rows, cols))
+    return field[(Ellipsis, *picked) + (slice(None),) * (field.ndim - ndim)]
+
+
+def _lines(field: jax.Array, axis: int, lines: tuple[int, ...]) -> jax.Array:
+    """Rows `lines` (increasing) of `field` along `axis`, its runs of consecutive rows sliced."""
+    runs, start = [], 0
+    for k in range(1, len(lines) + 1):
+        if k == len(lines) or lines[k] != lines[k - 1] + 1:
+            runs.append(jax.lax.slice_in_dim(field, lines[start], lines[k - 1] + 1, axis=axis))
+            start = k
+    return runs[0] if len(runs) == 1 else jnp.concatenate(runs, axis=axis)
 
 
 def _run(field: jax.Array, ndim: int, start: int, stop: int) -> jax.Array:
@@ -429,7 +458,7 @@ def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ..
     def frame_rows(first, last):
         rows = slice(first, last)
         return _transpose_1d(st_x, slopes_at(rows, whole)[0], x_axis) + _transpose_at(
-            st_y, lambda e: slopes_at(slice(e, e + 1), whole)[1], range(first, last), y_axis
+            st_y, lambda lines: slopes_at(lines, whole)[1], range(first, last), y_axis
         )
 
     parts = [frame_rows(0, y0)] if y0 > 0 else []
@@ -441,7 +470,7 @@ def divergence_of(slopes_of, fields: tuple[jax.Array, ...], shape: tuple[int, ..
     for first, last in ((0, x0), (x1, width)):
         if first < last:
             strip = _transpose_at(
-                st_x, lambda e: slopes_at(core_rows, slice(e, e + 1))[0], range(first, last), x_axis
+                st_x, lambda lines: slopes_at(core_rows, lines)[0], range(first, last), x_axis
             ) + run_y(slice(first, last))
             out = jax.lax.dynamic_update_slice(out, strip, (*corner, y0, first))
     return out
