@@ -11,7 +11,8 @@ import numpy as np
 
 from ._arrays import Height, HeightLike, MaskLike, Scalar
 from ._discretization import GRAPH_SCHEMES, Discretization
-from ._null_space import component_means, null_space, objective_components
+from ._null_space import component_means, label_dtype, null_space, objective_components
+from ._problem import StaticArray
 from ._validate import as_float_array
 
 #: What `rmse` removes from the error before measuring it.
@@ -83,7 +84,6 @@ def rmse(
         raise ValueError(f"mask must be a boolean array of shape {shape}; got {inside.dtype} {inside.shape}.")
     if not inside.any():
         raise ValueError("mask selects no pixel; pass a mask with some True values.")
-    error = jnp.where(inside, estimate, 0) - jnp.where(inside, truth, 0)
     if remove == "mean":
         labels, count = np.where(inside, 0, -1), 1
     elif remove == "null space":
@@ -96,6 +96,15 @@ def rmse(
         labels, count = objective_components(disc, shape, None if mask is None else inside, 0.0)
     else:
         raise ValueError(f'remove must be "mean" or "null space"; got {remove!r}.')
-    labels = np.where(inside, labels, -1)
-    error = jnp.where(inside, error - component_means(error, labels, count), 0)
+    labels = np.where(inside, labels, -1).astype(label_dtype(count))
+    return _rmse_by_components(estimate, truth, StaticArray(labels), count)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _rmse_by_components(estimate: jax.Array, truth: jax.Array, labels: StaticArray, count: int) -> jax.Array:
+    """`rmse` once each pixel's component is known (-1 outside the mask): one compiled function
+    per labelling, where eagerly each sum and spread of the component means would be one."""
+    inside = labels.array >= 0
+    error = jnp.where(inside, estimate, 0) - jnp.where(inside, truth, 0)
+    error = jnp.where(inside, error - component_means(error, labels.array, count), 0)
     return jnp.sqrt(jnp.sum(error**2, axis=(-2, -1)) / int(inside.sum()))

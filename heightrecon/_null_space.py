@@ -51,7 +51,7 @@ class NullSpace:
     @functools.cached_property
     def labels(self) -> np.ndarray:
         # One byte a pixel where the count allows: the null space is cached for the process.
-        dtype = _label_dtype(self.dimension)
+        dtype = label_dtype(self.dimension)
         columns = dtype(int(self.column_labels.max()) + 1)
         labels = self.row_labels.astype(dtype)[:, None] * columns + self.column_labels.astype(dtype)[None, :]
         labels.setflags(write=False)
@@ -234,7 +234,7 @@ def graph_null_space(disc: Discretization, shape: tuple[int, int]) -> NullSpace:
     return NullSpace(lab_y, lab_x, roots)
 
 
-def _label_dtype(count: int) -> type[np.signedinteger]:
+def label_dtype(count: int) -> type[np.signedinteger]:
     """The smallest signed integer type for labels ``-1 … count-1``."""
     for dtype in (np.int8, np.int16, np.int32):
         if count <= np.iinfo(dtype).max:

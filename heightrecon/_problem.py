@@ -15,20 +15,27 @@ from ._forward import normals_divergence
 from ._gradient import divergence
 
 
-class StaticMask:
-    """A boolean mask held as static (hashable) data: the structure of the problem, not a value
-    to differentiate, so compiled solves are reused for the same mask."""
+class StaticArray:
+    """A NumPy array held as static (hashable) data: the structure of a problem, not a value to
+    differentiate, so compiled functions are reused for equal arrays."""
 
-    def __init__(self, mask):
-        self.array = np.array(mask, dtype=bool)
+    def __init__(self, array):
+        self.array = np.array(array)
         self.array.setflags(write=False)
-        self._key = (self.array.shape, self.array.tobytes())
+        self._key = (self.array.shape, self.array.dtype.str, self.array.tobytes())
 
     def __hash__(self):
         return hash(self._key)
 
     def __eq__(self, other):
-        return isinstance(other, StaticMask) and self._key == other._key
+        return type(other) is type(self) and self._key == other._key
+
+
+class StaticMask(StaticArray):
+    """A boolean mask as static data (`StaticArray`): compiled solves are reused for the same mask."""
+
+    def __init__(self, mask):
+        super().__init__(np.asarray(mask, dtype=bool))
 
 
 class Problem(eqx.Module):

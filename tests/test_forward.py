@@ -136,6 +136,7 @@ def test_eager_array_functions_compile_one_program_each():
         "normals_from_slopes": lambda disc: hr.normals_from_slopes(h, truth, disc),
         "slopes_from_normals": lambda disc: hr.slopes_from_normals(hr.normals_from_slopes(h, truth, disc), disc),
         "rmse_modulo_null_space": lambda disc: hr.rmse_modulo_null_space(h, truth, disc),
+        "rmse": lambda disc: hr.rmse(h, truth, mask=h > -1.5, remove="null space", disc=disc.replace(scheme="centred")),
         "project_out": lambda disc: hr.null_space(disc, shape).project_out(h),
         "normals_from_depth": lambda disc: hr.normals_from_depth(np.exp(h / 10), hr.Camera(50.0, 50.0, 6.0, 4.0)),
     }
