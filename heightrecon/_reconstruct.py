@@ -194,7 +194,7 @@ def reconstruct(
         if by_spread:  # steep normals are solved as asked: not through the poisoned decode
             result, _ = _solve(solver, stored, outline, codes_bits, rounding, residual, False)
     converged = result.converged
-    if getattr(solver, "throw", False) and is_concrete(converged) and not bool(np.all(converged)):
+    if getattr(solver, "throw", False) and is_concrete(converged) and not np.asarray(converged).all():
         raise NotConvergedError(
             f"{solver.name} did not converge in {int(np.max(result.iterations))} steps (relative "
             f"residual {float(np.max(result.solver_residual)):.2e}). Raise max_steps, loosen rtol, "
