@@ -292,14 +292,7 @@ def _transpose_at(st: Stencil1D, lines_of, indices: range, axis: int) -> jax.Arr
     that the table sends there: a frame sample outside `transpose_core`. ``lines_of(lines)``
     returns the input's rows `lines` (increasing indices), in that order along `axis`: all that
     the samples read are read at once, so rows decoded on the fly are decoded once."""
-    terms = {
-        k: [
-            (int(e), float(st.plus[e] == k) - float(st.minus[e] == k))
-            for e in np.nonzero(st.valid & ((st.plus == k) | (st.minus == k)))[0]
-        ]
-        for k in indices
-    }
-    terms = {k: [(e, sign * float(st.coef[e])) for e, sign in read if sign] for k, read in terms.items()}
+    terms = {k: _frame_terms(st, k) for k in indices}
     lines = sorted({e for read in terms.values() for e, _ in read})
     block = lines_of(tuple(lines or (0,)))
     position = {e: i for i, e in enumerate(lines)}
@@ -314,6 +307,17 @@ def _transpose_at(st: Stencil1D, lines_of, indices: range, axis: int) -> jax.Arr
             total = total + weight * line(e)
         pieces.append(total)
     return jnp.concatenate(pieces, axis=axis)
+
+
+def _frame_terms(st: Stencil1D, k: int) -> list[tuple[int, float]]:
+    """The rows ``e`` that sample `k` of the transpose sums, each with its weight: ``+coef`` where
+    ``plus[e] = k``, ``-coef`` where ``minus[e] = k`` (none where both are)."""
+    terms = []
+    for e in np.nonzero(st.valid & ((st.plus == k) | (st.minus == k)))[0]:
+        sign = float(st.plus[e] == k) - float(st.minus[e] == k)
+        if sign:
+            terms.append((int(e), sign * float(st.coef[e])))
+    return terms
 
 
 def _transpose_1d(st: Stencil1D, d: jax.Array, axis: int) -> jax.Array:
