@@ -16,6 +16,7 @@ import functools
 import itertools
 import os
 import shutil
+import sys
 import tempfile
 
 import jax
@@ -82,11 +83,20 @@ def _share_compilation_cache(config) -> None:
         os.environ[_CACHE_VARIABLE] = config._heightrecon_cache
 
 
+@pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
     folder = getattr(config, "_heightrecon_cache", None)
     if folder:
         shutil.rmtree(folder, ignore_errors=True)
         os.environ.pop(_CACHE_VARIABLE, None)
+    if hasattr(config, "workerinput"):
+        # An xdist worker has sent its results (``workerfinished``) and every other hook has run:
+        # what is left is the interpreter's teardown, in which JAX frees the run's thousand
+        # compiled programs one by one (seconds, while the controller waits to print the
+        # summary). The process's memory goes back to the system at exit either way.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
 
 
 SCHEMES = ("one-sided", "centred")
