@@ -478,16 +478,12 @@ class ProductNullSpace:
         return h - self.project(h)
 
     def basis(self, dtype=np.float64) -> np.ndarray:
-        """An orthonormal basis, shape ``(dimension, H, W)``: `spread` of each coordinate vector,
-        in float64 on the host."""
+        """An orthonormal basis, shape ``(dimension, H, W)``, in float64 on the host: the spanning
+        vectors at every pixel (`_span_at`) times `coords`."""
         height, width = self.shape
-        basis, start = np.zeros((self.dimension, height, width)), 0
-        for (u, v), (a, b) in zip(self.blocks, self._sizes(), strict=True):
-            coords = self.coords[start : start + a * b].reshape(a, b, self.dimension)
-            start += a * b
-            rows, columns = (np.eye(height) if u is None else u), (np.eye(width) if v is None else v)
-            basis += np.einsum("ijd,hi,wj->dhw", coords, rows, columns, optimize=True)
-        return basis.astype(dtype)
+        rows, cols = np.divmod(np.arange(height * width), width)
+        at = _span_at(self.blocks, self.shape, rows, cols) @ self.coords  # (pixels, dimension)
+        return at.T.reshape(self.dimension, height, width).astype(dtype)
 
     def separable_gram(self, kx: np.ndarray, ky: np.ndarray) -> np.ndarray:
         """``Qᵀ (I ⊗ kx + ky ⊗ I) Q`` in float64 for symmetric 1-D operators `kx` (W × W, along

@@ -89,9 +89,7 @@ def to_device(x) -> jax.Array:
     of dtype is a copy already."""
     if not isinstance(x, np.ndarray) or isinstance(x, np.ma.MaskedArray):
         return jnp.asarray(x)
-    if x.size and _default_platform() == "cpu" and jax.dtypes.canonicalize_dtype(x.dtype) == x.dtype:
-        x = aligned_copy(x)
-    return jax.device_put(x)
+    return jax.device_put(aligned_copy(x) if _readable_in_place(x) else x)
 
 
 #: The alignment in bytes at which the CPU backend reads a NumPy array in place. NumPy aligns its
@@ -104,13 +102,20 @@ def read_in_place(x) -> jax.Array:
     (`reconstruct`): on the CPU a NumPy array in 64-byte aligned memory is read where it lies,
     and any other is first copied into such memory (one NumPy copy, where `jax.device_put` would
     copy at half that speed). Not for results: the array may share the caller's memory."""
-    if not (isinstance(x, np.ndarray) and x.size and _default_platform() == "cpu"):
-        return to_device(x)
-    if jax.dtypes.canonicalize_dtype(x.dtype) != x.dtype:  # converted, so copied, anyway
-        return to_device(x)
-    if not (x.flags.c_contiguous and x.ctypes.data % HOST_ALIGNMENT == 0):
-        x = aligned_copy(x)
-    return jax.device_put(x)
+    if _readable_in_place(x) and x.flags.c_contiguous and x.ctypes.data % HOST_ALIGNMENT == 0:
+        return jax.device_put(x)
+    return to_device(x)
+
+
+def _readable_in_place(x) -> bool:
+    """Whether `jax.device_put` may read `x` where it lies, given aligned memory: a non-empty NumPy
+    array on the CPU in a dtype it keeps (any other is converted, so copied, anyway)."""
+    return (
+        isinstance(x, np.ndarray)
+        and x.size > 0
+        and _default_platform() == "cpu"
+        and jax.dtypes.canonicalize_dtype(x.dtype) == x.dtype
+    )
 
 
 def aligned_copy(x: np.ndarray) -> np.ndarray:
