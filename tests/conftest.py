@@ -114,6 +114,20 @@ def combination_id(combo) -> str:
     return f"{scheme}-{boundary}-y{y_axis}-{'left' if left else 'right'}"
 
 
+_LOWERED = "/jax/core/compile/jaxpr_to_mlir_module_duration"
+_lowered: list[str] = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda event, duration, **kwargs: _lowered.append(event) if event == _LOWERED else None
+)
+
+
+@pytest.fixture
+def lowered_programs():
+    """How many programs this process has lowered so far (a call: ``lowered_programs()``): one
+    per compilation, whether or not a cache then holds its binary."""
+    return lambda: len(_lowered)
+
+
 @pytest.fixture(scope="module")
 def x64():
     """64-bit floats for the whole module that uses it."""

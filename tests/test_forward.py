@@ -116,14 +116,7 @@ def test_jit_with_static_discretization():
     assert len(traces) == 2
 
 
-_LOWERED = "/jax/core/compile/jaxpr_to_mlir_module_duration"
-_programs: list[str] = []
-jax.monitoring.register_event_duration_secs_listener(
-    lambda event, duration, **kwargs: _programs.append(event) if event == _LOWERED else None
-)
-
-
-def test_eager_array_functions_compile_one_program_each():
+def test_eager_array_functions_compile_one_program_each(lowered_programs):
     """The public array functions called eagerly on a new shape compile one program each (a
     program is counted when it is lowered, whether or not a cache then holds its binary), not
     one per slice and sum: a first call costs one compilation."""
@@ -142,10 +135,10 @@ def test_eager_array_functions_compile_one_program_each():
     }
     for disc in (hr.Discretization("centred", "extrapolate", 4.0), hr.Discretization("sobel", "free", 4.0)):
         for name, call in calls.items():
-            before = len(_programs)
+            before = lowered_programs()
             jax.block_until_ready(call(disc))
             expected = 2 if name == "slopes_from_normals" else 1  # the normals are made first
-            assert len(_programs) - before <= expected, (name, disc.scheme, len(_programs) - before)
+            assert lowered_programs() - before <= expected, (name, disc.scheme, lowered_programs() - before)
 
 
 def test_batched_normals():

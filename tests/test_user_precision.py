@@ -19,7 +19,7 @@ import itertools
 import jax
 import numpy as np
 import pytest
-from conftest import BOUNDARIES, SCHEMES, masked_lstsq
+from conftest import BOUNDARIES, SCHEMES, ghost_gradient, masked_lstsq
 
 import heightrecon as hr
 from heightrecon.surfaces import sinusoid
@@ -223,3 +223,19 @@ def test_long_one_sided_strip_in_float32_as_seen(boundary, bits):
     assert np.abs(seen - reference).max() < 1e-4 * np.ptp(truth)
     if bits == 16:
         assert np.abs(seen - (truth[0] - truth.mean())).max() < 1e-3 * np.ptp(truth)
+
+
+@pytest.mark.parametrize("boundary", ["wrap", "extrapolate", "free"])
+def test_eager_gradient_of_a_float32_array_is_one_program_and_the_seeds_differences(boundary, lowered_programs):
+    """`height_gradient` on a float32 NumPy array, as users call it: float32 slopes equal to the
+    ghost-cell differences of Eq 5–11 (float64 NumPy) to float32 rounding, from one compiled
+    program on a new shape, not one per slice."""
+    disc = hr.Discretization("centred", boundary, 4.0, y_axis="up")
+    h = np.random.default_rng(8).uniform(0, 1, (11, 14)).astype(np.float32)
+    before = lowered_programs()
+    p, q = hr.height_gradient(h, disc)
+    assert lowered_programs() - before <= 1
+    assert p.dtype == q.dtype == np.float32
+    expected = ghost_gradient(h.astype(np.float64), "centred", boundary, (4.0, 4.0), "up", fill=True)
+    for got, want in zip((p, q), expected, strict=True):
+        np.testing.assert_allclose(np.asarray(got), want, rtol=0, atol=2e-6)
