@@ -17,7 +17,7 @@ import numpy as np
 from ._arrays import Grey, HeightLike, ImageLike, Normals, Slope
 from ._discretization import Discretization
 from ._gradient import divergence_of, gradient, padded_divergence
-from ._validate import STEEP_Z, as_array, as_float_array, check_finite
+from ._validate import STEEP_Z, as_array, as_float_array, check_finite, check_slope_pair
 
 #: The seed's luminance weights for R, G and B (Section 2.5).
 INTENSITY_WEIGHTS = (0.2125, 0.7154, 0.0721)
@@ -45,7 +45,9 @@ def _gradient_of_height(h: jax.Array, disc: Discretization) -> tuple[jax.Array, 
 def normals_from_slopes(p: Slope, q: Slope, disc: Discretization) -> Normals:
     """Unit normals ``(s p, s q, 1) / sqrt(1 + p² + q²)`` (Eq 1), ``s = -1``, or ``+1`` if
     left-handed (Section 2.3). Returns shape ``(..., H, W, 3)``."""
-    return unit_normals(as_float_array(p, "p"), as_float_array(q, "q"), disc)
+    p, q = as_float_array(p, "p"), as_float_array(q, "q")
+    check_slope_pair(p, q, grid=False)
+    return unit_normals(p, q, disc)
 
 
 @functools.partial(jax.jit, static_argnums=2)

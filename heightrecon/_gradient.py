@@ -23,6 +23,7 @@ from ._arrays import Height, Slope
 from ._discretization import GRAPH_SCHEMES, Discretization, difference_scheme
 from ._slabs import add_rows, pad_along, padded_rows, row_at
 from ._stencil import Smoothing1D, Stencil1D, smoothing_1d, spectral_matrix, spectral_symbol, stencil_1d
+from ._validate import check_slope_pair
 
 
 def _boundary_rows(st: Stencil1D, lo: int, hi: int) -> list[int]:
@@ -337,6 +338,7 @@ def divergence(
     where the divergence reads its windows. Formed first, they would be a grid that the core's run
     of pixels reads through a reshape, which XLA does not vectorize (3–4× slower at 1024²).
     """
+    check_slope_pair(p, q)
     present = tuple(w is not None for w in weights)
     fields = (p, q, *tuple(w for w in weights if w is not None))
     return _compiled_divergence(fields, disc, present)

@@ -29,6 +29,7 @@ from ._validate import (
     check_finite,
     check_normals,
     check_normals_shape,
+    check_slope_pair,
     is_concrete,
     native,
     read_in_place,
@@ -270,8 +271,7 @@ def reconstruct_slopes(
         raise
     p = as_float_array(gx, "gx")
     q = as_float_array(gy, "gy")
-    if p.shape != q.shape or p.ndim < 2:
-        raise ValueError(f"gx and gy must be arrays of one shape (..., H, W); got {p.shape} and {q.shape}.")
+    check_slope_pair(p, q, ("gx", "gy"))
     shape = (int(p.shape[-2]), int(p.shape[-1]))
     disc.check_shape(shape)
     static_mask = _static_mask(mask, shape)

@@ -200,6 +200,16 @@ def check_finite(x: jax.Array, name: str) -> None:
             )
 
 
+def check_slope_pair(p, q, names: tuple[str, str] = ("p", "q"), *, grid: bool = True) -> None:
+    """Two slope fields of one shape: ``(..., H, W)`` where they are a `grid` of pixels (for the
+    differences), any shape otherwise (for the pixel-by-pixel normals)."""
+    if np.shape(p) != np.shape(q) or (grid and len(np.shape(p)) < 2):
+        shape = "shape (..., H, W)" if grid else "shape"
+        raise ValueError(
+            f"{names[0]} and {names[1]} must be arrays of one {shape}; got {np.shape(p)} and {np.shape(q)}."
+        )
+
+
 def check_normals_shape(normals: np.ndarray | jax.Array, name: str = "normals") -> None:
     """Shape ``(..., H, W, 3)``."""
     if normals.ndim < 3 or normals.shape[-1] != 3:

@@ -467,3 +467,12 @@ def test_transform_solves_take_steep_normals_as_asked(method, x64, tolerance):
     expected = np.zeros(shape)
     expected[solved] = np.linalg.lstsq(d[:, solved.ravel()], g, rcond=None)[0]
     np.testing.assert_allclose(height, expected, rtol=0, atol=tolerance * np.abs(expected).max())
+
+
+@pytest.mark.parametrize(
+    ("name", "shape"), [("normals_from_slopes", "shape"), ("divergence", r"shape \(\.\.\., H, W\)")]
+)
+def test_slopes_of_two_shapes_are_refused(name, shape):
+    disc = hr.seed_example()
+    with pytest.raises(ValueError, match=rf"p and q must be arrays of one {shape}; got \(3, 4\) and \(4, 4\)"):
+        getattr(hr, name)(np.zeros((3, 4)), np.zeros((4, 4)), disc)
