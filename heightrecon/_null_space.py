@@ -122,6 +122,38 @@ def _period(labels: np.ndarray) -> int | None:
     return period if np.array_equal(labels, np.tile(first, labels.size // period)) else None
 
 
+def phase_labels(labels: np.ndarray, count: int) -> tuple[int, int, np.ndarray] | None:
+    """``(a, b, phase_of)`` if every pixel with a label (≥ 0) has the label of its phase
+    ``(i mod a, j mod b)``, one label per phase, for ``a, b`` in {1, 2} dividing the grid's
+    sides: the centred parity classes on a mask each of whose classes is one component.
+    `phase_of` ``(count,)`` is each label's phase ``(i mod a) · b + j mod b``. Else `None`."""
+    height, width = labels.shape
+    for a, b in ((1, 1), (1, 2), (2, 1), (2, 2)):
+        if a * b < count or height % a or width % b:
+            continue
+        phase_of = np.full(count, -1)
+        for phase in range(a * b):
+            inside = labels[phase // b :: a, phase % b :: b]
+            found = np.unique(inside[inside >= 0])
+            if found.size > 1 or (found.size == 1 and phase_of[found[0]] >= 0):
+                break
+            if found.size == 1:
+                phase_of[found[0]] = phase
+        else:
+            if (phase_of >= 0).all():
+                return a, b, phase_of
+    return None
+
+
+def _phase_sums(h: jax.Array, a: int, b: int) -> jax.Array:
+    """The sums of `h` over each phase ``(i mod a, j mod b)``, shape ``(..., a · b)``: rows
+    first, since a reduction over a leading axis of whole rows vectorizes, where one over the
+    interleaved ``(H/a, a, W/b, b)`` blocks runs four times slower."""
+    batch, (height, width) = h.shape[:-2], h.shape[-2:]
+    rows = jnp.sum(h.reshape((*batch, height // a, a, width)), axis=-3)
+    return jnp.sum(rows.reshape((*batch, a, width // b, b)), axis=-2).reshape((*batch, a * b))
+
+
 def _one_hot(labels: np.ndarray, dtype) -> jax.Array:
     return jnp.asarray(labels[:, None] == np.arange(int(labels.max()) + 1)[None, :], dtype)
 
@@ -136,6 +168,10 @@ def component_sums(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     separable = separable_labels(labels) if count > 1 else None
     if separable is not None:
         return _separable_sums(h, separable, count)
+    phased = phase_labels(labels, count) if 1 < count <= FEW_COMPONENTS else None
+    if phased is not None:  # one read of h, where masked sums read it once per component
+        a, b, phase_of = phased
+        return _phase_sums(jnp.where(labels >= 0, h, 0), a, b)[..., phase_of]
     if count <= FEW_COMPONENTS:
         return jnp.stack([jnp.sum(jnp.where(labels == c, h, 0), axis=pixels) for c in range(count)], axis=-1)
     # Pixels in no component are summed into an extra segment, which is dropped.
@@ -155,12 +191,9 @@ def _separable_sums(h: jax.Array, separable: tuple[np.ndarray, np.ndarray], coun
     """`component_sums` of labels ``rows[:, None] · n + columns``, given as ``(rows, columns)``."""
     a, b = (_period(axis) for axis in separable)
     if a is not None and b is not None:  # periodic labels (the centred parity classes)
-        # Rows first: a reduction over a leading axis of whole rows vectorizes, where one
-        # over the interleaved (H/a, a, W/b, b) blocks runs four times slower. The sums come
-        # by phase (i mod a, j mod b) and are put in label order.
-        batch, (height, width) = h.shape[:-2], h.shape[-2:]
-        rows = jnp.sum(h.reshape((*batch, height // a, a, width)), axis=-3)
-        phases = jnp.sum(rows.reshape((*batch, a, width // b, b)), axis=-2)
+        # The sums come by phase (i mod a, j mod b) and are put in label order.
+        batch = h.shape[:-2]
+        phases = _phase_sums(h, a, b).reshape((*batch, a, b))
         row_order, column_order = (np.argsort(axis[:period]) for axis, period in zip(separable, (a, b), strict=True))
         return phases[..., row_order, :][..., column_order].reshape((*batch, count))
     rows, columns = (_one_hot(axis, h.dtype) for axis in separable)
@@ -175,6 +208,14 @@ def spread_components(values: jax.Array, labels: np.ndarray, count: int) -> jax.
         rows, columns = separable
         table = values.reshape((*values.shape[:-1], int(rows.max()) + 1, int(columns.max()) + 1))
         return jnp.take(jnp.take(table, rows, axis=-2), columns, axis=-1)
+    phased = phase_labels(labels, count) if 1 < count <= FEW_COMPONENTS else None
+    if phased is not None:
+        a, b, phase_of = phased
+        height, width = labels.shape
+        by_phase = jnp.zeros((*values.shape[:-1], a * b), values.dtype).at[..., phase_of].set(values)
+        tile = by_phase.reshape((*values.shape[:-1], 1, a, 1, b))
+        tiled = jnp.broadcast_to(tile, (*values.shape[:-1], height // a, a, width // b, b))
+        return jnp.where(labels >= 0, tiled.reshape((*values.shape[:-1], height, width)), 0)
     if count <= FEW_COMPONENTS:
         return sum(
             (jnp.where(labels == c, values[..., c, None, None], 0) for c in range(1, count)),
@@ -256,18 +297,25 @@ def objective_components(disc: Discretization, shape, mask: np.ndarray | None, w
     Unmasked wrap-around rules take the gradient's own components (see below). Computed once per
     (discretization, shape, mask, ``λ > 0``); the labels are read-only.
     """
-    key = None if mask is None else np.packbits(np.asarray(mask, bool)).tobytes()
-    return _objective_components(disc, tuple(shape), key, weight > 0)
+    return _objective_components(disc, tuple(shape), packed_mask(mask), weight > 0)
+
+
+def packed_mask(mask: np.ndarray | None) -> bytes | None:
+    """`mask` as a key of a cache: its bits packed (`unpacked_mask` reverses it)."""
+    return None if mask is None else np.packbits(np.asarray(mask, bool)).tobytes()
+
+
+def unpacked_mask(packed: bytes | None, shape: tuple[int, int]) -> np.ndarray | None:
+    if packed is None:
+        return None
+    height, width = shape
+    return np.unpackbits(np.frombuffer(packed, np.uint8), count=height * width).reshape(shape).astype(bool)
 
 
 @functools.lru_cache(maxsize=64)
-def _objective_components(disc: Discretization, shape, packed_mask: bytes | None, regularized: bool):
+def _objective_components(disc: Discretization, shape, packed: bytes | None, regularized: bool):
     height, width = shape
-    mask = (
-        None
-        if packed_mask is None
-        else np.unpackbits(np.frombuffer(packed_mask, np.uint8), count=height * width).reshape(shape).astype(bool)
-    )
+    mask = unpacked_mask(packed, shape)
     weight = 1.0 if regularized else 0.0
     if disc.scheme not in GRAPH_SCHEMES:
         # No graph: with the regularizer only the constant is free (the curvature's null space,

@@ -139,6 +139,33 @@ def test_component_sums_are_the_sums_by_label(scheme, boundary, y_axis, shape):
     np.testing.assert_allclose(sums, expected, rtol=1e-12)
 
 
+@pytest.mark.parametrize("boundary", ("wrap", "extrapolate"))
+def test_sums_and_spreads_of_masked_parity_classes_against_numpy(boundary):
+    """Under a disk mask the centred null space is the four parity classes inside it, one read of
+    the map each way (`phase_labels`): `component_sums` against `numpy.bincount`, and
+    `spread_components` against indexing by label, 0 outside the mask; a mask that splits each
+    class into two components (two disks) is summed by the general path, checked the same way."""
+    from heightrecon._null_space import component_sums, objective_components, phase_labels, spread_components
+
+    shape = (12, 16)
+    rows, cols = np.indices(shape)
+    disk = (rows - 5.5) ** 2 + (cols - 7.5) ** 2 < 20
+    two_disks = ((rows - 3) ** 2 + (cols - 3) ** 2 < 6) | ((rows - 8) ** 2 + (cols - 12) ** 2 < 6)
+    disc = hr.Discretization("centred", boundary, 2.0)
+    rng = np.random.default_rng(11)
+    for mask, phased in ((disk, True), (two_disks, False)):
+        labels, count = objective_components(disc, shape, mask, 0.0)
+        assert (phase_labels(labels, count) is not None) == phased, count
+        h = rng.normal(size=(2, *shape))
+        sums = np.asarray(component_sums(jnp.asarray(h), labels, count))
+        inside = labels >= 0
+        expected = [np.bincount(labels[inside], weights=m[inside], minlength=count) for m in h]
+        np.testing.assert_allclose(sums, expected, rtol=1e-12)
+        values = rng.normal(size=(2, count))
+        spread = np.asarray(spread_components(jnp.asarray(values), labels, count))
+        np.testing.assert_array_equal(spread, np.where(inside, values[:, np.maximum(labels, 0)], 0.0))
+
+
 def test_labels_held_for_the_process_are_small():
     """The labels cached for a discretization and shape live as long as the process: the graph's
     in one byte a pixel, a single component as a broadcast of one byte (no image of labels)."""

@@ -17,8 +17,10 @@ from .._null_space import (
     component_means,
     component_sums,
     objective_components,
+    packed_mask,
     product_null_space,
     spread_components,
+    unpacked_mask,
 )
 from .._objective import (
     SECOND_DIFFERENCE,
@@ -239,8 +241,7 @@ class CG(AbstractMethod):
                 return r / min(disc.scale) ** 2
 
         if fixed_by_regularizer and null_count <= MAX_COARSE_MODES and prior is None:
-            split = objective_operator(disc, shape, mask=mask, weights=weights, weight=weight, split=True)
-            precondition = _with_coarse_correction(precondition, lambda h: split(h)[1], null_labels, null_count, dtype)
+            precondition = _with_coarse_correction(precondition, disc, shape, mask, weight, dtype)
         if start is not None:  # where the iteration begins, not a value the answer depends on
             start = jax.lax.stop_gradient(restrict(start))
         y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs, start)
@@ -515,7 +516,7 @@ def _sine_preconditioner(disc: Discretization, shape: tuple[int, int], weight: f
 MAX_COARSE_MODES = 256
 
 
-def _with_coarse_correction(precondition, regularizer, labels: np.ndarray, count: int, dtype):
+def _with_coarse_correction(precondition, disc: Discretization, shape, mask: np.ndarray | None, weight: float, dtype):
     """``M r + U (Uᵀ λR U)⁺ Uᵀ r``: the preconditioner with an exact solve on the span of `U`, the
     indicators of the gradient's null-space components (the centred checkerboards).
 
@@ -523,18 +524,43 @@ def _with_coarse_correction(precondition, regularizer, labels: np.ndarray, count
     than elsewhere, and no transform preconditioner of the nearest problem sees it (the
     indicators are not its modes): left to `M`, those modes converge last and are still wrong
     when the tolerance is met (in float32 at 16 bits, by more than the map's own error). The
-    ``count × count`` matrix costs `count` applications of the regularizer, once; it is formed
-    from the regularizer alone, since the gauge would swamp it in float32, and its
-    pseudo-inverse leaves the constant, which the regularizer does not see, to `M` and the gauge.
+    ``count × count`` matrix is formed from the regularizer alone, since the gauge would swamp it
+    in float32, and its pseudo-inverse leaves the constant, which the regularizer does not see, to
+    `M` and the gauge. It depends on the rule, shape, mask and ``λ`` only (not on the data or
+    its weights), so it is computed once for them (`coarse_inverse`), not in every solve.
     """
-    basis = spread_components(jnp.eye(count, dtype=dtype), labels, count)  # u_k, (count, H, W)
-    coarse = component_sums(regularizer(basis), labels, count)  # row k: Uᵀ λR u_k
-    inverse = jnp.linalg.pinv((coarse + coarse.T) / 2, hermitian=True)
+    labels, count = objective_components(disc, shape, mask, 0.0)
+    inverse = jnp.asarray(coarse_inverse(disc, shape, mask, weight), dtype)
 
     def corrected(r):
         return precondition(r) + spread_components(inverse @ component_sums(r, labels, count), labels, count)
 
     return corrected
+
+
+def coarse_inverse(disc: Discretization, shape, mask: np.ndarray | None, weight: float) -> np.ndarray:
+    """``(Uᵀ λR U)⁺`` of `_with_coarse_correction`, in the default float dtype."""
+    return _coarse_inverse(disc, tuple(shape), packed_mask(mask), weight)
+
+
+@functools.lru_cache(maxsize=32)
+def _coarse_inverse(disc: Discretization, shape, packed: bytes | None, weight: float) -> np.ndarray:
+    with jax.ensure_compile_time_eval():  # a constant of the solve, also when it is being traced
+        coarse = np.asarray(_regularizer_gram(disc, shape, packed, weight), np.float64)
+    rcond = 10 * coarse.shape[0] * np.finfo(jnp.result_type(float)).eps
+    inverse = np.linalg.pinv((coarse + coarse.T) / 2, rcond=rcond, hermitian=True)
+    inverse.setflags(write=False)
+    return inverse
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _regularizer_gram(disc: Discretization, shape, packed: bytes | None, weight: float) -> jax.Array:
+    """``Uᵀ λR U``, row ``k`` the sums of ``λR u_k`` over the components."""
+    mask = unpacked_mask(packed, shape)
+    labels, count = objective_components(disc, shape, mask, 0.0)
+    split = objective_operator(disc, shape, mask=mask, weight=weight, split=True)
+    basis = spread_components(jnp.eye(count, dtype=jnp.result_type(float)), labels, count)  # u_k, (count, H, W)
+    return component_sums(split(basis)[1], labels, count)
 
 
 def _curvature_matrix(n: int, periodic: bool) -> np.ndarray:
