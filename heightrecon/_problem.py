@@ -61,6 +61,10 @@ class Problem(eqx.Module):
       ``(..., H, W)``, adding ``‖√w (h − d)‖²`` to the objective (screened Poisson); `None` for
       none. `prior_uniform` is the weight where it is one number for every pixel (the transform
       solves need it), else `None`.
+    - `divergence`, `slope_steps`: ``Dᵀ (p, q)`` and the mean slope step of the checkerboard
+      limit (`checkerboard_offsets`), where a first pass over the map computed them so that the
+      map could be freed before the solve (`reconstruct` of a large map it copied); `p` and `q`
+      are then shapes only, and a method reads neither (`AbstractMethod.solves_from_divergence`).
     """
 
     p: jax.Array
@@ -79,6 +83,8 @@ class Problem(eqx.Module):
     prior_depth: jax.Array | None = None
     prior_weight: jax.Array | None = None
     prior_uniform: float | None = eqx.field(static=True, default=None)
+    divergence: jax.Array | None = None
+    slope_steps: jax.Array | None = None
 
     @classmethod
     def outline(
@@ -131,7 +137,9 @@ class Problem(eqx.Module):
     def slope_divergence(self) -> jax.Array:
         """``Dᵀ (p, q)``, the unweighted right-hand side of the normal equations. From `normals`
         when given, decoded window by window where the divergence reads them (one pass over the
-        map, no stored slopes)."""
+        map, no stored slopes); or as a first pass computed it (`divergence`)."""
+        if self.divergence is not None:
+            return self.divergence
         if self.normals is None:
             return divergence(self.p, self.q, self.disc)
         return normals_divergence(self.normals, self.disc, self.decode)

@@ -18,7 +18,14 @@ from ._forward import PoisonedDecode, channel, slopes_of_normals
 from ._gradient import image_stencils, pixels_read, valid_mask
 from ._null_space import null_space
 from ._problem import Problem, StaticMask
-from ._solution import AbstractMethod, CheckerboardWarning, NotConvergedError, Reconstruction, gradient_rms
+from ._solution import (
+    AbstractMethod,
+    CheckerboardWarning,
+    NotConvergedError,
+    Reconstruction,
+    gradient_rms,
+    mean_slope_steps,
+)
 from ._solvers import CG, DCT, DST, FFT, Bilateral, Consistent, Robust, Telescoping
 from ._solvers._common import boundary_ring
 from ._validate import (
@@ -30,6 +37,7 @@ from ._validate import (
     check_normals,
     check_normals_shape,
     check_slope_pair,
+    copies_on_read,
     is_concrete,
     native,
     read_in_place,
@@ -189,10 +197,19 @@ def reconstruct(
         check_decoded(normals, bits, rounding, read)
     _check_flag(residual, "residual")
     by_spread = is_concrete(stored) and _checks_by_spread(solver, read)
-    result, suspect = _solve(solver, stored, outline, codes_bits, rounding, residual, by_spread)
+    if by_spread and not residual and _solved_in_two_passes(solver, normals, outline):
+        # The map is our copy: freed once the first pass has read it, before the solve allocates.
+        divergence, steps, suspect = _first_pass(solver, stored, outline, codes_bits, rounding)
+        del stored
+        jax.block_until_ready(divergence)
+        result, late = _solve_divergence((solver, outline), divergence, steps)
+        suspect = suspect | late
+    else:
+        result, suspect = _solve(solver, stored, outline, codes_bits, rounding, residual, by_spread)
     if is_concrete(suspect) and bool(suspect):
         _check_values(given, codes_bits, rounding, read)  # raises, or warns of steep normals
         if by_spread:  # steep normals are solved as asked: not through the poisoned decode
+            stored = read_in_place(normals)
             result, _ = _solve(solver, stored, outline, codes_bits, rounding, residual, False)
     converged = result.converged
     if getattr(solver, "throw", False) and is_concrete(converged) and not np.asarray(converged).all():
@@ -603,6 +620,54 @@ def _screen(stored: jax.Array, outline: Problem, codes_bits, rounding, read) -> 
         z = jnp.where(read, z, 1)
         stored = jnp.where(read[..., None], stored, 0)
     return jnp.stack([jnp.min(z), jnp.max(jnp.abs(stored))])
+
+
+#: From this many pixels, a transform solve of a map `reconstruct` copied runs in two passes
+#: (`_solved_in_two_passes`); below it, one compiled program is the cheaper first call.
+TWO_PASS_PIXELS = 1 << 22
+
+
+def _solved_in_two_passes(solver: AbstractMethod, normals, outline: Problem) -> bool:
+    """Whether to solve in two compiled passes, the first reading the map into its divergence
+    (`_first_pass`), the second solving from that (`_solve_divergence`): for a large map that
+    `read_in_place` copies, whose copy (three heights' worth from float normals, three quarters
+    from 8-bit codes) is then freed before the solve's own buffers are made, and for a method
+    that reads the slopes only through the divergence."""
+    height, width = outline.shape
+    return (
+        solver.solves_from_divergence
+        and isinstance(normals, np.ndarray)
+        and copies_on_read(normals)
+        and height * width >= TWO_PASS_PIXELS
+    )
+
+
+@eqx.filter_jit
+def _first_pass(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding):
+    """What a transform solve reads of the map, in one pass: ``Dᵀ (p, q)`` (window by window,
+    through the poisoned decode of `_solve`), the mean slope step of the checkerboard limit, and
+    whether the map's edge holds a value the checks would refuse."""
+    decode = PoisonedDecode(
+        None if codes_bits is None else functools.partial(decode_codes, bits=codes_bits, rounding=rounding)
+    )
+    suspect = _suspect(_screen(_edge(normals), outline, codes_bits, rounding, None))
+    p, q = slopes_of_normals(decode(normals), outline.disc, poison=True)
+    problem = dataclasses.replace(outline, p=p, q=q, normals=normals, decode=decode)
+    return problem.slope_divergence(), mean_slope_steps(problem, None), suspect
+
+
+@eqx.filter_jit(donate="all-except-first")
+def _solve_divergence(
+    method: tuple[AbstractMethod, Problem], divergence: jax.Array, steps: jax.Array
+) -> tuple[Reconstruction, jax.Array]:
+    """The second pass: the solve from the first pass's `divergence` (given to the solve, which
+    may write its buffer) and `steps`, and whether its centre height is not finite (a refused
+    value the first pass decoded to NaN spreads to every height)."""
+    solver, outline = method
+    problem = dataclasses.replace(outline, divergence=divergence, slope_steps=steps)
+    result = solver.solve(problem)
+    height, width = problem.shape
+    return result, ~jnp.all(jnp.isfinite(result.height[..., height // 2, width // 2]))
 
 
 @eqx.filter_jit

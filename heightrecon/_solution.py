@@ -91,6 +91,12 @@ class AbstractMethod(eqx.Module):
     #: reading one height and the map's edge.
     spreads_every_slope: ClassVar[bool] = False
 
+    @property
+    def solves_from_divergence(self) -> bool:
+        """Reads the slopes only through ``Dᵀ (p, q)`` (`Problem.slope_divergence`), so that a
+        first pass may compute it and free the map before the solve."""
+        return False
+
     @abc.abstractmethod
     def solve(self, problem: Problem) -> Reconstruction:
         """Reconstruct the heights of `problem`."""
@@ -145,7 +151,7 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
     region_sums = jnp.zeros((*h.shape[:-2], region_count), h.dtype).at[..., region_of].add(sums)
     offsets = sums / sizes - (region_sums / region_sizes)[..., region_of]
     energy = jnp.sum(jnp.asarray(sizes, h.dtype) * offsets**2, axis=-1) / int(sizes.sum())
-    return jnp.sqrt(energy), _slope_steps(problem, mask).astype(h.dtype)
+    return jnp.sqrt(energy), mean_slope_steps(problem, mask).astype(h.dtype)
 
 
 def _component_regions(null_labels: np.ndarray, null_count: int, region_labels: np.ndarray, region_count: int):
@@ -167,10 +173,12 @@ def _component_regions(null_labels: np.ndarray, null_count: int, region_labels: 
 LIMIT_SAMPLE = 1 << 16
 
 
-def _slope_steps(problem: Problem, mask) -> jax.Array:
+def mean_slope_steps(problem: Problem, mask) -> jax.Array:
     """`Reconstruction.checkerboard_limit`: ``mean |p| / σx + mean |q| / σy`` over the equations;
     on plain maps of more than `LIMIT_SAMPLE` pixels, over the equations of a sample of that many
-    pixels drawn at random (`_sampled_slope_steps`)."""
+    pixels drawn at random (`_sampled_slope_steps`); or as a first pass computed it."""
+    if problem.slope_steps is not None:
+        return problem.slope_steps
     height, width = problem.shape
     if _plain(problem) and problem.normals is not None and height * width > LIMIT_SAMPLE:
         return _sampled_slope_steps(problem)
@@ -188,7 +196,7 @@ def _slope_steps(problem: Problem, mask) -> jax.Array:
 
 
 def _sampled_slope_steps(problem: Problem) -> jax.Array:
-    """`_slope_steps` over `LIMIT_SAMPLE` pixels drawn at random (with replacement, the same pixels
+    """`mean_slope_steps` over `LIMIT_SAMPLE` pixels drawn at random (with replacement, the same pixels
     for every map of a shape): each equation's ``|slope|`` an unbiased draw of the map's mean. Whole
     rows, or every k-th pixel, would alias with a texture whose edges run along rows (the mortar
     lines of bricks)."""
@@ -217,7 +225,7 @@ def _product_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Arr
     coefficients = ns.coefficients(h)
     mean = jnp.mean(h, axis=(-2, -1))
     energy = jnp.maximum(jnp.sum(coefficients**2, axis=-1) - size * mean**2, 0) / size
-    return jnp.sqrt(energy), _slope_steps(problem, None).astype(h.dtype)
+    return jnp.sqrt(energy), mean_slope_steps(problem, None).astype(h.dtype)
 
 
 def _plain(problem: Problem) -> bool:

@@ -4,6 +4,7 @@ entry point copies, so that no JAX array the library returns shares memory the c
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 import pytest
 
@@ -119,3 +120,81 @@ def test_a_forked_child_copies_with_its_own_threads(monkeypatch):
         os.waitpid(child, 0)
         pytest.fail("the forked child's copy did not finish in 60 s")
     assert os.waitstatus_to_exitcode(status[1]) == 0
+
+
+TWO_PASS_CASES = [
+    ("centred", "wrap", "fft", (40, 36)),
+    ("one-sided", "wrap", "fft", (33, 28)),
+    ("one-sided", "free", "dct", (31, 40)),
+]
+
+
+@pytest.mark.parametrize("scheme, boundary, method, shape", TWO_PASS_CASES)
+def test_a_large_copied_map_is_solved_in_two_passes_as_in_one(monkeypatch, scheme, boundary, method, shape):
+    """A map `reconstruct` copies is read into its divergence by a first pass and solved from that
+    by a second, its copy freed in between (`TWO_PASS_PIXELS`, lowered here so that a small map
+    takes that path): in float64 the height is the truth's (a random height, its normals from the
+    ghost-cell differences of Eq 5-11 in plain NumPy) up to the free constants, and, from the
+    normals as from their 8-bit codes, every output equals the one-pass solve's."""
+    from conftest import reference_normals
+
+    import heightrecon._reconstruct as reconstruct_module
+
+    with jax.enable_x64(True):
+        disc = hr.Discretization(scheme, boundary, 2.0)
+        truth = np.random.default_rng(5).normal(size=shape)
+        normals = _at(reference_normals(truth, scheme, boundary, disc.scale, "down", False), 16)
+        codes = _at(np.asarray(hr.encode(normals)), 16)
+        results = {}
+        for passes, pixels in ((2, 1), (1, 1 << 40)):
+            monkeypatch.setattr(reconstruct_module, "TWO_PASS_PIXELS", pixels)
+            assert reconstruct_module._solved_in_two_passes(hr.METHODS[method](), normals, _outline(disc, shape)) == (
+                passes == 2
+            )
+            results[passes] = [hr.reconstruct(m, disc, method) for m in (normals, codes)]
+        error = hr.rmse_modulo_null_space(results[2][0].height, truth, disc)
+        assert float(error) < 1e-10 * np.sqrt(np.mean(truth**2))
+        for two, one in zip(results[2], results[1], strict=True):
+            for field in ("height", "free_constants", "checkerboard", "checkerboard_limit", "converged"):
+                np.testing.assert_array_equal(np.asarray(getattr(two, field)), np.asarray(getattr(one, field)))
+
+
+def _outline(disc, shape):
+    from heightrecon._problem import Problem
+
+    return Problem.outline(shape, np.float64, disc)
+
+
+def test_two_passes_take_only_copied_maps_and_methods_that_read_the_divergence(monkeypatch):
+    """An aligned NumPy map and a JAX array are read where they lie (no copy to free), and CG
+    reads the slopes themselves: none of them takes the two passes."""
+    import jax.numpy as jnp
+
+    import heightrecon._reconstruct as reconstruct_module
+
+    monkeypatch.setattr(reconstruct_module, "TWO_PASS_PIXELS", 1)
+    normals, outline = _map("normals"), _outline(DISC, (40, 36))
+    two_passes = reconstruct_module._solved_in_two_passes
+    assert two_passes(hr.FFT(), _at(normals, 16), outline)
+    assert not two_passes(hr.FFT(), _at(normals, 0), outline)
+    assert not two_passes(hr.FFT(), jnp.asarray(normals), outline)
+    assert not two_passes(hr.CG(), _at(normals, 16), outline)
+    assert not two_passes(hr.FFT(split_rows=True), _at(normals, 16), outline)
+
+
+def test_bad_pixels_of_a_map_solved_in_two_passes_are_still_found(monkeypatch):
+    """A NaN inside the map, or codes facing away, found by the second pass's centre height, in
+    float32 as users run: the same errors as the one-pass solve; the map is not written."""
+    import heightrecon._reconstruct as reconstruct_module
+
+    monkeypatch.setattr(reconstruct_module, "TWO_PASS_PIXELS", 1)
+    normals = _map("normals")
+    normals[5, 7] = np.nan
+    given = _at(normals, 16)
+    with pytest.raises(ValueError, match="normals contains 3 non-finite value"):
+        hr.reconstruct(given, DISC)
+    assert np.isnan(given[5, 7]).all() and np.isfinite(np.delete(given.reshape(-1, 3), 5 * 36 + 7, 0)).all()
+    codes = np.array(hr.encode(_map("normals")))
+    codes[9, 3, 2] = 0  # z decodes below 0: a normal facing away
+    with pytest.raises(ValueError, match="z"):
+        hr.reconstruct(_at(codes, 16), DISC)

@@ -29,6 +29,10 @@ class DCT(AbstractMethod):
     name: ClassVar[str] = "dct"
     spreads_every_slope: ClassVar[bool] = True
 
+    @property
+    def solves_from_divergence(self) -> bool:
+        return True
+
     def check(self, problem: Problem) -> None:
         disc = problem.disc
         if disc.scheme != "one-sided" or disc.boundary != "free":

@@ -50,6 +50,10 @@ class FFT(AbstractMethod):
     name: ClassVar[str] = "fft"
     spreads_every_slope: ClassVar[bool] = True
 
+    @property
+    def solves_from_divergence(self) -> bool:
+        return not self.split_rows
+
     def __check_init__(self):
         check_weight(self.regularization)
 
