@@ -480,7 +480,8 @@ def speed_tables(speed: dict) -> dict[str, str]:
             "frees, and a later call reuses those the first left resident: its own peak counts only "
             "the pages beyond them, so it is also given in all, above the state before the first call, "
             "and the targets are read on that. NumPy-allocated maps are copied once into aligned memory "
-            "(0.75 outputs for codes, 3 for normals).\n\n"
+            "(0.75 outputs for codes, 3 for normals), which the solve's first pass frees (from 2048² "
+            "pixels the transform solves run in two passes).\n\n"
             + _markdown(
                 [
                     "size",

@@ -201,7 +201,7 @@ def reconstruct(
         # The map is our copy: freed once the first pass has read it, before the solve allocates.
         divergence, steps, suspect = _first_pass(solver, stored, outline, codes_bits, rounding)
         del stored
-        jax.block_until_ready(divergence)
+        jax.block_until_ready(divergence)  # the copy freed before the second pass allocates
         result, late = _solve_divergence((solver, outline), divergence, steps)
         suspect = suspect | late
     else:
