@@ -539,27 +539,29 @@ def _with_coarse_correction(precondition, disc: Discretization, shape, mask: np.
 
 
 def coarse_inverse(disc: Discretization, shape, mask: np.ndarray | None, weight: float) -> np.ndarray:
-    """``(Uᵀ λR U)⁺`` of `_with_coarse_correction`, in the default float dtype."""
-    return _coarse_inverse(disc, tuple(shape), packed_mask(mask), weight)
+    """``(Uᵀ λR U)⁺`` of `_with_coarse_correction`, formed in the default float dtype (float64
+    when it is enabled)."""
+    dtype = np.dtype(jnp.result_type(float)).name
+    return _coarse_inverse(disc, tuple(shape), packed_mask(mask), weight, dtype)
 
 
 @functools.lru_cache(maxsize=32)
-def _coarse_inverse(disc: Discretization, shape, packed: bytes | None, weight: float) -> np.ndarray:
+def _coarse_inverse(disc: Discretization, shape, packed: bytes | None, weight: float, dtype: str) -> np.ndarray:
     with jax.ensure_compile_time_eval():  # a constant of the solve, also when it is being traced
-        coarse = np.asarray(_regularizer_gram(disc, shape, packed, weight), np.float64)
-    rcond = 10 * coarse.shape[0] * np.finfo(jnp.result_type(float)).eps
+        coarse = np.asarray(_regularizer_gram(disc, shape, packed, weight, dtype), np.float64)
+    rcond = 10 * coarse.shape[0] * np.finfo(dtype).eps
     inverse = np.linalg.pinv((coarse + coarse.T) / 2, rcond=rcond, hermitian=True)
     inverse.setflags(write=False)
     return inverse
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _regularizer_gram(disc: Discretization, shape, packed: bytes | None, weight: float) -> jax.Array:
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
+def _regularizer_gram(disc: Discretization, shape, packed: bytes | None, weight: float, dtype: str) -> jax.Array:
     """``Uᵀ λR U``, row ``k`` the sums of ``λR u_k`` over the components."""
     mask = unpacked_mask(packed, shape)
     labels, count = objective_components(disc, shape, mask, 0.0)
     split = objective_operator(disc, shape, mask=mask, weight=weight, split=True)
-    basis = spread_components(jnp.eye(count, dtype=jnp.result_type(float)), labels, count)  # u_k, (count, H, W)
+    basis = spread_components(jnp.eye(count, dtype=dtype), labels, count)  # u_k, (count, H, W)
     return component_sums(split(basis)[1], labels, count)
 
 
