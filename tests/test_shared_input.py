@@ -198,3 +198,21 @@ def test_bad_pixels_of_a_map_solved_in_two_passes_are_still_found(monkeypatch):
     codes[9, 3, 2] = 0  # z decodes below 0: a normal facing away
     with pytest.raises(ValueError, match="z"):
         hr.reconstruct(_at(codes, 16), DISC)
+
+
+def test_a_stack_solved_in_two_passes_is_solved_as_in_one(monkeypatch):
+    """A stack ``(B, H, W, 3)`` of 8-bit codes, in float32 as users run it: each map's outputs in
+    two passes equal the one-pass solve's."""
+    import heightrecon._reconstruct as reconstruct_module
+
+    y, x = np.mgrid[0:40, 0:36] / 6.0
+    heights = [np.sin(x) * np.cos(y), np.cos(1.3 * x) * np.sin(0.7 * y)]
+    stack = _at(np.stack([np.array(hr.encode(hr.normals_from_height(h, DISC))) for h in heights]), 16)
+    results = []
+    for pixels in (1, 1 << 40):
+        monkeypatch.setattr(reconstruct_module, "TWO_PASS_PIXELS", pixels)
+        results.append(hr.reconstruct(stack, DISC))
+    two, one = results
+    assert two.height.shape == (2, 40, 36) and two.height.dtype == np.float32
+    for field in ("height", "free_constants", "checkerboard", "checkerboard_limit"):
+        np.testing.assert_array_equal(np.asarray(getattr(two, field)), np.asarray(getattr(one, field)))
