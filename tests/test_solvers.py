@@ -600,10 +600,10 @@ def test_cg_preconditioner_keeps_float32_solves_short(scheme, boundary):
     assert error32 <= 1.05 * error64
 
 
-@pytest.mark.parametrize("shape", [(1, 4), (6, 8), (7, 9), (3, 4, 5)])
+@pytest.mark.parametrize("shape", [(1, 4), (6, 8), (7, 9), (3, 4, 5), (2, 4, 6)])
 def test_dct_transform_matches_scipy(shape):
     """`dct2` equals SciPy's DCT-II (its cosine sums, a quarter of scipy's unnormalized values)
-    over the last two axes, and `idct2` inverts it, on odd, even, one-wide and batched shapes."""
+    over the last two axes, and `idct2` inverts it, on odd, even, one-wide and batched (odd and even) shapes."""
     import scipy.fft
 
     from heightrecon._spectral import dct2, idct2
@@ -616,10 +616,10 @@ def test_dct_transform_matches_scipy(shape):
     np.testing.assert_allclose(np.asarray(jax.jit(idct2)(jnp.asarray(expected))), x, rtol=0, atol=1e-13)
 
 
-@pytest.mark.parametrize("shape", [(1, 4), (6, 8), (7, 9), (5, 6), (2, 3, 5)])
+@pytest.mark.parametrize("shape", [(1, 4), (6, 8), (7, 9), (5, 6), (2, 3, 5), (2, 4, 6)])
 def test_cosine_diagonal_solve_matches_scipy(shape):
     """`diagonal_solve` is ``idct(Λ · dct(x))`` with SciPy's DCT-II pair, for a random diagonal
-    ``Λ`` read at index arrays, on odd, even, one-wide and batched shapes."""
+    ``Λ`` read at index arrays, on odd, even, one-wide and batched (odd and even) shapes."""
     import scipy.fft
 
     from heightrecon._spectral import diagonal_solve
