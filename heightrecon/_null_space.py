@@ -134,11 +134,12 @@ def phase_labels(labels: np.ndarray, count: int) -> tuple[int, int, np.ndarray] 
         phase_of = np.full(count, -1)
         for phase in range(a * b):
             inside = labels[phase // b :: a, phase % b :: b]
-            found = np.unique(inside[inside >= 0])
-            if found.size > 1 or (found.size == 1 and phase_of[found[0]] >= 0):
+            label = int(inside.max())
+            if label < 0:  # no labelled pixel in this phase
+                continue
+            if int(np.min(inside, where=inside >= 0, initial=label)) != label or phase_of[label] >= 0:
                 break
-            if found.size == 1:
-                phase_of[found[0]] = phase
+            phase_of[label] = phase
         else:
             if (phase_of >= 0).all():
                 return a, b, phase_of
