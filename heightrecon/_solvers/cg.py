@@ -547,8 +547,10 @@ def coarse_inverse(disc: Discretization, shape, mask: np.ndarray | None, weight:
 
 @functools.lru_cache(maxsize=32)
 def _coarse_inverse(disc: Discretization, shape, packed: bytes | None, weight: float, dtype: str) -> np.ndarray:
-    with jax.ensure_compile_time_eval():  # a constant of the solve, also when it is being traced
-        coarse = np.asarray(_regularizer_gram(disc, shape, packed, weight, dtype), np.float64)
+    # Compiled and run as it stands, also while a solve is traced, whose constant it is (under
+    # `jax.ensure_compile_time_eval` each of its operations would compile alone).
+    program = _regularizer_gram.lower(disc, shape, packed, weight, dtype).compile()
+    coarse = np.asarray(program(), np.float64)
     rcond = 10 * coarse.shape[0] * np.finfo(dtype).eps
     inverse = np.linalg.pinv((coarse + coarse.T) / 2, rcond=rcond, hermitian=True)
     inverse.setflags(write=False)
