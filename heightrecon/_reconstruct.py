@@ -645,14 +645,9 @@ def _solved_in_two_passes(solver: AbstractMethod, normals, outline: Problem) -> 
 @eqx.filter_jit
 def _first_pass(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding):
     """What a transform solve reads of the map, in one pass: ``Dᵀ (p, q)`` (window by window,
-    through the poisoned decode of `_solve`), the mean slope step of the checkerboard limit, and
-    whether the map's edge holds a value the checks would refuse."""
-    decode = PoisonedDecode(
-        None if codes_bits is None else functools.partial(decode_codes, bits=codes_bits, rounding=rounding)
-    )
-    suspect = _suspect(_screen(_edge(normals), outline, codes_bits, rounding, None))
-    p, q = slopes_of_normals(decode(normals), outline.disc, poison=True)
-    problem = dataclasses.replace(outline, p=p, q=q, normals=normals, decode=decode)
+    through the poisoned decode of `_read_problem`), the mean slope step of the checkerboard
+    limit, and whether the map's edge holds a value the checks would refuse."""
+    problem, suspect = _read_problem(solver, normals, outline, codes_bits, rounding, by_spread=True)
     return problem.slope_divergence(), mean_slope_steps(problem, None), suspect
 
 
@@ -661,13 +656,12 @@ def _solve_divergence(
     method: tuple[AbstractMethod, Problem], divergence: jax.Array, steps: jax.Array
 ) -> tuple[Reconstruction, jax.Array]:
     """The second pass: the solve from the first pass's `divergence` (given to the solve, which
-    may write its buffer) and `steps`, and whether its centre height is not finite (a refused
-    value the first pass decoded to NaN spreads to every height)."""
+    may write its buffer) and `steps`, and whether the refused values it was poisoned with reached
+    it (`_poisoned`)."""
     solver, outline = method
     problem = dataclasses.replace(outline, divergence=divergence, slope_steps=steps)
     result = solver.solve(problem)
-    height, width = problem.shape
-    return result, ~jnp.all(jnp.isfinite(result.height[..., height // 2, width // 2]))
+    return result, _poisoned(result)
 
 
 @eqx.filter_jit
@@ -678,6 +672,19 @@ def _solve(
     `by_spread`, from the map's edge and one height of a solve that the refused values poison
     (`slopes_of_normals`), which saves a pass over the map."""
     # One compiled function per (method, discretization, shape, mask), reused across calls.
+    problem, suspect = _read_problem(solver, normals, outline, codes_bits, rounding, by_spread=by_spread)
+    result = _measured(solver.solve(problem), problem, residual)
+    if by_spread:
+        suspect = suspect | _poisoned(result)
+    return result, suspect
+
+
+def _read_problem(
+    solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding, *, by_spread: bool
+) -> tuple[Problem, jax.Array]:
+    """The problem of a stored map (normals, or codes with their decoder) as the solve reads it, and
+    whether the screen of its input (`_screen`: the edge alone where `by_spread`) found a value the
+    checks would refuse."""
     decode = None
     read = _read_set(solver, outline)
     stored = given = normals
@@ -704,9 +711,11 @@ def _solve(
     # map window by window, and XLA drops these where nothing reads them.
     p, q = slopes_of_normals(normals, outline.disc, poison=by_spread)
     codes = given if codes_bits is not None else None
-    problem = dataclasses.replace(outline, p=p, q=q, normals=stored, decode=decode, codes=codes)
-    result = _measured(solver.solve(problem), problem, residual)
-    if by_spread:
-        height, width = outline.shape
-        suspect = suspect | ~jnp.all(jnp.isfinite(result.height[..., height // 2, width // 2]))
-    return result, suspect
+    return dataclasses.replace(outline, p=p, q=q, normals=stored, decode=decode, codes=codes), suspect
+
+
+def _poisoned(result: Reconstruction) -> jax.Array:
+    """Whether the centre height is not finite: a refused value, given NaN slopes
+    (`slopes_of_normals`, `PoisonedDecode`), spreads to every height of a transform solve."""
+    height, width = result.height.shape[-2:]
+    return ~jnp.all(jnp.isfinite(result.height[..., height // 2, width // 2]))
