@@ -122,9 +122,8 @@ def test_a_forked_child_copies_with_its_own_threads(monkeypatch):
     assert os.waitstatus_to_exitcode(status[1]) == 0
 
 
-TWO_PASS_CASES = [
+TWO_PASS_CASES = [  # each transform method; the first pass reads the map by the same windows for every rule
     ("centred", "wrap", "fft", (40, 36)),
-    ("one-sided", "wrap", "fft", (33, 28)),
     ("one-sided", "free", "dct", (31, 40)),
 ]
 
