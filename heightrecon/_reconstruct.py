@@ -200,7 +200,7 @@ def reconstruct(
     if by_spread and not residual and _solved_in_two_passes(solver, normals, outline):
         # The map is our copy: freed once the first pass has read it, before the solve allocates.
         divergence, steps, suspect = _first_pass(solver, stored, outline, codes_bits, rounding)
-        del stored
+        stored = None
         jax.block_until_ready(divergence)  # the copy freed before the second pass allocates
         result, late = _solve_divergence((solver, outline), divergence, steps)
         suspect = suspect | late
@@ -209,7 +209,8 @@ def reconstruct(
     if is_concrete(suspect) and bool(suspect):
         _check_values(given, codes_bits, rounding, read)  # raises, or warns of steep normals
         if by_spread:  # steep normals are solved as asked: not through the poisoned decode
-            stored = read_in_place(normals)
+            if stored is None:  # freed by the two passes
+                stored = read_in_place(normals)
             result, _ = _solve(solver, stored, outline, codes_bits, rounding, residual, False)
     converged = result.converged
     if getattr(solver, "throw", False) and is_concrete(converged) and not np.asarray(converged).all():
@@ -634,12 +635,7 @@ def _solved_in_two_passes(solver: AbstractMethod, normals, outline: Problem) -> 
     from 8-bit codes) is then freed before the solve's own buffers are made, and for a method
     that reads the slopes only through the divergence."""
     height, width = outline.shape
-    return (
-        solver.solves_from_divergence
-        and isinstance(normals, np.ndarray)
-        and copies_on_read(normals)
-        and height * width >= TWO_PASS_PIXELS
-    )
+    return solver.solves_from_divergence and copies_on_read(normals) and height * width >= TWO_PASS_PIXELS
 
 
 @eqx.filter_jit

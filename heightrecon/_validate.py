@@ -102,16 +102,17 @@ def read_in_place(x) -> jax.Array:
     (`reconstruct`): on the CPU a NumPy array in 64-byte aligned memory is read where it lies,
     and any other is first copied into such memory (one NumPy copy, where `jax.device_put` would
     copy at half that speed). Not for results: the array may share the caller's memory."""
-    if _readable_in_place(x) and not copies_on_read(x):
-        return jax.device_put(x)
-    return to_device(x)
+    return jax.device_put(x) if _read_where_it_lies(x) else to_device(x)
 
 
-def copies_on_read(x: np.ndarray) -> bool:
+def copies_on_read(x) -> bool:
     """Whether `read_in_place` reads the NumPy array `x` through a copy of its own (memory not
     aligned or not contiguous, a dtype converted, or a device that is not the CPU)."""
-    in_place = _readable_in_place(x) and x.flags.c_contiguous and x.ctypes.data % HOST_ALIGNMENT == 0
-    return not in_place
+    return isinstance(x, np.ndarray) and not _read_where_it_lies(x)
+
+
+def _read_where_it_lies(x) -> bool:
+    return _readable_in_place(x) and x.flags.c_contiguous and x.ctypes.data % HOST_ALIGNMENT == 0
 
 
 def _readable_in_place(x) -> bool:

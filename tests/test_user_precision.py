@@ -29,8 +29,10 @@ from heightrecon.surfaces import sinusoid
 SHAPES = {"one-sided": ((13, 11),), "centred": ((12, 12), (13, 11))}
 #: Masked maps need a disc large enough that its parity classes stay connected around it; on a
 #: disc of radius 5 the regularizer's offsets are off by 1 % of the range in float64 as well.
-#: (A mask breaks the parity symmetry of the grid, so one odd, non-square size serves every rule.)
-MASKED_SHAPES = {"one-sided": ((25, 23),), "centred": ((25, 23),)}
+#: (A mask breaks the parity symmetry of the grid, so one odd, non-square size serves every rule;
+#: centred differences also take an even one, whose parity classes under the mask are summed by
+#: phase, one read of the grid for the four.)
+MASKED_SHAPES = {"one-sided": ((25, 23),), "centred": ((25, 23), (24, 22))}
 #: What users call: the default method for the rule, the exact inverse, and a masked solve.
 METHODS = ("auto", "telescoping", "masked")
 
