@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 import warnings
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import jax
 import jax.numpy as jnp
@@ -13,6 +13,7 @@ import numpy as np
 
 from .._discretization import GRAPH_SCHEMES, SMOOTHING, Discretization
 from .._gradient import check_takes_mask, divergence, gradient, padded_divergence, valid_mask
+from .._multigrid import VCycle
 from .._null_space import (
     component_means,
     component_sums,
@@ -80,7 +81,16 @@ class CG(AbstractMethod):
       and at least ``3e-8 √pixels`` (see `default_rtol`).
     - `max_steps`: iteration limit (always set).
     - `regularization`: ``λ``; `None` takes `default_weight` from the quantization step.
-    - `precondition`: use the FFT/DCT preconditioner.
+    - `precondition`: precondition the solve (else a scaling by ``1/σ²``).
+    - `preconditioner`: ``"transform"``, the FFT/DCT solve above; ``"multigrid"``, one V-cycle
+      of black-box multigrid built from the weighted operator itself (`heightrecon._multigrid`),
+      for weights that vary by orders of magnitude (the reweighted methods' cuts), where it
+      takes a few steps in place of the transform's hundreds: one-sided differences without
+      wrap-around or regularizer, on at most `MAX_MULTIGRID_COMPONENTS` regions; ``"auto"``
+      (the reweighted methods' default), multigrid where it serves a weighted solve of at least
+      `MULTIGRID_PIXELS` pixels, the transform otherwise. A multigrid step costs about five
+      transform steps, and its cycle compiles in seconds, so on small grids and near-uniform
+      weights the transform is faster.
     - `outside`: height given to pixels outside the mask.
     - `throw`: raise `NotConvergedError` if the tolerance is not met (outside `jax.jit`; inside,
       check `Reconstruction.converged`).
@@ -90,6 +100,7 @@ class CG(AbstractMethod):
     max_steps: int = 2000
     regularization: float | None = None
     precondition: bool = True
+    preconditioner: Literal["transform", "multigrid", "auto"] = "transform"
     outside: float = float("nan")
     throw: bool = True
     name: ClassVar[str] = "cg"
@@ -100,6 +111,8 @@ class CG(AbstractMethod):
             raise ValueError(f"max_steps must be a positive integer; got {self.max_steps!r}.")
         if self.rtol is not None and not (0 < self.rtol < 1):
             raise ValueError(f"rtol must lie in (0, 1); got {self.rtol!r}.")
+        if self.preconditioner not in ("transform", "multigrid", "auto"):
+            raise ValueError(f"Unknown preconditioner {self.preconditioner!r}. Use 'transform', 'multigrid' or 'auto'.")
 
     def check(self, problem: Problem) -> None:
         if problem.mask is not None and problem.free_constants is not None:
@@ -127,6 +140,31 @@ class CG(AbstractMethod):
                 raise ValueError(
                     "weights must be positive inside the mask; exclude pixels with mask=False instead of a zero weight."
                 )
+        if self.preconditioner == "multigrid" and (reason := self._multigrid_refusal(problem)) is not None:
+            raise ValueError(f"preconditioner='multigrid' {reason}; use preconditioner='transform' or 'auto'.")
+
+    def _multigrid_refusal(self, problem: Problem) -> str | None:
+        """Why the multigrid preconditioner does not serve `problem`, or `None` if it does."""
+        disc = problem.disc
+        if disc.scheme != "one-sided" or disc.periodic:
+            return f"needs one-sided differences without wrap-around; got {disc.scheme!r}, {disc.boundary!r}"
+        if problem.boundary_heights is not None:
+            return "takes no boundary_heights"
+        if self.weight(problem) > 0:
+            return "takes no curvature regularizer (regularization must be 0 or None)"
+        _, count = objective_components(disc, problem.shape, None if problem.mask is None else problem.mask.array, 0.0)
+        if count > MAX_MULTIGRID_COMPONENTS:
+            return f"serves at most {MAX_MULTIGRID_COMPONENTS} regions; the mask has {count}"
+        return None
+
+    def uses_multigrid(self, problem: Problem) -> bool:
+        """Whether the solve of `problem` is preconditioned by multigrid (`preconditioner`)."""
+        if not self.precondition or self.preconditioner == "transform":
+            return False
+        pixels = problem.shape[0] * problem.shape[1]
+        if self.preconditioner == "auto" and (problem.weights_p is None or pixels < MULTIGRID_PIXELS):
+            return False
+        return self._multigrid_refusal(problem) is None
 
     def weight(self, problem: Problem) -> float:
         """``λ``: the given `regularization`, else `default_weight` raised to `weight_floor`."""
@@ -233,7 +271,20 @@ class CG(AbstractMethod):
             rhs = rhs + restrict(problem.prior_right_hand_side())
         elif fixed_by_regularizer:
             rhs = rhs - component_means(rhs, null_labels, null_count)
-        if self.precondition:
+        if self.uses_multigrid(problem):
+
+            def weighted_operator(h):  # the normal operator without its gauge, which the cycle adds
+                out = normal(h) if prior is None else normal(h) + restrict(prior * h)
+                return keep_outside(out, h)
+
+            strengths = gauge_strength / jnp.asarray(
+                np.maximum(np.bincount(labels[labels >= 0], minlength=count), 1), dtype
+            )
+            if free is not None:
+                strengths = strengths * (component_sums(free, labels, count) > 0)
+            indicators = spread_components(jnp.eye(count, dtype=dtype), labels, count)
+            precondition = VCycle.build(weighted_operator, shape, dtype, gauge=(indicators, strengths))
+        elif self.precondition:
             precondition = self._preconditioner(problem, weight, restrict, keep_outside)
         else:
 
@@ -514,6 +565,13 @@ def _sine_preconditioner(disc: Discretization, shape: tuple[int, int], weight: f
 
 #: The most gradient null modes the coarse correction solves for densely.
 MAX_COARSE_MODES = 256
+#: The most regions (components of the objective's graph) whose gauge the multigrid cycle carries.
+MAX_MULTIGRID_COMPONENTS = 8
+#: From this many pixels ``preconditioner="auto"`` takes multigrid for a weighted solve: on the
+#: robust method's ledge (`benchmarks/jumps.py`) the method took 8–11 s at 1024² against 28–29 s
+#: with the transform (its first call, compiling included, 43–49 s against 33–55 s), and at 512²
+#: 2.1 s against 2.0 s (first call 32 s against 6 s).
+MULTIGRID_PIXELS = 1 << 20
 
 
 def _with_coarse_correction(precondition, disc: Discretization, shape, mask: np.ndarray | None, weight: float, dtype):

@@ -105,11 +105,18 @@ class Reweighted(AbstractMethod):
     loses 22 % of the jump and 5e-5 keeps it within 1.5 %, at 1.5 times the time (the solves
     converge more slowly as the weights spread).
 
+    Each solve is as slow as its cuts make it: the transform preconditioner of `CG` does not see
+    them, and its steps grow with the grid (hundreds per solve at 1024²). So from
+    `heightrecon._solvers.cg.MULTIGRID_PIXELS` (1024²) on a free boundary the solves are
+    preconditioned by multigrid, a V-cycle built from each step's own weights, which takes a
+    few steps per solve (`CG`'s ``preconditioner="auto"``; ``"transform"`` or ``"multigrid"``
+    choose either at any size).
+
     Needs one-sided differences, under the free (``"free"``) or wrap-around rule: the grid's own
     edges, read by the samples at both ends.
     """
 
-    least_squares: CG = CG(throw=False)
+    least_squares: CG = CG(throw=False, preconditioner="auto")
     max_steps: int = eqx.field(default=30, static=True)
     rtol: float = 1e-3
     step_rtol: float = 1e-4

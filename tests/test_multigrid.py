@@ -1,0 +1,170 @@
+"""The multigrid preconditioner of `CG` (`preconditioner="multigrid"`): its probed stencil against
+the dense operator, its V-cycle symmetric positive definite, and solves preconditioned by it
+against the dense least squares, with cut weights, masks and a prior."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import test_reweighted
+
+import heightrecon as hr
+from heightrecon import _multigrid as multigrid
+from heightrecon._gradient import valid_mask
+from heightrecon._objective import objective_operator
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+#: Two coarse levels above the dense one (37 × 41 → 19 × 21 → 10 × 11).
+SHAPE = (37, 41)
+
+
+def _cut_weights(rng, shape):
+    """Weights near 1, cut to 1e-4 along part of a column and a row (a cliff's weights)."""
+    height, width = shape
+    wp, wq = rng.uniform(0.5, 1.5, shape), rng.uniform(0.5, 1.5, shape)
+    wp[: height // 2, width // 2] = 1e-4
+    wq[2 * height // 3, : width // 3] = 1e-4
+    return wp, wq
+
+
+def _dense_operator(operator, shape):
+    """The matrix of `operator`, column by column (its action on each unit vector)."""
+    size = shape[0] * shape[1]
+    columns = jax.jit(jax.vmap(operator))(jnp.eye(size).reshape(size, *shape))
+    return np.asarray(columns).reshape(size, size).T
+
+
+def _dense_solution(disc, p, q, wp, wq, mask, prior):
+    """lstsq of ``[√W D; diag(√w)] h = [√W g; √w d]`` over the pixels inside `mask`: the rows of
+    ``D`` whose samples are all inside, weighted; the prior's rows (none without a prior)."""
+    matrix = np.asarray(hr.gradient_matrix(disc, SHAPE))
+    valid_x, valid_y = valid_mask(disc, SHAPE, mask)
+    rows = np.concatenate([valid_x.ravel(), valid_y.ravel()])
+    weights = np.sqrt(np.concatenate([wp.ravel(), wq.ravel()])[rows])
+    columns = mask.ravel()
+    blocks = [weights[:, None] * matrix[rows][:, columns]]
+    rhs = [weights * np.concatenate([p.ravel(), q.ravel()])[rows]]
+    if prior is not None:
+        depth, weight = prior
+        blocks.append(np.diag(np.sqrt(weight.ravel()[columns])))
+        rhs.append(np.sqrt(weight.ravel()[columns]) * depth.ravel()[columns])
+    solution = np.full(SHAPE, np.nan)
+    solution[mask] = np.linalg.lstsq(np.vstack(blocks), np.concatenate(rhs), rcond=None)[0]
+    if prior is None:
+        solution -= np.mean(solution[mask])  # the gauge: mean height 0 on the one region
+    return solution
+
+
+def test_the_probed_stencil_is_the_operator():
+    # The extrapolating rule's edge rows repeat the difference next to them: a stencil the
+    # weights alone do not give.
+    disc = hr.Discretization("one-sided", "extrapolate", (2.0, 3.0))
+    rng = np.random.default_rng(0)
+    shape = (9, 11)
+    mask = np.ones(shape, bool)
+    mask[3:5, 4:7] = False
+    weights = tuple(jnp.asarray(w) for w in _cut_weights(rng, shape))
+    normal = objective_operator(disc, shape, mask=mask, weights=weights)
+    prior = jnp.asarray(rng.uniform(0, 1, shape))
+
+    def operator(h):
+        return jnp.where(mask, normal(h) + prior * h, h)
+
+    stencil = multigrid.probed_stencil(operator, shape, jnp.float64)
+    level = multigrid.Level.of(*multigrid.laplacian_parts(stencil))
+    np.testing.assert_allclose(np.asarray(multigrid._dense(level)), _dense_operator(operator, shape), atol=1e-12)
+
+
+def test_the_v_cycle_is_symmetric_positive_definite():
+    disc = hr.Discretization("one-sided", "free", 1.0)
+    rng = np.random.default_rng(1)
+    shape = (17, 19)  # one level above the dense one (9 × 10)
+    weights = tuple(jnp.asarray(w) for w in _cut_weights(rng, shape))
+    operator = objective_operator(disc, shape, weights=weights)
+    size = shape[0] * shape[1]
+    cycle = multigrid.VCycle.build(
+        operator, shape, jnp.float64, gauge=(jnp.ones((1, *shape)), jnp.asarray([1.0 / size]))
+    )
+    assert len(cycle.levels) == 1
+    m = _dense_operator(cycle, shape)
+    np.testing.assert_allclose(m, m.T, atol=1e-12 * np.abs(m).max())
+    assert np.linalg.eigvalsh((m + m.T) / 2).min() > 0
+
+
+@pytest.mark.parametrize("case", ["masked", "prior"])
+def test_a_multigrid_solve_is_the_dense_least_squares(case):
+    disc = hr.Discretization("one-sided", "free", 1.0)
+    rng = np.random.default_rng(2)
+    p, q = rng.normal(size=SHAPE), rng.normal(size=SHAPE)
+    mask = np.ones(SHAPE, bool)
+    if case == "masked":
+        mask[10:20, 5:15] = False
+    prior = None
+    if case == "prior":
+        prior = (rng.normal(size=SHAPE), np.where(rng.uniform(size=SHAPE) < 0.05, 1.0, 0.0))
+    weights, _ = _cut_weights(rng, SHAPE)  # per pixel, so each cut reaches both axes' equations
+    result = hr.reconstruct_slopes(
+        p,
+        q,
+        "one-sided",
+        method=hr.CG(preconditioner="multigrid"),
+        mask=mask if case == "masked" else None,
+        weights=weights,
+        prior=prior,
+    )
+    reference = _dense_solution(disc, p, q, weights, weights, mask, prior)
+    np.testing.assert_allclose(np.where(mask, result.height, np.nan), reference, atol=1e-8)
+    assert bool(result.converged)
+    assert int(result.iterations) <= 30
+
+
+def test_the_reweighted_iterations_are_those_of_a_sparse_implementation():
+    """`Robust` with the multigrid preconditioner: ``max_steps + 2`` weighted solves of the
+    sparse model (`test_reweighted`), on a grid with a coarse level (float64, 20×17, a ledge)."""
+    scene = hr.surfaces.ledge((20, 17), jump=3.0)
+    cg = hr.CG(throw=False, preconditioner="multigrid")
+    method = hr.Robust(least_squares=cg, max_steps=3, step_rtol=1e-13, early_step_rtol=None, rtol=1e-14)
+    expected = test_reweighted._sparse_reweighting(scene.gx, scene.gy, test_reweighted._cauchy(0.2), 5)
+    height = np.asarray(hr.reconstruct_slopes(scene.gx, scene.gy, method=method).height)
+    assert np.max(np.abs((height - height.mean()) - expected)) < 1e-8 * np.ptp(expected)
+
+
+def test_auto_takes_multigrid_for_large_weighted_one_sided_solves():
+    from heightrecon._problem import Problem
+    from heightrecon._solvers.cg import MULTIGRID_PIXELS
+
+    def problem(side, boundary="free", weighted=True):
+        zeros = jnp.zeros((side, side))
+        weights = jnp.ones((side, side)) if weighted else None
+        disc = hr.Discretization("one-sided", boundary, 1.0)
+        return Problem(zeros, zeros, weights, weights, None, None, 0.0, disc)
+
+    auto = hr.Robust().least_squares
+    assert auto.preconditioner == "auto"
+    side = int(np.sqrt(MULTIGRID_PIXELS))
+    assert auto.uses_multigrid(problem(side))
+    assert not auto.uses_multigrid(problem(side // 2))  # a small grid: the transform
+    assert not auto.uses_multigrid(problem(side, weighted=False))  # uniform weights: the transform
+    assert not auto.uses_multigrid(problem(side, boundary="wrap"))  # not served: the transform
+    assert hr.CG(preconditioner="multigrid").uses_multigrid(problem(16))
+    assert not hr.CG().uses_multigrid(problem(side))
+
+
+@pytest.mark.parametrize(
+    ("scheme", "boundary", "regularization", "words"),
+    [
+        ("one-sided", "wrap", None, "without wrap-around"),
+        ("centred", "free", None, "one-sided differences"),
+        ("one-sided", "free", 1e-3, "no curvature regularizer"),
+    ],
+)
+def test_problems_it_does_not_serve_are_refused(scheme, boundary, regularization, words):
+    disc = hr.Discretization(scheme, boundary, 1.0)
+    normals = hr.normals_from_height(np.zeros((16, 16)), disc)
+    with pytest.raises(ValueError, match=words):
+        hr.reconstruct(normals, disc, hr.CG(preconditioner="multigrid", regularization=regularization))
+    with pytest.raises(ValueError, match="Unknown preconditioner"):
+        hr.CG(preconditioner="jacobi")  # pyright: ignore[reportArgumentType]
