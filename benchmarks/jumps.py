@@ -172,10 +172,12 @@ def run(size: int, echo=print, keep=None) -> list[dict]:
 
 def timing(size: int, echo=print) -> list[dict]:
     """The robust method's time on the noisy orthographic ledge at `size`, against least squares,
-    with its defaults (the weight floor scaled to the grid: 5e-5 at 1024²), with steps solved to
-    1e-3 (faster; the cut comes out softer), and with the floor of a 512² grid, 1e-4: each with
-    its MADE (× least squares') and jump error, since the floor decides how much of the jump
-    leaks through the cut."""
+    with its defaults (the weight floor scaled to the grid: 5e-5 at 1024²; its solves
+    preconditioned by multigrid from 1024²), with steps solved to 1e-3 (the cut comes out
+    softer), with the floor of a 512² grid, 1e-4, and with the transform preconditioner of
+    smaller grids (`CG(preconditioner="transform")`): each with its MADE (× least squares') and
+    jump error, since the floor decides how much of the jump leaks through the cut, and the time
+    of its first call (compiling included)."""
     scene = surfaces.ledge((size, size))
     call, truth, values, _ = _orthographic(scene, NOISE["orthographic"], np.random.default_rng(0))
     inside = np.ones(scene.height.shape, bool)
@@ -186,13 +188,18 @@ def timing(size: int, echo=print) -> list[dict]:
         ("robust", hr.Robust()),
         ("robust, steps to 1e-3", hr.Robust(step_rtol=1e-3)),
         ("robust, floor 1e-4", hr.Robust(floor=1e-4)),
+        ("robust, transform preconditioner", hr.Robust(least_squares=hr.CG(throw=False, preconditioner="transform"))),
     ):
+        start = time.perf_counter()
+        jax.block_until_ready(call(method)())
+        first = time.perf_counter() - start
         result, seconds = _timed(call(method), repeats=1)
         estimate = values(result)
         row = {
             "size": size,
             "method": label,
             "seconds": seconds,
+            "first_seconds": first,
             "ls_seconds": plain,
             "steps": int(result.iterations),
             "ratio": _made(estimate, truth, inside, scale=False) / plain_made,
@@ -231,13 +238,14 @@ def table(rows: list[dict]) -> str:
 
 
 def timing_table(rows: list[dict]) -> str:
-    headers = ["size", "method", "steps", "time (s)", "least squares (s)", "MADE × LS", "jump error"]
+    headers = ["size", "method", "steps", "time (s)", "first call (s)", "least squares (s)", "MADE × LS", "jump error"]
     cells = [
         [
             f"{r['size']}²",
             r["method"],
             r["steps"],
             f"{r['seconds']:.2f}",
+            f"{r['first_seconds']:.1f}" if "first_seconds" in r else "",
             f"{r['ls_seconds']:.3f}",
             f"{r['ratio']:.3f}",
             f"{r['jump_error']:.1%}",
