@@ -3,18 +3,20 @@ weights vary by orders of magnitude (the reweighted methods' cuts), where the tr
 of the unweighted problem does not see the slow modes.
 
 Operator-dependent multigrid (Alcouffe, Brandt, Dendy & Painter, "The multi-grid method for the
-diffusion equation with strongly discontinuous coefficients", 1981) for an operator whose stencil
-reaches the 3 × 3 pixels around each pixel on a grid without wrap-around:
+diffusion equation with strongly discontinuous coefficients", 1981) for a weighted graph
+Laplacian on the grid's four-neighbour edges plus a diagonal (one-sided differences without
+wrap-around: the weighted normal operator, masks and priors included):
 
-- the stencil is read off the operator by nine applications to the indicators of the pixels of
-  each residue class modulo 3 (`probed_stencil`), so any such operator serves, masks, weights
-  and priors included;
+- the operator's stencil is read off it by nine applications to the indicators of the pixels of
+  each residue class modulo 3 (`probed_stencil`), its conductances and ground terms from that
+  (`laplacian_parts`);
 - coarse points are those of even row and column; a point between two of them is interpolated
-  from them by its couplings to the columns (rows) on either side, a point between four from its
-  eight neighbours by its couplings to them (`Level.prolong`), so that a cut of any shape stays a
-  cut on every level;
-- coarse operators are the Galerkin products ``Pᵀ A P`` (again 3 × 3, probed the same way), down
-  to at most `COARSEST_POINTS` points, solved there densely with the gauge the caller's
+  from them, a point between four from its four neighbours, each by its conductances to them
+  (`Level.prolong`), so that a cut stays a cut;
+- a coarse edge is the two fine edges it spans in series, in parallel with half of each of the
+  two such paths beside it (`Level.coarse`): a few elementwise passes where Galerkin products
+  ``Pᵀ A P`` would take nine probes per level, for one or two more conjugate-gradient steps;
+  down to at most `COARSEST_POINTS` points, solved there densely with the gauge the caller's
   operator adds (mean height 0 on each component it names);
 - smoothing is damped line relaxation, by rows then columns before the coarse correction and by
   columns then rows after it, so that the cycle is symmetric, as conjugate gradients need; each
@@ -42,7 +44,6 @@ PIVOT_FLOOR = 1e-6
 _OFFSETS = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1))
 _CENTRE = 4
 _EDGES = ((0, -1), (0, 1), (-1, 0), (1, 0))  # west, east, north, south
-_AROUND = tuple(offset for offset in _OFFSETS if offset != (0, 0))
 
 
 def probed_stencil(operator: Callable[[jax.Array], jax.Array], shape: tuple[int, int], dtype) -> jax.Array:
@@ -85,13 +86,12 @@ def _weighted_reads(weights, x: jax.Array, offsets) -> jax.Array:
     return sum(terms[1:], terms[0])
 
 
-def _transposed(weights: jax.Array, offsets) -> tuple[jax.Array, tuple[tuple[int, int], ...]]:
-    """The weights and offsets that make `_weighted_reads` the transpose of its reads at
-    `offsets` with `weights`: ``Σ_k S_kᵀ (w_k ⊙ x) = Σ_k (S_kᵀ w_k) ⊙ S_kᵀ x``, ``S_kᵀ`` the
+def _transposed(weights: jax.Array, offsets) -> jax.Array:
+    """The weights that make `_weighted_reads` at the opposite offsets the transpose of its reads
+    at `offsets` with `weights`: ``Σ_k S_kᵀ (w_k ⊙ x) = Σ_k (S_kᵀ w_k) ⊙ S_kᵀ x``, ``S_kᵀ`` the
     opposite shift. (As reads of one shifted ``x`` the compiler forms ``x`` once; as shifts of
     the products it would form it in each.)"""
-    shifted = jnp.stack([_shifted(w, -dy, -dx) for w, (dy, dx) in zip(weights, offsets, strict=True)])
-    return shifted, tuple((-dy, -dx) for dy, dx in offsets)
+    return jnp.stack([_shifted(w, -dy, -dx) for w, (dy, dx) in zip(weights, offsets, strict=True)])
 
 
 def _stored(x):
@@ -189,8 +189,8 @@ class Level(eqx.Module):
             ground,
             edges,
             centres,
-            _transposed(edges, _EDGES)[0],
-            _transposed(centres, _EDGES)[0],
+            _transposed(edges, _EDGES),
+            _transposed(centres, _EDGES),
             Lines.factor(diagonal.T, east.T),
             Lines.factor(diagonal, south),
         )

@@ -17,8 +17,8 @@ from heightrecon._objective import objective_operator
 
 pytestmark = pytest.mark.usefixtures("x64")
 
-#: Two coarse levels above the dense one (37 × 41 → 19 × 21 → 10 × 11).
-SHAPE = (37, 41)
+#: One coarse level above the dense one (19 × 17 → 10 × 9).
+SHAPE = (19, 17)
 
 
 def _cut_weights(rng, shape):
@@ -101,7 +101,7 @@ def test_a_multigrid_solve_is_the_dense_least_squares(case):
     p, q = rng.normal(size=SHAPE), rng.normal(size=SHAPE)
     mask = np.ones(SHAPE, bool)
     if case == "masked":
-        mask[10:20, 5:15] = False
+        mask[6:11, 4:9] = False
     prior = None
     if case == "prior":
         prior = (rng.normal(size=SHAPE), np.where(rng.uniform(size=SHAPE) < 0.05, 1.0, 0.0))

@@ -568,7 +568,7 @@ MAX_COARSE_MODES = 256
 #: The most regions (components of the objective's graph) whose gauge the multigrid cycle carries.
 MAX_MULTIGRID_COMPONENTS = 8
 #: From this many pixels ``preconditioner="auto"`` takes multigrid for a weighted solve: on the
-#: robust method's ledge (`benchmarks/jumps.py`) the method took 8–11 s at 1024² against 28–29 s
+#: robust method's ledge (`benchmarks/jumps.py`) the method took 8–11 s at 1024² against 28–38 s
 #: with the transform (its first call, compiling included, 43–49 s against 33–55 s), and at 512²
 #: 2.1 s against 2.0 s (first call 32 s against 6 s).
 MULTIGRID_PIXELS = 1 << 20

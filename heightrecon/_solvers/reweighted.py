@@ -110,7 +110,8 @@ class Reweighted(AbstractMethod):
     `heightrecon._solvers.cg.MULTIGRID_PIXELS` (1024²) on a free boundary the solves are
     preconditioned by multigrid, a V-cycle built from each step's own weights, which takes a
     few steps per solve (`CG`'s ``preconditioner="auto"``; ``"transform"`` or ``"multigrid"``
-    choose either at any size).
+    choose either at any size). The first solve, every weight ½, keeps the transform, which is
+    that problem's exact inverse on an unmasked map (and one cycle fewer to compile).
 
     Needs one-sided differences, under the free (``"free"``) or wrap-around rule: the grid's own
     edges, read by the samples at both ends.
@@ -225,7 +226,10 @@ class Reweighted(AbstractMethod):
             return weights
 
         half = jnp.full(shape, 0.5, dtype)
-        first = step_method(self.early_step_rtol or self.step_rtol).solve(step_problem(((half, half), (half, half))))
+        uniform = step_method(self.early_step_rtol or self.step_rtol)
+        if uniform.preconditioner == "auto":  # every weight ½: the transform inverts the nearest problem
+            uniform = dataclasses.replace(uniform, preconditioner="transform")
+        first = uniform.solve(step_problem(((half, half), (half, half))))
         h0 = first.height
         scale = jnp.sqrt(jnp.mean(h0**2))
         tiny = jnp.finfo(dtype).tiny
