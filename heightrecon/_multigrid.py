@@ -42,14 +42,16 @@ DAMPING = 0.8
 PIVOT_FLOOR = 1e-6
 
 _OFFSETS = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1))
-_CENTRE = 4
 _EDGES = ((0, -1), (0, 1), (-1, 0), (1, 0))  # west, east, north, south
 
 
-def probed_stencil(operator: Callable[[jax.Array], jax.Array], shape: tuple[int, int], dtype) -> jax.Array:
-    """The 3 × 3 stencil ``(9, H, W)`` of a linear `operator` on ``(..., H, W)`` grids whose
-    rows couple each pixel to its eight neighbours at most (no wrap-around): entry ``k`` at a
-    pixel is its coupling to the neighbour at offset ``_OFFSETS[k]``, 0 beyond the grid.
+def probed_stencil(
+    operator: Callable[[jax.Array], jax.Array], shape: tuple[int, int], dtype, offsets=_OFFSETS
+) -> jax.Array:
+    """The entries of a linear `operator`'s 3 × 3 stencil at `offsets` (default all nine),
+    ``(len(offsets), H, W)``, on ``(..., H, W)`` grids whose rows couple each pixel to its eight
+    neighbours at most (no wrap-around): entry ``k`` at a pixel is its coupling to the neighbour
+    at ``offsets[k]``, 0 beyond the grid.
 
     One application to the nine indicators of the pixels of each residue class modulo 3: each
     member of a class is the only one in any 3 × 3 window, so the pixel ``(i, j)`` reads its
@@ -67,7 +69,7 @@ def probed_stencil(operator: Callable[[jax.Array], jax.Array], shape: tuple[int,
         return jnp.where((index + d >= 0) & (index + d < size), picked, 0)
 
     entries = []
-    for dy, dx in _OFFSETS:
+    for dy, dx in offsets:
         by_column = [pick([probes[3 * a + b] for a in range(3)], i, height, dy) for b in range(3)]
         entries.append(pick(by_column, j, width, dx))
     return jnp.stack(entries)
@@ -138,7 +140,6 @@ class Level(eqx.Module):
     west: jax.Array  # the same conductances, read from the other end (stored, not shifted each time)
     north: jax.Array
     diagonal: jax.Array
-    inverse_diagonal: jax.Array  # 0 where the diagonal is (a pixel no equation reads)
     ground: jax.Array
     edge_weights: jax.Array
     centre_weights: jax.Array
@@ -185,7 +186,6 @@ class Level(eqx.Module):
             west,
             north,
             diagonal,
-            jnp.where(diagonal > 0, 1 / jnp.where(diagonal > 0, diagonal, 1), 0),
             ground,
             edges,
             centres,
@@ -305,12 +305,16 @@ def _transposed_offsets(offsets):
     return tuple((-dy, -dx) for dy, dx in offsets)
 
 
+#: The stencil entries of a 5-point operator, in the order `laplacian_parts` reads them.
+FIVE_POINTS = ((0, 0), (-1, 0), (0, -1), (0, 1), (1, 0))
+
+
 def laplacian_parts(stencil: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The conductances to the east and south and the ground term of a symmetric 5-point
-    stencil ``(9, H, W)`` whose off-diagonal entries are ``−c`` (`probed_stencil`)."""
-    east, south = -stencil[5], -stencil[7]
-    ground = stencil[_CENTRE] + stencil[1] + stencil[3] + stencil[5] + stencil[7]
-    return east, south, ground
+    stencil ``(5, H, W)`` at `FIVE_POINTS` (`probed_stencil`), whose off-diagonal entries are
+    ``−c``."""
+    centre, north, west, east, south = stencil
+    return -east, -south, centre + north + west + east + south
 
 
 class VCycle(eqx.Module):
@@ -335,7 +339,8 @@ class VCycle(eqx.Module):
         `shape`. `gauge` is ``(U, s)``: component indicators ``(count, H, W)`` and strengths
         ``(count,)``, the caller's operator being ``A + Σ_c s_c u_c u_cᵀ``. Nothing here is
         differentiated: the cycle only decides how fast conjugate gradients converge."""
-        east, south, ground = laplacian_parts(jax.lax.stop_gradient(probed_stencil(operator, shape, dtype)))
+        stencil = probed_stencil(operator, shape, dtype, FIVE_POINTS)
+        east, south, ground = laplacian_parts(jax.lax.stop_gradient(stencil))
         levels = [Level.of(east, south, ground)]
         while levels[-1].shape[0] * levels[-1].shape[1] > COARSEST_POINTS:
             levels.append(levels[-1].coarse())

@@ -73,7 +73,7 @@ def test_the_probed_stencil_is_the_operator():
     def operator(h):
         return jnp.where(mask, normal(h) + prior * h, h)
 
-    stencil = multigrid.probed_stencil(operator, shape, jnp.float64)
+    stencil = multigrid.probed_stencil(operator, shape, jnp.float64, multigrid.FIVE_POINTS)
     level = multigrid.Level.of(*multigrid.laplacian_parts(stencil))
     np.testing.assert_allclose(np.asarray(multigrid._dense(level)), _dense_operator(operator, shape), atol=1e-12)
 

@@ -277,9 +277,8 @@ class CG(AbstractMethod):
                 out = normal(h) if prior is None else normal(h) + restrict(prior * h)
                 return keep_outside(out, h)
 
-            strengths = gauge_strength / jnp.asarray(
-                np.maximum(np.bincount(labels[labels >= 0], minlength=count), 1), dtype
-            )
+            sizes = component_sums(jnp.ones(shape, dtype), labels, count)
+            strengths = gauge_strength / jnp.maximum(sizes, 1)
             if free is not None:
                 strengths = strengths * (component_sums(free, labels, count) > 0)
             indicators = spread_components(jnp.eye(count, dtype=dtype), labels, count)
