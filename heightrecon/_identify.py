@@ -5,9 +5,10 @@ candidate's operator, split into the two parts that tell the settings apart:
 
 - **the interior** (scheme): the discrete curl ``σy Ay Sx p - σx Ax Sy q`` (each axis's difference
   ``A`` and smoothing ``S``; identity for the seed's schemes) vanishes for every height field in the
-  interior, where the boundary rule does not enter. Whitened by the operator's symbol,
-  ``|curl(ω)|² / (|Dx(ω)|² + |Dy(ω)|²)``, it is the least-squares residual of that window (Parseval),
-  which weighs the smooth misfit of a wrong operator above the high-frequency curl of quantization.
+  interior, where the boundary rule does not enter. Whitened by its exact response to white noise
+  on the window and read where the slopes stand above the storage noise (`heightrecon._interior`),
+  it is the slopes' noise variance under the operator that made them, whatever that operator, and
+  more under another: the smooth misfit of a wrong operator comes on top of the noise.
 - **the boundary** (rule): the same curl at the first and last two rows and columns, the
   differences across the edge taken with each rule's ghost samples (Eq 7–11): for the rule that
   made the map it vanishes there too, for another it reads samples the rule did not (the far side
@@ -32,11 +33,22 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Literal, cast, get_args
+from typing import TYPE_CHECKING, cast, get_args
 
 import numpy as np
 
-from ._discretization import GRAPH_SCHEMES, MIN_SAMPLES, SMOOTHING, Boundary, Discretization, Rounding, Scheme
+from ._discretization import GRAPH_SCHEMES, SMOOTHING, Boundary, Discretization, Rounding, Scheme
+from ._interior import (
+    MARGIN,
+    Family,
+    difference as _difference,
+    family as _family,
+    local_curl,
+    signal_band,
+    smoothing as _smoothing,
+    whitened_residual,
+    window,
+)
 from ._stencil import smoothing_1d, spectral_symbol, stencil_1d
 from .conventions import Convention, candidate_readings
 
@@ -51,14 +63,17 @@ SCHEMES: tuple[Scheme, ...] = ("one-sided", "centred", "sobel", "scharr", "prewi
 BOUNDARIES: tuple[Boundary, ...] = ("wrap", "extrapolate", "free")
 #: The largest interior window the scheme test reads (a statistic needs no more).
 WINDOW = 512
-#: Pixels the interior test leaves at each edge (the widest stencil reads two samples out).
-_MARGIN = 2
+
+
+def _window(n: int, most: int = WINDOW) -> np.ndarray:
+    """The samples of an axis of `n` that the interior test reads (`heightrecon._interior.window`)."""
+    return window(n, most)
+
+
 #: Below this confidence a setting is reported as not told by the data.
 CONFIDENT = 0.5
 #: A best candidate whose residual is above this share of the slopes' energy explains nothing.
 UNEXPLAINED = 0.3
-
-Family = Literal["one-sided", "centred"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,10 +174,6 @@ def identify_rounding(
 
 # --------------------------------------------------------------------------------------------
 # Boundary: the curl at the edges, with each rule's ghost samples
-
-
-def _family(scheme: str) -> Family:
-    return "one-sided" if scheme == "one-sided" else "centred"
 
 
 def _rules(scheme: str) -> tuple[Boundary, ...]:
@@ -298,7 +309,7 @@ def _edge_curl(u: np.ndarray, v: np.ndarray, n: int, scheme: str, rule: str, su:
     """The edge tests ``sv aᵀ Cy u - su bᵀ Sy v`` (`_edge_tests`) of an axis of `n` columns, for
     `u`, `v` at the columns `_edge_samples`, rows 1..H-2."""
     column = {k: i for i, k in enumerate(_edge_samples(n))}
-    dy_u = _difference(u, 0, _family(scheme))
+    dy_u = _difference(u, 0, scheme)
     sy_v = _smoothing(v, 0, scheme)
     out = [
         sv * sum(w * dy_u[:, column[k]] for k, w in a.items()) - su * sum(w * sy_v[:, column[k]] for k, w in b.items())
@@ -341,14 +352,13 @@ def _edge_reference(edges: _Edges, scheme: str, scale) -> float:
     """Mean square of the scheme's own curl a few samples in from each edge, where every rule's
     differences are the interior ones: what an edge test of the right rule shows on this map."""
     sx, sy = scale
-    family = _family(scheme)
     parts = []
     for u, v, su, sv in ((edges.p_cols, edges.q_cols, sx, sy), (edges.q_rows, edges.p_rows, sy, sx)):
         if u.shape[1] < 2 * _EDGE or u.shape[0] < 3:
             continue
         for half in (slice(0, _EDGE), slice(u.shape[1] - _EDGE, None)):
-            a = sv * _smoothing(_difference(u[:, half], 0, family), 1, scheme)
-            b = su * _smoothing(_difference(v[:, half], 1, family), 0, scheme)
+            a = sv * _smoothing(_difference(u[:, half], 0, scheme), 1, scheme)
+            b = su * _smoothing(_difference(v[:, half], 1, scheme), 0, scheme)
             parts.append((a - b)[:, 1:-1].ravel())
     return float(np.mean(np.concatenate(parts) ** 2)) if parts else float("nan")
 
@@ -370,25 +380,6 @@ def _rule_residual(edges: _Edges, scheme: str, rule: str, scale) -> float:
 
 # --------------------------------------------------------------------------------------------
 # Interior: the whitened curl
-
-
-def _difference(v: np.ndarray, axis: int, family: Family) -> np.ndarray:
-    """The interior differences along `axis`, at samples ``1..n-2``."""
-    n = v.shape[axis]
-    later = np.take(v, np.arange(2, n), axis=axis)
-    earlier = np.take(v, np.arange(1, n - 1) if family == "one-sided" else np.arange(0, n - 2), axis=axis)
-    return later - earlier
-
-
-def _smoothing(v: np.ndarray, axis: int, scheme: str) -> np.ndarray:
-    """The interior smoothing of `scheme` along `axis` (the samples themselves for the seed's),
-    at samples ``1..n-2``."""
-    n = v.shape[axis]
-    middle = np.take(v, np.arange(1, n - 1), axis=axis)
-    if scheme not in SMOOTHING:
-        return middle
-    b, a, _ = SMOOTHING[scheme]
-    return a * middle + b * (np.take(v, np.arange(0, n - 2), axis=axis) + np.take(v, np.arange(2, n), axis=axis))
 
 
 @functools.cache
@@ -426,44 +417,15 @@ def _spectral_curl(raw, valid, *, convention: Convention, bits, rounding, scale)
     return jnp.fft.irfft2(spectrum, s=(height, width))
 
 
-def _window(n: int, most: int = WINDOW) -> np.ndarray:
-    """The samples the interior test reads along an axis of `n`: a central run of at most
-    `most`, with `_MARGIN` samples either side for the stencils."""
-    size = max(0, min(n - 2 * _MARGIN, most))
-    start = (n - size) // 2 - _MARGIN
-    return np.arange(start, start + size + 2 * _MARGIN) if size else np.arange(0)
-
-
-def _trim(curl: np.ndarray) -> np.ndarray:
-    """The window itself, from a curl at samples ``1..n-2`` of the window with its margin."""
-    edge = _MARGIN - 1
-    return curl[edge : curl.shape[0] - edge, edge : curl.shape[1] - edge]
-
-
-def _interior_residual(p: np.ndarray, q: np.ndarray, scheme: str, scale, curl: np.ndarray | None = None) -> float:
-    """Mean square of the whitened curl of `scheme` over the window, from the slopes of the
-    window with its margin (y frame); `curl` is the window's spectral curl, if given."""
-    sx, sy = scale
+def _interior_residual(
+    p: np.ndarray, q: np.ndarray, scheme: str, scale, curl: np.ndarray | None = None, full_shape=None, band=None
+) -> float:
+    """The whitened curl of `scheme` over the window (`heightrecon._interior`), from the slopes of
+    the window with its margin (y frame); `curl` is the window's spectral curl of a map of
+    `full_shape`, if given."""
     if curl is None:
-        family = _family(scheme)
-        a = sy * _smoothing(_difference(p, 0, family), 1, scheme)
-        b = sx * _smoothing(_difference(q, 1, family), 0, scheme)
-        curl = _trim(a - b)
-    if curl.size == 0:
-        return float("nan")
-    if min(curl.shape) < MIN_SAMPLES[scheme]:
-        return float("nan")
-    from ._spectral import gradient_symbol  # (imports JAX, which reading a file's header must not)
-
-    power = gradient_symbol(Discretization(scheme, "wrap", scale), (curl.shape[0], curl.shape[1]))
-    spectrum = np.abs(np.fft.rfft2(curl)) ** 2
-    # rfft2 holds half the x spectrum: columns other than 0 (and an even width's Nyquist) count twice.
-    weight = np.full(power.shape, 2.0)
-    weight[:, 0] = 1.0
-    if curl.shape[1] % 2 == 0:
-        weight[:, -1] = 1.0
-    keep = power > 1e-6 * power.max()
-    return float(np.sum(weight[keep] * spectrum[keep] / power[keep]) / curl.size**2)
+        curl = local_curl(p, q, scheme, scale)
+    return whitened_residual(curl, scheme, scale, full_shape, band)
 
 
 # --------------------------------------------------------------------------------------------
@@ -493,6 +455,9 @@ class _StoredMap:
     def normals(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normals and usable pixels at image rows × columns; unusable ones 0. Each region is
         decoded once (the readings of the channels read the same pixels)."""
+        if rows.size > 1 and rows[0] > rows[-1]:  # a reading with y up: the same rows, reversed
+            n, ok = self.normals(rows[::-1], cols)
+            return n[::-1], ok[::-1]
         key = (rows.tobytes(), cols.tobytes())
         if key not in self.decoded:
             self.decoded[key] = self._decode(rows, cols)
@@ -608,12 +573,12 @@ def identify(
     window_rows, window_cols = _window(height), _window(width)
     reading_rows, reading_cols = _window(height, WINDOW // 2), _window(width, WINDOW // 2)
     # Too small for an interior of 3 samples a side, the least any operator's symbol needs.
-    small = min(window_rows.size, window_cols.size) - 2 * _MARGIN < 3
+    small = min(window_rows.size, window_cols.size) - 2 * MARGIN < 3
     n, ok = stored.normals(window_rows, window_cols)
     floor = _noise_floor(n, ok, depth, raw.dtype if depth is None else np.float64)
 
-    def interior(p, q, scheme: Scheme, curl=None) -> float:
-        return float("nan") if small else _interior_residual(p, q, scheme, sigma, curl)
+    def interior(p, q, scheme: Scheme, band, curl=None) -> float:
+        return float("nan") if small else _interior_residual(p, q, scheme, sigma, curl, (height, width), band)
 
     # The channel reading, by the seed's two operators inside (or, on a map too small for that,
     # by the curl across its edges under wrap-around and Eq 10, which both read only curls).
@@ -625,7 +590,8 @@ def identify(
             fits = [_edge_residual(edges, s, rule, sigma) for s in GRAPH_SCHEMES for rule in ("wrap", "extrapolate")]
         else:  # a wrong reading is far off: a quarter of the window tells it
             p, q = stored.slopes(convention, reading_rows, reading_cols)
-            fits = [interior(p, q, s) for s in GRAPH_SCHEMES]
+            band = signal_band(p, q, floor / 2)
+            fits = [interior(p, q, s, band) for s in GRAPH_SCHEMES]
         by_reading[convention] = min(_finite(f) for f in fits)
         fitted[convention] = GRAPH_SCHEMES[int(np.argmin([_finite(f) for f in fits]))]
     readings = sorted(by_reading, key=by_reading.__getitem__)
@@ -633,14 +599,21 @@ def identify(
     confidence["convention"] = _confidence(by_reading[readings[0]], by_reading[readings[1]], floor)
 
     # The scheme by the interior, where every rule agrees; then the rule of that scheme by the edges.
+    # The Fourier derivative of the whole map (periodic, or it loses) is read in the same window:
+    # its one compiled pass is started first and runs while the window's tests do.
+    spectral = None
+    if not small:
+        spectral = _spectral_curl_function()(
+            raw, usable, convention=reading, bits=depth, rounding=rounding, scale=sigma
+        )
     p, q = stored.slopes(reading, window_rows, window_cols)
     edges = stored.edges(reading)
-    inside: dict[Scheme, float] = {scheme: interior(p, q, scheme) for scheme in SCHEMES if scheme != "spectral"}
-    if not small:
-        # The Fourier derivative of the whole map (periodic, or it loses), read in the same window.
-        curl = _spectral_curl_function()(raw, usable, convention=reading, bits=depth, rounding=rounding, scale=sigma)
-        window = np.asarray(curl, np.float64)[np.ix_(window_rows[_MARGIN:-_MARGIN], window_cols[_MARGIN:-_MARGIN])]
-        inside["spectral"] = interior(p, q, "spectral", window)
+    band = None if small else signal_band(p, q, floor / 2)
+    inside: dict[Scheme, float] = {scheme: interior(p, q, scheme, band) for scheme in SCHEMES if scheme != "spectral"}
+    if spectral is not None:
+        inner = np.ix_(window_rows[MARGIN:-MARGIN], window_cols[MARGIN:-MARGIN])
+        spectral = np.asarray(spectral)[inner].astype(np.float64)
+        inside["spectral"] = interior(p, q, "spectral", band, spectral)
     candidates = [
         Candidate(reading, scheme, rule, inside[scheme], _rule_residual(edges, edge_scheme, rule, sigma))
         for scheme in inside
@@ -669,14 +642,18 @@ def identify(
     # The other readings, scored by the seed's scheme that fitted them best (edges not read).
     candidates += [Candidate(c, fitted[c], "wrap", by_reading[c], float("nan")) for c in readings[1:]]
 
+    # Whether the best candidate explains the map: its interior part (exact for every scheme; the
+    # edges of smoothed ones hold a commutator) at every frequency of the window, since in the band
+    # alone the staircase of a map whose slopes span a few codes can be all there is.
+    residual = best.boundary_residual
+    if not small:
+        residual = interior(p, q, best.scheme, None, spectral if best.scheme == "spectral" else None)
     if small:  # no window: the whole map, which is small
         n, ok = stored.normals(np.arange(height), np.arange(width))
         p, q = stored.slopes(reading, np.arange(height), np.arange(width))
     lengths = np.sqrt(np.sum(n * n, axis=-1))[ok]
     unit = bool(ok.any()) and float(np.mean(np.abs(lengths - 1))) <= max(3 * _step(depth), 0.01)
     energy = float(np.mean(p[ok] ** 2 + q[ok] ** 2)) if ok.any() else 0.0
-    # The interior part is exact for every scheme; the edges of smoothed ones hold a commutator.
-    residual = best.boundary_residual if small else best.interior
     residual = residual if np.isfinite(residual) else 0.0
     relative = float(np.sqrt(max(residual, 0.0) / energy)) if energy > 0 else 0.0
     explained = unit and relative <= UNEXPLAINED

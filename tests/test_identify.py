@@ -78,6 +78,26 @@ def test_a_smooth_map_is_never_told_confidently_wrong(bits):
                 assert found.confidence[setting] < 0.9, (scheme, boundary, found.describe())
 
 
+def test_smoothed_operators_are_told_apart_on_smooth_8bit_maps():
+    """Sobel, Scharr and Prewitt on smooth 8-bit bumps, every rule and rounding, at two sizes
+    (48 maps): the scheme is right on at least 85 % (measured 44; 32 with the curl whitened by
+    the periodic symbol, which favoured the operators whose symbols do not vanish), and a wrong
+    one is never told (confidence ≥ 0.5)."""
+    right, total = 0, 0
+    for shape in [(64, 64), (61, 70)]:
+        h = np.asarray(hr.surfaces.gaussian_bumps(shape), np.float64)
+        h = (h - h.min()) / (h.max() - h.min())
+        for scheme in ("sobel", "scharr", "prewitt"):
+            for boundary in ("wrap", "extrapolate", "duplicate", "free"):
+                for rounding in ("round", "truncate"):
+                    found = hr.identify(_codes(h, "opengl", scheme, boundary, rounding=rounding))
+                    right += found.scheme == scheme
+                    total += 1
+                    if found.scheme != scheme:
+                        assert found.confidence["scheme"] < _identify.CONFIDENT, found.describe()
+    assert right >= 0.85 * total, f"{right}/{total}"
+
+
 def test_numpy_gradient_is_centred_differences_with_eq10(texture):
     """numpy.gradient is the seed's centred rule with one-sided differences at the edges (Eq 10)."""
     p, q = np.gradient(texture, axis=1), np.gradient(texture, axis=0)
