@@ -1,6 +1,6 @@
 """Identification suite: does `identify` tell how a normal map was made?
 
-    python benchmarks/identify.py --quick            # about eleven minutes: results/identify/quick/
+    python benchmarks/identify.py --quick            # about six minutes: results/identify/quick/
     python benchmarks/identify.py --full             # every combination: results/identify/full/
     python benchmarks/identify.py --quick --out DIR
 
@@ -825,6 +825,10 @@ def write_table(out: Path, name: str, table: Table) -> None:
 # --------------------------------------------------------------------------------------------
 
 
+#: The modules whose source decides what `identify` answers, hashed into the run's record.
+SOURCES = ("heightrecon/_identify.py", "heightrecon/_interior.py")
+
+
 def meta(mode: str) -> dict:
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
@@ -845,10 +849,11 @@ def meta(mode: str) -> dict:
         "numpy": np.__version__,
         "heightrecon": hr.__version__,
         # identify is young: the exact source measured (it may differ from the commit's).
-        "identify_source_sha256": hashlib.sha256((ROOT / "heightrecon" / "_identify.py").read_bytes()).hexdigest(),
+        "identify_source_sha256": hashlib.sha256(b"".join((ROOT / name).read_bytes() for name in SOURCES)).hexdigest(),
+        "identify_source_files": list(SOURCES),
         "identify_source_modified_in_worktree": bool(
             subprocess.run(
-                ["git", "status", "--porcelain", "heightrecon/_identify.py"], cwd=ROOT, capture_output=True, text=True
+                ["git", "status", "--porcelain", *SOURCES], cwd=ROOT, capture_output=True, text=True
             ).stdout.strip()
         ),
     }
