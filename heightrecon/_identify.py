@@ -25,7 +25,9 @@ normals (a height ``h / σ`` makes the same map under ``σ``): it is never ident
 What the data cannot tell: a free boundary's forward model duplicates the neighbouring derivative,
 so its maps are those of Eq 9 (centred) or Eq 7 (one-sided); both are reported as ``"free"``, the
 rule that reads either exactly. Smooth 8-bit maps differ between smoothed operators by less than a
-code: the confidence says so, and the caller keeps its default.
+code: the confidence says so, and the notes name the setting to pass. The spectral derivative exists only
+under wrap-around: where the interior cannot tell it from the best local operator and that
+operator's edges say the map does not wrap, the local operator is the answer.
 """
 
 from __future__ import annotations
@@ -624,15 +626,26 @@ def identify(
         candidates.sort(key=lambda c: _finite(c.boundary_residual))
     else:
         candidates.sort(key=lambda c: (_finite(c.interior), _finite(c.boundary_residual)))
-    best = candidates[0]
+    untold = False  # the rule read with an operator the interior did not tell
     if small:
         confidence["scheme"] = 0.0
     else:
         ranked = sorted(inside.values(), key=_finite)
         confidence["scheme"] = _confidence(ranked[0], ranked[1], floor)
-    if small or best.scheme == "spectral":
-        # The edge tests depend on the operator, which a small map does not tell; the spectral
-        # derivative exists only under wrap-around: as sure of the rule as of the scheme.
+        if candidates[0].scheme == "spectral" and confidence["scheme"] < CONFIDENT:
+            # The spectral derivative exists only under wrap-around. Where the interior cannot
+            # tell it from a local operator and that operator's edges say the map does not wrap,
+            # the map is not periodic: the local operator with its rule explains it.
+            local = next(c for c in candidates if c.scheme != "spectral")
+            if local.boundary != "wrap":
+                candidates.remove(local)
+                candidates.insert(0, local)
+                untold = True
+    best = candidates[0]
+    if small or untold or best.scheme == "spectral":
+        # The edge tests depend on the operator, which a small map does not tell (nor the interior
+        # where the spectral candidate was set aside); the spectral derivative exists only under
+        # wrap-around: as sure of the rule as of the scheme.
         confidence["boundary"] = confidence["scheme"]
     else:
         rules = _rules(best.scheme)

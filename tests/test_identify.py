@@ -98,6 +98,25 @@ def test_smoothed_operators_are_told_apart_on_smooth_8bit_maps():
     assert right >= 0.85 * total, f"{right}/{total}"
 
 
+def test_a_map_that_does_not_wrap_is_not_read_as_spectral():
+    """Smooth 8-bit maps of 256 × 200 made with rules that do not wrap, whose slopes span a few
+    codes: the interior cannot tell the operators apart there, and the spectral derivative, which
+    exists only under wrap-around, must not be the answer when the edges say the map does not
+    wrap (it was on 14 of these 16 before that rule)."""
+    for surface in ("gaussian_bumps", "peaks"):
+        h = np.asarray(getattr(hr.surfaces, surface)((256, 200)), np.float64)
+        h = (h - h.min()) / (h.max() - h.min())
+        for scheme, boundary in (
+            ("centred", "free"),
+            ("one-sided", "free"),
+            ("scharr", "extrapolate"),
+            ("prewitt", "duplicate"),
+        ):
+            for rounding in ("round", "truncate"):
+                found = hr.identify(_codes(h, "opengl", scheme, boundary, rounding=rounding))
+                assert found.scheme != "spectral" and found.boundary != "wrap", (scheme, boundary, found.describe())
+
+
 def test_numpy_gradient_is_centred_differences_with_eq10(texture):
     """numpy.gradient is the seed's centred rule with one-sided differences at the edges (Eq 10)."""
     p, q = np.gradient(texture, axis=1), np.gradient(texture, axis=0)
