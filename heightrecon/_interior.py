@@ -130,8 +130,9 @@ def noise_gain(scheme: str, window_shape: tuple[int, int], scale, full_shape: tu
     and ``q``: separable, ``σy² Gy(A) Gx(S) + σx² Gy(S) Gx(A)``. `window_shape` includes the margin;
     `full_shape` is the map's (read only by the spectral derivative, which reads it whole)."""
     sx, sy = scale
-    dy, sy_gain = axis_gains(scheme, window_shape[0], full_shape[0], False)
-    dx, sx_gain = axis_gains(scheme, window_shape[1], full_shape[1], True)
+    full_y, full_x = full_shape if scheme == "spectral" else (0, 0)  # a local operator reads the window only
+    dy, sy_gain = axis_gains(scheme, window_shape[0], full_y, False)
+    dx, sx_gain = axis_gains(scheme, window_shape[1], full_x, True)
     return sy**2 * dy[:, None] * sx_gain[None, :] + sx**2 * sy_gain[:, None] * dx[None, :]
 
 
