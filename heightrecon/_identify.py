@@ -51,7 +51,7 @@ from ._interior import (
     whitened_residual,
     window,
 )
-from ._stencil import smoothing_1d, spectral_symbol, stencil_1d
+from ._stencil import smoothing_1d, spectral_derivative, spectral_symbol, stencil_1d
 from .conventions import Convention, candidate_readings
 
 if TYPE_CHECKING:  # jaxtyping imports JAX, which reading a file's header must not start
@@ -412,22 +412,17 @@ def _spectral_curl(raw, valid, *, convention: Convention, bits, rounding, scale)
         p, q = p[::-1], q[::-1]
     height, width = p.shape
     dx = jnp.asarray(spectral_symbol(width)[None, :], jnp.result_type(1j))
-    frequency = np.fft.fftfreq(height)[:, None]
-    dy = jnp.asarray(np.where(np.abs(frequency) == 0.5, 0.0, 2j * np.pi * frequency), dx.dtype)
+    dy = jnp.asarray(spectral_derivative(height)[:, None], dx.dtype)
     sx, sy = scale
     spectrum = sy * dy * jnp.fft.rfft2(p) - sx * dx * jnp.fft.rfft2(q)
     return jnp.fft.irfft2(spectrum, s=(height, width))
 
 
-def _interior_residual(
-    p: np.ndarray, q: np.ndarray, scheme: str, scale, curl: np.ndarray | None = None, full_shape=None, band=None
-) -> float:
-    """The whitened curl of `scheme` over the window (`heightrecon._interior`), from the slopes of
-    the window with its margin (y frame); `curl` is the window's spectral curl of a map of
-    `full_shape`, if given."""
-    if curl is None:
-        curl = local_curl(p, q, scheme, scale)
-    return whitened_residual(curl, scheme, scale, full_shape, band)
+def _interior_residual(p: np.ndarray, q: np.ndarray, scheme: str, scale, band: np.ndarray | None = None) -> float:
+    """The whitened curl of the local operator `scheme` over the window (`heightrecon._interior`),
+    from the slopes of the window with its margin (y frame), read in `band` (every frequency if
+    None)."""
+    return whitened_residual(local_curl(p, q, scheme, scale), scheme, scale, band=band)
 
 
 # --------------------------------------------------------------------------------------------
@@ -579,9 +574,6 @@ def identify(
     n, ok = stored.normals(window_rows, window_cols)
     floor = _noise_floor(n, ok, depth, raw.dtype if depth is None else np.float64)
 
-    def interior(p, q, scheme: Scheme, band, curl=None) -> float:
-        return float("nan") if small else _interior_residual(p, q, scheme, sigma, curl, (height, width), band)
-
     # The channel reading, by the seed's two operators inside (or, on a map too small for that,
     # by the curl across its edges under wrap-around and Eq 10, which both read only curls).
     by_reading: dict[Convention, float] = {}
@@ -593,7 +585,7 @@ def identify(
         else:  # a wrong reading is far off: a quarter of the window tells it
             p, q = stored.slopes(convention, reading_rows, reading_cols)
             band = signal_band(p, q, floor / 2)
-            fits = [interior(p, q, s, band) for s in GRAPH_SCHEMES]
+            fits = [_interior_residual(p, q, s, sigma, band=band) for s in GRAPH_SCHEMES]
         by_reading[convention] = min(_finite(f) for f in fits)
         fitted[convention] = GRAPH_SCHEMES[int(np.argmin([_finite(f) for f in fits]))]
     readings = sorted(by_reading, key=by_reading.__getitem__)
@@ -610,12 +602,20 @@ def identify(
         )
     p, q = stored.slopes(reading, window_rows, window_cols)
     edges = stored.edges(reading)
-    band = None if small else signal_band(p, q, floor / 2)
-    inside: dict[Scheme, float] = {scheme: interior(p, q, scheme, band) for scheme in SCHEMES if scheme != "spectral"}
+    # Each operator's curl over the window, read in the signal band for the scheme and at every
+    # frequency for whether the best one explains the map.
+    curls: dict[Scheme, np.ndarray] = {}
+    band = None
     if spectral is not None:
+        band = signal_band(p, q, floor / 2)
+        curls = {scheme: local_curl(p, q, scheme, sigma) for scheme in SCHEMES if scheme != "spectral"}
         inner = np.ix_(window_rows[MARGIN:-MARGIN], window_cols[MARGIN:-MARGIN])
-        spectral = np.asarray(spectral)[inner].astype(np.float64)
-        inside["spectral"] = interior(p, q, "spectral", band, spectral)
+        curls["spectral"] = np.asarray(spectral)[inner].astype(np.float64)
+
+    def whitened(scheme: Scheme, band: np.ndarray | None) -> float:
+        return whitened_residual(curls[scheme], scheme, sigma, (height, width), band) if curls else float("nan")
+
+    inside: dict[Scheme, float] = {s: whitened(s, band) for s in SCHEMES if s != "spectral" or curls}
     candidates = [
         Candidate(reading, scheme, rule, inside[scheme], _rule_residual(edges, edge_scheme, rule, sigma))
         for scheme in inside
@@ -658,9 +658,7 @@ def identify(
     # Whether the best candidate explains the map: its interior part (exact for every scheme; the
     # edges of smoothed ones hold a commutator) at every frequency of the window, since in the band
     # alone the staircase of a map whose slopes span a few codes can be all there is.
-    residual = best.boundary_residual
-    if not small:
-        residual = interior(p, q, best.scheme, None, spectral if best.scheme == "spectral" else None)
+    residual = best.boundary_residual if small else whitened(best.scheme, None)
     if small:  # no window: the whole map, which is small
         n, ok = stored.normals(np.arange(height), np.arange(width))
         p, q = stored.slopes(reading, np.arange(height), np.arange(width))

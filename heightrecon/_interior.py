@@ -32,6 +32,7 @@ from typing import Literal
 import numpy as np
 
 from ._discretization import MIN_SAMPLES, SMOOTHING
+from ._stencil import spectral_derivative
 
 Family = Literal["one-sided", "centred"]
 
@@ -89,15 +90,6 @@ def local_curl(p: np.ndarray, q: np.ndarray, scheme: str, scale) -> np.ndarray:
     return trim(along_y - along_x)
 
 
-def _spectral_derivative(n: int) -> np.ndarray:
-    """The Fourier derivative ``iω`` on the full FFT grid of `n` samples, Nyquist set to 0 (as
-    the spectral curl takes it)."""
-    symbol = 2j * np.pi * np.fft.fftfreq(n)
-    if n % 2 == 0:
-        symbol[n // 2] = 0.0
-    return symbol
-
-
 @functools.lru_cache(maxsize=64)
 def axis_gains(scheme: str, length: int, full: int, half: bool) -> tuple[np.ndarray, np.ndarray]:
     """The white-noise gains ``Σ_l |Σ_j M[j, l] e^{-iωj}|²`` of the difference and of the smoothing
@@ -112,7 +104,7 @@ def axis_gains(scheme: str, length: int, full: int, half: bool) -> tuple[np.ndar
         waves = np.zeros((full, frequency.size), complex)
         waves[:size] = np.exp(-2j * np.pi * np.outer(np.arange(size), frequency))
         # The derivative is circulant and antisymmetric: |Dᵀ w| = |D w| wherever the window sits.
-        derived = np.fft.ifft(_spectral_derivative(full)[:, None] * np.fft.fft(waves, axis=0), axis=0)
+        derived = np.fft.ifft(spectral_derivative(full)[:, None] * np.fft.fft(waves, axis=0), axis=0)
         gains = np.sum(np.abs(derived) ** 2, axis=0), np.full(frequency.size, float(size))
     else:
         identity = np.eye(length)

@@ -284,6 +284,17 @@ def spectral_symbol(n: int) -> np.ndarray:
     return symbol
 
 
+@functools.lru_cache(maxsize=64)
+def spectral_derivative(n: int) -> np.ndarray:
+    """The Fourier derivative ``iω`` on the full FFT grid of `n` samples (`numpy.fft.fftfreq`),
+    Nyquist set to 0 as in `spectral_symbol`, whose grid is its first ``n // 2 + 1`` entries."""
+    symbol = 2j * np.pi * np.fft.fftfreq(n)
+    if n % 2 == 0:
+        symbol[n // 2] = 0.0
+    symbol.setflags(write=False)
+    return symbol
+
+
 def spectral_matrix(n: int) -> np.ndarray:
     """The dense ``n × n`` matrix of the spectral derivative (real, antisymmetric)."""
     return np.fft.irfft(spectral_symbol(n)[:, None] * np.fft.rfft(np.eye(n), axis=0), n=n, axis=0)
