@@ -110,6 +110,14 @@ def _stored(x):
     return jax.lax.cond(unknown, lambda y: jax.tree.map(lambda a: jnp.full_like(a, jnp.nan), y), lambda y: y, x)
 
 
+def _transposed_grids(x):
+    """The transpose of each grid of `x` (a tree of ``(H, W)`` arrays), as a pass of its own.
+
+    Fused into the elementwise steps around it, a transpose reads or writes across the rows at
+    every element: eight times the cost of the transpose alone and the steps alone (1024²)."""
+    return _stored(jax.tree.map(lambda a: a.T, _stored(x)))
+
+
 def _normalized(parts: list[jax.Array]) -> list[jax.Array]:
     """Non-negative parts scaled to sum to 1 (all 0 where they sum to 0)."""
     parts = [jnp.maximum(p, 0) for p in parts]
@@ -191,7 +199,7 @@ class Level(eqx.Module):
             centres,
             _transposed(edges, _EDGES),
             _transposed(centres, _EDGES),
-            Lines.factor(diagonal.T, east.T),
+            Lines.factor(*_transposed_grids((diagonal, east))),
             Lines.factor(diagonal, south),
         )
 
@@ -226,7 +234,7 @@ class Level(eqx.Module):
     def line_solve(self, r: jax.Array, axis: int) -> jax.Array:
         """``T⁻¹ r``, ``T`` the operator's couplings along `axis` and its diagonal."""
         if axis == -1:  # the lines are rows: solved as the columns of the transpose
-            return self.row_lines.solve(r.T).T
+            return _transposed_grids(self.row_lines.solve(_transposed_grids(r)))
         return self.column_lines.solve(r)
 
     def coarse(self) -> Level:
@@ -245,7 +253,7 @@ class Level(eqx.Module):
             return on_row + 0.5 * (between + _shifted(between, -1, 0))
 
         east = along_rows(self.east)
-        south = along_rows(self.south.T).T
+        south = _transposed_grids(along_rows(_transposed_grids(self.south)))
         return Level.of(east, south, self.restrict(self.ground))
 
 
@@ -340,7 +348,20 @@ class VCycle(eqx.Module):
         ``(count,)``, the caller's operator being ``A + Σ_c s_c u_c u_cᵀ``. Nothing here is
         differentiated: the cycle only decides how fast conjugate gradients converge."""
         stencil = probed_stencil(operator, shape, dtype, FIVE_POINTS)
-        east, south, ground = laplacian_parts(jax.lax.stop_gradient(stencil))
+        return cls.of_laplacian(*laplacian_parts(stencil), gauge=gauge)
+
+    @classmethod
+    def of_laplacian(
+        cls,
+        east: jax.Array,
+        south: jax.Array,
+        ground: jax.Array,
+        gauge: tuple[jax.Array, jax.Array] | None = None,
+    ) -> VCycle:
+        """The hierarchy of the weighted graph Laplacian whose conductances to the east and south
+        and ground terms are `east`, `south` and `ground` ``(H, W)`` (`Level`), with `gauge` as
+        in `build`: what `build` probes, given."""
+        east, south, ground = jax.lax.stop_gradient((east, south, ground))
         levels = [Level.of(east, south, ground)]
         while levels[-1].shape[0] * levels[-1].shape[1] > COARSEST_POINTS:
             levels.append(levels[-1].coarse())

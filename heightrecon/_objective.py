@@ -218,6 +218,42 @@ def objective_operator(
     return normal_operator(tuple(terms), shape, groups)
 
 
+def neighbour_conductances(
+    disc: Discretization, shape: tuple[int, int], *, mask=None, weights=(None, None), dtype=jnp.float32
+) -> tuple[jax.Array, jax.Array] | None:
+    """The data part ``σx² Dxᵀ Wp Dx + σy² Dyᵀ Wq Dy`` of the objective as a weighted graph
+    Laplacian on the grid's four-neighbour edges, read off the difference tables: the
+    conductances ``(east, south)`` ``(H, W)`` of the edge from each pixel to its neighbour to
+    the east and to the south (0 off the grid), each the sum of ``σ² c² w`` over the equations
+    ``c (h[plus] − h[minus])`` that count (`valid_mask`) between those two pixels. `None` where
+    the operator is not one: an equation that spans more than one pixel or wraps around."""
+    conductances = []
+    for st, axis, s, counts, w in zip(
+        image_stencils(disc, shape), (-1, -2), disc.scale, valid_mask(disc, shape, mask), weights, strict=True
+    ):
+        equations = np.nonzero(st.valid & (st.coef != 0))[0]
+        plus, minus = st.plus[equations], st.minus[equations]
+        if np.any(np.abs(plus - minus) != 1):
+            return None
+        edges = np.minimum(plus, minus)
+        # The equations that count, weighted, with each table's σ² c² (along the axis).
+        factor = np.zeros(st.n)
+        factor[equations] = s**2 * st.coef[equations] ** 2
+        along = factor if axis == -1 else factor[:, None]
+        u = jnp.asarray(counts * along, dtype)
+        if w is not None:
+            u = jnp.where(counts, u * w, 0)
+        if np.array_equal(edges, equations):  # each equation sits at its edge's index
+            conductances.append(u)
+            continue
+        if axis == -2:
+            u = u.T
+        edge_sums = jnp.zeros_like(u).at[:, edges].add(u[:, equations])
+        conductances.append(edge_sums if axis == -1 else edge_sums.T)
+    east, south = conductances
+    return east, south
+
+
 def _shift(field, offset: int, axis: int, periodic: bool):
     """``field[j − offset]`` along `axis`: wrapped around, or filled with zeros (NumPy on the
     host, JAX otherwise)."""

@@ -78,6 +78,35 @@ def test_the_probed_stencil_is_the_operator():
     np.testing.assert_allclose(np.asarray(multigrid._dense(level)), _dense_operator(operator, shape), atol=1e-12)
 
 
+@pytest.mark.parametrize("boundary", ["free", "extrapolate"])
+@pytest.mark.parametrize("y_axis", ["down", "up"])
+def test_the_conductances_read_off_the_tables_are_the_operator(boundary, y_axis):
+    """The cycle CG builds without probing (`multigrid_cycle`): its finest level's matrix is the
+    weighted normal operator's, applied column by column, with a mask (the identity outside),
+    per-equation weights, a prior, both boundaries (the extrapolating rule's edge rows repeat
+    the difference beside them) and y up the image (the tables reversed)."""
+    from heightrecon._problem import Problem, StaticMask
+    from heightrecon._solvers.cg import multigrid_cycle
+
+    disc = hr.Discretization("one-sided", boundary, (2.0, 3.0), y_axis=y_axis)
+    rng = np.random.default_rng(3)
+    mask = np.ones(SHAPE, bool)
+    mask[3:7, 4:9] = False
+    weights = tuple(jnp.asarray(w) for w in _cut_weights(rng, SHAPE))
+    prior = jnp.asarray(rng.uniform(0, 1, SHAPE))
+    normal = objective_operator(disc, SHAPE, mask=mask, weights=weights)
+
+    def operator(h):
+        return jnp.where(mask, normal(h) + prior * h, h)
+
+    zeros = jnp.zeros(SHAPE)
+    problem = Problem(zeros, zeros, *weights, None, StaticMask(mask), 0.0, disc)
+    gauge = (jnp.ones((1, *SHAPE)), jnp.asarray([1.0]))
+    cycle = multigrid_cycle(problem, operator, gauge=gauge, weights=weights, prior=prior)
+    dense = _dense_operator(operator, SHAPE)
+    np.testing.assert_allclose(np.asarray(multigrid._dense(cycle.levels[0])), dense, atol=1e-12 * np.abs(dense).max())
+
+
 def test_the_v_cycle_is_symmetric_positive_definite():
     disc = hr.Discretization("one-sided", "free", 1.0)
     rng = np.random.default_rng(1)

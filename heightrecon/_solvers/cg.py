@@ -26,6 +26,7 @@ from .._null_space import (
 from .._objective import (
     SECOND_DIFFERENCE,
     curvature_counts,
+    neighbour_conductances,
     normal_operator,
     objective_operator,
     second_difference_term,
@@ -282,7 +283,9 @@ class CG(AbstractMethod):
             if free is not None:
                 strengths = strengths * (component_sums(free, labels, count) > 0)
             indicators = spread_components(jnp.eye(count, dtype=dtype), labels, count)
-            precondition = VCycle.build(weighted_operator, shape, dtype, gauge=(indicators, strengths))
+            precondition = multigrid_cycle(
+                problem, weighted_operator, gauge=(indicators, strengths), weights=weights, prior=prior
+            )
         elif self.precondition:
             precondition = self._preconditioner(problem, weight, restrict, keep_outside)
         else:
@@ -669,6 +672,22 @@ def _unreached(prior_weight: jax.Array, labels: np.ndarray, count: int) -> jax.A
 
 # Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
 # on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
+def multigrid_cycle(problem: Problem, operator, *, gauge, weights, prior) -> VCycle:
+    """The V-cycle of `operator`, the weighted normal operator of `problem` (`weights` its
+    equations', `prior` its prior's weight or `None`; the identity outside its mask) without
+    its gauge: built from the conductances of the difference tables
+    (`neighbour_conductances`) where they give it, by probing `operator` otherwise."""
+    disc, shape, dtype = problem.disc, problem.shape, problem.p.dtype
+    mask = None if problem.mask is None else problem.mask.array
+    conductances = neighbour_conductances(disc, shape, mask=mask, weights=weights, dtype=dtype)
+    if conductances is None:
+        return VCycle.build(operator, shape, dtype, gauge=gauge)
+    ground = jnp.zeros(shape, dtype) if prior is None else jnp.asarray(prior, dtype)
+    if mask is not None:
+        ground = jnp.where(mask, ground, 1)
+    return VCycle.of_laplacian(*conductances, ground, gauge=gauge)
+
+
 def _mask_functions(mask: np.ndarray | None):
     """``restrict`` (zero outside the mask) and ``keep_outside(inner, x)`` (`inner` inside, `x`
     outside: the normal operator and its preconditioner are the identity there)."""
