@@ -7,9 +7,10 @@ diffusion equation with strongly discontinuous coefficients", 1981) for a weight
 Laplacian on the grid's four-neighbour edges plus a diagonal (one-sided differences without
 wrap-around: the weighted normal operator, masks and priors included):
 
-- the operator's stencil is read off it by nine applications to the indicators of the pixels of
-  each residue class modulo 3 (`probed_stencil`), its conductances and ground terms from that
-  (`laplacian_parts`);
+- its conductances and ground terms are given (`VCycle.of_laplacian`: the one-sided tables
+  give them, `heightrecon._objective.neighbour_conductances`), or read off the operator's
+  stencil, probed by nine applications to the indicators of the pixels of each residue class
+  modulo 3 (`probed_stencil`, `laplacian_parts`);
 - coarse points are those of even row and column; a point between two of them is interpolated
   from them, a point between four from its four neighbours, each by its conductances to them
   (`Level.prolong`), so that a cut stays a cut;
