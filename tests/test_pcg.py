@@ -70,6 +70,46 @@ def test_stopping_rule_is_the_preconditioned_residual():
     assert np.sqrt(r @ m @ r) > rtol * np.sqrt(b @ m @ b)
 
 
+def _warm_solve(a, b, m, start, rtol, max_steps=100):
+    operator, preconditioner = operators(a, m)
+    return lx.linear_solve(
+        operator,
+        jnp.asarray(b),
+        PreconditionedCG(rtol=rtol, max_steps=max_steps),
+        options={"preconditioner": preconditioner, "y0": jnp.asarray(start)},
+        throw=False,
+    )
+
+
+def test_a_warm_start_tests_against_the_energy_it_bounds():
+    """From a start ``y₀`` the reference is ``2 y₀ᵀb − y₀ᵀA y₀``, which is at most ``bᵀA⁻¹b``
+    (both from the dense matrices): it stops at the first step within rtol of that, and where
+    the bound is not positive (a start on the wrong side) it tests against ``‖b‖_M``."""
+    a, b = spd_system(seed=2)
+    m = np.diag(1 / np.diag(a))
+    exact = np.linalg.solve(a, b)
+    rng = np.random.default_rng(3)
+    start = exact + 0.05 * np.linalg.norm(exact) * rng.standard_normal(len(b)) / np.sqrt(len(b))
+    bound = 2 * start @ b - start @ a @ start
+    assert 0 < bound <= b @ exact
+    rtol = 1e-4
+    solution = _warm_solve(a, b, m, start, rtol)
+    assert solution.result == lx.RESULTS.successful
+    steps = int(solution.stats["num_steps"])
+    r = b - a @ np.asarray(solution.value)
+    assert np.sqrt(r @ m @ r) <= rtol * np.sqrt(bound) * (1 + 1e-6)
+    r = b - a @ np.asarray(_warm_solve(a, b, m, start, rtol, max_steps=steps - 1).value)
+    assert np.sqrt(r @ m @ r) > rtol * np.sqrt(bound)
+
+    wrong_side = -exact  # 2 y₀ᵀb − y₀ᵀA y₀ = −3 bᵀA⁻¹b
+    solution = _warm_solve(a, b, m, wrong_side, rtol)
+    steps = int(solution.stats["num_steps"])
+    r = b - a @ np.asarray(solution.value)
+    assert np.sqrt(r @ m @ r) <= rtol * np.sqrt(b @ m @ b) * (1 + 1e-6)
+    r = b - a @ np.asarray(_warm_solve(a, b, m, wrong_side, rtol, max_steps=steps - 1).value)
+    assert np.sqrt(r @ m @ r) > rtol * np.sqrt(b @ m @ b)
+
+
 def test_zero_rhs_and_nonfinite_input():
     a, b = spd_system(seed=2)
     operator, preconditioner = operators(a, np.eye(len(b)))

@@ -18,8 +18,13 @@ class PreconditionedCG(lx.AbstractLinearSolver):
     Stops when ``‖r‖_M ≤ rtol ‖b‖_M``, with ``‖r‖²_M = rᵀ M r``: the quantity the iteration already
     forms (``γ = zᵀ r``), and when ``M`` is close to ``A⁻¹`` close to the ``A``-norm of the error, so
     that smooth error modes with a small residual are not taken for converged. The start is
-    ``y = 0``; the tolerance is tested before each step, so `max_steps` steps that end within it
-    still report ``max_steps_reached``. The residual is updated by the recurrence: a few tens of
+    ``y = 0``, or the `options` entry ``"y0"``: from there the reference ``‖b‖²_M``, the estimate
+    of ``‖b‖²_{A⁻¹}``, is replaced by the lower bound of that the start gives,
+    ``2 y₀ᵀb − y₀ᵀA y₀``, short of it by ``‖y₀ − y‖²_A`` (so the test is at least as strict as
+    against ``‖b‖_{A⁻¹}`` itself, and no stricter than the start is poor), which saves an
+    application of ``M`` (a multigrid cycle); where the bound is not positive, ``‖b‖²_M`` is
+    computed. The tolerance is tested before each step, so `max_steps`
+    steps that end within it still report ``max_steps_reached``. The residual is updated by the recurrence: a few tens of
     steps do not drift in float32, and the caller checks the true residual of the answer.
 
     Used through `lineax.linear_solve`, which differentiates the solve implicitly (a second solve
@@ -67,7 +72,13 @@ class PreconditionedCG(lx.AbstractLinearSolver):
         else:
             y0 = jax.lax.stop_gradient(warm).astype(vector.dtype)
             r0 = vector - operator.mv(y0)
-            threshold0 = self.rtol**2 * jnp.vdot(precondition.mv(vector), vector)
+            # ‖b‖²_M estimates ‖b‖²_{A⁻¹}, which the start bounds from below without applying M:
+            # 2 y₀ᵀb − y₀ᵀA y₀ = y₀ᵀ(b + r₀), short of it by the start's error in the A-norm.
+            energy = jnp.vdot(y0, vector + r0)
+            reference = jax.lax.cond(
+                energy > 0, lambda: energy, lambda: jnp.vdot(precondition.mv(vector), vector).astype(energy.dtype)
+            )
+            threshold0 = self.rtol**2 * reference
         start = (y0, r0, jnp.zeros_like(vector), zero, threshold0, jnp.asarray(False), jnp.asarray(0, jnp.int32))
         y, _, _, gamma, threshold, _, steps = jax.lax.while_loop(keep_going, step_once, start)
         result = lx.RESULTS.where(
