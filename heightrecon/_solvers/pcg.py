@@ -23,8 +23,8 @@ class PreconditionedCG(lx.AbstractLinearSolver):
     ``2 y₀ᵀb − y₀ᵀA y₀``, short of it by ``‖y₀ − y‖²_A`` (so the test is at least as strict as
     against ``‖b‖_{A⁻¹}`` itself, and no stricter than the start is poor), which saves an
     application of ``M`` (a multigrid cycle); where the bound is not positive, ``‖b‖²_M`` is
-    computed. The tolerance is tested before each step, so `max_steps`
-    steps that end within it still report ``max_steps_reached``. The residual is updated by the recurrence: a few tens of
+    computed. The tolerance is tested before each step, so `max_steps` steps that end within it
+    still report ``max_steps_reached``. The residual is updated by the recurrence: a few tens of
     steps do not drift in float32, and the caller checks the true residual of the answer.
 
     Used through `lineax.linear_solve`, which differentiates the solve implicitly (a second solve
