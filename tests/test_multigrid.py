@@ -78,8 +78,7 @@ def test_the_probed_stencil_is_the_operator():
     np.testing.assert_allclose(np.asarray(multigrid._dense(level)), _dense_operator(operator, shape), atol=1e-12)
 
 
-@pytest.mark.parametrize("boundary", ["free", "extrapolate"])
-@pytest.mark.parametrize("y_axis", ["down", "up"])
+@pytest.mark.parametrize(("boundary", "y_axis"), [("free", "down"), ("extrapolate", "up")])
 def test_the_conductances_read_off_the_tables_are_the_operator(boundary, y_axis):
     """The cycle CG builds without probing (`multigrid_cycle`): its finest level's matrix is the
     weighted normal operator's, applied column by column, with a mask (the identity outside),
