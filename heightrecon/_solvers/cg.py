@@ -670,8 +670,6 @@ def _unreached(prior_weight: jax.Array, labels: np.ndarray, count: int) -> jax.A
     return (totals == 0).astype(prior_weight.dtype)
 
 
-# Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
-# on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
 def multigrid_cycle(problem: Problem, operator, *, gauge, weights, prior) -> VCycle:
     """The V-cycle of `operator`, the weighted normal operator of `problem` (`weights` its
     equations', `prior` its prior's weight or `None`; the identity outside its mask) without
@@ -688,6 +686,8 @@ def multigrid_cycle(problem: Problem, operator, *, gauge, weights, prior) -> VCy
     return VCycle.of_laplacian(*conductances, ground, gauge=gauge)
 
 
+# Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
+# on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
 def _mask_functions(mask: np.ndarray | None):
     """``restrict`` (zero outside the mask) and ``keep_outside(inner, x)`` (`inner` inside, `x`
     outside: the normal operator and its preconditioner are the identity there)."""

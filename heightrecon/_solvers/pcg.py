@@ -21,7 +21,7 @@ class PreconditionedCG(lx.AbstractLinearSolver):
     ``y = 0``, or the `options` entry ``"y0"``: from there the reference ``‖b‖²_M``, the estimate
     of ``‖b‖²_{A⁻¹}``, is replaced by the lower bound of that the start gives,
     ``2 y₀ᵀb − y₀ᵀA y₀``, short of it by ``‖y₀ − y‖²_A`` (so the test is at least as strict as
-    against ``‖b‖_{A⁻¹}`` itself, and no stricter than the start is poor), which saves an
+    against ``‖b‖_{A⁻¹}`` itself, the stricter the further the start is off), which saves an
     application of ``M`` (a multigrid cycle); where the bound is not positive, ``‖b‖²_M`` is
     computed. The tolerance is tested before each step, so `max_steps` steps that end within it
     still report ``max_steps_reached``. The residual is updated by the recurrence: a few tens of
