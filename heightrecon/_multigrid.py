@@ -89,12 +89,12 @@ def _weighted_reads(weights, x: jax.Array, offsets) -> jax.Array:
     return sum(terms[1:], terms[0])
 
 
-def _transposed(weights: jax.Array, offsets) -> jax.Array:
+def _transposed(weights, offsets) -> tuple[jax.Array, ...]:
     """The weights that make `_weighted_reads` at the opposite offsets the transpose of its reads
     at `offsets` with `weights`: ``Σ_k S_kᵀ (w_k ⊙ x) = Σ_k (S_kᵀ w_k) ⊙ S_kᵀ x``, ``S_kᵀ`` the
     opposite shift. (As reads of one shifted ``x`` the compiler forms ``x`` once; as shifts of
     the products it would form it in each.)"""
-    return jnp.stack([_shifted(w, -dy, -dx) for w, (dy, dx) in zip(weights, offsets, strict=True)])
+    return tuple(_shifted(w, -dy, -dx) for w, (dy, dx) in zip(weights, offsets, strict=True))
 
 
 def _stored(x):
@@ -141,8 +141,8 @@ class Level(eqx.Module):
     fills each point between two of them (even row and odd column, or odd row and even column)
     from the two by its conductances to them, and ``C`` each point between four (odd row and
     column) from its four neighbours by its conductances to them (`edge_weights`,
-    `centre_weights`: ``(4, H, W)``, to the west, east, north and south, 0 at the other
-    points)."""
+    `centre_weights`: four ``(H, W)`` grids, to the west, east, north and south, 0 at the
+    other points; kept apart, since a stack of them is a copy the reads do not need)."""
 
     east: jax.Array  # (H, W)
     south: jax.Array
@@ -150,10 +150,10 @@ class Level(eqx.Module):
     north: jax.Array
     diagonal: jax.Array
     ground: jax.Array
-    edge_weights: jax.Array
-    centre_weights: jax.Array
-    edge_weights_transposed: jax.Array  # the restriction's (`_transposed`)
-    centre_weights_transposed: jax.Array
+    edge_weights: tuple[jax.Array, ...]
+    centre_weights: tuple[jax.Array, ...]
+    edge_weights_transposed: tuple[jax.Array, ...]  # the restriction's (`_transposed`)
+    centre_weights_transposed: tuple[jax.Array, ...]
     row_lines: Lines  # the smoother's line solves, factored (rows as the transpose's columns)
     column_lines: Lines
 
@@ -179,15 +179,14 @@ class Level(eqx.Module):
         to_west, to_east = _normalized([west, east])
         to_north, to_south = _normalized([north, south])
         zero = jnp.zeros_like(east)
-        edges = jnp.stack(
-            [
-                jnp.where(between_columns, to_west, zero),
-                jnp.where(between_columns, to_east, zero),
-                jnp.where(between_rows, to_north, zero),
-                jnp.where(between_rows, to_south, zero),
-            ]
+        edges = (
+            jnp.where(between_columns, to_west, zero),
+            jnp.where(between_columns, to_east, zero),
+            jnp.where(between_rows, to_north, zero),
+            jnp.where(between_rows, to_south, zero),
         )
-        centres = jnp.stack(_normalized([west, east, north, south])) * ((i == 1) & (j == 1)).astype(east.dtype)
+        at_centres = ((i == 1) & (j == 1)).astype(east.dtype)
+        centres = tuple(part * at_centres for part in _normalized([west, east, north, south]))
         west, north, diagonal, edges, centres = _stored((west, north, diagonal, edges, centres))
         return cls(
             east,
