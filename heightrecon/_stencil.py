@@ -286,11 +286,11 @@ def spectral_symbol(n: int) -> np.ndarray:
 
 @functools.lru_cache(maxsize=64)
 def spectral_derivative(n: int) -> np.ndarray:
-    """The Fourier derivative ``iω`` on the full FFT grid of `n` samples (`numpy.fft.fftfreq`),
-    Nyquist set to 0 as in `spectral_symbol`, whose grid is its first ``n // 2 + 1`` entries."""
-    symbol = 2j * np.pi * np.fft.fftfreq(n)
-    if n % 2 == 0:
-        symbol[n // 2] = 0.0
+    """The Fourier derivative ``iω`` on the full FFT grid of `n` samples (`numpy.fft.fftfreq`
+    order): `spectral_symbol` on its non-negative frequencies, its negation mirrored on the
+    negative ones (``iω`` is odd)."""
+    half = spectral_symbol(n)
+    symbol = np.concatenate([half, -half[1 : (n + 1) // 2][::-1]])
     symbol.setflags(write=False)
     return symbol
 

@@ -99,9 +99,9 @@ def test_the_conductances_read_off_the_tables_are_the_operator(boundary, y_axis)
         return jnp.where(mask, normal(h) + prior * h, h)
 
     zeros = jnp.zeros(SHAPE)
-    problem = Problem(zeros, zeros, *weights, None, StaticMask(mask), 0.0, disc)
+    problem = Problem(zeros, zeros, *weights, None, StaticMask(mask), 0.0, disc, prior_depth=zeros, prior_weight=prior)
     gauge = (jnp.ones((1, *SHAPE)), jnp.asarray([1.0]))
-    cycle = multigrid_cycle(problem, operator, gauge=gauge, weights=weights, prior=prior)
+    cycle = multigrid_cycle(problem, operator, gauge=gauge)
     dense = _dense_operator(operator, SHAPE)
     np.testing.assert_allclose(np.asarray(multigrid._dense(cycle.levels[0])), dense, atol=1e-12 * np.abs(dense).max())
 

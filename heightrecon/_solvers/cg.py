@@ -283,9 +283,7 @@ class CG(AbstractMethod):
             if free is not None:
                 strengths = strengths * (component_sums(free, labels, count) > 0)
             indicators = spread_components(jnp.eye(count, dtype=dtype), labels, count)
-            precondition = multigrid_cycle(
-                problem, weighted_operator, gauge=(indicators, strengths), weights=weights, prior=prior
-            )
+            precondition = multigrid_cycle(problem, weighted_operator, gauge=(indicators, strengths))
         elif self.precondition:
             precondition = self._preconditioner(problem, weight, restrict, keep_outside)
         else:
@@ -670,13 +668,14 @@ def _unreached(prior_weight: jax.Array, labels: np.ndarray, count: int) -> jax.A
     return (totals == 0).astype(prior_weight.dtype)
 
 
-def multigrid_cycle(problem: Problem, operator, *, gauge, weights, prior) -> VCycle:
-    """The V-cycle of `operator`, the weighted normal operator of `problem` (`weights` its
-    equations', `prior` its prior's weight or `None`; the identity outside its mask) without
-    its gauge: built from the conductances of the difference tables
-    (`neighbour_conductances`) where they give it, by probing `operator` otherwise."""
+def multigrid_cycle(problem: Problem, operator, *, gauge) -> VCycle:
+    """The V-cycle of `operator`, the weighted normal operator of `problem` (its equations'
+    weights and its prior's; the identity outside its mask) without its gauge: built from the
+    conductances of the difference tables (`neighbour_conductances`) where they give it, by
+    probing `operator` otherwise."""
     disc, shape, dtype = problem.disc, problem.shape, problem.p.dtype
     mask = None if problem.mask is None else problem.mask.array
+    weights, prior = (problem.weights_p, problem.weights_q), problem.prior_weight
     conductances = neighbour_conductances(disc, shape, mask=mask, weights=weights, dtype=dtype)
     if conductances is None:
         return VCycle.build(operator, shape, dtype, gauge=gauge)
