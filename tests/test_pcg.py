@@ -84,7 +84,8 @@ def _warm_solve(a, b, m, start, rtol, max_steps=100):
 def test_a_warm_start_tests_against_the_energy_it_bounds():
     """From a start ``y₀`` the reference is ``2 y₀ᵀb − y₀ᵀA y₀``, which is at most ``bᵀA⁻¹b``
     (both from the dense matrices): it stops at the first step within rtol of that, and where
-    the bound is not positive (a start on the wrong side) it tests against ``‖b‖_M``."""
+    the bound is not positive (a start on the wrong side, no nearer the answer than 0) it starts
+    from 0 and tests against ``‖b‖_M``."""
     a, b = spd_system(seed=2)
     m = np.diag(1 / np.diag(a))
     exact = np.linalg.solve(a, b)
@@ -108,6 +109,10 @@ def test_a_warm_start_tests_against_the_energy_it_bounds():
     assert np.sqrt(r @ m @ r) <= rtol * np.sqrt(b @ m @ b) * (1 + 1e-6)
     r = b - a @ np.asarray(_warm_solve(a, b, m, wrong_side, rtol, max_steps=steps - 1).value)
     assert np.sqrt(r @ m @ r) > rtol * np.sqrt(b @ m @ b)
+    # From 0, its first step is the preconditioned steepest descent step from 0.
+    first = _warm_solve(a, b, m, wrong_side, rtol, max_steps=1).value
+    z = m @ b
+    np.testing.assert_allclose(first, (z @ b) / (z @ a @ z) * z, rtol=1e-10)
 
 
 def test_zero_rhs_and_nonfinite_input():

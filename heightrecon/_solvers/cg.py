@@ -224,12 +224,20 @@ class CG(AbstractMethod):
             return 1e-6 * max(1.0, float(np.sqrt(size)) / 2048)
         return default_rtol(problem.p.dtype, size, near_singular=near_singular)
 
-    def solve(self, problem: Problem, start: jax.Array | None = None) -> Reconstruction:
+    def solve(
+        self, problem: Problem, start: jax.Array | None = None, *, rtol: jax.Array | None = None
+    ) -> Reconstruction:
         """Solve `problem`; `start` is a warm start ``(H, W)`` for one-sided and centred
         differences without `boundary_heights` (the tolerance stays relative to the right-hand
-        side), used by the reweighted methods."""
-        if start is not None and (problem.boundary_heights is not None or problem.disc.scheme not in GRAPH_SCHEMES):
-            raise ValueError("a warm start is taken for one-sided and centred differences without boundary_heights.")
+        side), and `rtol` a tolerance for this solve in place of `rtol`'s, which may be traced:
+        both used by the reweighted methods, whose loop runs one solve at several tolerances."""
+        if (start is not None or rtol is not None) and (
+            problem.boundary_heights is not None or problem.disc.scheme not in GRAPH_SCHEMES
+        ):
+            raise ValueError(
+                "a warm start or a per-solve rtol is taken for one-sided and centred differences without "
+                "boundary_heights."
+            )
         if problem.boundary_heights is not None:
             return self._solve_dirichlet(problem)
         if problem.disc.scheme not in GRAPH_SCHEMES:
@@ -295,7 +303,7 @@ class CG(AbstractMethod):
             precondition = _with_coarse_correction(precondition, disc, shape, mask, weight, dtype)
         if start is not None:  # where the iteration begins, not a value the answer depends on
             start = jax.lax.stop_gradient(restrict(start))
-        y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs, start)
+        y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs, start, rtol)
         h = y if mask is None else jnp.where(mask, y, jnp.asarray(self.outside, dtype))
         if mask is not None or count > 1:
             gauge_text = (
@@ -456,16 +464,17 @@ class CG(AbstractMethod):
 
         return transform_solve
 
-    def _run(self, problem: Problem, weight: float, normal_matvec, precondition, rhs: jax.Array, start=None):
+    def _run(self, problem: Problem, weight: float, normal_matvec, precondition, rhs: jax.Array, start=None, rtol=None):
         """Solve ``A h = rhs`` by `PreconditionedCG` through `lineax.linear_solve` (from `start`, if
-        given); return the
-        solution, whether it converged, the steps taken and the relative root-mean-square residual
-        of the normal equations (absolute for a zero rhs)."""
+        given, to `rtol` if given); return the solution, whether it converged, the steps taken and
+        the relative root-mean-square residual of the normal equations (absolute for a zero rhs)."""
         structure = jax.ShapeDtypeStruct(rhs.shape, rhs.dtype)
         solution = lx.linear_solve(
             lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag),
             rhs,
-            PreconditionedCG(rtol=self._rtol(problem, regularized=weight > 0), max_steps=self.max_steps),
+            PreconditionedCG(
+                rtol=self._rtol(problem, regularized=weight > 0) if rtol is None else rtol, max_steps=self.max_steps
+            ),
             options={
                 "preconditioner": lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag),
                 **({} if start is None else {"y0": start}),

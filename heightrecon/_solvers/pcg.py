@@ -22,8 +22,10 @@ class PreconditionedCG(lx.AbstractLinearSolver):
     of ``‖b‖²_{A⁻¹}``, is replaced by the lower bound of that the start gives,
     ``2 y₀ᵀb − y₀ᵀA y₀``, short of it by ``‖y₀ − y‖²_A`` (so the test is at least as strict as
     against ``‖b‖_{A⁻¹}`` itself, the stricter the further the start is off), which saves an
-    application of ``M`` (a multigrid cycle); where the bound is not positive, ``‖b‖²_M`` is
-    computed. The tolerance is tested before each step, so `max_steps` steps that end within it
+    application of ``M`` (a multigrid cycle). Where the bound is not positive the start is no
+    nearer ``y`` in the ``A``-norm than 0 is, and the iteration starts from 0 instead (so ``M``
+    is traced once, in the loop: a second trace of a multigrid cycle compiles as long as the
+    first). The tolerance is tested before each step, so `max_steps` steps that end within it
     still report ``max_steps_reached``. The residual is updated by the recurrence: a few tens of
     steps do not drift in float32, and the caller checks the true residual of the answer.
 
@@ -55,8 +57,7 @@ class PreconditionedCG(lx.AbstractLinearSolver):
             y, r, p, gamma_before, threshold, _, step = carry
             z = precondition.mv(r)
             gamma = jnp.vdot(z, r)
-            if warm is None:
-                threshold = jnp.where(step == 0, self.rtol**2 * gamma, threshold)
+            threshold = jnp.where(cold & (step == 0), self.rtol**2 * gamma, threshold)
             done = (gamma <= threshold) | ~jnp.isfinite(gamma)
             p = z + jnp.where(step == 0, zero, gamma / gamma_before) * p
             a_p = operator.mv(p)
@@ -68,17 +69,16 @@ class PreconditionedCG(lx.AbstractLinearSolver):
             return ~done & (step < self.max_steps)
 
         if warm is None:
-            y0, r0, threshold0 = jnp.zeros_like(vector), vector, zero
+            y0, r0, threshold0, cold = jnp.zeros_like(vector), vector, zero, jnp.asarray(True)
         else:
             y0 = jax.lax.stop_gradient(warm).astype(vector.dtype)
             r0 = vector - operator.mv(y0)
             # ‖b‖²_M estimates ‖b‖²_{A⁻¹}, which the start bounds from below without applying M:
             # 2 y₀ᵀb − y₀ᵀA y₀ = y₀ᵀ(b + r₀), short of it by the start's error in the A-norm.
             energy = jnp.vdot(y0, vector + r0)
-            reference = jax.lax.cond(
-                energy > 0, lambda: energy, lambda: jnp.vdot(precondition.mv(vector), vector).astype(energy.dtype)
-            )
-            threshold0 = self.rtol**2 * reference
+            cold = ~(energy > 0)
+            y0, r0 = jnp.where(cold, 0, y0), jnp.where(cold, vector, r0)
+            threshold0 = jnp.where(cold, zero, self.rtol**2 * energy)
         start = (y0, r0, jnp.zeros_like(vector), zero, threshold0, jnp.asarray(False), jnp.asarray(0, jnp.int32))
         y, _, _, gamma, threshold, _, steps = jax.lax.while_loop(keep_going, step_once, start)
         result = lx.RESULTS.where(

@@ -7,7 +7,8 @@ from __future__ import annotations
 import abc
 import dataclasses
 import functools
-from typing import ClassVar, Literal, cast
+from collections.abc import Callable
+from typing import ClassVar, Literal
 
 import equinox as eqx
 import jax
@@ -83,13 +84,15 @@ class Reweighted(AbstractMethod):
 
     **Loop.** ``h₀`` is the trapezoid rule's least squares; then ``h ← solve(weights(h))``,
     each solve by `CG` warm-started from the last ``h`` (user weights, masks and a depth prior
-    enter every step), run as `optimistix.fixed_point` with `optimistix.FixedPointIteration`
-    until the root-mean-square change of ``h`` is below `rtol` times the root-mean-square height,
-    or for `max_steps` steps. The loop runs twice: with the solves stopped at `early_step_rtol`,
-    which finds the cuts, then from there at `step_rtol`, which resolves the offset across them
-    (CG's slowest mode: stopped early, it leaves a cut soft while the loop's changes look small);
-    `early_step_rtol=None` runs the second alone. The last weights are then solved to the
-    tolerance of `least_squares`. `Reconstruction.iterations` counts the reweighting steps of both
+    enter every step), until the root-mean-square change of ``h`` is below `rtol` times the
+    root-mean-square of ``h₀``, or for `max_steps` steps. The steps run twice: with the solves
+    stopped at `early_step_rtol`, which finds the cuts, then from there at `step_rtol`, which
+    resolves the offset across them (CG's slowest mode: stopped early, it leaves a cut soft while
+    the loop's changes look small); `early_step_rtol=None` runs the second alone. The last
+    weights are then solved to the tolerance of `least_squares`. All of it is one
+    `optimistix.fixed_point` whose solver steps through these phases, every solve the same
+    function of its phase: the method compiles one CG solve (one multigrid cycle), not one for
+    each phase. `Reconstruction.iterations` counts the reweighting steps of both
     runs (one CG solve each, besides the first and the last), `converged` says that the change
     fell below `rtol` and the last CG solve met its tolerance, and `solver_residual` is the last
     relative change.
@@ -110,8 +113,8 @@ class Reweighted(AbstractMethod):
     `heightrecon._solvers.cg.MULTIGRID_PIXELS` (1024²) on a free boundary the solves are
     preconditioned by multigrid, a V-cycle built from each step's own weights, which takes a
     few steps per solve (`CG`'s ``preconditioner="auto"``; ``"transform"`` or ``"multigrid"``
-    choose either at any size). The first solve, every weight ½, keeps the transform, which is
-    that problem's exact inverse on an unmasked map (and one cycle fewer to compile).
+    choose either at any size). Under ``"auto"`` the first solve, every weight ½, keeps the
+    transform, that problem's exact inverse on an unmasked map, as a solve of its own.
 
     Needs one-sided differences, under the free (``"free"``) or wrap-around rule: the grid's own
     edges, read by the samples at both ends.
@@ -196,9 +199,6 @@ class Reweighted(AbstractMethod):
         final = dataclasses.replace(self.least_squares, outside=0.0)
         floor = self.weight_floor(shape)
 
-        def step_method(tolerance: float) -> CG:
-            return dataclasses.replace(final, rtol=max(tolerance, final._rtol(problem, regularized=False)))
-
         plain = dataclasses.replace(problem, normals=None, decode=None, codes=None)
 
         def step_problem(weights) -> Problem:
@@ -226,58 +226,144 @@ class Reweighted(AbstractMethod):
             return weights
 
         half = jnp.full(shape, 0.5, dtype)
-        uniform = step_method(self.early_step_rtol or self.step_rtol)
-        if uniform.preconditioner == "auto":  # every weight ½: the transform inverts the nearest problem
-            uniform = dataclasses.replace(uniform, preconditioner="transform")
-        first = uniform.solve(step_problem(((half, half), (half, half))))
-        h0 = first.height
-        scale = jnp.sqrt(jnp.mean(h0**2))
-        tiny = jnp.finfo(dtype).tiny
-        # atol in the default float dtype, that of optimistix's initial state (float64 when
-        # enabled, whatever the heights' dtype).
-        atol = cast(float, (self.rtol * jnp.maximum(scale, tiny)).astype(jnp.result_type(float)))
+        # By phase: the first solve and the early steps need only find the cuts; the late steps
+        # resolve the offset across them (CG's slowest mode: stopped early, it leaves a cut soft
+        # while the loop's changes look small); the last solve is to CG's own tolerance.
+        final_tolerance = final._rtol(problem, regularized=False)
+        early_tolerance = max(self.early_step_rtol or self.step_rtol, final_tolerance)
+        late_tolerance = max(self.step_rtol, final_tolerance)
+        tolerances = jnp.asarray([early_tolerance, early_tolerance, late_tolerance, final_tolerance], dtype)
+        # Every weight ½: the transform inverts the nearest problem exactly, where "auto" would
+        # otherwise give this first solve a cycle of its own. Anywhere else the first solve is the
+        # loop's own, and the whole method compiles one solve.
+        uniform_problem = step_problem(((half, half), (half, half)))
+        separate_first = final.preconditioner == "auto" and final.uses_multigrid(uniform_problem)
+        gauges: list[str] = []
 
-        def loop(start: jax.Array, tolerance: float):
-            method = step_method(tolerance)
+        def solve(h, phase):
+            weights = weights_of(h)
+            if not separate_first:
+                weights = jax.tree.map(lambda w: jnp.where(phase == _FIRST, half, w), weights)
+            solved = final.solve(step_problem(weights), start=h, rtol=tolerances[phase])
+            gauges.append(solved.gauge)  # static text, read as the solve is traced
+            return solved.height, solved.converged
 
-            def reweighted(h, _):
-                return method.solve(step_problem(weights_of(h)), start=h).height
-
-            return optx.fixed_point(
-                reweighted,
-                optx.FixedPointIteration(rtol=0.0, atol=atol, norm=optx.rms_norm),
-                start,
-                max_steps=self.max_steps,
-                throw=False,
-                adjoint=optx.ImplicitAdjoint(
-                    linear_solver=lx.GMRES(rtol=1e-8, atol=1e-8, restart=20, stagnation_iters=40)
-                ),
-            )
-
-        steps, start = jnp.zeros((), jnp.int32), h0
-        if self.early_step_rtol is not None:
-            # The early steps find the cuts; their solves need not resolve the offset across them.
-            early = loop(h0, self.early_step_rtol)
-            steps, start = early.stats["num_steps"], jax.lax.stop_gradient(early.value)
-        solution = loop(start, self.step_rtol)
-        # The loop's solves stop at `step_rtol`; the last weights get a solve to CG's own tolerance.
-        polished = final.solve(step_problem(weights_of(solution.value)), start=solution.value)
-        h = polished.height
-        # FixedPointIteration's error is the change over atol = rtol · scale.
-        change = solution.state.relative_error * self.rtol
-        converged = (solution.result == optx.RESULTS.successful) & polished.converged
+        after_first = _EARLY if self.early_step_rtol is not None else _LATE
+        if separate_first:
+            uniform = dataclasses.replace(final, rtol=early_tolerance, preconditioner="transform")
+            start, start_phase = uniform.solve(uniform_problem).height, after_first
+        else:
+            start, start_phase = jnp.zeros(shape, dtype), _FIRST
+        solution = optx.fixed_point(
+            solve,
+            _Phases(rtol=self.rtol, max_steps=self.max_steps, start_phase=start_phase, after_first=after_first),
+            start,
+            args=_phase(_LAST),
+            has_aux=True,
+            max_steps=2 * self.max_steps + 2,
+            throw=False,
+            adjoint=optx.ImplicitAdjoint(linear_solver=lx.GMRES(rtol=1e-8, atol=1e-8, restart=20, stagnation_iters=40)),
+        )
+        state = solution.state
+        h = solution.value
+        converged = (solution.result == optx.RESULTS.successful) & state.settled & state.converged
         if problem.mask is not None:
             h = jnp.where(problem.mask.array, h, jnp.asarray(self.least_squares.outside, dtype))
-        gauge = f"{first.gauge}; {self.description}"
+        gauge = f"{gauges[0]}; {self.description}"
         return finish(
             h,
             problem,
             method=self.name,
             gauge=gauge,
             converged=converged,
-            iterations=steps + solution.stats["num_steps"],
-            solver_residual=change,
+            iterations=state.early_steps + state.late_steps,
+            solver_residual=state.change,
         )
+
+
+#: The phases of `_Phases`: the first solve, the early and the late reweighting steps, the last solve.
+_FIRST, _EARLY, _LATE, _LAST, _DONE = range(5)
+
+
+def _rms(x: jax.Array) -> jax.Array:
+    return jnp.sqrt(jnp.mean(jnp.square(x)))
+
+
+def _phase(value) -> jax.Array:
+    return jnp.asarray(value, jnp.int32)
+
+
+class _PhasesState(eqx.Module):
+    phase: jax.Array
+    early_steps: jax.Array
+    late_steps: jax.Array
+    scale: jax.Array  # the first solve's root-mean-square height
+    change: jax.Array  # the late steps' last relative change
+    settled: jax.Array  # whether it was below rtol
+    converged: jax.Array  # whether the last solve met its tolerance
+
+
+class _Phases(optx.AbstractFixedPointSolver):
+    """Fixed-point iteration of ``h ← F_k(h)`` through the phases ``k`` of `Reweighted`'s loop:
+    the first solve (every weight ½; skipped when the start is its answer), the early steps, the
+    late steps, each run until the change (`norm`, root-mean-square) is below `atol` plus `rtol`
+    times the first solve's root-mean-square height, or for `max_steps` steps, and the last solve.
+
+    ``fn(h, k)`` is the solve of phase ``k``; the ``args`` of `optimistix.fixed_point` name the
+    phase whose solve the fixed point is of (the last), which its implicit gradient reads. One
+    function for every phase is one compiled solve, where a loop for each would compile one each,
+    each with its own multigrid cycle."""
+
+    rtol: float
+    max_steps: int = eqx.field(static=True)
+    start_phase: int = eqx.field(static=True)
+    after_first: int = eqx.field(static=True)
+    atol: float = 0.0
+    norm: Callable[[jax.Array], jax.Array] = optx.rms_norm
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        del fn, args, options, f_struct, aux_struct, tags
+        none, false = jnp.zeros((), jnp.int32), jnp.asarray(False)
+        scale = jnp.maximum(_rms(y), jnp.finfo(y.dtype).tiny)
+        return _PhasesState(_phase(self.start_phase), none, none, scale, jnp.asarray(jnp.inf, y.dtype), false, false)
+
+    def step(self, fn, y, args, options, state, tags):
+        del args, options, tags
+        new, converged = fn(y, state.phase)
+        first, early, late = state.phase == _FIRST, state.phase == _EARLY, state.phase == _LATE
+        scale = jnp.where(first, jnp.maximum(_rms(new), jnp.finfo(new.dtype).tiny), state.scale)
+        change = self.norm(new - y)
+        relative = change / scale
+        settled = change < self.atol + self.rtol * scale
+        early_steps = state.early_steps + early
+        late_steps = state.late_steps + late
+        phase = jnp.select(
+            [first, early, late],
+            [
+                _phase(self.after_first),
+                jnp.where(settled | (early_steps >= self.max_steps), _LATE, _EARLY),
+                jnp.where(settled | (late_steps >= self.max_steps), _LAST, _LATE),
+            ],
+            _phase(_DONE),
+        )
+        state = _PhasesState(
+            _phase(phase),
+            early_steps,
+            late_steps,
+            scale,
+            jnp.where(late, relative, state.change),
+            jnp.where(late, settled, state.settled),
+            converged,
+        )
+        return new, state, converged
+
+    def terminate(self, fn, y, args, options, state, tags):
+        del fn, y, args, options, tags
+        return state.phase == _DONE, optx.RESULTS.successful
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        del fn, args, options, state, tags, result
+        return y, aux, {}
 
 
 class Bilateral(Reweighted):
