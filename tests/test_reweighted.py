@@ -109,6 +109,20 @@ def test_the_iterations_are_those_of_a_sparse_implementation(method, reference, 
     assert np.max(np.abs((height - height.mean()) - expected)) < 1e-8 * np.ptp(expected)
 
 
+def test_both_runs_take_their_steps_in_turn(x64):
+    """An early and a late run each stopped at ``max_steps``: the first solve, ``2 max_steps``
+    reweightings and the last solve are ``2 max_steps + 2`` weighted solves of the sparse model,
+    counted as ``2 max_steps`` iterations, and not converged (float64, 14×13, a ledge)."""
+    scene = surfaces.ledge((14, 13), jump=3.0)
+    method = hr.Robust(max_steps=3, early_step_rtol=1e-13, step_rtol=1e-13, rtol=1e-14)
+    expected = _sparse_reweighting(scene.gx, scene.gy, _cauchy(0.2), 2 * method.max_steps + 2)
+    result = hr.reconstruct_slopes(scene.gx, scene.gy, method=method)
+    height = np.asarray(result.height)
+    assert int(result.iterations) == 2 * method.max_steps
+    assert not bool(result.converged)
+    assert np.max(np.abs((height - height.mean()) - expected)) < 1e-8 * np.ptp(expected)
+
+
 def test_gradients_match_finite_differences(x64):
     """``jax.grad`` through the fixed point (implicit) against central differences (float64, 9²)."""
     scene = surfaces.ledge((9, 9), jump=3.0)
