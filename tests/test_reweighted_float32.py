@@ -3,6 +3,7 @@ worse than least squares, masks, and normal maps read as samples at the pixels."
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -96,3 +97,24 @@ def test_a_sparse_prior_gives_the_heights_themselves():
     result = hr.reconstruct_slopes(gx, gy, method="robust", prior=(depth, np.where(known, 1e-3, 0.0)))
     assert "depth prior" in result.gauge
     assert float(np.mean(np.abs(np.asarray(result.height, np.float64) - (scene.height + 10.0)))) < 0.01 * scene.jump
+
+
+def test_a_batch_under_vmap_is_solved_map_by_map():
+    """``jax.vmap`` over two maps that take different numbers of steps (a ledge and a spiral,
+    24², float32): each map's heights, steps and convergence are those of its own call; the loop
+    runs until both are done, the one done first left as it ended."""
+    scenes = surfaces.ledge((24, 24)), surfaces.spiral((24, 24))
+    gx = jnp.stack([jnp.asarray(s.gx, jnp.float32) for s in scenes])
+    gy = jnp.stack([jnp.asarray(s.gy, jnp.float32) for s in scenes])
+
+    def robust(gx, gy):
+        return hr.reconstruct_slopes(gx, gy, method="robust")
+
+    batched = jax.vmap(robust)(gx, gy)
+    singles = [robust(gx[i], gy[i]) for i in range(2)]
+    assert int(singles[0].iterations) != int(singles[1].iterations)
+    for i, single in enumerate(singles):
+        assert int(batched.iterations[i]) == int(single.iterations)
+        assert bool(batched.converged[i]) and bool(single.converged)
+        scale = float(jnp.max(jnp.abs(single.height)))
+        assert float(jnp.max(jnp.abs(batched.height[i] - single.height))) <= 1e-6 * scale
