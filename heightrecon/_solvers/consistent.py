@@ -59,8 +59,9 @@ class Consistent(AbstractMethod):
     derivative (a free boundary), the copied slope is held in both pixels' cells
     (`heightrecon._cells.couple_copies`). Pixels whose ``N2`` code means level slopes (the
     truncating rule's top code) are met exactly by equal heights across their equations
-    (`heightrecon._cells.equalize`), which ``D h`` reaches only in the limit; at the end, so are
-    near-level equations at pixels whose cell holds level slopes at its edge (`level_snap`). The
+    (`heightrecon._cells.equalize`), which ``D h`` reaches only in the limit; every `SNAP_EVERY`
+    steps and at the last, so are near-level equations at pixels whose cell holds level slopes at
+    its edge (`level_snap`). The
     loop stops when a share `fraction` of the pixels re-encodes or after `max_steps` steps;
     `Reconstruction.reencoded` is the share that does, `converged` says it reached `fraction`,
     `iterations` counts the steps and `solver_residual` is ``‖D h − z‖ / ‖z‖``.
@@ -89,9 +90,9 @@ class Consistent(AbstractMethod):
     - `rtol`: go on until the ADMM residual ``‖D h − z‖ / ‖z‖`` is below it as well, towards the
       constrained optimum itself; `None` (the default) stops at the first step at which `fraction`
       is met, which is in the consistent set (or nearly) but short of its point nearest ``g``.
-    - `level_snap`: at the end, equations whose slope is within this part of a code step of level,
-      at pixels whose cell holds level slopes, are made exactly level where that re-encodes more
-      pixels.
+    - `level_snap`: every few steps and at the last, equations whose slope is within this part of
+      a code step of level, at pixels whose cell holds level slopes, are made exactly level where
+      that re-encodes more pixels.
     - `margin`: the part of a code step kept clear inside each end of a code's interval, so that
       the result re-encodes in the working precision.
 
@@ -252,8 +253,9 @@ class Consistent(AbstractMethod):
             h = least_squares(z_p - u_p, z_q - u_q)
             dp, dq, r_p, r_q, z_p, z_q = z_step(h, u_p, u_q, (z_p, z_q))
             u_p, u_q = u_p + r_p - z_p, u_q + r_q - z_q
-            # The snap joins components on the host: every SNAP_EVERY steps, not each one.
-            settled_h, share = settled(h, (k + 1) % SNAP_EVERY == 0)
+            # The snap joins components on the host: every SNAP_EVERY steps, not each one, and on
+            # the last (the loop ends short of `fraction` only at max_steps: there it is the last).
+            settled_h, share = settled(h, ((k + 1) % SNAP_EVERY == 0) | (k + 1 >= self.max_steps))
             return k + 1, h, z_p, z_q, u_p, u_q, settled_h, share, relative_residual(dp, dq, z_p, z_q)
 
         def unfinished(state):
@@ -268,10 +270,7 @@ class Consistent(AbstractMethod):
         dp, dq, _, _, z_p, z_q = z_step(h_ls, zero, zero)
         settled_ls, ls_share = settled(h_ls)
         start = (jnp.asarray(0), h_ls, z_p, z_q, zero, zero, settled_ls, ls_share, relative_residual(dp, dq, z_p, z_q))
-        steps, last, _, _, _, _, h, share, residual = jax.lax.while_loop(unfinished, step, start)
-        final, final_share = settled(last)
-        better = final_share > share
-        h, share = jnp.where(_over_maps(better, h), final, h), jnp.maximum(share, final_share)
+        steps, _, _, _, _, _, h, share, residual = jax.lax.while_loop(unfinished, step, start)
         # Codes that no height gives (a noisy map) leave the loop short of `fraction` with fewer
         # pixels re-encoding than least squares gives: then least squares is the answer.
         fell_back = (share < self.fraction) & (share <= ls_share)
