@@ -101,10 +101,9 @@ def test_a_sparse_prior_gives_the_heights_themselves():
 
 def test_a_batch_under_vmap_is_solved_map_by_map():
     """``jax.vmap`` over two maps that take different numbers of steps (a ledge and a spiral,
-    26², float32): each map's heights, steps and convergence are those of its own call; the loop
-    runs until both are done, the one done first left as it ended. (A size no float64 test of the
-    method uses: see `test_a_float32_call_after_a_float64_one_of_the_same_size`.)"""
-    scenes = surfaces.ledge((26, 26)), surfaces.spiral((26, 26))
+    24², float32): each map's heights, steps and convergence are those of its own call; the loop
+    runs until both are done, the one done first left as it ended."""
+    scenes = surfaces.ledge((24, 24)), surfaces.spiral((24, 24))
     gx = jnp.stack([jnp.asarray(s.gx, jnp.float32) for s in scenes])
     gy = jnp.stack([jnp.asarray(s.gy, jnp.float32) for s in scenes])
 
@@ -121,14 +120,10 @@ def test_a_batch_under_vmap_is_solved_map_by_map():
         assert float(jnp.max(jnp.abs(batched.height[i] - single.height))) <= 1e-6 * scale
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=ValueError,
-    reason="known defect: after a float64 robust call (jax_enable_x64) on a grid, a float32 one on "
-    "a grid of the same size fails to lower (an int32/int64 index mismatch in a cached program); "
-    "jax.clear_caches() between the two avoids it",
-)
 def test_a_float32_call_after_a_float64_one_of_the_same_size():
+    """A float64 call (``jax_enable_x64``) leaves nothing a float32 one on the same grid trips on:
+    the loop's index tables are its own int32 copies, not the cached stencil's (which JAX converts
+    once, in the mode of their first use; before, the float32 call failed to lower)."""
     scene = surfaces.ledge((11, 11), jump=3.0)
     with jax.enable_x64(True):
         hr.reconstruct_slopes(scene.gx, scene.gy, method="robust")

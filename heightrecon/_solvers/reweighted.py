@@ -51,7 +51,12 @@ class _Sides:
         has_behind = np.zeros(st.n, bool)
         has_ahead[st.minus[equations]] = True
         has_behind[st.plus[equations]] = True
-        return cls(axis, st.minus, st.plus, ahead, behind, has_ahead, has_behind)
+        # Copies, as int32: JAX keeps the array it made of a NumPy constant for as long as the
+        # constant lives, in the precision mode of its first use. The stencil's own tables are
+        # cached, so a float64 call (jax_enable_x64) would leave int64 indices in a later float32
+        # one, which its closure-converted loop then fails to lower.
+        minus, plus, ahead, behind = (a.astype(np.int32) for a in (st.minus, st.plus, ahead, behind))
+        return cls(axis, minus, plus, ahead, behind, has_ahead, has_behind)
 
     def along(self, values: np.ndarray) -> np.ndarray:
         """A 1-D array along this axis, shaped to broadcast over the image."""
