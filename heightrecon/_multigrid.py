@@ -89,12 +89,11 @@ def _weighted_reads(weights, x: jax.Array, offsets) -> jax.Array:
     return sum(terms[1:], terms[0])
 
 
-def _transposed(weights, offsets) -> tuple[jax.Array, ...]:
-    """The weights that make `_weighted_reads` at the opposite offsets the transpose of its reads
-    at `offsets` with `weights`: ``Σ_k S_kᵀ (w_k ⊙ x) = Σ_k (S_kᵀ w_k) ⊙ S_kᵀ x``, ``S_kᵀ`` the
-    opposite shift. (As reads of one shifted ``x`` the compiler forms ``x`` once; as shifts of
-    the products it would form it in each.)"""
-    return tuple(_shifted(w, -dy, -dx) for w, (dy, dx) in zip(weights, offsets, strict=True))
+def _shifted_products(weights, x: jax.Array, offsets) -> jax.Array:
+    """``Σ_k S_k (w_k ⊙ x)``: with the opposite `offsets`, the transpose of `_weighted_reads`
+    (``S_kᵀ`` is the opposite shift), each product formed where it is read."""
+    terms = [_shifted(w * x, dy, dx) for w, (dy, dx) in zip(weights, offsets, strict=True)]
+    return sum(terms[1:], terms[0])
 
 
 def _stored(x):
@@ -152,8 +151,6 @@ class Level(eqx.Module):
     ground: jax.Array
     edge_weights: tuple[jax.Array, ...]
     centre_weights: tuple[jax.Array, ...]
-    edge_weights_transposed: tuple[jax.Array, ...]  # the restriction's (`_transposed`)
-    centre_weights_transposed: tuple[jax.Array, ...]
     row_lines: Lines  # the smoother's line solves, factored (rows as the transpose's columns)
     column_lines: Lines
 
@@ -197,8 +194,6 @@ class Level(eqx.Module):
             ground,
             edges,
             centres,
-            _transposed(edges, _EDGES),
-            _transposed(centres, _EDGES),
             Lines.factor(*_transposed_grids((diagonal, east))),
             Lines.factor(diagonal, south),
         )
@@ -221,8 +216,8 @@ class Level(eqx.Module):
         """``Pᵀ r = Zᵀ Eᵀ Cᵀ r`` for fine values ``(..., H, W)``."""
         opposite = _transposed_offsets(_EDGES)
         fine = _stored(fine)
-        fine = _stored(fine + _weighted_reads(self.centre_weights_transposed, fine, opposite))
-        fine = fine + _weighted_reads(self.edge_weights_transposed, fine, opposite)
+        fine = _stored(fine + _shifted_products(self.centre_weights, fine, opposite))
+        fine = fine + _shifted_products(self.edge_weights, fine, opposite)
         return fine[..., 0::2, 0::2]
 
     def smooth(self, x: jax.Array, rhs: jax.Array, axis: int) -> jax.Array:
