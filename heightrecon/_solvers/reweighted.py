@@ -290,10 +290,6 @@ class Reweighted(AbstractMethod):
 _FIRST, _EARLY, _LATE, _LAST, _DONE = range(5)
 
 
-def _rms(x: jax.Array) -> jax.Array:
-    return jnp.sqrt(jnp.mean(jnp.square(x)))
-
-
 def _phase(value) -> jax.Array:
     return jnp.asarray(value, jnp.int32)
 
@@ -329,14 +325,14 @@ class _Phases(optx.AbstractFixedPointSolver):
     def init(self, fn, y, args, options, f_struct, aux_struct, tags):
         del fn, args, options, f_struct, aux_struct, tags
         none, false = jnp.zeros((), jnp.int32), jnp.asarray(False)
-        scale = jnp.maximum(_rms(y), jnp.finfo(y.dtype).tiny)
+        scale = jnp.maximum(self.norm(y), jnp.finfo(y.dtype).tiny)
         return _PhasesState(_phase(self.start_phase), none, none, scale, jnp.asarray(jnp.inf, y.dtype), false, false)
 
     def step(self, fn, y, args, options, state, tags):
         del args, options, tags
         new, converged = fn(y, state.phase)
         first, early, late = state.phase == _FIRST, state.phase == _EARLY, state.phase == _LATE
-        scale = jnp.where(first, jnp.maximum(_rms(new), jnp.finfo(new.dtype).tiny), state.scale)
+        scale = jnp.where(first, jnp.maximum(self.norm(new), jnp.finfo(new.dtype).tiny), state.scale)
         change = self.norm(new - y)
         relative = change / scale
         settled = change < self.atol + self.rtol * scale
