@@ -188,6 +188,17 @@ def test_the_default_floor_falls_as_the_grid_grows():
     assert hr.Robust(floor=1e-3).weight_floor((2048, 2048)) == 1e-3
 
 
+def test_the_default_early_tolerance_follows_the_preconditioner():
+    """By default the early steps are solved to 1e-3 under the transform and to 3e-3 under
+    multigrid; a tolerance given, or None (no early steps), is kept under either."""
+    assert hr.Robust().early_tolerance(multigrid=False) == 1e-3
+    assert hr.Bilateral().early_tolerance(multigrid=True) == 3e-3
+    assert hr.Robust(early_step_rtol=1e-2).early_tolerance(multigrid=True) == 1e-2
+    assert hr.Robust(early_step_rtol=None).early_tolerance(multigrid=False) is None
+    with pytest.raises(ValueError, match="or be 'auto' or None"):
+        hr.Robust(early_step_rtol="fast")
+
+
 def test_float32_slopes_stay_float32_with_float64_enabled(x64):
     """With float64 enabled, float32 slopes are solved in float32 (the loop's state is not)."""
     scene = surfaces.ledge((16, 16))

@@ -685,3 +685,20 @@ def test_definite_inverse_puts_the_largest_value_on_the_null_space():
     expected = np.where(symbol > 1e-12, 1 / np.maximum(symbol, 1e-300), range_values.max())
     np.testing.assert_allclose(definite.at(slice(None), slice(None), jnp.float64), expected, rtol=1e-15, atol=0)
     assert definite.null_value == pytest.approx(1 / 0.05, rel=1e-15)
+
+
+def test_a_warm_start_or_a_per_solve_tolerance_is_refused_where_cg_cannot_take_it():
+    """`CG.solve` takes `start` and `rtol` for one-sided and centred differences without boundary
+    heights (the reweighted loop's solves): a smoothed operator's solve and a Dirichlet solve
+    refuse them by name instead of ignoring them."""
+    from heightrecon._problem import Problem
+
+    p = q = jnp.zeros((6, 5), jnp.float32)
+    start = jnp.ones((6, 5), jnp.float32)
+    sobel = Problem(p, q, None, None, None, None, 0.0, hr.Discretization("sobel", "extrapolate"))
+    one_sided = hr.Discretization("one-sided", "free")
+    dirichlet = Problem(p, q, None, None, None, None, 0.0, one_sided, boundary_heights=start)
+    for problem in (sobel, dirichlet):
+        for keywords in ({"start": start}, {"rtol": jnp.asarray(1e-3, jnp.float32)}):
+            with pytest.raises(ValueError, match="a warm start or a per-solve rtol is taken for one-sided"):
+                hr.CG().solve(problem, **keywords)

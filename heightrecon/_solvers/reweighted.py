@@ -66,6 +66,11 @@ class _Sides:
         return jnp.take(x, index, axis=self.axis)
 
 
+#: The early steps' tolerance of `Reweighted` (``early_step_rtol="auto"``) under the transform
+#: preconditioner and under multigrid.
+EARLY_STEP_RTOL = 1e-3
+MULTIGRID_EARLY_STEP_RTOL = 3e-3
+
 #: The weight floor of `Reweighted` on grids of up to `FLOOR_SIDE` pixels a side.
 FLOOR = 1e-4
 FLOOR_SIDE = 512
@@ -93,7 +98,10 @@ class Reweighted(AbstractMethod):
     root-mean-square of ``h₀``, or for `max_steps` steps. The steps run twice: with the solves
     stopped at `early_step_rtol`, which finds the cuts, then from there at `step_rtol`, which
     resolves the offset across them (CG's slowest mode: stopped early, it leaves a cut soft while
-    the loop's changes look small); `early_step_rtol=None` runs the second alone. The last
+    the loop's changes look small); `early_step_rtol=None` runs the second alone, and ``"auto"``
+    (the default) takes `EARLY_STEP_RTOL` under the transform preconditioner and the looser
+    `MULTIGRID_EARLY_STEP_RTOL` under multigrid, whose cycle reduces the error across a cut as
+    fast as any other (see `early_tolerance`). The last
     weights are then solved to the tolerance of `least_squares`. All of it is one
     `optimistix.fixed_point` whose solver steps through these phases, every solve the same
     function of its phase: the method compiles one CG solve (one multigrid cycle), not one for
@@ -129,7 +137,7 @@ class Reweighted(AbstractMethod):
     max_steps: int = eqx.field(default=30, static=True)
     rtol: float = 1e-3
     step_rtol: float = 1e-4
-    early_step_rtol: float | None = 1e-3
+    early_step_rtol: float | Literal["auto"] | None = eqx.field(default="auto", static=True)
     floor: float | None = None
     reads_both_samples: ClassVar[bool] = True
 
@@ -142,8 +150,9 @@ class Reweighted(AbstractMethod):
             raise ValueError(f"rtol must be a positive number; got {self.rtol!r}.")
         if not 0 < self.step_rtol < 1:
             raise ValueError(f"step_rtol must lie in (0, 1); got {self.step_rtol!r}.")
-        if self.early_step_rtol is not None and not 0 < self.early_step_rtol < 1:
-            raise ValueError(f"early_step_rtol must lie in (0, 1) or be None; got {self.early_step_rtol!r}.")
+        early = self.early_step_rtol
+        if not (early is None or early == "auto" or (isinstance(early, (int, float)) and 0 < early < 1)):
+            raise ValueError(f"early_step_rtol must lie in (0, 1), or be 'auto' or None; got {early!r}.")
         if self.floor is not None and not 0 < self.floor <= 1:
             raise ValueError(f"floor must lie in (0, 1] or be None; got {self.floor!r}.")
 
@@ -154,6 +163,19 @@ class Reweighted(AbstractMethod):
         if self.floor is not None:
             return self.floor
         return FLOOR * min(1.0, FLOOR_SIDE / max(shape))
+
+    def early_tolerance(self, multigrid: bool) -> float | None:
+        """`early_step_rtol`, with ``"auto"`` resolved for steps solved under multigrid or not.
+
+        Measured on the benchmark's ledge (`benchmarks/jumps.py`): at 1024², under the cycle, the
+        early steps solved to 3e-3 take two to four CG steps each instead of three to five, and
+        the method 4.96–5.26 s instead of 5.41–5.84 s (four calls each, taken in turn), with a
+        jump error of 1.6 % against 1.7 %. At 512², under the transform, steps solved to 1e-2
+        leave the cuts soft (CG's slowest mode): 22 steps and a jump error of 2.5 % in 2.9 s,
+        against 17 steps, 1.9 % and 1.7 s at 1e-3."""
+        if self.early_step_rtol != "auto":
+            return self.early_step_rtol
+        return MULTIGRID_EARLY_STEP_RTOL if multigrid else EARLY_STEP_RTOL
 
     @abc.abstractmethod
     def sample_weights(self, ahead: jax.Array, behind: jax.Array, sample: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -231,18 +253,20 @@ class Reweighted(AbstractMethod):
             return weights
 
         half = jnp.full(shape, 0.5, dtype)
+        uniform_problem = step_problem(((half, half), (half, half)))
+        multigrid = final.uses_multigrid(uniform_problem)
         # By phase: the first solve and the early steps need only find the cuts; the late steps
         # resolve the offset across them (CG's slowest mode: stopped early, it leaves a cut soft
         # while the loop's changes look small); the last solve is to CG's own tolerance.
+        early_step_rtol = self.early_tolerance(multigrid)
         final_tolerance = final._rtol(problem, regularized=False)
-        early_tolerance = max(self.early_step_rtol or self.step_rtol, final_tolerance)
+        early_tolerance = max(early_step_rtol or self.step_rtol, final_tolerance)
         late_tolerance = max(self.step_rtol, final_tolerance)
         tolerances = jnp.asarray([early_tolerance, early_tolerance, late_tolerance, final_tolerance], dtype)
         # Every weight ½: the transform inverts the nearest problem exactly, where "auto" would
         # otherwise give this first solve a cycle of its own. Anywhere else the first solve is the
         # loop's own, and the whole method compiles one solve.
-        uniform_problem = step_problem(((half, half), (half, half)))
-        separate_first = final.preconditioner == "auto" and final.uses_multigrid(uniform_problem)
+        separate_first = final.preconditioner == "auto" and multigrid
         gauges: list[str] = []
 
         def solve(h, phase):
@@ -253,7 +277,7 @@ class Reweighted(AbstractMethod):
             gauges.append(solved.gauge)  # static text, read as the solve is traced
             return solved.height, solved.converged
 
-        after_first = _EARLY if self.early_step_rtol is not None else _LATE
+        after_first = _EARLY if early_step_rtol is not None else _LATE
         if separate_first:
             uniform = dataclasses.replace(final, rtol=early_tolerance, preconditioner="transform")
             start, start_phase = uniform.solve(uniform_problem).height, after_first
