@@ -134,7 +134,8 @@ class Level(eqx.Module):
     The operator is ``(A x)_p = Σ_q c_pq (x_p − x_q) + g_p x_p`` over the neighbours ``q`` of
     ``p``: the conductances ``c`` of the edges to the east and south of each pixel (`east`,
     `south`, 0 off the grid) and the ground term ``g`` (a prior's weight; 1 at a pixel the
-    operator leaves alone, outside a mask).
+    operator leaves alone, outside a mask; `None` where it is 0 everywhere, so that no level
+    restricts a grid of zeros).
 
     ``P = C E Z``: ``Z`` spaces the coarse values out onto the even points (0 between), ``E``
     fills each point between two of them (even row and odd column, or odd row and even column)
@@ -148,7 +149,7 @@ class Level(eqx.Module):
     west: jax.Array  # the same conductances, read from the other end (stored, not shifted each time)
     north: jax.Array
     diagonal: jax.Array
-    ground: jax.Array
+    ground: jax.Array | None
     edge_weights: tuple[jax.Array, ...]
     centre_weights: tuple[jax.Array, ...]
     row_lines: Lines  # the smoother's line solves, factored (rows as the transpose's columns)
@@ -165,11 +166,13 @@ class Level(eqx.Module):
         return (height + 1) // 2, (width + 1) // 2
 
     @classmethod
-    def of(cls, east: jax.Array, south: jax.Array, ground: jax.Array) -> Level:
+    def of(cls, east: jax.Array, south: jax.Array, ground: jax.Array | None) -> Level:
         height, width = east.shape
         east, south, ground = _stored((east, south, ground))
         west, north = _shifted(east, 0, -1), _shifted(south, -1, 0)
-        diagonal = ground + east + west + south + north
+        diagonal = east + west + south + north
+        if ground is not None:
+            diagonal = ground + diagonal
         i = jax.lax.broadcasted_iota(jnp.int32, (height, 1), 0) % 2
         j = jax.lax.broadcasted_iota(jnp.int32, (1, width), 1) % 2
         between_columns, between_rows = (i == 0) & (j == 1), (i == 1) & (j == 0)
@@ -249,7 +252,7 @@ class Level(eqx.Module):
 
         east = along_rows(self.east)
         south = _transposed_grids(along_rows(_transposed_grids(self.south)))
-        return Level.of(east, south, self.restrict(self.ground))
+        return Level.of(east, south, None if self.ground is None else self.restrict(self.ground))
 
 
 class Lines(eqx.Module):
@@ -350,12 +353,12 @@ class VCycle(eqx.Module):
         cls,
         east: jax.Array,
         south: jax.Array,
-        ground: jax.Array,
+        ground: jax.Array | None,
         gauge: tuple[jax.Array, jax.Array] | None = None,
     ) -> VCycle:
         """The hierarchy of the weighted graph Laplacian whose conductances to the east and south
-        and ground terms are `east`, `south` and `ground` ``(H, W)`` (`Level`), with `gauge` as
-        in `build`: what `build` probes, given."""
+        and ground terms are `east`, `south` and `ground` ``(H, W)`` (`Level`; `None` for none),
+        with `gauge` as in `build`: what `build` probes, given."""
         east, south, ground = jax.lax.stop_gradient((east, south, ground))
         levels = [Level.of(east, south, ground)]
         while levels[-1].shape[0] * levels[-1].shape[1] > COARSEST_POINTS:

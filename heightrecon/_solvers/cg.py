@@ -688,9 +688,9 @@ def multigrid_cycle(problem: Problem, operator, *, gauge) -> VCycle:
     conductances = neighbour_conductances(disc, shape, mask=mask, weights=weights, dtype=dtype)
     if conductances is None:
         return VCycle.build(operator, shape, dtype, gauge=gauge)
-    ground = jnp.zeros(shape, dtype) if prior is None else jnp.asarray(prior, dtype)
+    ground = None if prior is None else jnp.asarray(prior, dtype)
     if mask is not None:
-        ground = jnp.where(mask, ground, 1)
+        ground = jnp.where(mask, 0 if ground is None else ground, jnp.ones((), dtype))
     return VCycle.of_laplacian(*conductances, ground, gauge=gauge)
 
 
