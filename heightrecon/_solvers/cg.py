@@ -305,20 +305,27 @@ class CG(AbstractMethod):
             start = jax.lax.stop_gradient(restrict(start))
         y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs, start, rtol)
         h = y if mask is None else jnp.where(mask, y, jnp.asarray(self.outside, dtype))
-        if mask is not None or count > 1:
-            gauge_text = (
-                "mean height 0 on each connected region"
-                if mask is not None
-                else ("minimum norm: mean 0 on each null-space component")
-            )
-        else:
-            gauge_text = "mean height 0"
-        if prior is not None:
-            gauge_text = PRIOR_GAUGE + " (a region it does not reach: mean height 0)"
-        elif disc.scheme == "centred" and weight > 0:
-            gauge_text += f"; checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"
         status = {"converged": converged, "iterations": steps, "solver_residual": residual}
-        return finish(h, problem, method=self.name, gauge=gauge_text, **status)
+        return finish(h, problem, method=self.name, gauge=self.graph_gauge(problem), **status)
+
+    def graph_gauge(self, problem: Problem) -> str:
+        """The gauge of `solve` on one-sided or centred differences without boundary heights, in
+        words: it depends on the problem's structure (mask, prior, regularizer), not its values."""
+        disc = problem.disc
+        weight = self.weight(problem)
+        mask = None if problem.mask is None else problem.mask.array
+        _, count = objective_components(disc, problem.shape, mask, weight)
+        if problem.prior_weight is not None:
+            return PRIOR_GAUGE + " (a region it does not reach: mean height 0)"
+        if mask is not None:
+            text = "mean height 0 on each connected region"
+        elif count > 1:
+            text = "minimum norm: mean 0 on each null-space component"
+        else:
+            text = "mean height 0"
+        if disc.scheme == "centred" and weight > 0:
+            text += f"; checkerboard modes fixed by the curvature regularizer (lambda = {weight:.3g})"
+        return text
 
     def _solve_dirichlet(self, problem: Problem) -> Reconstruction:
         """Heights given on the boundary ring (`boundary_heights`): with ``h = b + u``, ``b`` the

@@ -267,14 +267,12 @@ class Reweighted(AbstractMethod):
         # otherwise give this first solve a cycle of its own. Anywhere else the first solve is the
         # loop's own, and the whole method compiles one solve.
         separate_first = final.preconditioner == "auto" and multigrid
-        gauges: list[str] = []
 
         def solve(h, phase):
             weights = weights_of(h)
             if not separate_first:
                 weights = jax.tree.map(lambda w: jnp.where(phase == _FIRST, half, w), weights)
             solved = final.solve(step_problem(weights), start=h, rtol=tolerances[phase])
-            gauges.append(solved.gauge)  # static text, read as the solve is traced
             return solved.height, solved.converged
 
         after_first = _EARLY if early_step_rtol is not None else _LATE
@@ -298,7 +296,7 @@ class Reweighted(AbstractMethod):
         converged = (solution.result == optx.RESULTS.successful) & state.settled & state.converged
         if problem.mask is not None:
             h = jnp.where(problem.mask.array, h, jnp.asarray(self.least_squares.outside, dtype))
-        gauge = f"{gauges[0]}; {self.description}"
+        gauge = f"{final.graph_gauge(uniform_problem)}; {self.description}"
         return finish(
             h,
             problem,
