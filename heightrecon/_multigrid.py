@@ -89,11 +89,25 @@ def _weighted_reads(weights, x: jax.Array, offsets) -> jax.Array:
     return sum(terms[1:], terms[0])
 
 
-def _shifted_products(weights, x: jax.Array, offsets) -> jax.Array:
-    """``Σ_k S_k (w_k ⊙ x)``: with the opposite `offsets`, the transpose of `_weighted_reads`
-    (``S_kᵀ`` is the opposite shift), each product formed where it is read."""
-    terms = [_shifted(w * x, dy, dx) for w, (dy, dx) in zip(weights, offsets, strict=True)]
-    return sum(terms[1:], terms[0])
+def _placed(x: jax.Array, dy: int, dx: int, shape: tuple[int, ...]) -> jax.Array:
+    """``y`` of `shape` (last two axes) with ``y[..., i + dy, j + dx] = x[..., i, j]``, cropped
+    where that lies beyond `shape` and 0 where nothing lands."""
+    lead = [(0, 0, 0)] * (x.ndim - 2)
+    rows = (dy, shape[0] - x.shape[-2] - dy, 0)
+    columns = (dx, shape[1] - x.shape[-1] - dx, 0)
+    return jax.lax.pad(x, jnp.zeros((), x.dtype), [*lead, rows, columns])
+
+
+def _interleaved(even_even, even_odd, odd_even, odd_odd, shape: tuple[int, int]) -> jax.Array:
+    """The grid of `shape` whose points of each parity (row, column) are the four grids given,
+    ``(..., ⌈H/2⌉ or ⌊H/2⌋, ⌈W/2⌉ or ⌊W/2⌋)``: one pass that writes each point once."""
+    full = even_even.shape[-2:]
+    parts = [_placed(part, 0, 0, full) for part in (even_odd, odd_even, odd_odd)]
+    even = jnp.stack([even_even, parts[0]], axis=-1)
+    odd = jnp.stack([parts[1], parts[2]], axis=-1)
+    both = jnp.stack([even, odd], axis=-3)  # (..., H', 2, W', 2)
+    grid = both.reshape(*both.shape[:-4], 2 * full[0], 2 * full[1])
+    return grid[..., : shape[0], : shape[1]]
 
 
 def _stored(x):
@@ -140,9 +154,14 @@ class Level(eqx.Module):
     ``P = C E Z``: ``Z`` spaces the coarse values out onto the even points (0 between), ``E``
     fills each point between two of them (even row and odd column, or odd row and even column)
     from the two by its conductances to them, and ``C`` each point between four (odd row and
-    column) from its four neighbours by its conductances to them (`edge_weights`,
-    `centre_weights`: four ``(H, W)`` grids, to the west, east, north and south, 0 at the
-    other points; kept apart, since a stack of them is a copy the reads do not need)."""
+    column) from its four neighbours by its conductances to them. The weights are kept at the
+    points they fill only, as grids of one parity: `edge_weights` are (west, east) at the even
+    rows' odd columns, ``(⌈H/2⌉, ⌊W/2⌋)``, and (north, south) at the odd rows' even columns,
+    ``(⌊H/2⌋, ⌈W/2⌉)``; `centre_weights` (west, east, north, south) at the odd rows' odd columns,
+    ``(⌊H/2⌋, ⌊W/2⌋)``. So `prolong` and `restrict` read a quarter or half of the grid for each
+    weight, where weights over the whole grid, 0 at the other points, cost a pass over all of it
+    (at 1024² a restriction took 1.5 ms that way and 0.4 ms this).
+    """
 
     east: jax.Array  # (H, W)
     south: jax.Array
@@ -167,26 +186,15 @@ class Level(eqx.Module):
 
     @classmethod
     def of(cls, east: jax.Array, south: jax.Array, ground: jax.Array | None) -> Level:
-        height, width = east.shape
         east, south, ground = _stored((east, south, ground))
         west, north = _shifted(east, 0, -1), _shifted(south, -1, 0)
         diagonal = east + west + south + north
         if ground is not None:
             diagonal = ground + diagonal
-        i = jax.lax.broadcasted_iota(jnp.int32, (height, 1), 0) % 2
-        j = jax.lax.broadcasted_iota(jnp.int32, (1, width), 1) % 2
-        between_columns, between_rows = (i == 0) & (j == 1), (i == 1) & (j == 0)
-        to_west, to_east = _normalized([west, east])
-        to_north, to_south = _normalized([north, south])
-        zero = jnp.zeros_like(east)
-        edges = (
-            jnp.where(between_columns, to_west, zero),
-            jnp.where(between_columns, to_east, zero),
-            jnp.where(between_rows, to_north, zero),
-            jnp.where(between_rows, to_south, zero),
-        )
-        at_centres = ((i == 1) & (j == 1)).astype(east.dtype)
-        centres = tuple(part * at_centres for part in _normalized([west, east, north, south]))
+        between_columns = (west[0::2, 1::2], east[0::2, 1::2])  # (⌈H/2⌉, ⌊W/2⌋)
+        between_rows = (north[1::2, 0::2], south[1::2, 0::2])  # (⌊H/2⌋, ⌈W/2⌉)
+        edges = (*_normalized(list(between_columns)), *_normalized(list(between_rows)))
+        centres = tuple(_normalized([side[1::2, 1::2] for side in (west, east, north, south)]))
         west, north, diagonal, edges, centres = _stored((west, north, diagonal, edges, centres))
         return cls(
             east,
@@ -207,21 +215,44 @@ class Level(eqx.Module):
         return self.diagonal * x - _weighted_reads((self.west, self.east, self.north, self.south), x, _EDGES)
 
     def prolong(self, coarse: jax.Array) -> jax.Array:
-        """``P c`` for coarse values ``(..., H', W')``."""
+        """``P c`` for coarse values ``(..., H', W')``, by the points of each parity."""
         height, width = self.shape
-        lead = [(0, 0, 0)] * (coarse.ndim - 2)
-        spacing = [(0, height - 2 * coarse.shape[-2] + 1, 1), (0, width - 2 * coarse.shape[-1] + 1, 1)]
-        fine = _stored(jax.lax.pad(coarse, jnp.zeros((), coarse.dtype), lead + spacing))
-        fine = _stored(fine + _weighted_reads(self.edge_weights, fine, _EDGES))
-        return fine + _weighted_reads(self.centre_weights, fine, _EDGES)
+        half_height, half_width = height // 2, width // 2
+        west, east, north, south = self.edge_weights
+        c = coarse
+        even_odd = west * c[..., :, :half_width] + east * _placed(c[..., :, 1:], 0, 0, (c.shape[-2], half_width))
+        odd_even = north * c[..., :half_height, :] + south * _placed(c[..., 1:, :], 0, 0, (half_height, c.shape[-1]))
+        even_odd, odd_even = _stored((even_odd, odd_even))
+        to_west, to_east, to_north, to_south = self.centre_weights
+        quarter = (half_height, half_width)
+        odd_odd = (
+            to_west * odd_even[..., :, :half_width]
+            + to_east * _placed(odd_even[..., :, 1:], 0, 0, quarter)
+            + to_north * even_odd[..., :half_height, :]
+            + to_south * _placed(even_odd[..., 1:, :], 0, 0, quarter)
+        )
+        return _interleaved(c, even_odd, odd_even, odd_odd, (height, width))
 
     def restrict(self, fine: jax.Array) -> jax.Array:
-        """``Pᵀ r = Zᵀ Eᵀ Cᵀ r`` for fine values ``(..., H, W)``."""
-        opposite = _transposed_offsets(_EDGES)
+        """``Pᵀ r = Zᵀ Eᵀ Cᵀ r`` for fine values ``(..., H, W)``: `prolong`'s steps transposed."""
         fine = _stored(fine)
-        fine = _stored(fine + _shifted_products(self.centre_weights, fine, opposite))
-        fine = fine + _shifted_products(self.edge_weights, fine, opposite)
-        return fine[..., 0::2, 0::2]
+        even_even, even_odd = fine[..., 0::2, 0::2], fine[..., 0::2, 1::2]
+        odd_even, odd_odd = fine[..., 1::2, 0::2], fine[..., 1::2, 1::2]
+        to_west, to_east, to_north, to_south = self.centre_weights
+        odd_even = odd_even + _placed(to_west * odd_odd, 0, 0, odd_even.shape[-2:])
+        odd_even = odd_even + _placed(to_east * odd_odd, 0, 1, odd_even.shape[-2:])
+        even_odd = even_odd + _placed(to_north * odd_odd, 0, 0, even_odd.shape[-2:])
+        even_odd = even_odd + _placed(to_south * odd_odd, 1, 0, even_odd.shape[-2:])
+        even_odd, odd_even = _stored((even_odd, odd_even))
+        west, east, north, south = self.edge_weights
+        coarse = even_even.shape[-2:]
+        return (
+            even_even
+            + _placed(west * even_odd, 0, 0, coarse)
+            + _placed(east * even_odd, 0, 1, coarse)
+            + _placed(north * odd_even, 0, 0, coarse)
+            + _placed(south * odd_even, 1, 0, coarse)
+        )
 
     def smooth(self, x: jax.Array, rhs: jax.Array, axis: int) -> jax.Array:
         """One damped sweep of line relaxation along `axis` (−1: rows, −2: columns): each line
@@ -305,10 +336,6 @@ def _series(a: jax.Array, b: jax.Array) -> jax.Array:
     """The conductance of two edges in series, ``a b / (a + b)`` (0 if either is 0)."""
     total = a + b
     return jnp.where(total > 0, a * b / jnp.where(total > 0, total, 1), 0)
-
-
-def _transposed_offsets(offsets):
-    return tuple((-dy, -dx) for dy, dx in offsets)
 
 
 #: The stencil entries of a 5-point operator, in the order `laplacian_parts` reads them.

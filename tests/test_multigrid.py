@@ -196,3 +196,63 @@ def test_problems_it_does_not_serve_are_refused(scheme, boundary, regularization
         hr.reconstruct(normals, disc, hr.CG(preconditioner="multigrid", regularization=regularization))
     with pytest.raises(ValueError, match="Unknown preconditioner"):
         hr.CG(preconditioner="jacobi")  # pyright: ignore[reportArgumentType]
+
+
+def _interpolation_matrix(east: np.ndarray, south: np.ndarray) -> np.ndarray:
+    """``P`` from its definition (`multigrid.Level`), point by point: a coarse point is the fine
+    point of even row and column; a point between two of them is their mean weighted by its
+    conductances to them; a point between four, the mean of its four neighbours (each between
+    two) weighted by its conductances to them. A neighbour beyond the grid has conductance 0."""
+    height, width = east.shape
+    coarse_width = (width + 1) // 2
+    coarse_size = ((height + 1) // 2) * coarse_width
+
+    def conductance(i0, j0, i1, j1):
+        if not (0 <= i1 < height and 0 <= j1 < width):
+            return 0.0
+        if i0 == i1:
+            return float(east[i0, min(j0, j1)])
+        return float(south[min(i0, i1), j0])
+
+    rows: dict[tuple[int, int], np.ndarray] = {}
+    for parity in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        for i in range(parity[0], height, 2):
+            for j in range(parity[1], width, 2):
+                row = np.zeros(coarse_size)
+                if parity == (0, 0):
+                    row[(i // 2) * coarse_width + j // 2] = 1
+                else:
+                    if parity == (0, 1):
+                        neighbours = [(i, j - 1), (i, j + 1)]
+                    elif parity == (1, 0):
+                        neighbours = [(i - 1, j), (i + 1, j)]
+                    else:
+                        neighbours = [(i, j - 1), (i, j + 1), (i - 1, j), (i + 1, j)]
+                    weights = np.array([conductance(i, j, a, b) for a, b in neighbours])
+                    if weights.sum() > 0:
+                        for (a, b), w in zip(neighbours, weights / weights.sum(), strict=True):
+                            if w > 0:
+                                row += w * rows[(a, b)]
+                rows[(i, j)] = row
+    return np.stack([rows[(i, j)] for i in range(height) for j in range(width)])
+
+
+@pytest.mark.parametrize("shape", [(8, 7), (7, 8), (6, 6), (5, 9)])
+def test_the_interpolation_is_its_definition_and_the_restriction_its_transpose(shape):
+    """`Level.prolong` against ``P`` built point by point from its definition, on grids of even
+    and odd sides, with a cut; `Level.restrict` against ``Pᵀ``, on a batch of grids."""
+    rng = np.random.default_rng(7)
+    height, width = shape
+    east, south = rng.uniform(0.2, 1.0, shape), rng.uniform(0.2, 1.0, shape)
+    east[:, -1], south[-1, :] = 0, 0
+    east[1, : width // 2] = 1e-4  # a cut
+    level = multigrid.Level.of(jnp.asarray(east), jnp.asarray(south), None)
+    coarse_height, coarse_width = level.coarse_shape
+    size = coarse_height * coarse_width
+    columns = level.prolong(jnp.eye(size).reshape(size, coarse_height, coarse_width))
+    prolonged = np.asarray(columns).reshape(size, height * width).T
+    expected = _interpolation_matrix(east, south)
+    np.testing.assert_allclose(prolonged, expected, rtol=1e-12, atol=1e-15)
+    fine = rng.standard_normal((3, height, width))
+    restricted = np.asarray(level.restrict(jnp.asarray(fine))).reshape(3, size)
+    np.testing.assert_allclose(restricted, fine.reshape(3, -1) @ expected, rtol=1e-12, atol=1e-13)
