@@ -220,16 +220,17 @@ class Level(eqx.Module):
         half_height, half_width = height // 2, width // 2
         west, east, north, south = self.edge_weights
         c = coarse
-        even_odd = west * c[..., :, :half_width] + east * _placed(c[..., :, 1:], 0, 0, (c.shape[-2], half_width))
-        odd_even = north * c[..., :half_height, :] + south * _placed(c[..., 1:, :], 0, 0, (half_height, c.shape[-1]))
+        between_columns, between_rows = (c.shape[-2], half_width), (half_height, c.shape[-1])
+        even_odd = west * _placed(c, 0, 0, between_columns) + east * _placed(c, 0, -1, between_columns)
+        odd_even = north * _placed(c, 0, 0, between_rows) + south * _placed(c, -1, 0, between_rows)
         even_odd, odd_even = _stored((even_odd, odd_even))
         to_west, to_east, to_north, to_south = self.centre_weights
         quarter = (half_height, half_width)
         odd_odd = (
-            to_west * odd_even[..., :, :half_width]
-            + to_east * _placed(odd_even[..., :, 1:], 0, 0, quarter)
-            + to_north * even_odd[..., :half_height, :]
-            + to_south * _placed(even_odd[..., 1:, :], 0, 0, quarter)
+            to_west * _placed(odd_even, 0, 0, quarter)
+            + to_east * _placed(odd_even, 0, -1, quarter)
+            + to_north * _placed(even_odd, 0, 0, quarter)
+            + to_south * _placed(even_odd, -1, 0, quarter)
         )
         return _interleaved(c, even_odd, odd_even, odd_odd, (height, width))
 

@@ -83,7 +83,11 @@ def stencil_1d(scheme: str, boundary: str, n: int) -> Stencil1D:
         raise ValueError(
             f"{scheme} differences with boundary={boundary!r} need at least {MIN_SAMPLES[scheme]} samples; got {n}."
         )
-    e = np.arange(n)
+    # Index tables as int32, the index type of JAX's default precision: JAX keeps the array it
+    # makes of a NumPy constant, in the precision mode of its first use, for as long as the
+    # (cached) constant lives, so int64 tables read after a float64 call would carry int64 indices
+    # into a later float32 program (which a closure-converted loop fails to lower).
+    e = np.arange(n, dtype=np.int32)
     coef = np.ones(n)
     valid = np.ones(n, dtype=bool)
     fill = e.copy()

@@ -695,9 +695,10 @@ def multigrid_cycle(problem: Problem, operator, *, gauge) -> VCycle:
     conductances = neighbour_conductances(disc, shape, mask=mask, weights=weights, dtype=dtype)
     if conductances is None:
         return VCycle.build(operator, shape, dtype, gauge=gauge)
-    ground = None if prior is None else jnp.asarray(prior, dtype)
-    if mask is not None:
-        ground = jnp.where(mask, 0 if ground is None else ground, jnp.ones((), dtype))
+    ground = None if prior is None else jnp.asarray(prior, dtype)  # None: 0 everywhere
+    if mask is not None:  # outside the mask the operator is the identity
+        inside = jnp.zeros((), dtype) if ground is None else ground
+        ground = jnp.where(mask, inside, jnp.ones((), dtype))
     return VCycle.of_laplacian(*conductances, ground, gauge=gauge)
 
 

@@ -43,20 +43,15 @@ class _Sides:
     @classmethod
     def of(cls, st: Stencil1D, axis: int) -> _Sides:
         equations = np.nonzero(st.valid)[0]
-        ahead = np.arange(st.n)
-        behind = np.arange(st.n)
+        ahead = np.arange(st.n, dtype=st.minus.dtype)  # the stencil's own index type (int32)
+        behind = np.arange(st.n, dtype=st.plus.dtype)
         ahead[st.minus[equations]] = equations
         behind[st.plus[equations]] = equations
         has_ahead = np.zeros(st.n, bool)
         has_behind = np.zeros(st.n, bool)
         has_ahead[st.minus[equations]] = True
         has_behind[st.plus[equations]] = True
-        # Copies, as int32: JAX keeps the array it made of a NumPy constant for as long as the
-        # constant lives, in the precision mode of its first use. The stencil's own tables are
-        # cached, so a float64 call (jax_enable_x64) would leave int64 indices in a later float32
-        # one, which its closure-converted loop then fails to lower.
-        minus, plus, ahead, behind = (a.astype(np.int32) for a in (st.minus, st.plus, ahead, behind))
-        return cls(axis, minus, plus, ahead, behind, has_ahead, has_behind)
+        return cls(axis, st.minus, st.plus, ahead, behind, has_ahead, has_behind)
 
     def along(self, values: np.ndarray) -> np.ndarray:
         """A 1-D array along this axis, shaped to broadcast over the image."""
