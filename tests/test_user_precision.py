@@ -112,6 +112,23 @@ def test_masked_maps_of_the_smoothed_operators_in_float32(scheme):
         assert error <= 1.03 * exact_error, (bits, error, exact_error)
 
 
+@pytest.mark.parametrize("boundary", ["free", "wrap"])
+def test_a_masked_float_map_in_float32_is_solved_to_its_rounding(boundary):
+    """A float map (no codes) of a smooth surface under a mask, one-sided differences: exact up to
+    the mean in exact arithmetic, so the error the user sees is what float32 leaves, which is below
+    its rounding of the heights (machine epsilon times their range). Stopped at the codes'
+    tolerance, the solve left 6 (free) to 12 (wrap) times that here."""
+    shape = (96, 96)
+    truth = np.asarray(hr.surfaces.peaks(shape), np.float64) * 0.15 * shape[0]
+    disc = hr.Discretization("one-sided", boundary, 1.0)
+    normals = np.asarray(hr.normals_from_height(truth, disc), np.float32)
+    mask = _disk(shape)
+    result = hr.reconstruct(normals, disc, mask=mask)
+    assert result.height.dtype == np.float32 and result.method == "cg"
+    rounding = float(np.finfo(np.float32).eps * np.ptp(truth[mask]))
+    assert user_visible_error(np.asarray(result.height), truth, mask) <= rounding
+
+
 @pytest.mark.parametrize("method", ["auto", "cg"])
 def test_16_bit_bricks_in_float32_are_not_a_checkerboard(method):
     """The reported case: the seed's discretization, a 16-bit map, the default call."""

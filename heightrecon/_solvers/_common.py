@@ -118,16 +118,24 @@ def regularization_weight(regularization: float | None, problem: Problem) -> flo
     return default_weight(problem.disc, problem.quantization_step)
 
 
-def default_rtol(dtype, size: int = 1, *, near_singular: bool = False) -> float:
+def default_rtol(dtype, size: int = 1, *, near_singular: bool = False, exact_data: bool = False) -> float:
     """Relative tolerance of iterative solves (on the preconditioned residual) on `size` pixels.
 
-    Tight in float64. In float32 as tight as rounding allows: 1e-5, or 1e-4 for `near_singular`
-    problems (centred differences without regularization, whose near-checkerboard modes put the
-    floor at about 5e-5), and never below ``3e-8 √size``, as the floor grows with the grid
-    (measured: 1e-5 is met at 2048², not at 4096²).
+    Tight in float64 (1e-12). In float32 it depends on what limits the data:
+
+    - colour codes (`exact_data` false): their rounding does. 1e-5, or 1e-4 for `near_singular`
+      problems (centred differences without regularization), and at least ``3e-8 √size``.
+    - float maps and slopes (`exact_data`): only float32's rounding does, and the solve's error
+      is what a looser stop leaves. 1e-6, or 1e-5 where `near_singular`, each times
+      ``√size / 4096`` beyond 4096². Measured on a smooth surface (float normals, float32), under a disk
+      mask, one-sided differences: the error at the codes' tolerance is 50x (512²) to 460x
+      (4096²) what 1e-6 leaves, for 1.4–1.8x the steps; both converge at every size up to 4096²,
+      where 3e-7 does too.
     """
     if jnp.dtype(dtype) == jnp.float64:
         return 1e-12
+    if exact_data:
+        return (1e-5 if near_singular else 1e-6) * max(1.0, float(np.sqrt(size)) / 4096)
     return max(1e-4 if near_singular else 1e-5, 3e-8 * float(np.sqrt(size)))
 
 

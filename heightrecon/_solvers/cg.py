@@ -78,8 +78,9 @@ class CG(AbstractMethod):
     (the gauge), unless free constants are given (unmasked maps only).
 
     - `rtol`: relative tolerance on the preconditioned residual, ``‖r‖_M ≤ rtol ‖b‖_M``; `None` is
-      1e-12 in float64; in float32 1e-5, or 1e-4 for centred differences without regularization,
-      and at least ``3e-8 √pixels`` (see `default_rtol`).
+      1e-12 in float64; in float32, for colour codes 1e-5, or 1e-4 for centred differences
+      without regularization, and at least ``3e-8 √pixels``; for float maps and slopes, which only
+      rounding limits, 1e-6, or 1e-5 for those centred differences (see `default_rtol`).
     - `max_steps`: iteration limit (always set).
     - `regularization`: ``λ``; `None` takes `default_weight` from the quantization step.
     - `precondition`: precondition the solve (else a scaling by ``1/σ²``).
@@ -222,7 +223,8 @@ class CG(AbstractMethod):
             # back 5x (256 x 224) to 15x (1024²) worse than in float64; at 1e-6, within 1 % of it
             # (converged at 2048² too). Beyond 2048² the floor grows with the grid, as elsewhere.
             return 1e-6 * max(1.0, float(np.sqrt(size)) / 2048)
-        return default_rtol(problem.p.dtype, size, near_singular=near_singular)
+        exact_data = problem.quantization_step == 0 and not regularized
+        return default_rtol(problem.p.dtype, size, near_singular=near_singular, exact_data=exact_data)
 
     def solve(
         self, problem: Problem, start: jax.Array | None = None, *, rtol: jax.Array | None = None
