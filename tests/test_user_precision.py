@@ -129,6 +129,23 @@ def test_a_masked_float_map_in_float32_is_solved_to_its_rounding(boundary):
     assert user_visible_error(np.asarray(result.height), truth, mask) <= rounding
 
 
+@pytest.mark.parametrize("boundary", ["free", "duplicate", "extrapolate"])
+def test_a_float_sobel_map_in_float32_converges_to_the_surface(boundary):
+    """Sobel's operator on a float map without wrap-around, the default call in float32, against
+    the analytic surface modulo the null space. Unregularized, CG did not converge on the free and
+    duplicated edges (2000 steps), and on the extrapolated one it stopped 0.076 away, 4e-3 of the
+    height range; the floor weight of the regularizer brings each within 1e-6 of the range."""
+    shape = (128, 128)
+    truth = np.asarray(hr.surfaces.peaks(shape), np.float64) * 0.15 * shape[0]
+    disc = hr.Discretization("sobel", boundary, 1.0)
+    normals = np.asarray(hr.normals_from_height(truth, disc), np.float32)
+    result = hr.reconstruct(normals, disc)
+    assert result.height.dtype == np.float32 and result.method == "cg" and bool(result.converged)
+    assert "regularizer" in result.gauge
+    error = float(hr.rmse_modulo_null_space(np.asarray(result.height, np.float64), truth, disc))
+    assert error <= 1e-6 * np.ptp(truth), error
+
+
 @pytest.mark.parametrize("method", ["auto", "cg"])
 def test_16_bit_bricks_in_float32_are_not_a_checkerboard(method):
     """The reported case: the seed's discretization, a 16-bit map, the default call."""

@@ -183,9 +183,10 @@ class CG(AbstractMethod):
                     stacklevel=2,
                 )
             return weight
-        # A smoothed operator under a mask needs the regularizer even on a float map (see
-        # `masked_smoothing_weight`).
-        needs_regularizer = problem.mask is not None and problem.disc.scheme in SMOOTHING
+        # A smoothed operator needs the regularizer even on a float map under a mask (see
+        # `masked_smoothing_weight`), and in float32 on a boundary that does not wrap around
+        # (`smoothing_needs_regularizer`).
+        needs_regularizer = smoothing_needs_regularizer(problem)
         return max(weight, self.weight_floor(problem)) if weight > 0 or needs_regularizer else 0.0
 
     def weight_floor(self, problem: Problem) -> float:
@@ -532,6 +533,24 @@ class CG(AbstractMethod):
             return keep_outside(solve(restrict(r), inverse).astype(dtype), r)
 
         return precondition
+
+
+def smoothing_needs_regularizer(problem: Problem) -> bool:
+    """Whether a smoothed operator's solve takes the regularizer on a float map, where the default
+    weight is 0: under a mask (`masked_smoothing_weight`), and in float32 without a mask on a
+    boundary that does not wrap around. There the transform preconditioner's symbol vanishes
+    where the operator does not (Sobel's, to fourth order at the Nyquist lines), and
+    unregularized CG failed. On a float map of a smooth surface (peaks, heights spanning 0.14 n),
+    Sobel with a free or duplicated edge did not converge in 2000 steps from 128², and with linear
+    extrapolation it met its tolerance 0.08–0.67 away from the surface modulo the null space
+    (128²–512²). With the floor weight, every smoothed rule converged in 3–106 steps, 1e-6 to
+    1e-3 away (the most, 9e-4, for Sobel's free edge at 512²). In float64, CG resolves the
+    unregularized problem, and the least-squares solution stays the minimum-norm one; Sobel's
+    free and duplicated edges are the exception, and there it still does not converge."""
+    disc = problem.disc
+    if disc.scheme not in SMOOTHING:
+        return False
+    return problem.mask is not None or (not disc.periodic and jnp.dtype(problem.p.dtype) == jnp.float32)
 
 
 def masked_smoothing_weight(disc: Discretization) -> float:
