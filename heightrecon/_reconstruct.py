@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._arrays import ConstantsLike, HeightLike, MaskLike, NormalsLike, Slope, WeightsLike
-from ._discretization import GRAPH_SCHEMES, Discretization, Rounding
+from ._discretization import GRAPH_SCHEMES, SMOOTHING, Discretization, Rounding
 from ._encoding import check_decoded, decode_codes, quantization_step, storage_bits
 from ._forward import PoisonedDecode, channel, slopes_of_normals
 from ._gradient import image_stencils, pixels_read, valid_mask
@@ -28,6 +28,7 @@ from ._solution import (
 )
 from ._solvers import CG, DCT, DST, FFT, Bilateral, Consistent, Robust, Telescoping
 from ._solvers._common import boundary_ring
+from ._solvers.cg import masked_smoothing_weight
 from ._validate import (
     STEEP_Z,
     as_float_array,
@@ -218,9 +219,22 @@ def reconstruct(
             f"{solver.name} did not converge in {int(np.max(result.iterations))} steps (relative "
             f"residual {float(np.max(result.solver_residual)):.2e}). Raise max_steps, loosen rtol, "
             f"or pass {type(solver).__name__}(throw=False) to get the unconverged result."
+            + _unregularized_hint(solver, outline)
         )
     _warn_of_checkerboard(result)
     return result
+
+
+def _unregularized_hint(solver: AbstractMethod, outline: Problem) -> str:
+    """The fix for a smoothed operator solved without the regularizer (a float map in float64,
+    Sobel's free or duplicated edge), whose near-null modes conjugate gradients resolve too slowly."""
+    if not (isinstance(solver, CG) and outline.disc.scheme in SMOOTHING and solver.weight(outline) == 0):
+        return ""
+    weight = masked_smoothing_weight(outline.disc)
+    return (
+        f" The {outline.disc.scheme} operator has modes near its null space that only a regularizer "
+        f"resolves: pass CG(regularization={weight:.2g})."
+    )
 
 
 class SlopesWarning(UserWarning):

@@ -363,6 +363,21 @@ def test_a_masked_map_reports_its_parity_classes_offsets(scheme):
     assert np.isfinite(float(result.checkerboard_limit)) and float(result.checkerboard_limit) > 0
 
 
+def test_an_unconverged_float_sobel_map_names_the_regularizer_that_solves_it():
+    """Float64, a float map, Sobel's free edge: unregularized, CG does not converge in its 2000
+    steps, and the error names the weight that solves it; with that weight the heights are the
+    surface's, up to the null space and the regularizer's bias."""
+    shape = (64, 64)
+    truth = np.asarray(hr.surfaces.peaks(shape), np.float64) * 0.15 * shape[0]
+    disc = hr.Discretization("sobel", "free", 1.0)
+    normals = hr.normals_from_height(truth, disc)
+    with pytest.raises(hr.NotConvergedError, match=r"pass CG\(regularization=2e-05\)"):
+        hr.reconstruct(normals, disc)
+    result = hr.reconstruct(normals, disc, hr.CG(regularization=2e-5))
+    assert bool(result.converged)
+    assert float(hr.rmse_modulo_null_space(result.height, truth, disc)) < 1e-6 * np.ptp(truth)
+
+
 def test_masks_that_cannot_be_solved_are_refused_clearly():
     normals = hr.normals_from_height(_height((6, 6)), hr.Discretization("sobel", "free"))
     mask = np.ones((6, 6), bool)
