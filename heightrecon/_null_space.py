@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import typing
 from typing import cast
 
 import jax
@@ -66,6 +67,19 @@ class NullSpace:
         if self.dimension == 1:
             return jnp.sum(h, axis=(-2, -1))[..., None]
         return _separable_sums(h, (self.row_labels, self.column_labels), self.dimension)
+
+    @property
+    def phase_periods(self) -> tuple[int, int] | None:
+        """``(a, b)`` if each component is a phase class ``(i mod a, j mod b)`` (the centred
+        parity classes, `a` and `b` in {1, 2}), else `None`."""
+        periods = (_period(self.row_labels), _period(self.column_labels))
+        return None if None in periods else typing.cast("tuple[int, int]", periods)
+
+    def sums_of_phases(self, phases: jax.Array) -> jax.Array:
+        """`sums` from the sums of each phase ``(..., a · b)`` (`phase_periods`), put in label order."""
+        periods = self.phase_periods
+        assert periods is not None
+        return _in_label_order(phases, (self.row_labels, self.column_labels), periods, self.dimension)
 
     def basis(self, dtype=np.float64) -> np.ndarray:
         """An orthonormal basis, shape ``(dimension, H, W)``."""
@@ -146,6 +160,15 @@ def phase_labels(labels: np.ndarray, count: int) -> tuple[int, int, np.ndarray] 
     return None
 
 
+def _in_label_order(phases: jax.Array, separable: tuple[np.ndarray, np.ndarray], periods, count: int) -> jax.Array:
+    """Sums by phase ``(..., a · b)`` as the sums of the components ``(..., count)`` whose labels
+    along each axis repeat with those periods."""
+    a, b = periods
+    phases = phases.reshape((*phases.shape[:-1], a, b))
+    row_order, column_order = (np.argsort(axis[:period]) for axis, period in zip(separable, periods, strict=True))
+    return phases[..., row_order, :][..., column_order].reshape((*phases.shape[:-2], count))
+
+
 def _phase_sums(h: jax.Array, a: int, b: int) -> jax.Array:
     """The sums of `h` over each phase ``(i mod a, j mod b)``, shape ``(..., a · b)``: rows
     first, since a reduction over a leading axis of whole rows vectorizes, where one over the
@@ -193,10 +216,7 @@ def _separable_sums(h: jax.Array, separable: tuple[np.ndarray, np.ndarray], coun
     a, b = (_period(axis) for axis in separable)
     if a is not None and b is not None:  # periodic labels (the centred parity classes)
         # The sums come by phase (i mod a, j mod b) and are put in label order.
-        batch = h.shape[:-2]
-        phases = _phase_sums(h, a, b).reshape((*batch, a, b))
-        row_order, column_order = (np.argsort(axis[:period]) for axis, period in zip(separable, (a, b), strict=True))
-        return phases[..., row_order, :][..., column_order].reshape((*batch, count))
+        return _in_label_order(_phase_sums(h, a, b), separable, (a, b), count)
     rows, columns = (_one_hot(axis, h.dtype) for axis in separable)
     sums = jnp.einsum("...hw,wb,ha->...ab", h, columns, rows)
     return sums.reshape((*h.shape[:-2], count))

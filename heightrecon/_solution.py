@@ -114,12 +114,16 @@ class CheckerboardWarning(UserWarning):
     slopes can justify: an artefact of the solve, not the map's height."""
 
 
-def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
+def checkerboard_offsets(
+    h: jax.Array, problem: Problem, phase_sums: jax.Array | None = None
+) -> tuple[jax.Array, jax.Array]:
     """`Reconstruction.checkerboard` and `Reconstruction.checkerboard_limit` of `h`.
 
     Each null-space component of the gradient lies in one region of the objective, so the
     offsets come from the component sums alone (one reduction over the grid): component ``k`` of
-    ``n_k`` pixels and mean ``m_k`` in region ``r`` contributes ``n_k (m_k − M_r)²``.
+    ``n_k`` pixels and mean ``m_k`` in region ``r`` contributes ``n_k (m_k − M_r)²``. An unmasked
+    wrap-around solve by FFT passes the sums of `h` over its parity classes (`phase_sums`, read off
+    its spectrum), and the grid is not read.
     """
     disc, shape = problem.disc, problem.shape
     mask = None if problem.mask is None else problem.mask.array
@@ -139,7 +143,7 @@ def checkerboard_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax
         ns = graph_null_space(disc, shape)  # sums from its two factors: no image of labels
         if ns.dimension == 1:
             return zero, zero
-        sizes, sums = ns.sizes(), ns.sums(h)
+        sizes, sums = ns.sizes(), (ns.sums(h) if phase_sums is None else ns.sums_of_phases(phase_sums))
         region_of, region_sizes, region_count = np.zeros(ns.dimension, int), np.asarray([sizes.sum()], np.float64), 1
     else:
         null_labels, null_count = objective_components(disc, shape, mask, 0.0)

@@ -203,6 +203,25 @@ def fourier_solve(rhs: jax.Array, inverse: SeparableInverse | ProductSumInverse,
     return jnp.fft.irfft2(scale_in_place(jnp.fft.rfft2(rhs), inverse), s=shape)
 
 
+def fourier_solve_with_phase_sums(
+    rhs: jax.Array, inverse: SeparableInverse | ProductSumInverse, shape: tuple[int, int], periods: tuple[int, int]
+) -> tuple[jax.Array, jax.Array]:
+    """`fourier_solve`, and the sums of its solution over each phase ``(i mod a, j mod b)``,
+    ``(..., a · b)`` for ``(a, b) = periods`` in {1, 2}, read off the solved spectrum: the sum over
+    phase ``(p, q)`` is ``(1 / ab) Σ (−1)^(pu + qv) X[u H/2, v W/2]`` over ``u < a``, ``v < b``, four
+    coefficients, where a reduction over the heights would read the grid again."""
+    height, width = shape
+    a, b = periods
+    spectrum = scale_in_place(jnp.fft.rfft2(rhs), inverse)
+    corners = jnp.real(spectrum[..., :: height // 2 if a == 2 else height, :: width // 2 if b == 2 else width + 1])
+    corners = corners[..., :a, :b]
+    signs = np.asarray(
+        [[(-1) ** (p * u + q * v) for u in range(a) for v in range(b)] for p in range(a) for q in range(b)]
+    )
+    phases = corners.reshape((*corners.shape[:-2], a * b)) @ jnp.asarray(signs.T / (a * b), corners.dtype)
+    return jnp.fft.irfft2(spectrum, s=shape), phases
+
+
 def cosine_solve(rhs: jax.Array, inverse: SeparableInverse | ProductSumInverse) -> jax.Array:
     """``idct2(dct2(rhs) · inverse)``: a system diagonal in the DCT-II basis solved by its
     inverse eigenvalues (see `dct_eigenvalues`), in one pass between the FFTs (`diagonal_solve`)."""

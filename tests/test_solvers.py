@@ -20,7 +20,7 @@ from conftest import ghost_matrix
 
 import heightrecon as hr
 from heightrecon import surfaces
-from heightrecon._spectral import SeparableInverse, scale_in_place
+from heightrecon._spectral import SeparableInverse, fourier_solve, fourier_solve_with_phase_sums, scale_in_place
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -671,6 +671,22 @@ def test_scale_in_place_is_the_elementwise_product():
     weights = rng.standard_normal((2, 5, 4))
     grad = jax.grad(lambda s: jnp.sum(weights * jnp.real(scale_in_place(s, inverse))))(jnp.asarray(spectrum.real))
     np.testing.assert_allclose(grad, weights * factor, rtol=1e-15, atol=0)
+
+
+@pytest.mark.parametrize("shape", [(12, 10), (12, 11), (11, 12), (11, 9)])
+def test_phase_sums_read_off_the_spectrum_are_the_sums_of_the_heights(shape):
+    """`fourier_solve_with_phase_sums` on a batch of random right-hand sides and a random positive
+    symbol: the heights are `fourier_solve`'s, and the sums over each phase ``(i mod a, j mod b)``
+    (``a = 2`` along an axis of even length, else 1) are those of the heights, summed in NumPy."""
+    rng = np.random.default_rng(4)
+    rhs = rng.standard_normal((2, *shape))
+    inverse = SeparableInverse.pseudo_inverse(rng.uniform(0.5, 2.0, shape[1] // 2 + 1), rng.uniform(0.5, 2.0, shape[0]))
+    a, b = (2 if n % 2 == 0 else 1 for n in shape)
+    h, phases = fourier_solve_with_phase_sums(jnp.asarray(rhs), inverse, shape, (a, b))
+    np.testing.assert_allclose(h, fourier_solve(jnp.asarray(rhs), inverse, shape), rtol=0, atol=1e-15)
+    expected = [np.asarray(h)[:, i::a, j::b].sum(axis=(-2, -1)) for i in range(a) for j in range(b)]
+    np.testing.assert_allclose(phases, np.stack(expected, axis=-1), rtol=0, atol=1e-12)
+    assert np.ptp(np.asarray(phases)) > 0.1 or a * b == 1  # the classes do differ
 
 
 def test_definite_inverse_puts_the_largest_value_on_the_null_space():

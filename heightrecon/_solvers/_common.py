@@ -165,6 +165,7 @@ def finish(
     row_residuals=None,
     column_residuals=None,
     reencoded=None,
+    phase_sums=None,
 ) -> Reconstruction:
     """Package heights `h` as the `Reconstruction` of `problem`.
 
@@ -172,7 +173,8 @@ def finish(
     here (`match_free_constants`), and the result's free constants are read at the root pixels.
     The telescoping inverse passes the `free_constants` it integrated from (the user's, if given)
     and its consistency residuals. Direct methods leave `converged`, `iterations` and
-    `solver_residual` out: `True`, 0 and 0.
+    `solver_residual` out: `True`, 0 and 0. `phase_sums`: the sums of `h` over its parity
+    classes, where the solve has them (`checkerboard_offsets`).
     """
     batch = h.shape[:-2]
     if problem.boundary_heights is not None:  # no free constant: the boundary fixes the heights
@@ -188,7 +190,9 @@ def finish(
                 h = match_free_constants(h, problem)
             rows, cols = np.asarray(root_pixels).T
             free_constants = h[..., rows, cols]
-        checkerboard, checkerboard_limit = checkerboard_offsets(h, problem)
+        if problem.free_constants is not None:  # the heights were shifted: not the solve's sums
+            phase_sums = None
+        checkerboard, checkerboard_limit = checkerboard_offsets(h, problem, phase_sums)
     return Reconstruction(
         height=h,
         free_constants=free_constants,

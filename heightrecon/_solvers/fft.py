@@ -10,9 +10,16 @@ import jax.numpy as jnp
 
 from .._discretization import GRAPH_SCHEMES, SMOOTHING
 from .._gradient import image_stencils
+from .._null_space import graph_null_space
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
-from .._spectral import SeparableInverse, fourier_solve, fourier_solve_split, fourier_symbols
+from .._spectral import (
+    SeparableInverse,
+    fourier_solve,
+    fourier_solve_split,
+    fourier_solve_with_phase_sums,
+    fourier_symbols,
+)
 from ._common import (
     PRIOR_GAUGE,
     check_weight,
@@ -104,11 +111,24 @@ class FFT(AbstractMethod):
         inverse = inverse_symbol(problem, weight)
         if self.split_rows and isinstance(inverse, SeparableInverse):
             rhs = circulant_divergence(problem.p, problem.q, problem.disc)
-            h = fourier_solve_split(rhs, inverse, problem.shape, jax.local_devices())
+            h, phases = fourier_solve_split(rhs, inverse, problem.shape, jax.local_devices()), None
         else:
-            h = fourier_solve(problem.slope_divergence(), inverse, problem.shape)
+            h, phases = self._fourier_solve(problem, inverse)
         h = h.astype(problem.p.dtype)
-        return finish(h, problem, method=self.name, gauge=describe_gauge(problem, weight))
+        return finish(h, problem, method=self.name, gauge=describe_gauge(problem, weight), phase_sums=phases)
+
+    def _fourier_solve(self, problem: Problem, inverse) -> tuple[jax.Array, jax.Array | None]:
+        """The heights, and their sums over the parity classes of a null space that has them,
+        read off the spectrum (`fourier_solve_with_phase_sums`)."""
+        rhs = problem.slope_divergence()
+        periods = None
+        if problem.disc.scheme in GRAPH_SCHEMES:
+            ns = graph_null_space(problem.disc, problem.shape)
+            periods = ns.phase_periods if ns.dimension > 1 else None
+        if periods is None:
+            return fourier_solve(rhs, inverse, problem.shape), None
+        h, phases = fourier_solve_with_phase_sums(rhs, inverse, problem.shape, periods)
+        return h, phases.astype(problem.p.dtype)
 
 
 def circulant_divergence(p: jax.Array, q: jax.Array, disc) -> jax.Array:
