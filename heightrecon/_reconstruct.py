@@ -583,8 +583,10 @@ def _read_set(solver: AbstractMethod, outline: Problem) -> np.ndarray | None:
     return _pixels_read(outline.disc, outline.shape, outline.mask)
 
 
+@functools.lru_cache(maxsize=32)
 def _pixels_read(disc: Discretization, shape: tuple[int, int], mask: StaticMask) -> np.ndarray:
-    """`pixels_read` once per structure: the checks and the compiled solve both need it."""
+    """`pixels_read` once per structure: the checks and the compiled solve both need it, and an
+    eager call would otherwise spend 4 ms on it at 1024²."""
     read = pixels_read(disc, shape, mask.array)
     read.setflags(write=False)
     return read
