@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import typing
 from typing import cast
 
 import jax
@@ -73,7 +72,7 @@ class NullSpace:
         """``(a, b)`` if each component is a phase class ``(i mod a, j mod b)`` (the centred
         parity classes, `a` and `b` in {1, 2}), else `None`."""
         periods = (_period(self.row_labels), _period(self.column_labels))
-        return None if None in periods else typing.cast("tuple[int, int]", periods)
+        return None if None in periods else cast("tuple[int, int]", periods)
 
     def sums_of_phases(self, phases: jax.Array) -> jax.Array:
         """`sums` from the sums of each phase ``(..., a · b)`` (`phase_periods`), put in label order."""

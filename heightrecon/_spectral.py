@@ -213,13 +213,15 @@ def fourier_solve_with_phase_sums(
     height, width = shape
     a, b = periods
     spectrum = scale_in_place(jnp.fft.rfft2(rhs), inverse)
-    corners = jnp.real(spectrum[..., :: height // 2 if a == 2 else height, :: width // 2 if b == 2 else width + 1])
-    corners = corners[..., :a, :b]
-    signs = np.asarray(
-        [[(-1) ** (p * u + q * v) for u in range(a) for v in range(b)] for p in range(a) for q in range(b)]
-    )
-    phases = corners.reshape((*corners.shape[:-2], a * b)) @ jnp.asarray(signs.T / (a * b), corners.dtype)
+    rows, cols = np.asarray([0, height // 2][:a]), np.asarray([0, width // 2][:b])
+    corners = jnp.real(spectrum[..., rows[:, None], cols[None, :]]).reshape((*spectrum.shape[:-2], a * b))
+    signs = np.kron(_HADAMARD[a], _HADAMARD[b])  # (−1)^(pu + qv), rows (p, q), columns (u, v)
+    phases = corners @ jnp.asarray(signs / (a * b), corners.dtype)
     return jnp.fft.irfft2(spectrum, s=shape), phases
+
+
+#: The sign patterns of one axis' phases at its frequencies 0 and n/2: ``(−1)^(p u)``.
+_HADAMARD = {1: np.ones((1, 1)), 2: np.asarray([[1.0, 1.0], [1.0, -1.0]])}
 
 
 def cosine_solve(rhs: jax.Array, inverse: SeparableInverse | ProductSumInverse) -> jax.Array:
