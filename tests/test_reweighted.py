@@ -180,12 +180,15 @@ def test_bad_settings_and_problems_are_refused():
 
 
 def test_the_default_floor_falls_as_the_grid_grows():
-    """A cut's leak grows with its length times the floor: by default the floor is 1e-4 up to
-    512 pixels a side and shrinks as 1/n beyond (n the longer side); a floor given is kept."""
+    """A cut's leak grows with its length times the floor: by default the robust method's floor
+    is 1e-4 up to 512 pixels a side and shrinks as 1/n beyond (n the longer side); the bilateral
+    weights keep 1e-6 on every grid; a floor given is kept."""
     assert hr.Robust().weight_floor((14, 13)) == 1e-4
     assert hr.Robust().weight_floor((512, 300)) == 1e-4
-    assert hr.Bilateral().weight_floor((700, 1024)) == pytest.approx(5e-5)
+    assert hr.Robust().weight_floor((700, 1024)) == pytest.approx(5e-5)
+    assert hr.Bilateral().weight_floor((14, 13)) == hr.Bilateral().weight_floor((700, 1024)) == 1e-6
     assert hr.Robust(floor=1e-3).weight_floor((2048, 2048)) == 1e-3
+    assert hr.Bilateral(floor=1e-3).weight_floor((2048, 2048)) == 1e-3
 
 
 def test_the_default_early_tolerance_follows_the_preconditioner():

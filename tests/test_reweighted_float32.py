@@ -50,6 +50,19 @@ def test_a_jump_is_kept_in_float32(noise):
     assert abs(_jump(plain.height, scene)) > 0.5 * scene.jump
 
 
+def test_the_bilateral_weights_keep_a_clean_ledge():
+    """The bilateral weights with their defaults on the clean ledge (192², float32): at most 0.2
+    of least squares' error and the jump within 5 % (measured 0.017 and 0.5 %; with the robust
+    method's floor of 1e-4 and 30 steps a run they gave 0.67 and 64 %)."""
+    scene = surfaces.ledge((192, 192))
+    gx, gy = _noisy(scene, 0.0)
+    plain = hr.reconstruct_slopes(gx, gy)
+    kept = hr.reconstruct_slopes(gx, gy, method="bilateral")
+    assert bool(kept.converged)
+    assert _made(kept.height, scene.height) <= 0.2 * _made(plain.height, scene.height)
+    assert abs(_jump(kept.height, scene)) <= 0.05 * scene.jump
+
+
 def test_a_masked_spiral_keeps_its_jump():
     """A spiral ramp around a masked hole (80², float32): NaN outside the mask, and the error at
     most 0.2 of least squares' (measured 0.07)."""

@@ -70,6 +70,10 @@ MULTIGRID_EARLY_STEP_RTOL = 3e-3
 FLOOR = 1e-4
 FLOOR_SIDE = 512
 
+#: The weight floor of `Bilateral` on every grid, and its steps per run of the loop.
+BILATERAL_FLOOR = 1e-6
+BILATERAL_MAX_STEPS = 75
+
 
 class Reweighted(AbstractMethod):
     """Least squares whose equations are reweighted from the current heights until they stop
@@ -400,6 +404,7 @@ class Bilateral(Reweighted):
     """
 
     k: float = 2.0
+    max_steps: int = eqx.field(default=BILATERAL_MAX_STEPS, static=True)
     name: ClassVar[str] = "bilateral"
 
     def __check_init__(self):
@@ -410,6 +415,15 @@ class Bilateral(Reweighted):
     def sample_weights(self, ahead, behind, sample):
         w_ahead = jax.nn.sigmoid(self.k * (behind**2 - ahead**2))
         return w_ahead, 1 - w_ahead
+
+    def weight_floor(self, shape: tuple[int, int]) -> float:
+        """`floor`, or by default `BILATERAL_FLOOR` (1e-6). The sigmoid moves a pixel's weight to
+        one side only as the cut deepens, step by step, and a floor of 1e-4 stopped that short:
+        on the benchmark's clean ledge at 512², bilateral normal integration's own code kept the
+        jump (0.0 %, MADE 0.025), and this method with `Reweighted`'s floor and 30 steps a run lost
+        87 % of it (MADE 10.1, not converged); with 1e-6 and `BILATERAL_MAX_STEPS` (75) a run it
+        keeps it within 0.7 % (MADE 0.14, 106 steps)."""
+        return BILATERAL_FLOOR if self.floor is None else self.floor
 
     @property
     def description(self) -> str:

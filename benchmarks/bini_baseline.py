@@ -1,0 +1,129 @@
+"""Bilateral normal integration's own code against `heightrecon.Bilateral` and the robust method,
+on the orthographic scenes of `jumps.py`.
+
+    python benchmarks/bini_baseline.py PATH/bilateral_normal_integration_numpy.py [--size 128]
+
+BiNI's code (Cao et al., ECCV 2022) is not part of this project and is not shipped with it: give
+the path of a copy of its NumPy module (its `bilateral_normal_integration` function is called with
+its defaults, k = 2; the `pyvista` mesh it also builds needs that package, or a stand-in module of
+that name). Each orthographic scene of `jumps.py` (clean and with slope noise 0.05, the same draws)
+is handed to it as the normal map its code reads, ``(gx, −gy, 1)`` normalized, whose orientation
+was checked on the hill. With SciPy 1.14 or later, its ``cg(..., tol=cg_tol)`` call must read
+``rtol=cg_tol`` (the keyword was renamed). Results: ``results/jumps/bini/SIZE/bini.json`` and
+``bini.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import jumps  # noqa: E402
+from tables import markdown  # noqa: E402
+
+import heightrecon as hr  # noqa: E402
+
+
+def load_bini(path: Path):
+    """BiNI's module from `path`; a stand-in `pyvista` where that package is not installed (its
+    mesh is not used here)."""
+    if importlib.util.find_spec("pyvista") is None:
+        sys.modules["pyvista"] = types.SimpleNamespace(PolyData=lambda *args, **kwargs: None)
+    spec = importlib.util.spec_from_file_location("bini", path)
+    if spec is None or spec.loader is None:
+        raise SystemExit(f"cannot load {path}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def bini_normal_map(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """Slopes (y down) as the normal map BiNI's code reads."""
+    n = np.stack([gx, -gy, np.ones_like(gx)], axis=-1)
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def run(bini, size: int) -> list[dict]:
+    rows = []
+    for name, make in jumps.SCENES.items():
+        scene = make((size, size))
+        inside = np.ones(scene.height.shape, bool) if scene.mask is None else scene.mask
+        for noise in (0.0, jumps.NOISE["orthographic"]):
+            rng = np.random.default_rng(0)  # the draws of jumps.py
+            gx = scene.gx + noise * rng.standard_normal(scene.gx.shape)
+            gy = scene.gy + noise * rng.standard_normal(scene.gy.shape)
+            mask = inside
+            gx, gy = np.where(mask, gx, 0.0), np.where(mask, gy, 0.0)
+            start = time.perf_counter()
+            depth, *_ = bini.bilateral_normal_integration(bini_normal_map(gx, gy), mask, k=2)
+            seconds = time.perf_counter() - start
+            row = {"scene": name, "noise": noise, "method": "BiNI (its code)", "seconds": seconds}
+            row["made"] = jumps._made(np.asarray(depth, np.float64), scene.height, inside, scale=False)
+            row["jump_error"] = jumps._jump_error(np.asarray(depth, np.float64), scene) if scene.jump > 0 else None
+            rows.append(row)
+            g32 = (np.where(mask, gx, np.nan).astype(np.float32), np.where(mask, gy, np.nan).astype(np.float32))
+            for label, method in (("least squares", "auto"), ("Bilateral", hr.Bilateral()), ("robust", hr.Robust())):
+                call = lambda m=method, g=g32, k=scene.mask: hr.reconstruct_slopes(*g, method=m, mask=k)  # noqa: E731
+                result, seconds = jumps._timed(call)
+                estimate = np.asarray(result.height, np.float64)
+                rows.append(
+                    {
+                        "scene": name,
+                        "noise": noise,
+                        "method": label,
+                        "seconds": seconds,
+                        "made": jumps._made(estimate, scene.height, inside, scale=False),
+                        "jump_error": jumps._jump_error(estimate, scene) if scene.jump > 0 else None,
+                    }
+                )
+            for row in rows[-4:]:
+                print(
+                    f"{name:12s} noise {noise:<5g} {row['method']:16s} MADE {row['made']:.4g}"
+                    + (f" jump {100 * row['jump_error']:.1f}%" if row["jump_error"] is not None else "")
+                    + f" {row['seconds']:.2f} s",
+                    flush=True,
+                )
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    body = [
+        [
+            r["scene"],
+            f"{r['noise']:g}",
+            r["method"],
+            f"{r['made']:.4g}",
+            "" if r["jump_error"] is None else f"{100 * r['jump_error']:.1f}%",
+            f"{r['seconds']:.3f}",
+        ]
+        for r in rows
+    ]
+    return markdown(["scene", "noise", "method", "MADE", "jump error", "time (s)"], body)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("bini", type=Path, help="a copy of BiNI's bilateral_normal_integration_numpy.py")
+    parser.add_argument("--size", type=int, default=128)
+    parser.add_argument("--out", type=Path, help="results folder (default results/jumps/bini/SIZE)")
+    args = parser.parse_args(argv)
+    args.out = args.out or HERE / "results" / "jumps" / "bini" / str(args.size)
+    rows = run(load_bini(args.bini), args.size)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bini.json").write_text(json.dumps({"size": args.size, "rows": rows}, indent=1) + "\n")
+    (args.out / "bini.md").write_text(table(rows))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
