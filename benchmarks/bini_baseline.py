@@ -59,9 +59,7 @@ def run(bini, size: int) -> list[dict]:
         scene = make((size, size))
         inside = np.ones(scene.height.shape, bool) if scene.mask is None else scene.mask
         for noise in (0.0, jumps.NOISE["orthographic"]):
-            rng = np.random.default_rng(0)  # the draws of jumps.py
-            gx = scene.gx + noise * rng.standard_normal(scene.gx.shape)
-            gy = scene.gy + noise * rng.standard_normal(scene.gy.shape)
+            gx, gy = jumps.noisy_slopes(scene, noise, np.random.default_rng(0))  # the draws of jumps.py
             mask = inside
             gx, gy = np.where(mask, gx, 0.0), np.where(mask, gy, 0.0)
             start = time.perf_counter()

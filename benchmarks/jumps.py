@@ -95,12 +95,18 @@ def _in_log_depth(scene: surfaces.Scene, depth: np.ndarray) -> surfaces.Scene:
     return scene._replace(height=log_depth, jump=float(abs(np.median(log_depth[r1, c1] - log_depth[r0, c0]))))
 
 
-def _orthographic(scene: surfaces.Scene, noise: float, rng):
+def noisy_slopes(scene: surfaces.Scene, noise: float, rng) -> tuple[np.ndarray, np.ndarray]:
+    """The scene's slopes with Gaussian noise of std `noise` (gx drawn first), NaN outside its
+    mask; float64."""
     gx = scene.gx + noise * rng.standard_normal(scene.gx.shape)
     gy = scene.gy + noise * rng.standard_normal(scene.gy.shape)
     if scene.mask is not None:
         gx, gy = np.where(scene.mask, gx, np.nan), np.where(scene.mask, gy, np.nan)
-    gx, gy = gx.astype(np.float32), gy.astype(np.float32)
+    return gx, gy
+
+
+def _orthographic(scene: surfaces.Scene, noise: float, rng):
+    gx, gy = (g.astype(np.float32) for g in noisy_slopes(scene, noise, rng))
 
     def call(method):
         return lambda: hr.reconstruct_slopes(gx, gy, method=method, mask=scene.mask)

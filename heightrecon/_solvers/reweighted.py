@@ -115,7 +115,8 @@ class Reweighted(AbstractMethod):
     The weight of each sample is kept at least `floor` (a jump is cut to that weight, not
     removed), so that the regions of the grid stay connected and their gauge stays that of CG.
     What a cut lets through grows with its length times that weight, so by default the floor falls
-    as the grid grows (`weight_floor`): 1e-4 up to 512 pixels a side, ``1e-4 · 512 / n`` beyond.
+    as the grid grows (`weight_floor`): 1e-4 up to 512 pixels a side, ``1e-4 · 512 / n`` beyond
+    (`Bilateral` keeps 1e-6 on every grid: see its `weight_floor`).
     Measured on the benchmark's ledge (a cliff down a third of the grid) at 1024², a floor of 1e-4
     loses 22 % of the jump and 5e-5 keeps it within 1.5 %, at 1.5 times the time (the solves
     converge more slowly as the weights spread).
