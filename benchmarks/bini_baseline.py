@@ -39,11 +39,15 @@ def load_bini(path: Path):
     mesh is not used here)."""
     if importlib.util.find_spec("pyvista") is None:
         sys.modules["pyvista"] = types.SimpleNamespace(PolyData=lambda *args, **kwargs: None)
-    spec = importlib.util.spec_from_file_location("bini", path)
+    spec = importlib.util.spec_from_file_location("bini", path) if path.is_file() else None
     if spec is None or spec.loader is None:
-        raise SystemExit(f"cannot load {path}")
+        print(f"bini_baseline: {path} is not a Python file; give a copy of BiNI's NumPy module.", file=sys.stderr)
+        raise SystemExit(2)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+    if not hasattr(module, "bilateral_normal_integration"):
+        print(f"bini_baseline: {path} has no bilateral_normal_integration function.", file=sys.stderr)
+        raise SystemExit(2)
     return module
 
 
