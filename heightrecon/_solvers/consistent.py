@@ -23,6 +23,7 @@ from .._cells import (
 )
 from .._discretization import GRAPH_SCHEMES, Rounding
 from .._encoding import encode_codes
+from .._feasible import feasible_heights
 from .._gradient import gradient, valid_mask
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
@@ -66,6 +67,14 @@ class Consistent(AbstractMethod):
     `Reconstruction.reencoded` is the share that does, `converged` says it reached `fraction`,
     `iterations` counts the steps and `solver_residual` is ``‖D h − z‖ / ‖z‖``.
 
+    **Last pass.** Where the loop ends short of `fraction` (near-level regions of rounded maps,
+    16-bit maps), one-sided and centred differences have one more step, exact where it converges:
+    each slope is a multiple of a difference of two heights, so the cells, read at the current
+    slopes, are difference constraints, and the heights nearest the loop's that meet them are
+    shortest paths (`heightrecon._feasible`, Bellman–Ford, run twice, the second time from the new
+    slopes). Its heights replace the loop's where the relaxation converged (no negative cycle
+    within `feasibility_sweeps` sweeps) and they re-encode more pixels.
+
     **Noisy maps.** The method is for maps whose only error is their quantization. The codes of a
     noisy map are no height's, the loop stops at `max_steps` short of `fraction`, and its last
     iterate re-encodes fewer pixels than least squares does (measured: 0.5–7 % against 2–18 % at
@@ -95,6 +104,8 @@ class Consistent(AbstractMethod):
       that re-encodes more pixels.
     - `margin`: the part of a code step kept clear inside each end of a code's interval, so that
       the result re-encodes in the working precision.
+    - `feasibility_sweeps`: the most Bellman–Ford sweeps of each relaxation of the last pass; 0
+      leaves the pass out.
 
     Needs the map's codes (integer input, or decoded normals with `bits` and `rounding`), no
     `boundary_heights`, and float64 for 16-bit maps (float32 cannot resolve their cells near
@@ -112,6 +123,7 @@ class Consistent(AbstractMethod):
     margin: float = 0.01
     level_snap: float = 0.1
     rtol: float | None = None
+    feasibility_sweeps: int = eqx.field(default=100, static=True)
     name: ClassVar[str] = "consistent"
     reads_codes: ClassVar[bool] = True
 
@@ -126,6 +138,8 @@ class Consistent(AbstractMethod):
             raise ValueError(f"fraction must lie in [0, 1]; got {self.fraction!r}.")
         if self.rtol is not None and not (np.isfinite(self.rtol) and self.rtol > 0):
             raise ValueError(f"rtol must be a positive number or None; got {self.rtol!r}.")
+        if not (isinstance(self.feasibility_sweeps, int) and self.feasibility_sweeps >= 0):
+            raise ValueError(f"feasibility_sweeps must be a non-negative integer; got {self.feasibility_sweeps!r}.")
         if not 0 <= self.margin < 0.5:
             raise ValueError(f"margin must lie in [0, 0.5); got {self.margin!r}.")
         if isinstance(self.least_squares, Consistent):
@@ -149,6 +163,31 @@ class Consistent(AbstractMethod):
         if problem.p.ndim < 2:
             raise ValueError("method 'consistent' needs a map of shape (..., H, W, 3).")
         self.inner(problem).check(_inner_outline(problem))
+
+    def _made_feasible(self, h, share, fell_back, codes, problem: Problem, share_reencoded):
+        """`h` moved into its cells as difference constraints (`heightrecon._feasible`), for the
+        maps the loop left short of `fraction` (not those it gave back to least squares): where
+        the relaxation converges and re-encodes more pixels."""
+        assert problem.storage is not None
+        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
+        cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN)
+        mask = None if problem.mask is None else problem.mask.array
+        shape = h.shape[-2:]
+        wanted = (share < self.fraction) & ~fell_back
+
+        def repaired(_):
+            flat_cells = jax.tree.map(lambda x: x.reshape((-1, *shape)), cells)
+            one = lambda heights, cell: feasible_heights(  # noqa: E731
+                heights, cell, problem.disc, mask, max_sweeps=self.feasibility_sweeps
+            )
+            # One map at a time: under vmap the relaxation's conditional steps would all run.
+            moved, solved = jax.lax.map(lambda pair: one(*pair), (h.reshape((-1, *shape)), flat_cells))
+            moved, solved = moved.reshape(h.shape), solved.reshape(share.shape)
+            moved_share = share_reencoded(moved)
+            better = wanted & solved & (moved_share > share)
+            return jnp.where(_over_maps(better, h), moved, h), jnp.where(better, moved_share, share)
+
+        return jax.lax.cond(jnp.any(wanted), repaired, lambda _: (h, share), None)
 
     def inner(self, problem: Problem) -> AbstractMethod:
         """The least-squares method of each step."""
@@ -275,6 +314,8 @@ class Consistent(AbstractMethod):
         # pixels re-encoding than least squares gives: then least squares is the answer.
         fell_back = (share < self.fraction) & (share <= ls_share)
         h, share = jnp.where(_over_maps(fell_back, h), settled_ls, h), jnp.where(fell_back, ls_share, share)
+        if joins and self.feasibility_sweeps > 0:
+            h, share = self._made_feasible(h, share, fell_back, codes, problem, share_reencoded)
         if mask is not None:
             h, h_ls = jnp.where(mask, h, jnp.nan), jnp.where(mask, h_ls, jnp.nan)
         h = h_ls + jax.lax.stop_gradient(h - h_ls)  # straight-through: least squares' derivative
@@ -290,6 +331,14 @@ class Consistent(AbstractMethod):
             reencoded=share,
         )
 
+
+#: The part of a code step the difference constraints keep clear inside each end of a cell. The
+#: truth's own slopes lie that close to an end at a share of pixels a few times the margin, and
+#: those constraints exclude it (rounded 8-bit peaks, 128²: 3.1 % at the loop's 0.01, 0.4 % at
+#: 1e-3), which the relaxation must find other heights for; too thin a margin leaves a height on a
+#: cell's end to the working precision. The relaxed heights of such a map at 256² re-encoded in
+#: float32 at 99.976 % (1e-2), 99.988 % (1e-3) and 99.980 % (1e-5), from the loop's 99.600 %.
+FEASIBLE_MARGIN = 1e-3
 
 #: The ADMM steps between two level snaps (each joins components on the host).
 SNAP_EVERY = 5

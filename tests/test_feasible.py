@@ -1,0 +1,105 @@
+"""Heights whose slopes lie in given intervals (`heightrecon._feasible`): the difference pairs
+against the forward model, the relaxation against intervals a known height meets, a negative
+cycle reported, and `Consistent`'s last pass re-encoding every pixel of rounded 8-bit maps that
+its ADMM loop leaves short, in float32."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import heightrecon as hr
+from heightrecon._feasible import difference_constraints, within_intervals
+from heightrecon._gradient import gradient
+
+RULES = [
+    (scheme, boundary, y_axis)
+    for scheme in ("one-sided", "centred")
+    for boundary in ("wrap", "free", "duplicate", "extrapolate")
+    for y_axis in ("down", "up")
+]
+
+
+@pytest.mark.parametrize(("scheme", "boundary", "y_axis"), RULES)
+def test_every_slope_of_the_forward_model_is_a_multiple_of_its_pair(scheme, boundary, y_axis):
+    disc = hr.Discretization(scheme, boundary, (3.0, 2.0), y_axis=y_axis)
+    shape = (5, 6)
+    h = np.random.default_rng(1).standard_normal(shape)
+    with jax.enable_x64(True):
+        p, q = (np.asarray(g) for g in gradient(jnp.asarray(h), disc, fill=True))
+    slopes = np.concatenate([p.ravel(), q.ravel()])
+    equation, a, b, c = difference_constraints(disc, shape, None)
+    flat = h.ravel()
+    np.testing.assert_allclose(c * (flat[a] - flat[b]), slopes[equation], rtol=0, atol=1e-12)
+    # The slopes left out are the constants of a duplicated edge: 0 whatever the heights.
+    left_out = np.setdiff1d(np.arange(slopes.size), equation)
+    np.testing.assert_array_equal(slopes[left_out], 0.0)
+
+
+@pytest.mark.parametrize(("scheme", "boundary", "y_axis"), RULES[::3])
+def test_heights_are_moved_into_intervals_that_a_height_meets(scheme, boundary, y_axis):
+    disc = hr.Discretization(scheme, boundary, 4.0, y_axis=y_axis)
+    shape = (9, 11)
+    rng = np.random.default_rng(2)
+    truth = rng.standard_normal(shape)
+    with jax.enable_x64(True):
+        p, q = gradient(jnp.asarray(truth), disc, fill=True)
+        slopes = jnp.concatenate([p.ravel(), q.ravel()])
+        # Intervals around the truth's slopes, of random widths and off-centre.
+        width = jnp.asarray(rng.uniform(0.05, 0.3, slopes.shape))
+        below = jnp.asarray(rng.uniform(0, 1, slopes.shape)) * width
+        low, high = slopes - below, slopes - below + width
+        start = truth + 0.2 * rng.standard_normal(shape)
+        moved, converged = within_intervals(jnp.asarray(start), low, high, disc, None, max_sweeps=500)
+        p, q = gradient(moved, disc, fill=True)
+        found = np.concatenate([np.asarray(p).ravel(), np.asarray(q).ravel()])
+    assert bool(converged)
+    equation = difference_constraints(disc, shape, None)[0]
+    assert np.all(found[equation] >= np.asarray(low)[equation] - 1e-12)
+    assert np.all(found[equation] <= np.asarray(high)[equation] + 1e-12)
+    # A start that meets every interval already is left where it is.
+    with jax.enable_x64(True):
+        kept, converged = within_intervals(jnp.asarray(truth), low, high, disc, None, max_sweeps=500)
+    assert bool(converged)
+    np.testing.assert_array_equal(np.asarray(kept), truth)
+
+
+def test_intervals_no_height_meets_are_a_negative_cycle_and_reported():
+    # Around a wrapped row the differences sum to 0: every x slope in [0.1, 0.2] is a negative cycle.
+    disc = hr.Discretization("one-sided", "wrap")
+    shape = (4, 5)
+    size = shape[0] * shape[1]
+    low = jnp.concatenate([jnp.full(size, 0.1), jnp.full(size, -1.0)])
+    high = jnp.concatenate([jnp.full(size, 0.2), jnp.full(size, 1.0)])
+    _, converged = within_intervals(jnp.zeros(shape), low, high, disc, None, max_sweeps=200)
+    assert not bool(converged)
+
+
+def _unit_range(h):
+    return (h - h.min()) / (h.max() - h.min())
+
+
+@pytest.mark.parametrize(
+    ("surface", "scheme", "boundary"),
+    [(hr.surfaces.cone, "centred", "extrapolate"), (hr.surfaces.sphere_cap, "one-sided", "wrap")],
+)
+def test_a_rounded_8_bit_map_re_encodes_at_every_pixel_in_float32(surface, scheme, boundary):
+    truth = _unit_range(np.asarray(surface((64, 64)), np.float64))
+    disc = hr.Discretization(scheme, boundary, 4.0, left_handed=True, y_axis="up")
+    with jax.enable_x64(True):
+        codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), rounding="round"))
+
+    def share(method):
+        result = hr.reconstruct(codes, disc, method, rounding="round")
+        height = np.asarray(result.height)
+        assert height.dtype == np.float32
+        again = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(height), disc), rounding="round"))
+        found = float(np.mean(np.all(again == codes, axis=-1)))
+        assert float(result.reencoded) == pytest.approx(found)
+        return found, float(hr.rmse_modulo_null_space(height, truth, disc))
+
+    loop_only, loop_error = share(hr.Consistent(feasibility_sweeps=0))
+    relaxed, relaxed_error = share(hr.Consistent())
+    assert loop_only < 0.999  # the ADMM loop stops short after its 50 steps
+    assert relaxed == 1.0
+    assert relaxed_error <= 1.01 * loop_error
