@@ -208,12 +208,15 @@ class CG(AbstractMethod):
         floor is at least that.
         """
         sx, sy = problem.disc.scale
-        floor = self._rtol(problem, regularized=True) * (sx**2 + sy**2)
+        floor = self.tolerance(problem, regularized=True) * (sx**2 + sy**2)
         if problem.mask is not None and problem.disc.scheme in SMOOTHING:
             floor = max(floor, masked_smoothing_weight(problem.disc))
         return floor
 
-    def _rtol(self, problem: Problem, *, regularized: bool) -> float:
+    def tolerance(self, problem: Problem, *, regularized: bool) -> float:
+        """The relative residual this solve stops at: `rtol` where given, else `default_rtol` for
+        the problem's dtype and size (looser where the centred checkerboard modes are free and
+        unregularized, tighter where the data are exact floats)."""
         if self.rtol is not None:
             return self.rtol
         size = problem.shape[0] * problem.shape[1]
@@ -483,7 +486,7 @@ class CG(AbstractMethod):
             lx.FunctionLinearOperator(normal_matvec, structure, lx.positive_semidefinite_tag),
             rhs,
             PreconditionedCG(
-                rtol=self._rtol(problem, regularized=weight > 0) if rtol is None else rtol, max_steps=self.max_steps
+                rtol=self.tolerance(problem, regularized=weight > 0) if rtol is None else rtol, max_steps=self.max_steps
             ),
             options={
                 "preconditioner": lx.FunctionLinearOperator(precondition, structure, lx.positive_semidefinite_tag),

@@ -259,7 +259,7 @@ class Reweighted(AbstractMethod):
         # resolve the offset across them (CG's slowest mode: stopped early, it leaves a cut soft
         # while the loop's changes look small); the last solve is to CG's own tolerance.
         early_step_rtol = self.early_tolerance(multigrid)
-        final_tolerance = final._rtol(problem, regularized=False)
+        final_tolerance = final.tolerance(problem, regularized=False)
         early_tolerance = max(early_step_rtol or self.step_rtol, final_tolerance)
         late_tolerance = max(self.step_rtol, final_tolerance)
         tolerances = jnp.asarray([early_tolerance, early_tolerance, late_tolerance, final_tolerance], dtype)
