@@ -66,9 +66,13 @@ def code_intervals(codes: jax.Array, bits: int, rounding: Rounding, dtype) -> tu
     return jnp.clip(low / top, -1, 1), jnp.clip(high / top, -1, 1)
 
 
-def code_cells(codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: float) -> Cells:
+def code_cells(
+    codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: float, *, zero_ends: bool = False
+) -> Cells:
     """The `Cells` of colour codes ``(..., H, W, 3)`` stored at `bits` with `rounding`, each
-    normal interval narrowed by `margin` code steps at both ends.
+    normal interval narrowed by `margin` code steps at both ends; with `zero_ends`, an end at
+    ``N0 = 0`` (``N1 = 0``) keeps no margin wherever it is, not only where the third code allows
+    level slopes: a slope of exactly 0 gives that component 0 in any precision.
 
     Which ends lie at 0 or at 1 is decided on the integer numerators (`_numerators`): a compiler
     may divide by ``2^b - 1`` through its reciprocal, which leaves ``255/255`` a rounding away from 1.
@@ -85,7 +89,7 @@ def code_cells(codes: jax.Array, bits: int, rounding: Rounding, dtype, margin: f
         # a level region stays in its cells; elsewhere it keeps one, as every other end does.
         low_end, high_end = _numerators(channel(codes, k), bits, rounding, dtype)
         low, high = code_intervals(channel(codes, k), bits, rounding, dtype)
-        level_end = (low_end == 0) & level_high & (rounding == "round")
+        level_end = (low_end == 0) & (level_high | zero_ends) & (rounding == "round")
         low = jnp.where(level_end, 0, low + inset)
         return low, high - inset, (low_end <= 0) & (high_end > 0)
 

@@ -72,8 +72,9 @@ class Consistent(AbstractMethod):
     each slope is a multiple of a difference of two heights, so the cells, read at the current
     slopes, are difference constraints, and the heights nearest the loop's that meet them are
     shortest paths (`heightrecon._feasible`, Bellman–Ford, run twice, the second time from the new
-    slopes). Its heights replace the loop's where the relaxation converged (no negative cycle
-    within `feasibility_sweeps` sweeps) and they re-encode more pixels.
+    slopes), then its near-level equations are made level as in the loop. Its heights replace the
+    loop's where the relaxation converged (no negative cycle within `feasibility_sweeps` sweeps)
+    and they re-encode more pixels.
 
     **Noisy maps.** The method is for maps whose only error is their quantization. The codes of a
     noisy map are no height's, the loop stops at `max_steps` short of `fraction`, and its last
@@ -164,13 +165,15 @@ class Consistent(AbstractMethod):
             raise ValueError("method 'consistent' needs a map of shape (..., H, W, 3).")
         self.inner(problem).check(_inner_outline(problem))
 
-    def _made_feasible(self, h, share, fell_back, codes, problem: Problem, share_reencoded):
+    def _made_feasible(self, h, share, fell_back, codes, problem: Problem, settled):
         """`h` moved into its cells as difference constraints (`heightrecon._feasible`), for the
-        maps the loop left short of `fraction` (not those it gave back to least squares): where
-        the relaxation converges and re-encodes more pixels."""
+        maps the loop left short of `fraction` (not those it gave back to least squares), then
+        `settled` (its near-level equations made level): where the relaxation converges and that
+        re-encodes more pixels. The cells keep their ends at a level component without a margin
+        (a slope of exactly 0 meets them in any precision, and the snap makes them exactly 0)."""
         assert problem.storage is not None
         bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
-        cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN)
+        cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN, zero_ends=True)
         mask = None if problem.mask is None else problem.mask.array
         shape = h.shape[-2:]
         wanted = (share < self.fraction) & ~fell_back
@@ -183,7 +186,7 @@ class Consistent(AbstractMethod):
             # One map at a time: under vmap the relaxation's conditional steps would all run.
             moved, solved = jax.lax.map(lambda pair: one(*pair), (h.reshape((-1, *shape)), flat_cells))
             moved, solved = moved.reshape(h.shape), solved.reshape(share.shape)
-            moved_share = share_reencoded(moved)
+            moved, moved_share = settled(moved)
             better = wanted & solved & (moved_share > share)
             return jnp.where(_over_maps(better, h), moved, h), jnp.where(better, moved_share, share)
 
@@ -315,7 +318,7 @@ class Consistent(AbstractMethod):
         fell_back = (share < self.fraction) & (share <= ls_share)
         h, share = jnp.where(_over_maps(fell_back, h), settled_ls, h), jnp.where(fell_back, ls_share, share)
         if joins and self.feasibility_sweeps > 0:
-            h, share = self._made_feasible(h, share, fell_back, codes, problem, share_reencoded)
+            h, share = self._made_feasible(h, share, fell_back, codes, problem, settled)
         if mask is not None:
             h, h_ls = jnp.where(mask, h, jnp.nan), jnp.where(mask, h_ls, jnp.nan)
         h = h_ls + jax.lax.stop_gradient(h - h_ls)  # straight-through: least squares' derivative
