@@ -29,9 +29,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import jumps  # noqa: E402
-from tables import markdown  # noqa: E402
-
-import heightrecon as hr  # noqa: E402
 
 
 def load_bini(path: Path):
@@ -64,53 +61,13 @@ def run(bini, size: int) -> list[dict]:
         inside = np.ones(scene.height.shape, bool) if scene.mask is None else scene.mask
         for noise in (0.0, jumps.NOISE["orthographic"]):
             gx, gy = jumps.noisy_slopes(scene, noise, np.random.default_rng(0))  # the draws of jumps.py
-            mask = inside
-            gx, gy = np.where(mask, gx, 0.0), np.where(mask, gy, 0.0)
             start = time.perf_counter()
-            depth, *_ = bini.bilateral_normal_integration(bini_normal_map(gx, gy), mask, k=2)
-            seconds = time.perf_counter() - start
-            row = {"scene": name, "noise": noise, "method": "BiNI (its code)", "seconds": seconds}
-            row["made"] = jumps._made(np.asarray(depth, np.float64), scene.height, inside, scale=False)
-            row["jump_error"] = jumps._jump_error(np.asarray(depth, np.float64), scene) if scene.jump > 0 else None
-            rows.append(row)
-            g32 = (np.where(mask, gx, np.nan).astype(np.float32), np.where(mask, gy, np.nan).astype(np.float32))
-            for label, method in (("least squares", "auto"), ("Bilateral", hr.Bilateral()), ("robust", hr.Robust())):
-                call = lambda m=method, g=g32, k=scene.mask: hr.reconstruct_slopes(*g, method=m, mask=k)  # noqa: E731
-                result, seconds = jumps._timed(call)
-                estimate = np.asarray(result.height, np.float64)
-                rows.append(
-                    {
-                        "scene": name,
-                        "noise": noise,
-                        "method": label,
-                        "seconds": seconds,
-                        "made": jumps._made(estimate, scene.height, inside, scale=False),
-                        "jump_error": jumps._jump_error(estimate, scene) if scene.jump > 0 else None,
-                    }
-                )
-            for row in rows[-4:]:
-                print(
-                    f"{name:12s} noise {noise:<5g} {row['method']:16s} MADE {row['made']:.4g}"
-                    + (f" jump {100 * row['jump_error']:.1f}%" if row["jump_error"] is not None else "")
-                    + f" {row['seconds']:.2f} s",
-                    flush=True,
-                )
+            masked = np.where(inside, gx, 0.0), np.where(inside, gy, 0.0)
+            depth, *_ = bini.bilateral_normal_integration(bini_normal_map(*masked), inside, k=2)
+            found = [("BiNI (its code)", np.asarray(depth, np.float64), time.perf_counter() - start)]
+            found += jumps.beside_a_baseline(scene, gx, gy)
+            rows += jumps.baseline_rows(name, noise, scene, found, echo=lambda line: print(line, flush=True))
     return rows
-
-
-def table(rows: list[dict]) -> str:
-    body = [
-        [
-            r["scene"],
-            f"{r['noise']:g}",
-            r["method"],
-            f"{r['made']:.4g}",
-            "" if r["jump_error"] is None else f"{100 * r['jump_error']:.1f}%",
-            f"{r['seconds']:.3f}",
-        ]
-        for r in rows
-    ]
-    return markdown(["scene", "noise", "method", "MADE", "jump error", "time (s)"], body)
 
 
 def main(argv=None) -> None:
@@ -123,7 +80,7 @@ def main(argv=None) -> None:
     rows = run(load_bini(args.bini), args.size)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bini.json").write_text(json.dumps({"size": args.size, "rows": rows}, indent=1) + "\n")
-    (args.out / "bini.md").write_text(table(rows))
+    (args.out / "bini.md").write_text(jumps.baseline_table(rows))
     print(f"wrote {args.out}")
 
 

@@ -105,6 +105,49 @@ def noisy_slopes(scene: surfaces.Scene, noise: float, rng) -> tuple[np.ndarray, 
     return gx, gy
 
 
+def beside_a_baseline(scene: surfaces.Scene, gx: np.ndarray, gy: np.ndarray) -> list[tuple[str, np.ndarray, float]]:
+    """What the baseline scripts run beside another tool's code on the same slopes (NaN outside
+    the scene's mask): least squares, `Bilateral` and `Robust`, each a user's eager call in
+    float32, as ``(label, heights, seconds)``."""
+    g32 = (gx.astype(np.float32), gy.astype(np.float32))
+    found = []
+    for label, method in (("least squares", "auto"), ("Bilateral", hr.Bilateral()), ("robust", hr.Robust())):
+        call = lambda m=method: hr.reconstruct_slopes(*g32, method=m, mask=scene.mask)  # noqa: E731
+        result, seconds = _timed(call)
+        found.append((label, np.asarray(result.height, np.float64), seconds))
+    return found
+
+
+def baseline_rows(name: str, noise: float, scene: surfaces.Scene, found, echo=print) -> list[dict]:
+    """The baseline scripts' rows: each ``(label, heights, seconds)`` of `found` scored by MADE
+    (after the best offset) and jump error on the scene, and printed."""
+    inside = np.ones(scene.height.shape, bool) if scene.mask is None else scene.mask
+    rows = []
+    for label, depth, seconds in found:
+        row = {"scene": name, "noise": noise, "method": label, "seconds": seconds}
+        row["made"] = _made(depth, scene.height, inside, scale=False)
+        row["jump_error"] = _jump_error(depth, scene) if scene.jump > 0 else None
+        rows.append(row)
+        jump = f" jump {100 * row['jump_error']:.1f}%" if row["jump_error"] is not None else ""
+        echo(f"{name:12s} noise {noise:<5g} {label:26s} MADE {row['made']:.4g}{jump} {seconds:.2f} s")
+    return rows
+
+
+def baseline_table(rows: list[dict]) -> str:
+    body = [
+        [
+            r["scene"],
+            f"{r['noise']:g}",
+            r["method"],
+            f"{r['made']:.4g}",
+            "" if r["jump_error"] is None else f"{100 * r['jump_error']:.1f}%",
+            f"{r['seconds']:.3f}",
+        ]
+        for r in rows
+    ]
+    return markdown(["scene", "noise", "method", "MADE", "jump error", "time (s)"], body)
+
+
 def _orthographic(scene: surfaces.Scene, noise: float, rng):
     gx, gy = (g.astype(np.float32) for g in noisy_slopes(scene, noise, rng))
 

@@ -39,9 +39,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import jumps  # noqa: E402
-from tables import markdown  # noqa: E402
-
-import heightrecon as hr  # noqa: E402
 
 TOOLBOX_FUNCTIONS = ("make_gradient", "smooth_integration", "tv_integration", "mumford_shah_integration")
 METHODS = ("least squares", "TV", "Mumford-Shah")
@@ -124,38 +121,9 @@ def run(octave: str, toolbox: Path, size: int, weight: float) -> list[dict]:
             slopes = np.where(inside, gx, 0.0), np.where(inside, gy, 0.0)
             depths, seconds = run_toolbox(octave, toolbox, *slopes, inside, weight)
             found = [(f"{label} (toolbox)", d, s) for label, d, s in zip(METHODS, depths, seconds, strict=True)]
-            g32 = (gx.astype(np.float32), gy.astype(np.float32))
-            for label, method in (("least squares", "auto"), ("Bilateral", hr.Bilateral()), ("robust", hr.Robust())):
-                call = lambda m=method, g=g32, k=scene.mask: hr.reconstruct_slopes(*g, method=m, mask=k)  # noqa: E731
-                result, s = jumps._timed(call)
-                found.append((label, np.asarray(result.height, np.float64), s))
-            for label, depth, s in found:
-                row = {"scene": name, "noise": noise, "method": label, "seconds": s}
-                row["made"] = jumps._made(depth, scene.height, inside, scale=False)
-                row["jump_error"] = jumps._jump_error(depth, scene) if scene.jump > 0 else None
-                rows.append(row)
-                print(
-                    f"{name:12s} noise {noise:<5g} {label:26s} MADE {row['made']:.4g}"
-                    + (f" jump {100 * row['jump_error']:.1f}%" if row["jump_error"] is not None else "")
-                    + f" {s:.2f} s",
-                    flush=True,
-                )
+            found += jumps.beside_a_baseline(scene, gx, gy)
+            rows += jumps.baseline_rows(name, noise, scene, found, echo=lambda line: print(line, flush=True))
     return rows
-
-
-def table(rows: list[dict]) -> str:
-    body = [
-        [
-            r["scene"],
-            f"{r['noise']:g}",
-            r["method"],
-            f"{r['made']:.4g}",
-            "" if r["jump_error"] is None else f"{100 * r['jump_error']:.1f}%",
-            f"{r['seconds']:.3f}",
-        ]
-        for r in rows
-    ]
-    return markdown(["scene", "noise", "method", "MADE", "jump error", "time (s)"], body)
 
 
 def main(argv=None) -> None:
@@ -176,7 +144,7 @@ def main(argv=None) -> None:
     (args.out / "survey.json").write_text(
         json.dumps({"size": args.size, "lambda": args.weight, "rows": rows}, indent=1) + "\n"
     )
-    (args.out / "survey.md").write_text(table(rows))
+    (args.out / "survey.md").write_text(jumps.baseline_table(rows))
     print(f"wrote {args.out}")
 
 
