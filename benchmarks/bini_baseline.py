@@ -56,17 +56,13 @@ def bini_normal_map(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
 
 def run(bini, size: int) -> list[dict]:
     rows = []
-    for name, make in jumps.SCENES.items():
-        scene = make((size, size))
-        inside = np.ones(scene.height.shape, bool) if scene.mask is None else scene.mask
-        for noise in (0.0, jumps.NOISE["orthographic"]):
-            gx, gy = jumps.noisy_slopes(scene, noise, np.random.default_rng(0))  # the draws of jumps.py
-            start = time.perf_counter()
-            masked = np.where(inside, gx, 0.0), np.where(inside, gy, 0.0)
-            depth, *_ = bini.bilateral_normal_integration(bini_normal_map(*masked), inside, k=2)
-            found = [("BiNI (its code)", np.asarray(depth, np.float64), time.perf_counter() - start)]
-            found += jumps.beside_a_baseline(scene, gx, gy)
-            rows += jumps.baseline_rows(name, noise, scene, found, echo=lambda line: print(line, flush=True))
+    for name, scene, inside, noise, gx, gy in jumps.orthographic_draws(size):
+        start = time.perf_counter()
+        masked = np.where(inside, gx, 0.0), np.where(inside, gy, 0.0)
+        depth, *_ = bini.bilateral_normal_integration(bini_normal_map(*masked), inside, k=2)
+        found = [("BiNI (its code)", np.asarray(depth, np.float64), time.perf_counter() - start)]
+        found += jumps.beside_a_baseline(scene, gx, gy)
+        rows += jumps.baseline_rows(name, noise, scene, found, echo=lambda line: print(line, flush=True))
     return rows
 
 

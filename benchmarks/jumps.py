@@ -105,6 +105,17 @@ def noisy_slopes(scene: surfaces.Scene, noise: float, rng) -> tuple[np.ndarray, 
     return gx, gy
 
 
+def orthographic_draws(size: int):
+    """``(name, scene, inside, noise, gx, gy)`` for each scene at `size` and each orthographic
+    noise level, with the noise draws of `run`: what the baseline scripts hand to other tools."""
+    for name, make in SCENES.items():
+        scene = make((size, size))
+        inside = np.ones(scene.height.shape, bool) if scene.mask is None else scene.mask
+        for noise in (0.0, NOISE["orthographic"]):
+            gx, gy = noisy_slopes(scene, noise, np.random.default_rng(0))
+            yield name, scene, inside, noise, gx, gy
+
+
 def beside_a_baseline(scene: surfaces.Scene, gx: np.ndarray, gy: np.ndarray) -> list[tuple[str, np.ndarray, float]]:
     """What the baseline scripts run beside another tool's code on the same slopes (NaN outside
     the scene's mask): least squares, `Bilateral` and `Robust`, each a user's eager call in
