@@ -216,15 +216,20 @@ def feasible_heights(
     h: jax.Array, cells: Cells, disc: Discretization, mask: np.ndarray | None, *, rounds: int = 2, max_sweeps: int
 ) -> tuple[jax.Array, jax.Array]:
     """Heights near `h` ``(H, W)`` whose slopes lie in the pixels' `cells`: `within_intervals` of
-    `slope_intervals` read at the current slopes, `rounds` times; and whether every relaxation
-    converged."""
+    `slope_intervals` read at the current slopes, up to `rounds` times, each from the last round
+    that converged; and whether the first converged (without it the heights are `h`)."""
 
-    def one_round(h):
+    def one_round(state):
+        k, h, _, _ = state
         p, q = gradient(h, disc, fill=True)
         low, high = slope_intervals(p, q, cells, disc.normal_sign)
-        return within_intervals(h, low, high, disc, mask, max_sweeps=max_sweeps)
+        moved, converged = within_intervals(h, low, high, disc, mask, max_sweeps=max_sweeps)
+        return k + 1, jnp.where(converged, moved, h), converged | (k > 0), converged
 
-    h, converged = one_round(h)
-    for _ in range(rounds - 1):  # each round only from a round that converged
-        h, converged = jax.lax.cond(converged, one_round, lambda h: (h, jnp.asarray(False)), h)
-    return h, converged
+    def going(state):
+        k, _, _, last_converged = state
+        return (k < rounds) & last_converged
+
+    start = (jnp.asarray(0), h, jnp.asarray(False), jnp.asarray(True))
+    _, h, solved, _ = jax.lax.while_loop(going, one_round, start)
+    return h, solved

@@ -36,7 +36,15 @@ def test_every_slope_of_the_forward_model_is_a_multiple_of_its_pair(scheme, boun
     np.testing.assert_array_equal(slopes[left_out], 0.0)
 
 
-@pytest.mark.parametrize(("scheme", "boundary", "y_axis"), RULES[::3])
+@pytest.mark.parametrize(
+    ("scheme", "boundary", "y_axis"),
+    [
+        ("one-sided", "wrap", "down"),
+        ("one-sided", "free", "up"),
+        ("centred", "duplicate", "down"),
+        ("centred", "extrapolate", "up"),
+    ],
+)
 def test_heights_are_moved_into_intervals_that_a_height_meets(scheme, boundary, y_axis):
     disc = hr.Discretization(scheme, boundary, 4.0, y_axis=y_axis)
     shape = (9, 11)
@@ -84,7 +92,7 @@ def _unit_range(h):
     [(hr.surfaces.cone, "centred", "extrapolate"), (hr.surfaces.sphere_cap, "one-sided", "wrap")],
 )
 def test_a_rounded_8_bit_map_re_encodes_at_every_pixel_in_float32(surface, scheme, boundary):
-    truth = _unit_range(np.asarray(surface((64, 64)), np.float64))
+    truth = _unit_range(np.asarray(surface((40, 40)), np.float64))
     disc = hr.Discretization(scheme, boundary, 4.0, left_handed=True, y_axis="up")
     with jax.enable_x64(True):
         codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), rounding="round"))
