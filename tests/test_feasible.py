@@ -1,16 +1,17 @@
 """Heights whose slopes lie in given intervals (`heightrecon._feasible`): the difference pairs
-against the forward model, the relaxation against intervals a known height meets, a negative
-cycle reported, and `Consistent`'s last pass re-encoding every pixel of rounded 8-bit maps that
-its ADMM loop leaves short, in float32."""
+against the seed's ghost-cell differences (`conftest.ghost_gradient`, no code shared), the
+relaxation against intervals a known height meets, a negative cycle reported, and `Consistent`'s
+last pass re-encoding every pixel of rounded 8-bit maps that its ADMM loop leaves short, in
+float32."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import ghost_gradient
 
 import heightrecon as hr
 from heightrecon._feasible import difference_constraints, within_intervals
-from heightrecon._gradient import gradient
 
 RULES = [
     (scheme, boundary, y_axis)
@@ -25,8 +26,7 @@ def test_every_slope_of_the_forward_model_is_a_multiple_of_its_pair(scheme, boun
     disc = hr.Discretization(scheme, boundary, (3.0, 2.0), y_axis=y_axis)
     shape = (5, 6)
     h = np.random.default_rng(1).standard_normal(shape)
-    with jax.enable_x64(True):
-        p, q = (np.asarray(g) for g in gradient(jnp.asarray(h), disc, fill=True))
+    p, q = ghost_gradient(h, scheme, boundary, (3.0, 2.0), y_axis, fill=True)
     slopes = np.concatenate([p.ravel(), q.ravel()])
     equation, a, b, c = difference_constraints(disc, shape, None)
     flat = h.ravel()
@@ -50,17 +50,17 @@ def test_heights_are_moved_into_intervals_that_a_height_meets(scheme, boundary, 
     shape = (9, 11)
     rng = np.random.default_rng(2)
     truth = rng.standard_normal(shape)
+    p, q = ghost_gradient(truth, scheme, boundary, (4.0, 4.0), y_axis, fill=True)
     with jax.enable_x64(True):
-        p, q = gradient(jnp.asarray(truth), disc, fill=True)
-        slopes = jnp.concatenate([p.ravel(), q.ravel()])
+        slopes = jnp.concatenate([jnp.asarray(p).ravel(), jnp.asarray(q).ravel()])
         # Intervals around the truth's slopes, of random widths and off-centre.
         width = jnp.asarray(rng.uniform(0.05, 0.3, slopes.shape))
         below = jnp.asarray(rng.uniform(0, 1, slopes.shape)) * width
         low, high = slopes - below, slopes - below + width
         start = truth + 0.2 * rng.standard_normal(shape)
         moved, converged = within_intervals(jnp.asarray(start), low, high, disc, None, max_sweeps=500)
-        p, q = gradient(moved, disc, fill=True)
-        found = np.concatenate([np.asarray(p).ravel(), np.asarray(q).ravel()])
+    p, q = ghost_gradient(np.asarray(moved), scheme, boundary, (4.0, 4.0), y_axis, fill=True)
+    found = np.concatenate([p.ravel(), q.ravel()])
     assert bool(converged)
     equation = difference_constraints(disc, shape, None)[0]
     assert np.all(found[equation] >= np.asarray(low)[equation] - 1e-12)
