@@ -55,15 +55,13 @@ def bini_normal_map(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
 
 
 def run(bini, size: int) -> list[dict]:
-    rows = []
-    for name, scene, inside, noise, gx, gy in jumps.orthographic_draws(size):
+    def theirs(scene, inside, gx, gy):
         start = time.perf_counter()
         masked = np.where(inside, gx, 0.0), np.where(inside, gy, 0.0)
         depth, *_ = bini.bilateral_normal_integration(bini_normal_map(*masked), inside, k=2)
-        found = [("BiNI (its code)", np.asarray(depth, np.float64), time.perf_counter() - start)]
-        found += jumps.beside_a_baseline(scene, gx, gy)
-        rows += jumps.baseline_rows(name, noise, scene, found, echo=lambda line: print(line, flush=True))
-    return rows
+        return [("BiNI (its code)", np.asarray(depth, np.float64), time.perf_counter() - start)]
+
+    return jumps.beside_a_baseline(size, theirs)
 
 
 def main(argv=None) -> None:

@@ -105,18 +105,23 @@ def noisy_slopes(scene: surfaces.Scene, noise: float, rng) -> tuple[np.ndarray, 
     return gx, gy
 
 
-def orthographic_draws(size: int):
-    """``(name, scene, inside, noise, gx, gy)`` for each scene at `size` and each orthographic
-    noise level, with the noise draws of `run`: what the baseline scripts hand to other tools."""
+def beside_a_baseline(size: int, theirs) -> list[dict]:
+    """The baseline scripts' rows at `size`: for each scene and orthographic noise level (the
+    draws of `run`), another tool's results, ``theirs(scene, inside, gx, gy)`` → a list of
+    ``(label, heights, seconds)`` (the slopes NaN outside the scene's mask), then
+    `heightrecon_beside`'s, each scored and printed by `baseline_rows`."""
+    rows = []
     for name, make in SCENES.items():
         scene = make((size, size))
         inside = np.ones(scene.height.shape, bool) if scene.mask is None else scene.mask
         for noise in (0.0, NOISE["orthographic"]):
             gx, gy = noisy_slopes(scene, noise, np.random.default_rng(0))
-            yield name, scene, inside, noise, gx, gy
+            found = theirs(scene, inside, gx, gy) + heightrecon_beside(scene, gx, gy)
+            rows += baseline_rows(name, noise, scene, found, echo=lambda line: print(line, flush=True))
+    return rows
 
 
-def beside_a_baseline(scene: surfaces.Scene, gx: np.ndarray, gy: np.ndarray) -> list[tuple[str, np.ndarray, float]]:
+def heightrecon_beside(scene: surfaces.Scene, gx: np.ndarray, gy: np.ndarray) -> list[tuple[str, np.ndarray, float]]:
     """What the baseline scripts run beside another tool's code on the same slopes (NaN outside
     the scene's mask): least squares, `Bilateral` and `Robust`, each a user's eager call in
     float32, as ``(label, heights, seconds)``."""

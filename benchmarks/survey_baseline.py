@@ -112,14 +112,12 @@ def run_toolbox(octave: str, toolbox: Path, gx: np.ndarray, gy: np.ndarray, mask
 
 
 def run(octave: str, toolbox: Path, size: int, weight: float) -> list[dict]:
-    rows = []
-    for name, scene, inside, noise, gx, gy in jumps.orthographic_draws(size):
+    def theirs(scene, inside, gx, gy):
         slopes = np.where(inside, gx, 0.0), np.where(inside, gy, 0.0)
         depths, seconds = run_toolbox(octave, toolbox, *slopes, inside, weight)
-        found = [(f"{label} (toolbox)", d, s) for label, d, s in zip(METHODS, depths, seconds, strict=True)]
-        found += jumps.beside_a_baseline(scene, gx, gy)
-        rows += jumps.baseline_rows(name, noise, scene, found, echo=lambda line: print(line, flush=True))
-    return rows
+        return [(f"{label} (toolbox)", d, s) for label, d, s in zip(METHODS, depths, seconds, strict=True)]
+
+    return jumps.beside_a_baseline(size, theirs)
 
 
 def main(argv=None) -> None:

@@ -136,13 +136,18 @@ def project(p: jax.Array, q: jax.Array, cells: Cells, sign: float, rounds: int =
     radius_low, radius_high = cells.radius_low, cells.radius_high
     t_p, t_q = sign * p, sign * q  # the cell's own frame: N0 = t_p / r, N1 = t_q / r
     for _ in range(rounds):
-        bend_q, bend_p = jnp.sqrt(1 + t_q * t_q), jnp.sqrt(1 + t_p * t_p)
-        low_p, high_p = cells.slab_x[0] * bend_q, cells.slab_x[1] * bend_q
-        low_q, high_q = cells.slab_y[0] * bend_p, cells.slab_y[1] * bend_p
+        (low_p, high_p), (low_q, high_q) = bent_slab(cells.slab_x, t_q), bent_slab(cells.slab_y, t_p)
         t_p, t_q = _onto_rectangle_and_annulus(
             sign * p, sign * q, (low_p, high_p, low_q, high_q), radius_low, radius_high
         )
     return sign * t_p, sign * t_q
+
+
+def bent_slab(slab: tuple[jax.Array, jax.Array], other: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """A slab's ends in the cell's own frame where the other slope (in that frame) is `other`:
+    ``T sqrt(1 + other²)`` at both ends (`Cells.slab_x`)."""
+    bend = jnp.sqrt(1 + other * other)
+    return slab[0] * bend, slab[1] * bend
 
 
 def _onto_rectangle_and_annulus(x, y, rectangle, radius_low, radius_high):

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._cells import Cells
+from ._cells import Cells, bent_slab
 from ._discretization import GRAPH_SCHEMES, Discretization
 from ._gradient import gradient, image_stencils, valid_mask
 
@@ -81,8 +81,7 @@ def slope_intervals(p: jax.Array, q: jax.Array, cells: Cells, sign: float) -> tu
     lows, highs = [], []
     for value, other, slab in ((p, q, cells.slab_x), (q, p, cells.slab_y)):
         t, u = sign * value, sign * other  # the cell's own frame (see `Cells`)
-        bend = jnp.sqrt(1 + u * u)
-        low, high = slab[0] * bend, slab[1] * bend
+        low, high = bent_slab(slab, u)
         inner = jnp.sqrt(jnp.maximum(cells.radius_low**2 - u * u, 0))
         outer = jnp.sqrt(jnp.maximum(cells.radius_high**2 - u * u, 0))
         positive = jnp.where(low >= 0, True, jnp.where(high <= 0, False, t >= 0))

@@ -173,12 +173,13 @@ class Consistent(AbstractMethod):
         (a slope of exactly 0 meets them in any precision, and the snap makes them exactly 0)."""
         assert problem.storage is not None
         bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
-        cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN, zero_ends=True)
         mask = None if problem.mask is None else problem.mask.array
         shape = h.shape[-2:]
         wanted = (share < self.fraction) & ~fell_back
 
         def repaired(_):
+            # The cells are made here, inside the branch, so that maps the pass skips do not pay for them.
+            cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN, zero_ends=True)
             flat_cells = jax.tree.map(lambda x: x.reshape((-1, *shape)), cells)
             one = lambda heights, cell: feasible_heights(  # noqa: E731
                 heights, cell, problem.disc, mask, max_sweeps=self.feasibility_sweeps
