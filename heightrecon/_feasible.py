@@ -197,17 +197,19 @@ def within_intervals(
     low, high = low[equation] / scale, high[equation] / scale
     low, high = jnp.minimum(low, high), jnp.maximum(low, high)  # c < 0 swaps the ends
     difference = flat[a] - flat[b]
-    # h[a] − h[b] ≤ high: an edge b → a of length high − difference; h[b] − h[a] ≤ −low: a → b.
     source, target = np.concatenate([b, a]), np.concatenate([a, b])
-    length = jnp.concatenate([high - difference, difference - low])
-    zero = jnp.zeros_like(flat)
-    down, down_converged, _ = _relax(zero, source, target, length, shape, max_sweeps)
-
-    def raised(_):  # -δ in the reversed graph; only where the constraints have a solution at all
-        up, up_converged, _ = _relax(zero, target, source, length, shape, max_sweeps)
-        return flat + (down - up) / 2, up_converged
-
-    moved, converged = jax.lax.cond(down_converged, raised, lambda _: (flat, jnp.asarray(False)), None)
+    # The reversed graph, whose relaxation gives -δ, has the same edges with the two directions'
+    # lengths exchanged: both relaxations run as one, side by side (one program to compile).
+    lengths = jnp.stack(
+        [
+            jnp.concatenate([high - difference, difference - low]),
+            jnp.concatenate([difference - low, high - difference]),
+        ]
+    )
+    relax = lambda length: _relax(jnp.zeros_like(flat), source, target, length, shape, max_sweeps)  # noqa: E731
+    (down, up), both_converged, _ = jax.vmap(relax)(lengths)
+    converged = jnp.all(both_converged)
+    moved = jnp.where(converged, flat + (down - up) / 2, flat)
     return moved.reshape(shape), converged
 
 
