@@ -199,16 +199,24 @@ def within_intervals(
     difference = flat[a] - flat[b]
     source, target = np.concatenate([b, a]), np.concatenate([a, b])
     # The reversed graph, whose relaxation gives -δ, has the same edges with the two directions'
-    # lengths exchanged: both relaxations run as one, side by side (one program to compile).
+    # lengths exchanged: one relaxation, compiled once, runs for each in turn, the second only
+    # where the first converged (the constraints have a solution at all).
     lengths = jnp.stack(
-        [
-            jnp.concatenate([high - difference, difference - low]),
-            jnp.concatenate([difference - low, high - difference]),
-        ]
+        [jnp.concatenate([high - difference, difference - low]), jnp.concatenate([difference - low, high - difference])]
     )
-    relax = lambda length: _relax(jnp.zeros_like(flat), source, target, length, shape, max_sweeps)  # noqa: E731
-    (down, up), both_converged, _ = jax.vmap(relax)(lengths)
-    converged = jnp.all(both_converged)
+
+    def relaxed(state):
+        k, corrections, _ = state
+        delta, converged, _ = _relax(jnp.zeros_like(flat), source, target, lengths[k], shape, max_sweeps)
+        return k + 1, corrections.at[k].set(delta), converged
+
+    def going(state):
+        k, _, converged = state
+        return (k < 2) & converged
+
+    start = (jnp.asarray(0), jnp.zeros((2, flat.size), flat.dtype), jnp.asarray(True))
+    k, (down, up), converged = jax.lax.while_loop(going, relaxed, start)
+    converged = converged & (k == 2)
     moved = jnp.where(converged, flat + (down - up) / 2, flat)
     return moved.reshape(shape), converged
 
