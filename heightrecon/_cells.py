@@ -152,11 +152,24 @@ def bent_slab(slab: tuple[jax.Array, jax.Array], other: jax.Array) -> tuple[jax.
 
 def _onto_rectangle_and_annulus(x, y, rectangle, radius_low, radius_high):
     """The point of ``[a, b] × [c, d]`` ∩ ``{radius_low <= |·| <= radius_high}`` nearest ``(x, y)``,
-    or the rectangle's nearest point where that intersection is empty."""
-    a, b, c, d = rectangle
+    or the rectangle's nearest point where that intersection is empty.
+
+    The point clamped into the rectangle is the answer wherever the annulus holds it, which is
+    nearly every pixel of an iterate near its cells (99.9 % on a rounded 8-bit map at 512²): the
+    search on the circle runs only at the others (`at_pixels`)."""
+    a, b, c, d = (jnp.broadcast_to(side, x.shape) for side in rectangle)
     clamped_x, clamped_y = jnp.clip(x, a, b), jnp.clip(y, c, d)
     r = jnp.sqrt(clamped_x**2 + clamped_y**2)
     held = (r >= radius_low) & (r <= radius_high)
+    low, high = jnp.broadcast_to(radius_low, x.shape), jnp.broadcast_to(radius_high, x.shape)
+    fields = (x, y, a, b, c, d, clamped_x, clamped_y, r, low, high)
+    return at_pixels(~held, _onto_the_circle, fields, (clamped_x, clamped_y))
+
+
+def _onto_the_circle(x, y, a, b, c, d, clamped_x, clamped_y, r, radius_low, radius_high):
+    """Where the annulus does not hold the clamped point: the nearest, on the circle it crosses,
+    of the radial point and the circle's crossings of the rectangle's sides that lie on the
+    rectangle; the clamped point where none does."""
     circle = jnp.where(r > radius_high, radius_high, radius_low)
     slack = 1e-12 + 1e-9 * (jnp.abs(b - a) + jnp.abs(d - c))
 
@@ -185,7 +198,55 @@ def _onto_rectangle_and_annulus(x, y, rectangle, radius_low, radius_high):
             jnp.where(better, v, best_y),
             jnp.where(better, distance, best),
         )
-    return jnp.where(held, clamped_x, best_x), jnp.where(held, clamped_y, best_y)
+    return best_x, best_y
+
+
+#: `at_pixels` works on runs of this many pixels, and evaluates a sixteenth of a map's runs (at
+#: least 32) at once; below `_SPARSE_PIXELS` pixels it evaluates the whole map, which costs less
+#: there than finding the runs.
+_RUN = 256
+_RUNS_AT_ONCE = 16
+_SPARSE_PIXELS = 1 << 16
+
+
+def at_pixels(needed: jax.Array, function, fields: tuple[jax.Array, ...], otherwise: tuple[jax.Array, ...]):
+    """``where(needed, function(*fields), otherwise)``, with the elementwise `function` evaluated
+    only on the runs of `_RUN` consecutive pixels that hold one `needed` marks, gathered a chunk of
+    runs at a time, so that its cost follows their count, not the map's. (The runs are found by
+    a reduction over each: a prefix sum over the pixels themselves costs, on XLA's CPU backend,
+    more than the function it would save.)"""
+    shape, size = needed.shape, needed.size
+    if size < _SPARSE_PIXELS:
+        return tuple(jnp.where(needed, value, out) for value, out in zip(function(*fields), otherwise, strict=True))
+    runs = -(-size // _RUN)
+    chunk = min(runs, max(32, runs // _RUNS_AT_ONCE))
+
+    def as_runs(x):
+        flat = x.ravel()
+        return jnp.pad(flat, (0, runs * _RUN - size)).reshape(runs, _RUN)
+
+    run_needed = jnp.any(as_runs(needed), axis=1)
+    count = jnp.sum(run_needed, dtype=jnp.int32)
+    # The runs that hold a needed pixel first, then `runs` (out of range) as padding a chunk may read.
+    (order,) = jnp.nonzero(run_needed, size=runs, fill_value=runs)
+    order = jnp.concatenate([order.astype(jnp.int32), jnp.full((chunk,), runs, jnp.int32)])
+    run_fields = [as_runs(field) for field in fields]
+    marks = as_runs(needed)
+
+    def one_chunk(state):
+        start, results = state
+        index = jax.lax.dynamic_slice(order, (start,), (chunk,))
+        safe = jnp.minimum(index, runs - 1)
+        values = function(*(field[safe] for field in run_fields))
+        results = tuple(
+            out.at[index].set(jnp.where(marks[safe], value, out[safe]), mode="drop")
+            for out, value in zip(results, values, strict=True)
+        )
+        return start + chunk, results
+
+    start = (jnp.asarray(0, jnp.int32), tuple(as_runs(out) for out in otherwise))
+    _, results = jax.lax.while_loop(lambda state: state[0] < count, one_chunk, start)
+    return tuple(out.ravel()[:size].reshape(shape) for out in results)
 
 
 def couple_copies(p: jax.Array, q: jax.Array, cells: Cells, sign: float, disc: Discretization):

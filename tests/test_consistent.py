@@ -9,7 +9,7 @@ import pytest
 import scipy.optimize
 
 import heightrecon as hr
-from heightrecon._cells import code_cells, project
+from heightrecon._cells import _SPARSE_PIXELS, at_pixels, code_cells, project
 from heightrecon._gradient import valid_mask
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -78,14 +78,16 @@ def test_the_solution_is_the_constrained_least_squares_of_a_dense_solver():
     np.testing.assert_allclose(height, reference.x, atol=1e-5 * np.ptp(height))  # 8e-7 measured
 
 
-def test_projection_keeps_slopes_inside_and_moves_outside_ones_into_the_cell():
+@pytest.mark.parametrize("size", [4000, 70_000])  # the second searches the circle run by run (`at_pixels`)
+def test_projection_keeps_slopes_inside_and_moves_outside_ones_into_the_cell(size):
     rng = np.random.default_rng(3)
     disc = hr.Discretization("centred", "wrap", 4.0, left_handed=True)
-    p, q = rng.normal(scale=0.15, size=(2, 4000))
+    p, q = rng.normal(scale=0.15, size=(2, size))
+    projected = jax.jit(project, static_argnums=(3, 4))
     for bits, rounding in ((8, "truncate"), (8, "round"), (16, "truncate")):
         codes = hr.encode(hr.normals_from_slopes(jnp.asarray(p), jnp.asarray(q), disc), bits=bits, rounding=rounding)
         cells = code_cells(codes, bits, rounding, jnp.float64, 0.0)
-        kept_p, kept_q = project(jnp.asarray(p), jnp.asarray(q), cells, disc.normal_sign)
+        kept_p, kept_q = projected(jnp.asarray(p), jnp.asarray(q), cells, disc.normal_sign, 2)
         np.testing.assert_allclose(np.asarray(kept_p), p, atol=1e-12)
         np.testing.assert_allclose(np.asarray(kept_q), q, atol=1e-12)
         step = 2 / (2**bits - 1)
@@ -96,10 +98,27 @@ def test_projection_keeps_slopes_inside_and_moves_outside_ones_into_the_cell():
         narrowed = code_cells(codes, bits, rounding, jnp.float64, 0.02)
         shares = []
         for rounds in (2, 6):  # each round updates the bends of the slabs
-            inside = project(*moved, narrowed, disc.normal_sign, rounds)
+            inside = projected(*moved, narrowed, disc.normal_sign, rounds)
             again = hr.encode(hr.normals_from_slopes(*inside, disc), bits=bits, rounding=rounding)
             shares.append(float(np.mean(np.all(np.asarray(again) == np.asarray(codes), axis=-1))))
         assert min(shares) >= 0.999, shares  # measured 0.9995-0.99975 (2 rounds), 0.99975-1 (6)
+
+
+@pytest.mark.parametrize("share", [0.0, 0.002, 0.3, 1.0])
+def test_a_function_evaluated_only_where_needed_is_the_where_of_it(share):
+    rng = np.random.default_rng(5)
+    shape = (2, 181, 197)  # above the sparse threshold, and not a whole number of runs
+    assert np.prod(shape) >= _SPARSE_PIXELS
+    x, y = rng.normal(size=(2, *shape)).astype(np.float32)
+    needed = rng.random(shape) < share
+
+    def function(a, b):
+        return jnp.sqrt(a * a + b * b), a * b - 1
+
+    fields = (jnp.asarray(x), jnp.asarray(y))
+    got = jax.jit(lambda m, f: at_pixels(m, function, f, f))(jnp.asarray(needed), fields)
+    np.testing.assert_allclose(np.asarray(got[0]), np.where(needed, np.hypot(x, y), x), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(got[1]), np.where(needed, x * y - 1, y), rtol=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize(
