@@ -134,21 +134,29 @@ def _scan_lines(delta: jax.Array, lengths: jax.Array, axis: int, stride: int, fi
         return _scan_lines(delta.T, lengths.T, -1, stride, first, last).T
     if stride < 0:
         return _scan_lines(delta[:, ::-1], lengths[:, ::-1], -1, -stride, first, last)[:, ::-1]
-    for residue in range(stride):
-        start = first + residue
-        if start > last:
-            continue
-        steps = lengths[:, start : last + 1 : stride]
-        samples = slice(start, start + stride * steps.shape[1] + 1, stride)
-        d = delta[:, samples]
+    # Each line is read as `stride` interleaved lines (the residues), side by side: the array
+    # reshaped so that a residue is its last axis, and the scan walks the positions along each.
+    # Edges outside `first` to `last` are of infinite length, so the samples they would reach keep
+    # their value. (Strided slices and updates of the residues one by one cost the CPU backend
+    # ten times the scan itself.)
+    height, width = delta.shape
+    positions = np.arange(width)
+    steps = jnp.where((positions >= first) & (positions <= last), lengths, jnp.inf)
+    pad = -width % stride
 
-        def walk(x, sample_and_step):
-            sample, step = sample_and_step
-            x = jnp.minimum(sample, x + step)
-            return x, x
+    def by_position(x):  # (H, W) to (W / stride, H, stride): position, line, residue
+        return jnp.moveaxis(jnp.pad(x, ((0, 0), (0, pad)), constant_values=jnp.inf).reshape(height, -1, stride), 1, 0)
 
-        _, rest = jax.lax.scan(walk, d[:, 0], (d[:, 1:].T, steps.T))
-        delta = delta.at[:, samples].set(jnp.concatenate([d[:, :1], rest.T], axis=1))
+    samples, edges = by_position(delta), by_position(steps)
+
+    def walk(x, sample_and_step):
+        sample, step = sample_and_step
+        x = jnp.minimum(sample, x + step)
+        return x, x
+
+    _, rest = jax.lax.scan(walk, samples[0], (samples[1:], edges[:-1]))
+    walked = jnp.concatenate([samples[:1], rest])
+    delta = jnp.moveaxis(walked, 0, 1).reshape(height, width + pad)[:, :width]
     return delta
 
 
