@@ -13,8 +13,9 @@ The greatest feasible ``δ ≥ 0`` is the same in the reversed graph, and since 
 convex, their mean is feasible too, and moves the heights half as far.
 
 A sweep runs the edges along image lines first, each line in one pass from end to end (the
-regular run of every rule), then every edge once: a correction then crosses a run of tight
-constraints along a line in one sweep, not one sample a sweep. On rounded 8-bit maps at 512² the
+regular run of every rule), then each edge no line runs (the wrap-around and boundary edges) once:
+a correction then crosses a run of tight constraints along a line in one sweep, not one sample a
+sweep. On rounded 8-bit maps at 512² the
 relaxations converged in 2–50 such sweeps; plain sweeps took 200–500.
 
 A code's cell is not a box of slopes (`heightrecon._cells`): each slab is bent by the other slope,
@@ -162,17 +163,24 @@ def _scan_lines(delta: jax.Array, lengths: jax.Array, axis: int, stride: int, fi
 
 def _relax(delta: jax.Array, source: np.ndarray, target: np.ndarray, length: jax.Array, shape, max_sweeps: int):
     """Bellman–Ford from `delta`: ``delta[target] ← min(delta[target], delta[source] + length)``
-    until nothing changes (converged) or `max_sweeps` sweeps. Each sweep also runs the paths along
+    until nothing changes (converged) or `max_sweeps` sweeps. Each sweep runs the paths along
     image lines whole (`_scan_lines`), so a correction crosses a map in a sweep, not one sample a
-    sweep."""
+    sweep, and then the edges no line runs."""
+    lines = _line_families(source, target, shape)
     families = [
         (
             jnp.full(delta.shape, jnp.inf, length.dtype).at[source[edges]].min(length[edges]).reshape(shape),
             family,
         )
-        for edges, *family in _line_families(source, target, shape)
+        for edges, *family in lines
     ]
-    sources, targets = jnp.asarray(source), jnp.asarray(target)
+    # The edges no family runs (the wrap-around and boundary edges, and those a mask breaks up)
+    # are relaxed one by one; a sweep that changes nothing has then met every edge.
+    scanned = np.zeros(source.size, bool)
+    for edges, *_ in lines:
+        scanned[edges] = True
+    rest = np.flatnonzero(~scanned)
+    sources, targets, rest_length = jnp.asarray(source[rest]), jnp.asarray(target[rest]), length[rest]
 
     def sweep(state):
         k, before, _ = state
@@ -180,7 +188,8 @@ def _relax(delta: jax.Array, source: np.ndarray, target: np.ndarray, length: jax
         for lengths, family in families:
             delta = _scan_lines(delta, lengths, *family)
         delta = delta.ravel()
-        delta = delta.at[targets].min(delta[sources] + length)
+        if rest.size:
+            delta = delta.at[targets].min(delta[sources] + rest_length)
         return k + 1, delta, jnp.any(delta < before)
 
     def going(state):
