@@ -15,8 +15,8 @@ convex, their mean is feasible too, and moves the heights half as far.
 A sweep runs the edges along image lines first, each line in one pass from end to end (the
 regular run of every rule), then each edge no line runs (the wrap-around and boundary edges) once:
 a correction then crosses a run of tight constraints along a line in one sweep, not one sample a
-sweep. On rounded 8-bit maps at 512² the
-relaxations converged in 2–50 such sweeps; plain sweeps took 200–500.
+sweep. On rounded 8-bit maps at 512² the relaxations converged in 2–50 such sweeps; plain sweeps
+took 200–500.
 
 A code's cell is not a box of slopes (`heightrecon._cells`): each slab is bent by the other slope,
 and the third code cuts an annulus. Both are read at the current slopes: the bend as it is, the
@@ -214,6 +214,7 @@ def within_intervals(
     low, high = low[equation] / scale, high[equation] / scale
     low, high = jnp.minimum(low, high), jnp.maximum(low, high)  # c < 0 swaps the ends
     difference = flat[a] - flat[b]
+    # h[a] − h[b] ≤ high: an edge b → a of length high − difference; h[b] − h[a] ≤ −low: a → b.
     source, target = np.concatenate([b, a]), np.concatenate([a, b])
     # The reversed graph, whose relaxation gives -δ, has the same edges with the two directions'
     # lengths exchanged: one relaxation, compiled once, runs for each in turn, the second only
