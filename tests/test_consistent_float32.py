@@ -31,6 +31,26 @@ def test_an_8_bit_map_re_encodes_in_float32(scheme, boundary):
     assert error(height) <= 1.25 * error(least_squares.height)
 
 
+def test_a_map_whose_projection_searches_by_runs_re_encodes_in_float32():
+    """From 2^16 pixels the projection searches the circle only on the runs that need it
+    (`heightrecon._cells.at_pixels`): a rounded 8-bit map of that size still re-encodes, and
+    stays at least squares' accuracy against the truth as the user sees it (measured: 99.97 %
+    re-encoded, least squares 96.5 %; 0.99 times its error; 50 steps and the last pass)."""
+    from heightrecon._cells import _SPARSE_PIXELS
+
+    y, x = np.mgrid[0:256, 0:256] / 40.0
+    assert x.size >= _SPARSE_PIXELS
+    truth = (0.5 * np.sin(x + 0.4) * np.cos(1.3 * y)).astype(np.float32)
+    disc = hr.Discretization("centred", "wrap", 4.0, left_handed=True, y_axis="up")
+    codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), rounding="round"))
+    result = hr.reconstruct(codes, disc, "consistent", rounding="round")
+    again = np.asarray(hr.encode(hr.normals_from_height(result.height, disc), rounding="round"))
+    assert float(np.mean(np.all(again == codes, axis=-1))) >= 0.999
+    least_squares = hr.reconstruct(codes, disc, rounding="round")
+    error = float(hr.rmse_modulo_null_space(result.height, truth, disc))
+    assert error <= 1.1 * float(hr.rmse_modulo_null_space(least_squares.height, truth, disc))
+
+
 def test_16_bit_maps_in_float32_are_refused_with_the_fix():
     """float32 resolves N2 < 1 only from slopes of about 1e-3, a third of a 16-bit cell near
     level: the cells cannot be met in that precision (bumps came out 2-80× worse than least
