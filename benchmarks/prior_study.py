@@ -48,7 +48,8 @@ from tables import markdown  # noqa: E402
 
 import heightrecon as hr  # noqa: E402
 from heightrecon._cells import code_cells, equalize, flat_groups, level_pixels, project, reencodes  # noqa: E402
-from heightrecon._gradient import gradient  # noqa: E402
+from heightrecon._gradient import divergence, gradient  # noqa: E402
+from heightrecon._spectral import gradient_symbol  # noqa: E402
 
 RESULTS = HERE / "results" / "prior_study"
 ORDERS = (2, 3)
@@ -68,16 +69,10 @@ def smoothest_consistent(start: np.ndarray, codes: np.ndarray, disc: hr.Discreti
     def slopes(h):
         return gradient(h, disc, fill=True)
 
-    def adjoint(p, q):
-        return jax.vjp(slopes, jnp.zeros(shape))[1]((p, q))[0]
-
-    delta = np.zeros(shape)
-    delta[0, 0] = 1
-    normal = np.fft.rfft2(np.asarray(adjoint(*slopes(jnp.asarray(delta))))).real
     wy = 2 * np.pi * np.fft.fftfreq(shape[0])[:, None]
     wx = 2 * np.pi * np.fft.rfftfreq(shape[1])[None, :]
     laplacian = 4 * np.sin(wy / 2) ** 2 + 4 * np.sin(wx / 2) ** 2
-    symbol = normal + WEIGHT * laplacian**order
+    symbol = gradient_symbol(disc, shape) + WEIGHT * laplacian**order
     symbol[0, 0] = 1
     inverse = 1 / symbol
     inverse[0, 0] = 0  # the mean: kept at 0
@@ -85,7 +80,7 @@ def smoothest_consistent(start: np.ndarray, codes: np.ndarray, disc: hr.Discreti
 
     def step(_, state):
         h, z_p, z_q, u_p, u_q = state
-        h = jnp.fft.irfft2(jnp.fft.rfft2(adjoint(z_p - u_p, z_q - u_q)) * inverse, s=shape)
+        h = jnp.fft.irfft2(jnp.fft.rfft2(divergence(z_p - u_p, z_q - u_q, disc)) * inverse, s=shape)
         d_p, d_q = slopes(h)
         r_p, r_q = RELAXATION * d_p + (1 - RELAXATION) * z_p, RELAXATION * d_q + (1 - RELAXATION) * z_q
         z_p, z_q = project(r_p + u_p, r_q + u_q, cells, disc.normal_sign)
