@@ -198,6 +198,7 @@ def reconstruct(
         check_decoded(normals, bits, rounding, read)
     _check_flag(residual, "residual")
     by_spread = is_concrete(stored) and _checks_by_spread(solver, read)
+    stage = None
     if by_spread and not residual and _solved_in_two_passes(solver, normals, outline):
         # The map is our copy: freed once the first pass has read it, before the solve allocates.
         divergence, steps, suspect = _first_pass(solver, stored, outline, codes_bits, rounding)
@@ -205,6 +206,8 @@ def reconstruct(
         jax.block_until_ready(divergence)  # the copy freed before the second pass allocates
         result, late = _solve_divergence((solver, outline), divergence, steps)
         suspect = suspect | late
+    elif solver.staged and is_concrete(stored):
+        result, stage, suspect = _solve_first_stage(solver, stored, outline, codes_bits, rounding, residual)
     else:
         result, suspect = _solve(solver, stored, outline, codes_bits, rounding, residual, by_spread)
     if is_concrete(suspect) and bool(suspect):
@@ -213,6 +216,8 @@ def reconstruct(
             if stored is None:  # freed by the two passes
                 stored = read_in_place(normals)
             result, _ = _solve(solver, stored, outline, codes_bits, rounding, residual, False)
+    if stage is not None and bool(stage.wants_pass):
+        result = _solve_last_stage(solver, stored, outline, codes_bits, rounding, residual, stage)
     converged = result.converged
     if getattr(solver, "throw", False) and is_concrete(converged) and not np.asarray(converged).all():
         raise NotConvergedError(
@@ -689,6 +694,23 @@ def _solve(
     if by_spread:
         suspect = suspect | _poisoned(result)
     return result, suspect
+
+
+@eqx.filter_jit
+def _solve_first_stage(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding, residual: bool):
+    """`_solve` of a staged method (`AbstractMethod.staged`), without its last stage: the result,
+    the state the last stage starts from, and whether the input needs the host's checks."""
+    problem, suspect = _read_problem(solver, normals, outline, codes_bits, rounding, by_spread=False)
+    result, stage = solver.first_stage(problem)
+    return _measured(result, problem, residual), stage, suspect
+
+
+@eqx.filter_jit
+def _solve_last_stage(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding, residual: bool, stage):
+    """The result of a staged method from its first stage's state `stage`: compiled, and run, only
+    for maps whose first stage asks for it."""
+    problem, _ = _read_problem(solver, normals, outline, codes_bits, rounding, by_spread=False)
+    return _measured(solver.last_stage(problem, stage), problem, residual)
 
 
 def _read_problem(

@@ -4,7 +4,7 @@ measured of a result against its problem: the gradient residual and the checkerb
 from __future__ import annotations
 
 import abc
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import equinox as eqx
 import jax
@@ -90,6 +90,10 @@ class AbstractMethod(eqx.Module):
     #: non-finite slope makes every height non-finite: `reconstruct` then checks its input by
     #: reading one height and the map's edge.
     spreads_every_slope: ClassVar[bool] = False
+    #: `solve` ends with a stage that few maps need (`Consistent`'s last pass). An eager call then
+    #: runs `first_stage`, and `last_stage` only where the first one's state asks for it, so that
+    #: the other maps neither compile nor run it.
+    staged: ClassVar[bool] = False
 
     @property
     def solves_from_divergence(self) -> bool:
@@ -103,6 +107,15 @@ class AbstractMethod(eqx.Module):
 
     def check(self, problem: Problem) -> None:
         """Raise `ValueError` if this method cannot solve `problem` (wrong rule, mask, weights)."""
+
+    def first_stage(self, problem: Problem) -> tuple[Reconstruction, Any]:
+        """A `staged` method's solve without its last stage: the result, and the state that
+        `last_stage` starts from, with a flag ``wants_pass`` that says whether it has work."""
+        raise NotImplementedError(f"{type(self).__name__} is not staged")
+
+    def last_stage(self, problem: Problem, stage: Any) -> Reconstruction:
+        """The result of `solve`, from `first_stage`'s state."""
+        raise NotImplementedError(f"{type(self).__name__} is not staged")
 
 
 class NotConvergedError(ValueError):

@@ -32,6 +32,18 @@ from .cg import CG
 from .fft import FFT
 
 
+class _Search(eqx.Module):
+    """The loop's outcome, from which the last pass and the result are made."""
+
+    height: jax.Array  # level groups equal; 0, not NaN, outside a mask
+    least_squares: jax.Array  # the first step's height, whose derivative the result takes
+    reencoded: jax.Array  # per map
+    fell_back: jax.Array  # per map: the loop's last iterate re-encoded fewer pixels than least squares
+    steps: jax.Array
+    residual: jax.Array
+    wants_pass: jax.Array  # a map is left short of `fraction` that the last pass may move
+
+
 class Consistent(AbstractMethod):
     """Least squares constrained to the map's quantization cells (`method="consistent"`).
 
@@ -74,7 +86,9 @@ class Consistent(AbstractMethod):
     shortest paths (`heightrecon._feasible`, Bellman–Ford, run twice, the second time from the new
     slopes), then its near-level equations are made level as in the loop. Its heights replace the
     loop's where the relaxation converged (no negative cycle within `feasibility_sweeps` sweeps)
-    and they re-encode more pixels.
+    and they re-encode more pixels. Called eagerly, the pass is a second compiled call, made only
+    for maps that the loop leaves short (halving the first call's compile time on the others);
+    under `jax.jit` it is a conditional inside the one program.
 
     **Noisy maps.** The method is for maps whose only error is their quantization. The codes of a
     noisy map are no height's, the loop stops at `max_steps` short of `fraction`, and its last
@@ -127,6 +141,7 @@ class Consistent(AbstractMethod):
     feasibility_sweeps: int = eqx.field(default=100, static=True)
     name: ClassVar[str] = "consistent"
     reads_codes: ClassVar[bool] = True
+    staged: ClassVar[bool] = True
 
     def __check_init__(self):
         if not (np.isfinite(self.penalty) and self.penalty > 0):
@@ -165,33 +180,25 @@ class Consistent(AbstractMethod):
             raise ValueError("method 'consistent' needs a map of shape (..., H, W, 3).")
         self.inner(problem).check(_inner_outline(problem))
 
-    def _made_feasible(self, h, share, fell_back, codes, problem: Problem, settled):
-        """`h` moved into its cells as difference constraints (`heightrecon._feasible`), for the
-        maps the loop left short of `fraction` (not those it gave back to least squares), then
-        `settled` (its near-level equations made level): where the relaxation converges and that
-        re-encodes more pixels. The cells keep their ends at a level component without a margin
-        (a slope of exactly 0 meets them in any precision, and the snap makes them exactly 0)."""
-        assert problem.storage is not None
-        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
-        mask = None if problem.mask is None else problem.mask.array
-        shape = h.shape[-2:]
-        wanted = (share < self.fraction) & ~fell_back
+    def solve(self, problem: Problem) -> Reconstruction:
+        search = self._search(problem)
+        if self._passes(problem):
+            search = jax.lax.cond(search.wants_pass, lambda s: self._last_pass(problem, s), lambda s: s, search)
+        return self._reconstruction(problem, search)
 
-        def repaired(_):
-            # The cells are made here, inside the branch, so that maps the pass skips do not pay for them.
-            cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN, zero_ends=True)
-            flat_cells = jax.tree.map(lambda x: x.reshape((-1, *shape)), cells)
-            one = lambda heights, cell: feasible_heights(  # noqa: E731
-                heights, cell, problem.disc, mask, max_sweeps=self.feasibility_sweeps
-            )
-            # One map at a time: under vmap the relaxation's conditional steps would all run.
-            moved, solved = jax.lax.map(lambda pair: one(*pair), (h.reshape((-1, *shape)), flat_cells))
-            moved, solved = moved.reshape(h.shape), solved.reshape(share.shape)
-            moved, moved_share = settled(moved)
-            better = wanted & solved & (moved_share > share)
-            return jnp.where(_over_maps(better, h), moved, h), jnp.where(better, moved_share, share)
+    def first_stage(self, problem: Problem) -> tuple[Reconstruction, _Search]:
+        """The loop's result, and its state, whose `wants_pass` says whether `last_stage` has maps
+        to move (`AbstractMethod.staged`)."""
+        search = self._search(problem)
+        return self._reconstruction(problem, search), search
 
-        return jax.lax.cond(jnp.any(wanted), repaired, lambda _: (h, share), None)
+    def last_stage(self, problem: Problem, stage: _Search) -> Reconstruction:
+        """The result of `solve` from the loop's state `stage`: its last pass run."""
+        return self._reconstruction(problem, self._last_pass(problem, stage))
+
+    def _passes(self, problem: Problem) -> bool:
+        """Whether the last pass exists for `problem`: differences of two heights, and sweeps."""
+        return problem.disc.scheme in GRAPH_SCHEMES and self.feasibility_sweeps > 0
 
     def inner(self, problem: Problem) -> AbstractMethod:
         """The least-squares method of each step."""
@@ -201,14 +208,21 @@ class Consistent(AbstractMethod):
 
         return choose_method(_inner_outline(problem))
 
-    def solve(self, problem: Problem) -> Reconstruction:
+    def _codes(self, problem: Problem) -> jax.Array:
+        """The map's codes: given, or (decoded normals given) the cells' centres re-encoded."""
+        assert problem.storage is not None
+        if problem.codes is not None:
+            return problem.codes
+        assert problem.normals is not None
+        bits, rounding = problem.storage
+        return encode_codes(problem.normals.astype(problem.p.dtype), bits, rounding)
+
+    def _settling(self, problem: Problem, codes: jax.Array):
+        """The function that makes heights' level groups equal (and, asked to snap, their
+        near-level equations level), returning them and the share of pixels they re-encode."""
         assert problem.storage is not None
         bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
         disc, dtype = problem.disc, problem.p.dtype
-        codes = problem.codes
-        if codes is None:  # decoded normals given: their codes are the cells' centres re-encoded
-            assert problem.normals is not None
-            codes = encode_codes(problem.normals.astype(dtype), bits, rounding)
         mask = None if problem.mask is None else problem.mask.array
         cells = code_cells(codes, bits, rounding, dtype, self.margin)
         level = level_pixels(codes, bits, rounding)
@@ -219,22 +233,7 @@ class Consistent(AbstractMethod):
         # groups to join before the snap.
         groups = flat_groups(level, level, disc, mask) if rounding == "truncate" and joins else None
         counted = counted_pixels(disc, problem.shape, mask)
-        inner = self.inner(problem)
-        outline = _inner_outline(problem)
-        stepper, penalty = _step_method(inner, outline, self.penalty)
-        g_p, g_q = problem.p, problem.q
-        w_p = jnp.ones((), dtype) if problem.weights_p is None else problem.weights_p
-        w_q = jnp.ones((), dtype) if problem.weights_q is None else problem.weights_q
-        rho = jnp.asarray(penalty, dtype)
-        alpha = jnp.asarray(self.relaxation, dtype)
         quantization_step = 2 / (2**bits - 1)
-        sign = disc.normal_sign
-
-        valid_x, valid_y = valid_mask(disc, problem.shape, mask)
-
-        def least_squares(p, q, method=stepper):
-            h = method.solve(dataclasses.replace(outline, p=p, q=q)).height
-            return h if mask is None else jnp.where(mask, h, 0)  # no NaN outside into the steps
 
         def share_reencoded(settled_h):
             """The share of counted pixels whose codes heights `settled_h` (groups equalized) give back."""
@@ -242,28 +241,6 @@ class Consistent(AbstractMethod):
             if counted is None:
                 return jnp.mean(exact, axis=(-2, -1), dtype=dtype)
             return jnp.sum(exact & counted, axis=(-2, -1), dtype=dtype) / int(counted.sum())
-
-        def z_step(h, u_p, u_q, previous=None):
-            dp, dq = gradient(h, disc, fill=True)
-            if mask is not None:  # only counting equations enter the steps
-                dp, dq = jnp.where(valid_x, dp, 0), jnp.where(valid_y, dq, 0)
-            # Over-relaxation: the projection reads α D h + (1 − α) z, which reaches the same
-            # fixed point in fewer steps.
-            r_p, r_q = (
-                (dp, dq)
-                if previous is None
-                else (alpha * dp + (1 - alpha) * previous[0], alpha * dq + (1 - alpha) * previous[1])
-            )
-            target_p = (w_p * g_p + rho * (r_p + u_p)) / (w_p + rho)
-            target_q = (w_q * g_q + rho * (r_q + u_q)) / (w_q + rho)
-            z_p, z_q = couple_copies(*project(target_p, target_q, cells, sign), cells, sign, disc)
-            if mask is not None:
-                z_p, z_q = jnp.where(valid_x, z_p, 0), jnp.where(valid_y, z_q, 0)
-            return dp, dq, r_p, r_q, z_p, z_q
-
-        def relative_residual(dp, dq, z_p, z_q):
-            primal = jnp.sqrt(_sum_squares(dp - z_p) + _sum_squares(dq - z_q))
-            return primal / jnp.maximum(jnp.sqrt(_sum_squares(z_p) + _sum_squares(z_q)), jnp.finfo(dtype).tiny)
 
         allowed_x, allowed_y = level_allowed(cells)
         near = self.level_snap * quantization_step
@@ -290,6 +267,55 @@ class Consistent(AbstractMethod):
                 return plain, plain_share
             wanted = jnp.any(plain_share < self.fraction) & snap
             return jax.lax.cond(wanted, snapped, lambda _: (plain, plain_share), None)
+
+        return settled
+
+    def _search(self, problem: Problem) -> _Search:
+        """The ADMM loop from least squares, to `fraction` or `max_steps`."""
+        assert problem.storage is not None
+        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
+        disc, dtype = problem.disc, problem.p.dtype
+        codes = self._codes(problem)
+        mask = None if problem.mask is None else problem.mask.array
+        cells = code_cells(codes, bits, rounding, dtype, self.margin)
+        settled = self._settling(problem, codes)
+        inner = self.inner(problem)
+        outline = _inner_outline(problem)
+        stepper, penalty = _step_method(inner, outline, self.penalty)
+        g_p, g_q = problem.p, problem.q
+        w_p = jnp.ones((), dtype) if problem.weights_p is None else problem.weights_p
+        w_q = jnp.ones((), dtype) if problem.weights_q is None else problem.weights_q
+        rho = jnp.asarray(penalty, dtype)
+        alpha = jnp.asarray(self.relaxation, dtype)
+        sign = disc.normal_sign
+
+        valid_x, valid_y = valid_mask(disc, problem.shape, mask)
+
+        def least_squares(p, q, method=stepper):
+            h = method.solve(dataclasses.replace(outline, p=p, q=q)).height
+            return h if mask is None else jnp.where(mask, h, 0)  # no NaN outside into the steps
+
+        def z_step(h, u_p, u_q, previous=None):
+            dp, dq = gradient(h, disc, fill=True)
+            if mask is not None:  # only counting equations enter the steps
+                dp, dq = jnp.where(valid_x, dp, 0), jnp.where(valid_y, dq, 0)
+            # Over-relaxation: the projection reads α D h + (1 − α) z, which reaches the same
+            # fixed point in fewer steps.
+            r_p, r_q = (
+                (dp, dq)
+                if previous is None
+                else (alpha * dp + (1 - alpha) * previous[0], alpha * dq + (1 - alpha) * previous[1])
+            )
+            target_p = (w_p * g_p + rho * (r_p + u_p)) / (w_p + rho)
+            target_q = (w_q * g_q + rho * (r_q + u_q)) / (w_q + rho)
+            z_p, z_q = couple_copies(*project(target_p, target_q, cells, sign), cells, sign, disc)
+            if mask is not None:
+                z_p, z_q = jnp.where(valid_x, z_p, 0), jnp.where(valid_y, z_q, 0)
+            return dp, dq, r_p, r_q, z_p, z_q
+
+        def relative_residual(dp, dq, z_p, z_q):
+            primal = jnp.sqrt(_sum_squares(dp - z_p) + _sum_squares(dq - z_q))
+            return primal / jnp.maximum(jnp.sqrt(_sum_squares(z_p) + _sum_squares(z_q)), jnp.finfo(dtype).tiny)
 
         def step(state):
             k, h, z_p, z_q, u_p, u_q, *_ = state
@@ -318,21 +344,56 @@ class Consistent(AbstractMethod):
         # pixels re-encoding than least squares gives: then least squares is the answer.
         fell_back = (share < self.fraction) & (share <= ls_share)
         h, share = jnp.where(_over_maps(fell_back, h), settled_ls, h), jnp.where(fell_back, ls_share, share)
-        if joins and self.feasibility_sweeps > 0:
-            h, share = self._made_feasible(h, share, fell_back, codes, problem, settled)
+        wants = jnp.any((share < self.fraction) & ~fell_back) if self._passes(problem) else jnp.asarray(False)
+        return _Search(h, h_ls, share, fell_back, steps, residual, wants)
+
+    def _last_pass(self, problem: Problem, search: _Search) -> _Search:
+        """`search` with its heights moved into their cells as difference constraints
+        (`heightrecon._feasible`), for the maps the loop left short of `fraction` (not those it gave
+        back to least squares), then settled (near-level equations made level): where the
+        relaxation converges and that re-encodes more pixels. The cells keep their ends at a level
+        component without a margin (a slope of exactly 0 meets them in any precision, and the snap
+        makes them exactly 0)."""
+        assert problem.storage is not None
+        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
+        mask = None if problem.mask is None else problem.mask.array
+        h, share = search.height, search.reencoded
+        shape = h.shape[-2:]
+        codes = self._codes(problem)
+        wanted = (share < self.fraction) & ~search.fell_back
+        cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN, zero_ends=True)
+        flat_cells = jax.tree.map(lambda x: x.reshape((-1, *shape)), cells)
+        one = lambda heights, cell: feasible_heights(  # noqa: E731
+            heights, cell, problem.disc, mask, max_sweeps=self.feasibility_sweeps
+        )
+        # One map at a time: under vmap the relaxation's conditional steps would all run.
+        moved, solved = jax.lax.map(lambda pair: one(*pair), (h.reshape((-1, *shape)), flat_cells))
+        moved, solved = moved.reshape(h.shape), solved.reshape(share.shape)
+        moved, moved_share = self._settling(problem, codes)(moved)
+        better = wanted & solved & (moved_share > share)
+        return dataclasses.replace(
+            search,
+            height=jnp.where(_over_maps(better, h), moved, h),
+            reencoded=jnp.where(better, moved_share, share),
+            wants_pass=jnp.asarray(False),
+        )
+
+    def _reconstruction(self, problem: Problem, search: _Search) -> Reconstruction:
+        h, h_ls = search.height, search.least_squares
+        mask = None if problem.mask is None else problem.mask.array
         if mask is not None:
             h, h_ls = jnp.where(mask, h, jnp.nan), jnp.where(mask, h_ls, jnp.nan)
         h = h_ls + jax.lax.stop_gradient(h - h_ls)  # straight-through: least squares' derivative
-        batch = g_p.shape[:-2]
+        batch = problem.p.shape[:-2]
         return finish(
             h,
             problem,
             method=self.name,
-            gauge=f"{inner.name} least squares' gauge, moved into the codes' cells",
-            converged=share >= self.fraction,
-            iterations=jnp.broadcast_to(steps, batch).astype(jnp.int32),
-            solver_residual=residual,
-            reencoded=share,
+            gauge=f"{self.inner(problem).name} least squares' gauge, moved into the codes' cells",
+            converged=search.reencoded >= self.fraction,
+            iterations=jnp.broadcast_to(search.steps, batch).astype(jnp.int32),
+            solver_residual=search.residual,
+            reencoded=search.reencoded,
         )
 
 
