@@ -4,6 +4,7 @@ against the dense least squares, with cut weights, masks and a prior."""
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -73,9 +74,12 @@ def test_the_probed_stencil_is_the_operator():
     def operator(h):
         return jnp.where(mask, normal(h) + prior * h, h)
 
-    stencil = multigrid.probed_stencil(operator, shape, jnp.float64, multigrid.FIVE_POINTS)
-    level = multigrid.Level.of(*multigrid.laplacian_parts(stencil))
-    np.testing.assert_allclose(np.asarray(multigrid._dense(level)), _dense_operator(operator, shape), atol=1e-12)
+    @jax.jit  # as the solves build it, traced: eagerly each small operation would compile on its own
+    def matrix():
+        stencil = multigrid.probed_stencil(operator, shape, jnp.float64, multigrid.FIVE_POINTS)
+        return multigrid._dense(multigrid.Level.of(*multigrid.laplacian_parts(stencil)))
+
+    np.testing.assert_allclose(np.asarray(matrix()), _dense_operator(operator, shape), atol=1e-12)
 
 
 @pytest.mark.parametrize(("boundary", "y_axis"), [("free", "down"), ("extrapolate", "up")])
@@ -101,9 +105,9 @@ def test_the_conductances_read_off_the_tables_are_the_operator(boundary, y_axis)
     zeros = jnp.zeros(SHAPE)
     problem = Problem(zeros, zeros, *weights, None, StaticMask(mask), 0.0, disc, prior_depth=zeros, prior_weight=prior)
     gauge = (jnp.ones((1, *SHAPE)), jnp.asarray([1.0]))
-    cycle = multigrid_cycle(problem, operator, gauge=gauge)
+    finest = jax.jit(lambda: multigrid._dense(multigrid_cycle(problem, operator, gauge=gauge).levels[0]))()
     dense = _dense_operator(operator, SHAPE)
-    np.testing.assert_allclose(np.asarray(multigrid._dense(cycle.levels[0])), dense, atol=1e-12 * np.abs(dense).max())
+    np.testing.assert_allclose(np.asarray(finest), dense, atol=1e-12 * np.abs(dense).max())
 
 
 def test_the_v_cycle_is_symmetric_positive_definite():
@@ -113,7 +117,7 @@ def test_the_v_cycle_is_symmetric_positive_definite():
     weights = tuple(jnp.asarray(w) for w in _cut_weights(rng, shape))
     operator = objective_operator(disc, shape, weights=weights)
     size = shape[0] * shape[1]
-    cycle = multigrid.VCycle.build(
+    cycle = eqx.filter_jit(multigrid.VCycle.build)(
         operator, shape, jnp.float64, gauge=(jnp.ones((1, *shape)), jnp.asarray([1.0 / size]))
     )
     assert len(cycle.levels) == 1
@@ -246,13 +250,13 @@ def test_the_interpolation_is_its_definition_and_the_restriction_its_transpose(s
     east, south = rng.uniform(0.2, 1.0, shape), rng.uniform(0.2, 1.0, shape)
     east[:, -1], south[-1, :] = 0, 0
     east[1, : width // 2] = 1e-4  # a cut
-    level = multigrid.Level.of(jnp.asarray(east), jnp.asarray(south), None)
+    level = eqx.filter_jit(multigrid.Level.of)(jnp.asarray(east), jnp.asarray(south), None)
     coarse_height, coarse_width = level.coarse_shape
     size = coarse_height * coarse_width
-    columns = level.prolong(jnp.eye(size).reshape(size, coarse_height, coarse_width))
+    columns = eqx.filter_jit(multigrid.Level.prolong)(level, jnp.eye(size).reshape(size, coarse_height, coarse_width))
     prolonged = np.asarray(columns).reshape(size, height * width).T
     expected = _interpolation_matrix(east, south)
     np.testing.assert_allclose(prolonged, expected, rtol=1e-12, atol=1e-15)
     fine = rng.standard_normal((3, height, width))
-    restricted = np.asarray(level.restrict(jnp.asarray(fine))).reshape(3, size)
+    restricted = np.asarray(eqx.filter_jit(multigrid.Level.restrict)(level, jnp.asarray(fine))).reshape(3, size)
     np.testing.assert_allclose(restricted, fine.reshape(3, -1) @ expected, rtol=1e-12, atol=1e-13)
