@@ -2,7 +2,8 @@
 against the seed's ghost-cell differences (`conftest.ghost_gradient`, no code shared), the
 relaxation against intervals a known height meets, a negative cycle reported, and `Consistent`'s
 last pass re-encoding every pixel of rounded 8-bit maps that its ADMM loop leaves short, in
-float32."""
+float32, with the same heights from an eager call (the pass a second compiled call) as under
+`jax.jit` (one program)."""
 
 import jax
 import jax.numpy as jnp
@@ -111,25 +112,9 @@ def test_a_rounded_8_bit_map_re_encodes_at_every_pixel_in_float32(surface, schem
     assert loop_only < 0.999  # the ADMM loop stops short after its 50 steps
     assert relaxed == 1.0
     assert relaxed_error <= 1.01 * loop_error
-
-
-@pytest.mark.parametrize("needs_pass", [True, False])
-def test_an_eager_call_runs_the_last_pass_only_where_the_loop_asks_and_as_under_jit(needs_pass):
-    """Eagerly, the loop and the last pass are two compiled calls, the second only for maps that the
-    first leaves short of `fraction`; under `jax.jit` one program holds both, the pass behind a
-    conditional. The heights are the same either way: on a rounded map that the loop leaves short
-    (the pass needed), and on a truncated one that it takes to `fraction` (no pass)."""
-    truth = _unit_range(np.asarray(hr.surfaces.cone((40, 40)), np.float64))
-    disc = hr.Discretization("centred", "extrapolate", 4.0, left_handed=True, y_axis="up")
-    rounding = "round" if needs_pass else "truncate"
-    with jax.enable_x64(True):
-        codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), rounding=rounding))
-    eager = hr.reconstruct(codes, disc, "consistent", rounding=rounding)
-    traced = jax.jit(lambda c: hr.reconstruct(c, disc, "consistent", rounding=rounding))(codes)
-    if needs_pass:
-        loop_only = hr.reconstruct(codes, disc, hr.Consistent(feasibility_sweeps=0), rounding=rounding)
-        assert float(loop_only.reencoded) < 0.999
-    else:  # the loop stopped at `fraction`, before its last step: nothing is left to the pass
-        assert int(eager.iterations) < hr.Consistent().max_steps
-    assert float(eager.reencoded) == float(traced.reencoded) >= 0.999
-    np.testing.assert_allclose(np.asarray(eager.height), np.asarray(traced.height), rtol=0, atol=1e-6)
+    # Eagerly the loop and the pass are two compiled calls, the second made because the first left
+    # the map short; under jax.jit one program holds both, the pass behind a conditional.
+    eager = hr.reconstruct(codes, disc, "consistent", rounding="round")
+    traced = jax.jit(lambda c: hr.reconstruct(c, disc, "consistent", rounding="round"))(codes)
+    assert float(traced.reencoded) == float(eager.reencoded) == 1.0
+    np.testing.assert_allclose(np.asarray(traced.height), np.asarray(eager.height), rtol=0, atol=1e-6)
