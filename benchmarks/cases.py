@@ -15,6 +15,7 @@ import numpy as np
 
 import heightrecon as hr
 from heightrecon import surfaces
+from heightrecon._cells import reencodes
 from heightrecon.data import bricks_paths
 from heightrecon.io import read_image
 
@@ -136,3 +137,44 @@ def make_map(case: Case, truth: np.ndarray) -> Map:
     codes = np.asarray(hr.encode(jnp.asarray(normals), bits=case.bits, rounding=case.rounding))
     decoded = np.asarray(hr.decode(codes, bits=case.bits, rounding=case.rounding))
     return Map(truth, decoded, codes)
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyMap:
+    """A smooth surface's 8-bit truncated map under wrap-around at the seed's σ = 4 (left-handed,
+    y up), as the design studies of `Consistent` (`prior_study.py`, `dequantize_study.py`) read it."""
+
+    surface: str
+    scheme: str
+    truth: np.ndarray
+    disc: hr.Discretization
+    codes: np.ndarray
+
+    def error(self, height) -> float:
+        """RMSE modulo the null space, over the truth's range."""
+        return float(hr.rmse_modulo_null_space(height, self.truth, self.disc)) / float(np.ptp(self.truth))
+
+    def share(self, height) -> float:
+        """The share of pixels whose codes the map of `height` gives back."""
+        return float(jnp.mean(reencodes(jnp.asarray(height), jnp.asarray(self.codes), self.disc, 8, "truncate")))
+
+    def baseline(self) -> tuple[dict, np.ndarray]:
+        """The row's first fields (least squares' error, and `Consistent`'s over it with its share)
+        and `Consistent`'s height."""
+        least_squares = np.asarray(hr.reconstruct(self.codes, self.disc).height)
+        consistent = np.asarray(hr.reconstruct(self.codes, self.disc, "consistent").height)
+        base = self.error(least_squares)
+        row = {"surface": self.surface, "rule": f"{self.scheme}/wrap", "size": self.truth.shape[0], "ls_rmse": base}
+        row["consistent"] = self.error(consistent) / base
+        row["consistent_reencoded"] = self.share(consistent)
+        return row, consistent
+
+
+def study_maps(size: int, names, schemes):
+    """The `StudyMap` of each surface in `names` (analytic, ``size``²) under each scheme."""
+    for name in names:
+        truth = np.asarray(SURFACES[name][1](size), np.float64)
+        for scheme in schemes:
+            disc = hr.Discretization(scheme, "wrap", 4.0, left_handed=True, y_axis="up")
+            codes = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(truth), disc), bits=8))
+            yield StudyMap(name, scheme, truth, disc, codes)

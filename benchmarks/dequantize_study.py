@@ -47,11 +47,10 @@ jax.config.update("jax_enable_x64", True)
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from cases import SURFACES  # noqa: E402
+from cases import study_maps  # noqa: E402
 from tables import markdown  # noqa: E402
 
 import heightrecon as hr  # noqa: E402
-from heightrecon._cells import reencodes  # noqa: E402
 from heightrecon._encoding import quantization_step  # noqa: E402
 from heightrecon._problem import Problem  # noqa: E402
 
@@ -200,57 +199,36 @@ def consistent_nearest(unit: np.ndarray, codes: np.ndarray, disc: hr.Discretizat
 
 def study(size: int, names, schemes, echo=print) -> list[dict]:
     rows = []
-    for name in names:
-        truth = np.asarray(SURFACES[name][1](size), np.float64)
-        scale = float(np.ptp(truth))
-        for scheme in schemes:
-            disc = hr.Discretization(scheme, "wrap", 4.0, left_handed=True, y_axis="up")
-            codes = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(truth), disc), bits=BITS))
-
-            def error(h, disc=disc, truth=truth, scale=scale):
-                return float(hr.rmse_modulo_null_space(h, truth, disc)) / scale
-
-            def share(h, codes=codes, disc=disc):
-                return float(jnp.mean(reencodes(jnp.asarray(h), jnp.asarray(codes), disc, BITS, "truncate")))
-
-            least_squares = np.asarray(hr.reconstruct(codes, disc).height)
-            consistent = np.asarray(hr.reconstruct(codes, disc, "consistent").height)
-            truth_normals = np.asarray(hr.normals_from_height(jnp.asarray(truth), disc))
-            centres = np.asarray(hr.decode(codes))
-            start = time.perf_counter()
-            readings = dequantize(codes, periodic=True)
-            base = error(least_squares)
-            row = {
-                "surface": name,
-                "rule": f"{scheme}/wrap",
-                "size": size,
-                "ls_rmse": base,
-                "channel_rmse_centres": _channel_rmse(centres, truth_normals),
-                "channel_low_centres": _low_frequency_rms(centres, truth_normals),
-                "consistent": error(consistent) / base,
-                "consistent_reencoded": share(consistent),
-                "dequantize_seconds": time.perf_counter() - start,
-            }
-            for band_rule, read in readings.items():
-                assert np.array_equal(np.asarray(hr.encode(jnp.asarray(read), bits=BITS)), codes)
-                unit = read / np.linalg.norm(read, axis=-1, keepdims=True)
-                on_read = np.asarray(hr.reconstruct(unit, disc, bits=BITS).height)
-                projected = np.asarray(consistent_nearest(unit, codes, disc))
-                row[f"{band_rule}_channel_rmse"] = _channel_rmse(read, truth_normals)
-                row[f"{band_rule}_channel_low"] = _low_frequency_rms(read, truth_normals)
-                row[f"{band_rule}_ls"] = error(on_read) / base
-                row[f"{band_rule}_ls_reencoded"] = share(on_read)
-                row[f"{band_rule}_consistent"] = error(projected) / base
-                row[f"{band_rule}_consistent_reencoded"] = share(projected)
-            echo(
-                f"{name} {row['rule']}: consistent {_ratio(row, 'consistent')}; "
-                + "; ".join(
-                    f"{rule}: channels {row[f'{rule}_channel_rmse'] / row['channel_rmse_centres']:.3f}, "
-                    f"LS {_ratio(row, f'{rule}_ls')}, consistent {_ratio(row, f'{rule}_consistent')}"
-                    for rule in BAND_RULES
-                )
+    for case in study_maps(size, names, schemes):
+        row, _ = case.baseline()
+        base = row["ls_rmse"]
+        truth_normals = np.asarray(hr.normals_from_height(jnp.asarray(case.truth), case.disc))
+        centres = np.asarray(hr.decode(case.codes))
+        row["channel_rmse_centres"] = _channel_rmse(centres, truth_normals)
+        row["channel_low_centres"] = _low_frequency_rms(centres, truth_normals)
+        start = time.perf_counter()
+        readings = dequantize(case.codes, periodic=True)
+        row["dequantize_seconds"] = time.perf_counter() - start
+        for band_rule, read in readings.items():
+            assert np.array_equal(np.asarray(hr.encode(jnp.asarray(read), bits=BITS)), case.codes)
+            unit = read / np.linalg.norm(read, axis=-1, keepdims=True)
+            on_read = np.asarray(hr.reconstruct(unit, case.disc, bits=BITS).height)
+            projected = np.asarray(consistent_nearest(unit, case.codes, case.disc))
+            row[f"{band_rule}_channel_rmse"] = _channel_rmse(read, truth_normals)
+            row[f"{band_rule}_channel_low"] = _low_frequency_rms(read, truth_normals)
+            row[f"{band_rule}_ls"] = case.error(on_read) / base
+            row[f"{band_rule}_ls_reencoded"] = case.share(on_read)
+            row[f"{band_rule}_consistent"] = case.error(projected) / base
+            row[f"{band_rule}_consistent_reencoded"] = case.share(projected)
+        echo(
+            f"{case.surface} {row['rule']}: consistent {_ratio(row, 'consistent')}; "
+            + "; ".join(
+                f"{rule}: channels {row[f'{rule}_channel_rmse'] / row['channel_rmse_centres']:.3f}, "
+                f"LS {_ratio(row, f'{rule}_ls')}, consistent {_ratio(row, f'{rule}_consistent')}"
+                for rule in BAND_RULES
             )
-            rows.append(row)
+        )
+        rows.append(row)
     return rows
 
 

@@ -43,11 +43,11 @@ jax.config.update("jax_enable_x64", True)
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from cases import SURFACES  # noqa: E402
+from cases import study_maps  # noqa: E402
 from tables import markdown  # noqa: E402
 
 import heightrecon as hr  # noqa: E402
-from heightrecon._cells import code_cells, equalize, flat_groups, level_pixels, project, reencodes  # noqa: E402
+from heightrecon._cells import code_cells, equalize, flat_groups, level_pixels, project  # noqa: E402
 from heightrecon._gradient import divergence, gradient  # noqa: E402
 from heightrecon._spectral import gradient_symbol  # noqa: E402
 
@@ -100,37 +100,21 @@ def smoothest_consistent(start: np.ndarray, codes: np.ndarray, disc: hr.Discreti
 
 def study(size: int, names, schemes, checkpoints, echo=print) -> list[dict]:
     rows = []
-    for name in names:
-        truth = np.asarray(SURFACES[name][1](size), np.float64)
-        scale = float(np.ptp(truth))
-        for scheme in schemes:
-            disc = hr.Discretization(scheme, "wrap", 4.0, left_handed=True, y_axis="up")
-            codes = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(truth), disc), bits=8))
-
-            def error(h, disc=disc, truth=truth, scale=scale):
-                return float(hr.rmse_modulo_null_space(h, truth, disc)) / scale
-
-            def share(h, codes=codes, disc=disc):
-                return float(jnp.mean(reencodes(jnp.asarray(h), jnp.asarray(codes), disc, 8, "truncate")))
-
-            least_squares = np.asarray(hr.reconstruct(codes, disc).height)
-            consistent = np.asarray(hr.reconstruct(codes, disc, "consistent").height)
-            base = error(least_squares)
-            row = {"surface": name, "rule": f"{scheme}/wrap", "size": size, "ls_rmse": base}
-            row["consistent"] = error(consistent) / base
-            row["consistent_reencoded"] = share(consistent)
-            for order in ORDERS:
-                start = time.perf_counter()
-                iterates = smoothest_consistent(consistent, codes, disc, order, checkpoints)
-                row[f"order{order}_seconds"] = time.perf_counter() - start
-                for steps, h in iterates.items():
-                    row[f"order{order}_{steps}"] = error(h) / base
-                    row[f"order{order}_{steps}_reencoded"] = share(h)
-            echo(
-                f"{name} {row['rule']}: consistent {_ratio(row, 'consistent')}; "
-                + "; ".join(f"order {k} after {s}: {_ratio(row, f'order{k}_{s}')}" for k in ORDERS for s in checkpoints)
-            )
-            rows.append(row)
+    for case in study_maps(size, names, schemes):
+        row, consistent = case.baseline()
+        base = row["ls_rmse"]
+        for order in ORDERS:
+            start = time.perf_counter()
+            iterates = smoothest_consistent(consistent, case.codes, case.disc, order, checkpoints)
+            row[f"order{order}_seconds"] = time.perf_counter() - start
+            for steps, h in iterates.items():
+                row[f"order{order}_{steps}"] = case.error(h) / base
+                row[f"order{order}_{steps}_reencoded"] = case.share(h)
+        echo(
+            f"{case.surface} {row['rule']}: consistent {_ratio(row, 'consistent')}; "
+            + "; ".join(f"order {k} after {s}: {_ratio(row, f'order{k}_{s}')}" for k in ORDERS for s in checkpoints)
+        )
+        rows.append(row)
     return rows
 
 
