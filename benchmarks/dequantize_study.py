@@ -51,12 +51,12 @@ from cases import study_maps  # noqa: E402
 from tables import markdown  # noqa: E402
 
 import heightrecon as hr  # noqa: E402
+from heightrecon._cells import code_intervals  # noqa: E402
 from heightrecon._encoding import quantization_step  # noqa: E402
 from heightrecon._problem import Problem  # noqa: E402
 
 RESULTS = HERE / "results" / "dequantize_study"
 BITS = 8
-TOP = 2**BITS - 1
 #: The part of a code step kept inside each end of a cell, so that every value re-encodes to its code.
 INSIDE = 1e-6
 BAND_RULES = ("linear", "cubic", "capped")
@@ -64,18 +64,14 @@ BAND_RULES = ("linear", "cubic", "capped")
 _NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
 
-def _cell(codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each truncated code's interval of normal values, ``[2c − top, 2c + 2 − top] / top``."""
-    c = codes.astype(np.float64)
-    return np.clip((2 * c - TOP) / TOP, -1, 1), np.clip((2 * c + 2 - TOP) / TOP, -1, 1)
-
-
-def dequantize_channel(codes: np.ndarray, periodic: bool) -> dict[str, np.ndarray]:
+def dequantize_channel(codes: np.ndarray) -> dict[str, np.ndarray]:
     """One channel's codes ``(H, W)`` read between the edges its transitions cross, by each of the
     band readings `BAND_RULES`."""
     shape = codes.shape
-    tiled = np.tile(codes, (3, 3)) if periodic else codes
-    inner = (slice(shape[0], 2 * shape[0]), slice(shape[1], 2 * shape[1])) if periodic else (slice(None),) * 2
+    # Wrap-around: the map tiled 3 × 3, read in its middle tile, so that distances, runs and
+    # neighbours continue across the map's edges.
+    tiled = np.tile(codes, (3, 3))
+    inner = (slice(shape[0], 2 * shape[0]), slice(shape[1], 2 * shape[1]))
     d_low = np.full(tiled.shape, np.inf)
     d_high = np.full(tiled.shape, np.inf)
     labels = np.zeros(tiled.shape, np.int64)
@@ -98,8 +94,6 @@ def dequantize_channel(codes: np.ndarray, periodic: bool) -> dict[str, np.ndarra
     higher_nb = np.zeros(tiled.shape, bool)
     for dy, dx in _NEIGHBOURS:
         other = np.roll(tiled, (dy, dx), axis=(0, 1))
-        if not periodic:  # no neighbour across the map's edge: the pixel's own code stands in
-            other = _unrolled(other, tiled, dy, dx)
         lower_nb |= other < tiled
         higher_nb |= other > tiled
     index = np.arange(1, count + 1)
@@ -108,7 +102,7 @@ def dequantize_channel(codes: np.ndarray, periodic: bool) -> dict[str, np.ndarra
     run_lower[1:] = ndimage.maximum(lower_nb, labels, index).astype(bool)
     run_higher[1:] = ndimage.maximum(higher_nb, labels, index).astype(bool)
 
-    low, high = _cell(tiled)
+    low, high = (np.asarray(end) for end in code_intervals(jnp.asarray(tiled), BITS, "truncate", jnp.float64))
     width = high - low
     band = run_lower[labels] & run_higher[labels]
     a, b = d_low - 0.5, d_high - 0.5
@@ -149,8 +143,6 @@ def dequantize_channel(codes: np.ndarray, periodic: bool) -> dict[str, np.ndarra
             neighbour_code = np.roll(tiled, (dy, dx), axis=(0, 1))
             beside = neighbour_plateau & ((neighbour_code > tiled) if top_side else (neighbour_code < tiled))
             beside &= np.isfinite(band_width)
-            if not periodic:
-                beside &= _inside_after_roll(tiled.shape, dy, dx)
             np.add.at(total, neighbour_label[beside], band_width[beside])
             np.add.at(seen, neighbour_label[beside], 1)
         around = np.where(seen > 0, total / np.maximum(seen, 1), deepest)
@@ -162,28 +154,10 @@ def dequantize_channel(codes: np.ndarray, periodic: bool) -> dict[str, np.ndarra
     return {rule: np.clip(value, low + INSIDE * width, high - INSIDE * width)[inner] for rule, value in values.items()}
 
 
-def _unrolled(other: np.ndarray, own: np.ndarray, dy: int, dx: int) -> np.ndarray:
-    other = other.copy()
-    if dy == 1:
-        other[0] = own[0]
-    elif dy == -1:
-        other[-1] = own[-1]
-    if dx == 1:
-        other[:, 0] = own[:, 0]
-    elif dx == -1:
-        other[:, -1] = own[:, -1]
-    return other
-
-
-def _inside_after_roll(shape, dy: int, dx: int) -> np.ndarray:
-    inside = np.ones(shape, bool)
-    return _unrolled(inside, np.zeros(shape, bool), dy, dx)
-
-
-def dequantize(codes: np.ndarray, periodic: bool) -> dict[str, np.ndarray]:
+def dequantize(codes: np.ndarray) -> dict[str, np.ndarray]:
     """Every channel of an 8-bit truncated map ``(H, W, 3)`` dequantized by each band reading:
     float normals, not unit."""
-    channels = [dequantize_channel(codes[..., c], periodic) for c in range(3)]
+    channels = [dequantize_channel(codes[..., c]) for c in range(3)]
     return {rule: np.stack([channel[rule] for channel in channels], axis=-1) for rule in BAND_RULES}
 
 
@@ -207,7 +181,7 @@ def study(size: int, names, schemes, echo=print) -> list[dict]:
         row["channel_rmse_centres"] = _channel_rmse(centres, truth_normals)
         row["channel_low_centres"] = _low_frequency_rms(centres, truth_normals)
         start = time.perf_counter()
-        readings = dequantize(case.codes, periodic=True)
+        readings = dequantize(case.codes)
         row["dequantize_seconds"] = time.perf_counter() - start
         for band_rule, read in readings.items():
             assert np.array_equal(np.asarray(hr.encode(jnp.asarray(read), bits=BITS)), case.codes)

@@ -42,6 +42,7 @@ class _Search(eqx.Module):
     steps: jax.Array
     residual: jax.Array
     wants_pass: jax.Array  # a map is left short of `fraction` that the last pass may move
+    groups: jax.Array | None  # the level groups (`_level_groups`), found once on the host
 
 
 class Consistent(AbstractMethod):
@@ -217,8 +218,21 @@ class Consistent(AbstractMethod):
         bits, rounding = problem.storage
         return encode_codes(problem.normals.astype(problem.p.dtype), bits, rounding)
 
-    def _settling(self, problem: Problem, codes: jax.Array):
-        """The function that makes heights' level groups equal (and, asked to snap, their
+    def _level_groups(self, problem: Problem, codes: jax.Array) -> jax.Array | None:
+        """The groups of pixels whose codes mean level slopes, joined by their equations: equal
+        heights over each meet those codes exactly. Only the truncating rule has a code of level
+        slopes alone (the rounding rule has no groups to join before the snap), and equal heights
+        make a difference level only for one-sided and centred differences (a smoothed or spectral
+        operator's slope reads more samples than two, and is left to the iteration)."""
+        assert problem.storage is not None
+        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
+        if rounding != "truncate" or problem.disc.scheme not in GRAPH_SCHEMES:
+            return None
+        level = level_pixels(codes, bits, rounding)
+        return flat_groups(level, level, problem.disc, None if problem.mask is None else problem.mask.array)
+
+    def _settling(self, problem: Problem, codes: jax.Array, groups: jax.Array | None):
+        """The function that makes heights' level `groups` equal (and, asked to snap, their
         near-level equations level), returning them and the share of pixels they re-encode."""
         assert problem.storage is not None
         bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
@@ -226,12 +240,7 @@ class Consistent(AbstractMethod):
         mask = None if problem.mask is None else problem.mask.array
         cells = code_cells(codes, bits, rounding, dtype, self.margin)
         level = level_pixels(codes, bits, rounding)
-        # Equal heights make a difference of one-sided or centred differences level; a smoothed or
-        # spectral operator's slope reads more samples than two, and is left to the iteration.
         joins = disc.scheme in GRAPH_SCHEMES
-        # Only the truncating rule has a code of level slopes alone: the rounding rule has no
-        # groups to join before the snap.
-        groups = flat_groups(level, level, disc, mask) if rounding == "truncate" and joins else None
         counted = counted_pixels(disc, problem.shape, mask)
         quantization_step = 2 / (2**bits - 1)
 
@@ -278,7 +287,8 @@ class Consistent(AbstractMethod):
         codes = self._codes(problem)
         mask = None if problem.mask is None else problem.mask.array
         cells = code_cells(codes, bits, rounding, dtype, self.margin)
-        settled = self._settling(problem, codes)
+        groups = self._level_groups(problem, codes)
+        settled = self._settling(problem, codes, groups)
         inner = self.inner(problem)
         outline = _inner_outline(problem)
         stepper, penalty = _step_method(inner, outline, self.penalty)
@@ -345,7 +355,7 @@ class Consistent(AbstractMethod):
         fell_back = (share < self.fraction) & (share <= ls_share)
         h, share = jnp.where(_over_maps(fell_back, h), settled_ls, h), jnp.where(fell_back, ls_share, share)
         wants = jnp.any((share < self.fraction) & ~fell_back) if self._passes(problem) else jnp.asarray(False)
-        return _Search(h, h_ls, share, fell_back, steps, residual, wants)
+        return _Search(h, h_ls, share, fell_back, steps, residual, wants, groups)
 
     def _last_pass(self, problem: Problem, search: _Search) -> _Search:
         """`search` with its heights moved into their cells as difference constraints
@@ -369,7 +379,7 @@ class Consistent(AbstractMethod):
         # One map at a time: under vmap the relaxation's conditional steps would all run.
         moved, solved = jax.lax.map(lambda pair: one(*pair), (h.reshape((-1, *shape)), flat_cells))
         moved, solved = moved.reshape(h.shape), solved.reshape(share.shape)
-        moved, moved_share = self._settling(problem, codes)(moved)
+        moved, moved_share = self._settling(problem, codes, search.groups)(moved)
         better = wanted & solved & (moved_share > share)
         return dataclasses.replace(
             search,
