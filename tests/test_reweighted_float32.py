@@ -53,7 +53,9 @@ def test_a_jump_is_kept_in_float32(noise):
 def test_the_bilateral_weights_keep_a_clean_ledge():
     """The bilateral weights with their defaults on the clean ledge (192², float32): at most 0.2
     of least squares' error and the jump within 5 % (measured 0.017 and 0.5 %; with the robust
-    method's floor of 1e-4 and 30 steps a run they gave 0.67 and 64 %)."""
+    method's floor of 1e-4 and 30 steps a run they gave 0.67 and 64 %). These are the ledge's own
+    slopes: perturbed by rounding the method ends elsewhere, up to 11.6 % (`Bilateral`'s
+    docstring, `benchmarks/rounding_sensitivity.py`), so this checks the defaults on one input."""
     scene = surfaces.ledge((192, 192))
     gx, gy = _noisy(scene, 0.0)
     plain = hr.reconstruct_slopes(gx, gy)

@@ -402,6 +402,14 @@ class Bilateral(Reweighted):
     depth per pixel, in which a relative depth jump ``r`` is ``log(1 + r)``): a jump ``J`` is cut
     once ``k J² ≫ 1``. The default ``k = 2`` is bilateral normal integration's (Cao et al., 2022).
     See `Reweighted` for the loop, the stopping rule and the gradients.
+
+    **Rounding moves the result.** Which side each pixel by a cliff settles on can turn on the
+    last bits of its slopes, so the loop can end in different cuts for inputs that differ by
+    rounding alone. On the clean ledge at 192², its slopes multiplied by ``1 + 1e-6 ε`` (8
+    draws, `benchmarks/rounding_sensitivity.py`), the jump error ranged 0.4–11.6 % in float32
+    (0.8–7.0 % in float64), and 4 of the 8 draws (6 in float64) stopped at `max_steps`;
+    `Robust` gave 3.1–3.2 % on every draw, in 19 steps. Where a result must not depend on
+    rounding, use `Robust`.
     """
 
     k: float = 2.0
