@@ -305,17 +305,13 @@ class Consistent(AbstractMethod):
             h = method.solve(dataclasses.replace(outline, p=p, q=q)).height
             return h if mask is None else jnp.where(mask, h, 0)  # no NaN outside into the steps
 
-        def z_step(h, u_p, u_q, previous=None):
+        def z_step(h, u_p, u_q, previous, alpha):
             dp, dq = gradient(h, disc, fill=True)
             if mask is not None:  # only counting equations enter the steps
                 dp, dq = jnp.where(valid_x, dp, 0), jnp.where(valid_y, dq, 0)
             # Over-relaxation: the projection reads α D h + (1 − α) z, which reaches the same
-            # fixed point in fewer steps.
-            r_p, r_q = (
-                (dp, dq)
-                if previous is None
-                else (alpha * dp + (1 - alpha) * previous[0], alpha * dq + (1 - alpha) * previous[1])
-            )
+            # fixed point in fewer steps (α = 1 at the start, where there is no z yet).
+            r_p, r_q = alpha * dp + (1 - alpha) * previous[0], alpha * dq + (1 - alpha) * previous[1]
             target_p = (w_p * g_p + rho * (r_p + u_p)) / (w_p + rho)
             target_q = (w_q * g_q + rho * (r_q + u_q)) / (w_q + rho)
             z_p, z_q = couple_copies(*project(target_p, target_q, cells, sign), cells, sign, disc)
@@ -327,29 +323,37 @@ class Consistent(AbstractMethod):
             primal = jnp.sqrt(_sum_squares(dp - z_p) + _sum_squares(dq - z_q))
             return primal / jnp.maximum(jnp.sqrt(_sum_squares(z_p) + _sum_squares(z_q)), jnp.finfo(dtype).tiny)
 
+        h_ls = least_squares(g_p, g_q, inner)
+        zero = jnp.zeros_like(g_p)
+
+        # Step 0 is least squares' own: its height h_ls, its projection (α = 1, u = 0) and its
+        # settling. It runs in the loop's body, so that the projection and the settling (the
+        # largest parts of the program) are compiled once, not once before the loop and again in it.
         def step(state):
-            k, h, z_p, z_q, u_p, u_q, *_ = state
-            h = least_squares(z_p - u_p, z_q - u_q)
-            dp, dq, r_p, r_q, z_p, z_q = z_step(h, u_p, u_q, (z_p, z_q))
-            u_p, u_q = u_p + r_p - z_p, u_q + r_q - z_q
-            # The snap joins components on the host: every SNAP_EVERY steps, not each one, and on
-            # the last (the loop ends short of `fraction` only at max_steps: there it is the last).
-            settled_h, share = settled(h, ((k + 1) % SNAP_EVERY == 0) | (k + 1 >= self.max_steps))
-            return k + 1, h, z_p, z_q, u_p, u_q, settled_h, share, relative_residual(dp, dq, z_p, z_q)
+            k, h, z_p, z_q, u_p, u_q, *_, settled_ls, ls_share = state
+            start = k == 0
+            h = jax.lax.cond(start, lambda: h_ls, lambda: least_squares(z_p - u_p, z_q - u_q))
+            dp, dq, r_p, r_q, z_p, z_q = z_step(h, u_p, u_q, (z_p, z_q), jnp.where(start, 1, alpha))
+            u_p, u_q = jnp.where(start, 0, u_p + r_p - z_p), jnp.where(start, 0, u_q + r_q - z_q)
+            # The snap joins components on the host: at the start, every SNAP_EVERY steps (not
+            # each one), and on the last (the loop ends short of `fraction` only at max_steps).
+            settled_h, share = settled(h, start | (k % SNAP_EVERY == 0) | (k >= self.max_steps))
+            settled_ls = jnp.where(start, settled_h, settled_ls)
+            ls_share = jnp.where(start, share, ls_share)
+            residual = relative_residual(dp, dq, z_p, z_q)
+            return k + 1, h, z_p, z_q, u_p, u_q, settled_h, share, residual, settled_ls, ls_share
 
         def unfinished(state):
             k, share, residual = state[0], state[7], state[8]
             going = jnp.any(share < self.fraction)
             if self.rtol is not None:
                 going = going | jnp.any(residual > self.rtol)
-            return (k < self.max_steps) & going
+            return (k == 0) | ((k <= self.max_steps) & going)
 
-        h_ls = least_squares(g_p, g_q, inner)
-        zero = jnp.zeros_like(g_p)
-        dp, dq, _, _, z_p, z_q = z_step(h_ls, zero, zero)
-        settled_ls, ls_share = settled(h_ls)
-        start = (jnp.asarray(0), h_ls, z_p, z_q, zero, zero, settled_ls, ls_share, relative_residual(dp, dq, z_p, z_q))
-        steps, _, _, _, _, _, h, share, residual = jax.lax.while_loop(unfinished, step, start)
+        share0 = jnp.zeros(g_p.shape[:-2], dtype)
+        start = (jnp.asarray(0), h_ls, zero, zero, zero, zero, h_ls, share0, share0, h_ls, share0)
+        k, _, _, _, _, _, h, share, residual, settled_ls, ls_share = jax.lax.while_loop(unfinished, step, start)
+        steps = k - 1
         # Codes that no height gives (a noisy map) leave the loop short of `fraction` with fewer
         # pixels re-encoding than least squares gives: then least squares is the answer.
         fell_back = (share < self.fraction) & (share <= ls_share)
