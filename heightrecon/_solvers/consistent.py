@@ -331,15 +331,15 @@ class Consistent(AbstractMethod):
         # largest parts of the program) are compiled once, not once before the loop and again in it.
         def step(state):
             k, h, z_p, z_q, u_p, u_q, *_, settled_ls, ls_share = state
-            start = k == 0
-            h = jax.lax.cond(start, lambda: h_ls, lambda: least_squares(z_p - u_p, z_q - u_q))
-            dp, dq, r_p, r_q, z_p, z_q = z_step(h, u_p, u_q, (z_p, z_q), jnp.where(start, 1, alpha))
-            u_p, u_q = jnp.where(start, 0, u_p + r_p - z_p), jnp.where(start, 0, u_q + r_q - z_q)
+            first = k == 0
+            h = jax.lax.cond(first, lambda: h_ls, lambda: least_squares(z_p - u_p, z_q - u_q))
+            dp, dq, r_p, r_q, z_p, z_q = z_step(h, u_p, u_q, (z_p, z_q), jnp.where(first, 1, alpha))
+            u_p, u_q = jnp.where(first, 0, u_p + r_p - z_p), jnp.where(first, 0, u_q + r_q - z_q)
             # The snap joins components on the host: at the start, every SNAP_EVERY steps (not
             # each one), and on the last (the loop ends short of `fraction` only at max_steps).
-            settled_h, share = settled(h, start | (k % SNAP_EVERY == 0) | (k >= self.max_steps))
-            settled_ls = jnp.where(start, settled_h, settled_ls)
-            ls_share = jnp.where(start, share, ls_share)
+            settled_h, share = settled(h, first | (k % SNAP_EVERY == 0) | (k >= self.max_steps))
+            settled_ls = jnp.where(first, settled_h, settled_ls)
+            ls_share = jnp.where(first, share, ls_share)
             residual = relative_residual(dp, dq, z_p, z_q)
             return k + 1, h, z_p, z_q, u_p, u_q, settled_h, share, residual, settled_ls, ls_share
 
@@ -350,8 +350,8 @@ class Consistent(AbstractMethod):
                 going = going | jnp.any(residual > self.rtol)
             return (k == 0) | ((k <= self.max_steps) & going)
 
-        share0 = jnp.zeros(g_p.shape[:-2], dtype)
-        start = (jnp.asarray(0), h_ls, zero, zero, zero, zero, h_ls, share0, share0, h_ls, share0)
+        none = jnp.zeros(g_p.shape[:-2], dtype)  # per map, filled by step 0
+        start = (jnp.asarray(0), h_ls, zero, zero, zero, zero, h_ls, none, none, h_ls, none)
         k, _, _, _, _, _, h, share, residual, settled_ls, ls_share = jax.lax.while_loop(unfinished, step, start)
         steps = k - 1
         # Codes that no height gives (a noisy map) leave the loop short of `fraction` with fewer
