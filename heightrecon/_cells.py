@@ -132,14 +132,17 @@ def project(p: jax.Array, q: jax.Array, cells: Cells, sign: float, rounds: int =
     clamped into the rectangle, where the annulus holds it; else the nearest, on the circle it
     crosses, of the radial point and the circle's crossings of the rectangle's sides that lie on
     the rectangle. `rounds` passes update the bends (the cells are a fraction of a code wide, so
-    two place the slopes within rounding of the cell)."""
+    two place the slopes within rounding of the cell); they are a loop, so that the projection,
+    the largest part of a `Consistent` program, is compiled once."""
     radius_low, radius_high = cells.radius_low, cells.radius_high
-    t_p, t_q = sign * p, sign * q  # the cell's own frame: N0 = t_p / r, N1 = t_q / r
-    for _ in range(rounds):
+    x, y = sign * p, sign * q  # the cell's own frame: N0 = t_p / r, N1 = t_q / r
+
+    def one_round(_, point):
+        t_p, t_q = point
         (low_p, high_p), (low_q, high_q) = bent_slab(cells.slab_x, t_q), bent_slab(cells.slab_y, t_p)
-        t_p, t_q = _onto_rectangle_and_annulus(
-            sign * p, sign * q, (low_p, high_p, low_q, high_q), radius_low, radius_high
-        )
+        return _onto_rectangle_and_annulus(x, y, (low_p, high_p, low_q, high_q), radius_low, radius_high)
+
+    t_p, t_q = jax.lax.fori_loop(0, rounds, one_round, (x, y))
     return sign * t_p, sign * t_q
 
 
