@@ -71,7 +71,9 @@ def _timed(call, repeats: int = 2):
     return result, best
 
 
-def _made(estimate: np.ndarray, truth: np.ndarray, inside: np.ndarray, *, scale: bool) -> float:
+def made_error(estimate: np.ndarray, truth: np.ndarray, inside: np.ndarray, *, scale: bool) -> float:
+    """The mean absolute depth error (MADE) inside, after the best offset (or with `scale`, the
+    best scale, for a perspective view's depth)."""
     inside = inside & np.isfinite(estimate)  # a perspective view leaves out normals facing away
     e, t = estimate[inside], truth[inside]
     if scale:
@@ -81,7 +83,8 @@ def _made(estimate: np.ndarray, truth: np.ndarray, inside: np.ndarray, *, scale:
     return float(np.mean(np.abs(e - t)))
 
 
-def _jump_error(estimate: np.ndarray, scene: surfaces.Scene) -> float:
+def jump_error(estimate: np.ndarray, scene: surfaces.Scene) -> float:
+    """The error of the height difference across the scene's cliff, in parts of its jump."""
     r0, c0, r1, c1 = scene.across
     found, truth = estimate[r1, c1] - estimate[r0, c0], scene.height[r1, c1] - scene.height[r0, c0]
     kept = np.isfinite(found)
@@ -141,8 +144,8 @@ def baseline_rows(name: str, noise: float, scene: surfaces.Scene, found, echo=pr
     rows = []
     for label, depth, seconds in found:
         row = {"scene": name, "noise": noise, "method": label, "seconds": seconds}
-        row["made"] = _made(depth, scene.height, inside, scale=False)
-        row["jump_error"] = _jump_error(depth, scene) if scene.jump > 0 else None
+        row["made"] = made_error(depth, scene.height, inside, scale=False)
+        row["jump_error"] = jump_error(depth, scene) if scene.jump > 0 else None
         rows.append(row)
         jump = f" jump {100 * row['jump_error']:.1f}%" if row["jump_error"] is not None else ""
         echo(f"{name:12s} noise {noise:<5g} {label:26s} MADE {row['made']:.4g}{jump} {seconds:.2f} s")
@@ -202,7 +205,7 @@ def run(size: int, echo=print, keep=None) -> list[dict]:
                 for label, method in METHODS.items():
                     result, seconds = _timed(call(method))
                     estimate = values(result)
-                    made = _made(estimate, truth, inside, scale=camera == "perspective")
+                    made = made_error(estimate, truth, inside, scale=camera == "perspective")
                     jumped = scene.jump > 0
                     field, measured = (
                         (np.log(estimate), _in_log_depth(scene, truth))
@@ -216,7 +219,7 @@ def run(size: int, echo=print, keep=None) -> list[dict]:
                         "noise": noise,
                         "method": label,
                         "made": made,
-                        "jump_error": _jump_error(field, measured) if jumped else None,
+                        "jump_error": jump_error(field, measured) if jumped else None,
                         "steps": int(np.max(np.asarray(solved.iterations))) if label != "least squares" else 0,
                         "converged": bool(np.all(np.asarray(solved.converged))),
                         "seconds": seconds,
@@ -247,7 +250,7 @@ def timing(size: int, echo=print) -> list[dict]:
     call, truth, values, _ = _orthographic(scene, NOISE["orthographic"], np.random.default_rng(0))
     inside = np.ones(scene.height.shape, bool)
     plain_result, plain = _timed(call("auto"))
-    plain_made = _made(values(plain_result), truth, inside, scale=False)
+    plain_made = made_error(values(plain_result), truth, inside, scale=False)
     rows = []
     for label, method in (
         ("robust", hr.Robust()),
@@ -267,8 +270,8 @@ def timing(size: int, echo=print) -> list[dict]:
             "first_seconds": first,
             "ls_seconds": plain,
             "steps": int(result.iterations),
-            "ratio": _made(estimate, truth, inside, scale=False) / plain_made,
-            "jump_error": _jump_error(estimate, scene),
+            "ratio": made_error(estimate, truth, inside, scale=False) / plain_made,
+            "jump_error": jump_error(estimate, scene),
         }
         rows.append(row)
         echo(

@@ -35,12 +35,12 @@ jax.config.update("jax_enable_x64", x64)
 import numpy as np
 import heightrecon as hr
 sys.path.insert(0, sys.argv[2])
-from jumps import _jump_error, _made
+from jumps import jump_error, made_error
 scene = hr.surfaces.ledge((size, size))
 dtype = np.float64 if x64 else np.float32
 inside = np.ones(scene.height.shape, bool)
 plain = hr.reconstruct_slopes(scene.gx.astype(dtype), scene.gy.astype(dtype)).height
-plain_made = _made(np.asarray(plain, np.float64), scene.height, inside, scale=False)
+plain_made = made_error(np.asarray(plain, np.float64), scene.height, inside, scale=False)
 rows = []
 for method in ("robust", "bilateral"):
     for draw in range(draws):
@@ -52,8 +52,8 @@ for method in ("robust", "bilateral"):
         height = np.asarray(result.height, np.float64)
         rows.append({
             "method": method, "draw": draw,
-            "jump_error": _jump_error(height, scene),
-            "made_over_ls": _made(height, scene.height, inside, scale=False) / plain_made,
+            "jump_error": jump_error(height, scene),
+            "made_over_ls": made_error(height, scene.height, inside, scale=False) / plain_made,
             "steps": int(result.iterations), "converged": bool(result.converged),
         })
 print(json.dumps(rows))
