@@ -12,6 +12,7 @@ import lineax as lx
 import numpy as np
 
 from .._discretization import GRAPH_SCHEMES, SMOOTHING, Discretization
+from .._encoding import quantization_step
 from .._gradient import check_takes_mask, divergence, gradient, padded_divergence, valid_mask
 from .._multigrid import VCycle
 from .._null_space import (
@@ -80,7 +81,9 @@ class CG(AbstractMethod):
     - `rtol`: relative tolerance on the preconditioned residual, ``‖r‖_M ≤ rtol ‖b‖_M``; `None` is
       1e-12 in float64; in float32, for colour codes 1e-5, or 1e-4 for centred differences
       without regularization, and at least ``3e-8 √pixels``; for float maps and slopes, which only
-      rounding limits, 1e-6, or 1e-5 for those centred differences (see `default_rtol`).
+      rounding limits, 1e-6, or 1e-5 for those centred differences (see `default_rtol`); for the
+      smoothed operators under a mask, 1e-6 from 8-bit codes and 3e-7 from finer data, growing
+      with the grid beyond 2048².
     - `max_steps`: iteration limit (always set).
     - `regularization`: ``λ``; `None` takes `default_weight` from the quantization step.
     - `precondition`: precondition the solve (else a scaling by ``1/σ²``).
@@ -225,8 +228,14 @@ class CG(AbstractMethod):
             # The regularizer alone fixes the modes on the mask's edge, and they converge last: at
             # the default tolerance a 16-bit map of the author's bricks under Scharr's operator came
             # back 5x (256 x 224) to 15x (1024²) worse than in float64; at 1e-6, within 1 % of it
-            # (converged at 2048² too). Beyond 2048² the floor grows with the grid, as elsewhere.
-            return 1e-6 * max(1.0, float(np.sqrt(size)) / 2048)
+            # (converged at 2048² too). Finer data than 8-bit codes stop at 3e-7: at 1e-6 a 16-bit
+            # sinusoid under a disk left the float64 solution by 1.2e-4 under Prewitt's operator
+            # (25 x 23: 1.13x its error), and at 3e-7 by 2.0e-5 (1.02x), for 7 more steps; on
+            # 16-bit bricks under Scharr's the error fell from 9.8e-5 to 7.6e-5 (1024²) and from
+            # 9.5e-5 to 6.1e-5 (2048²), for a quarter more steps, converged at both. Beyond 2048²
+            # the floor grows with the grid, as elsewhere.
+            floor = 1e-6 if problem.quantization_step >= quantization_step(8) else 3e-7
+            return floor * max(1.0, float(np.sqrt(size)) / 2048)
         exact_data = problem.quantization_step == 0 and not regularized
         return default_rtol(problem.p.dtype, size, near_singular=near_singular, exact_data=exact_data)
 
