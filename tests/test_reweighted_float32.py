@@ -116,8 +116,15 @@ def test_a_sparse_prior_gives_the_heights_themselves():
 
 def test_a_batch_under_vmap_is_solved_map_by_map():
     """``jax.vmap`` over two maps that take different numbers of steps (a ledge and a spiral,
-    24², float32): each map's heights, steps and convergence are those of its own call; the loop
-    runs until both are done, the one done first left as it ended."""
+    24², float32): the loop runs until both are done, and the one done first is left as it ended.
+    Each map's heights, steps and convergence in the mixed batch are those it gets in a batch of
+    its own (the same compiled program, so the same arithmetic, bit for bit), where the loop stops
+    with it.
+
+    The single unbatched call is a different program, and its rounding differs: this method's
+    reweighting moves the heights of these maps by up to 2e-3 of their range, and the spiral's
+    steps by one, when only the compiler's code splitting changes (even in float64), so the
+    batch is compared with it only to within 1e-2 of the largest height."""
     scenes = surfaces.ledge((24, 24)), surfaces.spiral((24, 24))
     gx = jnp.stack([jnp.asarray(s.gx, jnp.float32) for s in scenes])
     gy = jnp.stack([jnp.asarray(s.gy, jnp.float32) for s in scenes])
@@ -126,13 +133,15 @@ def test_a_batch_under_vmap_is_solved_map_by_map():
         return hr.reconstruct_slopes(gx, gy, method="robust")
 
     batched = jax.vmap(robust)(gx, gy)
-    singles = [robust(gx[i], gy[i]) for i in range(2)]
-    assert int(singles[0].iterations) != int(singles[1].iterations)
-    for i, single in enumerate(singles):
-        assert int(batched.iterations[i]) == int(single.iterations)
-        assert bool(batched.converged[i]) and bool(single.converged)
-        scale = float(jnp.max(jnp.abs(single.height)))
-        assert float(jnp.max(jnp.abs(batched.height[i] - single.height))) <= 1e-6 * scale
+    alone = [jax.vmap(robust)(jnp.stack([gx[i]] * 2), jnp.stack([gy[i]] * 2)) for i in range(2)]
+    assert int(batched.iterations[0]) != int(batched.iterations[1])
+    for i, own in enumerate(alone):
+        assert int(batched.iterations[i]) == int(own.iterations[i])
+        assert bool(batched.converged[i]) and bool(own.converged[i])
+        np.testing.assert_array_equal(np.asarray(batched.height[i]), np.asarray(own.height[i]))
+        single = np.asarray(robust(gx[i], gy[i]).height)
+        scale = float(np.max(np.abs(single)))
+        assert float(np.max(np.abs(np.asarray(batched.height[i]) - single))) <= 1e-2 * scale
 
 
 def test_a_float32_call_after_a_float64_one_of_the_same_size():

@@ -134,7 +134,8 @@ def test_a_large_copied_map_is_solved_in_two_passes_as_in_one(monkeypatch, schem
     by a second, its copy freed in between (`TWO_PASS_PIXELS`, lowered here so that a small map
     takes that path): in float64 the height is the truth's (a random height, its normals from the
     ghost-cell differences of Eq 5-11 in plain NumPy) up to the free constants, and, from the
-    normals as from their 8-bit codes, every output equals the one-pass solve's."""
+    normals as from their 8-bit codes, every output equals the one-pass solve's, up to the order in
+    which the compiler takes the same arithmetic."""
     from conftest import reference_normals
 
     import heightrecon._reconstruct as reconstruct_module
@@ -154,8 +155,15 @@ def test_a_large_copied_map_is_solved_in_two_passes_as_in_one(monkeypatch, schem
         error = hr.rmse_modulo_null_space(results[2][0].height, truth, disc)
         assert float(error) < 1e-10 * np.sqrt(np.mean(truth**2))
         for two, one in zip(results[2], results[1], strict=True):
-            for field in ("height", "free_constants", "checkerboard", "checkerboard_limit", "converged"):
-                np.testing.assert_array_equal(np.asarray(getattr(two, field)), np.asarray(getattr(one, field)))
+            assert bool(two.converged) == bool(one.converged)
+            # Two compiled programs of the same arithmetic: equal up to how the compiler orders it
+            # (bit for bit with this suite's flags; 2 units in the last place apart when XLA splits
+            # its code differently). The bound is 16 units of the largest height.
+            units = 16 * np.finfo(np.float64).eps * float(np.max(np.abs(np.asarray(one.height))))
+            for field in ("height", "free_constants", "checkerboard", "checkerboard_limit"):
+                np.testing.assert_allclose(
+                    np.asarray(getattr(two, field)), np.asarray(getattr(one, field)), rtol=0, atol=units
+                )
 
 
 def _outline(disc, shape):
