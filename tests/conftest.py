@@ -37,13 +37,22 @@ _CACHE_VARIABLE = "HEIGHTRECON_TEST_COMPILATION_CACHE"
 # The suite compiles hundreds of small programs, and on its small grids their run time is
 # negligible beside their compile time: this process's backend compiles without LLVM's expensive
 # passes and with XLA's older elemental emitter instead of its fusion emitters, which together
-# halve the compile time. The flags are read once, when the backend starts, and the environment is
-# restored after, so subprocesses compile as users' processes do unless a test passes these flags
-# on (the notebook kernels, the device and cache checks). The arithmetic may differ in the last
-# bit (contractions), which no test's tolerance is tighter than. HEIGHTRECON_TEST_FAST_COMPILE=off
-# compiles as users do here too.
-FAST_COMPILE_FLAGS = (
-    "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true --xla_cpu_use_fusion_emitters=false"
+# halve the compile time, and each program's code in one piece: split into parts compiled on
+# threads of their own, as XLA does by default, the parts cost a fifth more compile time on the
+# suite's two cores, which its two workers keep busy (whole suite: 552 CPU-seconds in the workers
+# against 457). The flags are read once, when the backend starts, and the environment is restored
+# after, so subprocesses compile as users' processes do unless a test passes these flags on (the
+# notebook kernels, the device and cache checks). The arithmetic may differ in the last bits
+# (contractions, the order of sums), and no test relies on those bits: each passes under these
+# flags, without the split and with users' defaults. HEIGHTRECON_TEST_FAST_COMPILE=off compiles
+# as users do here too.
+FAST_COMPILE_FLAGS = " ".join(
+    (
+        "--xla_backend_optimization_level=0",
+        "--xla_llvm_disable_expensive_passes=true",
+        "--xla_cpu_use_fusion_emitters=false",
+        "--xla_cpu_parallel_codegen_split_count=1",
+    )
 )
 
 

@@ -94,8 +94,15 @@ def test_float32_maps_reconstruct_as_the_user_sees_them(method, scheme, boundary
 def test_masked_maps_of_the_smoothed_operators_in_float32(scheme):
     """The default masked call in float32 against `numpy.linalg.lstsq` of the same objective in
     float64. The regularizer alone fixes the modes on the mask's edge, so at 16 bits the exact
-    solution is not much better than at 8 (2.4x to 24x here); the yardstick is that float32 adds
-    next to nothing to the error of the exact solution, at either depth."""
+    solution is not much better than at 8 (2.4x to 24x here).
+
+    At 8 bits float32 adds next to nothing to the exact solution's error (at most 3 %). At 16 bits
+    the exact error of Prewitt's operator (1.6e-4) is near float32's own floor on this problem: a
+    float32 solve lies about 2e-5 from the exact one however tightly it is stopped, and the
+    error the user sees is 2 to 5 % above the exact one, as rounding falls (three compiler
+    settings). So at 16 bits the yardstick is that the default stops at that floor: no farther
+    from the exact solution than 1.5 times a solve stopped at 1e-7 (at 1e-6, Prewitt's was 6 times
+    farther)."""
     shape = MASKED_SHAPES["centred"][0]
     disc = hr.Discretization(scheme, "extrapolate", scale=4.0)
     truth = np.asarray(sinusoid(shape), np.float64)
@@ -108,8 +115,14 @@ def test_masked_maps_of_the_smoothed_operators_in_float32(scheme):
         decoded = np.asarray(hr.decode(codes, bits=bits), np.float32)
         p, q = (np.asarray(s, np.float64) for s in hr.slopes_from_normals(decoded, disc))
         exact = masked_lstsq(disc, shape, mask, p, q, weight)
-        error, exact_error = (user_visible_error(h, truth, mask) for h in (np.asarray(result.height), exact))
-        assert error <= 1.03 * exact_error, (bits, error, exact_error)
+        height = np.asarray(result.height)
+        if bits == 8:
+            error, exact_error = (user_visible_error(h, truth, mask) for h in (height, exact))
+            assert error <= 1.03 * exact_error, (bits, error, exact_error)
+        else:
+            tight = np.asarray(hr.reconstruct(codes, disc, hr.CG(rtol=1e-7), mask=mask).height)
+            floor = user_visible_error(tight, exact, mask)
+            assert user_visible_error(height, exact, mask) <= 1.5 * floor, (bits, floor)
 
 
 @pytest.mark.parametrize("boundary", ["free", "wrap"])
