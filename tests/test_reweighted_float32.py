@@ -127,7 +127,7 @@ def test_a_batch_under_vmap_is_solved_map_by_map():
     with it.
 
     The single unbatched call is a different program, and its rounding differs: this method's
-    reweighting moves the heights of these maps by up to 2e-3 of their range, and the spiral's
+    reweighting moves the heights of these maps by up to 2e-3 of the largest, and the spiral's
     steps by one, when only the compiler's code splitting changes (even in float64), so the
     batch is compared with it only to within 1e-2 of the largest height."""
     scenes = surfaces.ledge((24, 24)), surfaces.spiral((24, 24))
