@@ -15,37 +15,26 @@ from __future__ import annotations
 import functools
 import itertools
 import os
-import shutil
 import sys
-import tempfile
 
 import jax
 import numpy as np
 import pytest
 
-# --------------------------------------------------------------------------------------------
-# Compilation dominates the suite's cost. Under pytest-xdist the workers share one persistent
-# compilation cache for the run (a fresh temporary folder, removed at the end), so a program one
-# worker compiled is loaded, not compiled again, by the others. Subprocesses (the CLI, notebook
-# kernels) do not see it: they compile as users' processes do. HEIGHTRECON_TEST_COMPILATION_CACHE=off
-# turns it off (to time the suite without it).
-# --------------------------------------------------------------------------------------------
-
-_CACHE_VARIABLE = "HEIGHTRECON_TEST_COMPILATION_CACHE"
-
-
-# The suite compiles hundreds of small programs, and on its small grids their run time is
-# negligible beside their compile time: this process's backend compiles without LLVM's expensive
-# passes and with XLA's older elemental emitter instead of its fusion emitters, which together
-# halve the compile time, and each program's code in one piece: split into parts compiled on
-# threads of their own, as XLA does by default, the parts cost a fifth more compile time on the
-# suite's two cores, which its two workers keep busy (whole suite: 552 CPU-seconds in the workers
-# against 457). The flags are read once, when the backend starts, and the environment is restored
-# after, so subprocesses compile as users' processes do unless a test passes these flags on (the
-# notebook kernels, the device and cache checks). The arithmetic may differ in the last bits
-# (contractions, the order of sums), and no test relies on those bits: each passes under these
-# flags, without the split and with users' defaults. HEIGHTRECON_TEST_FAST_COMPILE=off compiles
-# as users do here too.
+# The suite compiles hundreds of small programs, and on its small grids their run time is negligible
+# beside their compile time. Each xdist worker compiles its own: a persistent cache shared between
+# them loaded 254 of the run's 3,262 programs and saved no measurable time (loading one took as long
+# as compiling it), while writing every program to it cost about 2 % of the compile time, so the
+# workers keep none. And this process's backend compiles without LLVM's expensive passes and with
+# XLA's older elemental emitter instead of its fusion emitters, which together halve the compile
+# time, and each program's code in one piece: split into parts compiled on threads of their own, as
+# XLA does by default, the parts cost a fifth more compile time on the suite's two cores, which its
+# two workers keep busy (whole suite: 552 CPU-seconds in the workers against 457). The flags are
+# read once, when the backend starts, and the environment is restored after, so subprocesses compile
+# as users' processes do unless a test passes these flags on (the notebook kernels, the device and
+# cache checks). The arithmetic may differ in the last bits (contractions, the order of sums), and
+# no test relies on those bits: each passes under these flags, without the split and with users'
+# defaults. HEIGHTRECON_TEST_FAST_COMPILE=off compiles as users do here too.
 FAST_COMPILE_FLAGS = " ".join(
     (
         "--xla_backend_optimization_level=0",
@@ -74,30 +63,11 @@ def pytest_configure(config):
     # Command lines the tests start keep no compiled programs in the user's cache folder; the test
     # of that cache names its own folder.
     os.environ.setdefault("HEIGHTRECON_CACHE_DIR", "off")
-    _share_compilation_cache(config)
     _start_backend_with_fast_compilation()
-
-
-def _share_compilation_cache(config) -> None:
-    if os.environ.get(_CACHE_VARIABLE) == "off":
-        return
-    if hasattr(config, "workerinput"):  # an xdist worker: use the controller's folder
-        folder = os.environ.get(_CACHE_VARIABLE)
-        if folder:
-            jax.config.update("jax_compilation_cache_dir", folder)
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-            jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    elif getattr(config.option, "numprocesses", None):  # the xdist controller, before the workers start
-        config._heightrecon_cache = tempfile.mkdtemp(prefix="heightrecon-jax-cache-")
-        os.environ[_CACHE_VARIABLE] = config._heightrecon_cache
 
 
 @pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
-    folder = getattr(config, "_heightrecon_cache", None)
-    if folder:
-        shutil.rmtree(folder, ignore_errors=True)
-        os.environ.pop(_CACHE_VARIABLE, None)
     if hasattr(config, "workerinput"):
         # An xdist worker has sent its results (``workerfinished``) and every other hook has run:
         # what is left is the interpreter's teardown, in which JAX frees the run's thousand
