@@ -408,8 +408,10 @@ class Bilateral(Reweighted):
     rounding alone. On the clean ledge at 192², its slopes multiplied by ``1 + 1e-6 ε`` (8
     draws, `benchmarks/rounding_sensitivity.py`), the jump error ranged 0.4–11.6 % in float32
     (0.8–7.0 % in float64), and 4 of the 8 draws (6 in float64) stopped at `max_steps`;
-    `Robust` gave 3.1–3.2 % on every draw, in 19 steps. Where a result must not depend on
-    rounding, use `Robust`.
+    `Robust` gave 3.1–3.2 % on every draw, in 19 steps: where the cut must not depend on
+    rounding, use `Robust`. Neither method's heights are reproducible bit for bit across
+    compilers: on 24² ledges and spirals a change of XLA's code splitting alone moved `Robust`'s
+    heights by up to 2e-3 of the largest, and its steps by one.
     """
 
     k: float = 2.0
