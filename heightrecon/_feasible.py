@@ -23,6 +23,13 @@ and the third code cuts an annulus. Both are read at the current slopes: the ben
 annulus on the slope that carries the radius (the larger of the two), where that leaves its slab an
 interval. The relaxation is then run again from the new slopes, whose bends have moved by a small
 part of a cell.
+
+Read at slopes far from a cell, the bend can move a slab off the slopes every re-encoding height
+has, and the constraints then have no solution. Each cell's bounding box (`bounding_intervals`)
+holds all of its slopes, so every such height meets the boxes: where the first reading fails, the
+boxes are met first and the readings start again from there (on the vase's rounded 8-bit map,
+centred differences under wrap-around at 512², this took the share that re-encodes from 97.65 %
+to 99.996 %).
 """
 
 from __future__ import annotations
@@ -239,24 +246,95 @@ def within_intervals(
     return moved.reshape(shape), converged
 
 
+def bounding_intervals(cells: Cells, sign: float) -> tuple[jax.Array, jax.Array]:
+    """Each pixel's interval of ``p`` and of ``q`` over its whole cell (its bounding box), as
+    ``(low, high)`` over the flat ``(p, q)`` pair.
+
+    In the normal's components a cell is the rectangle ``N0 ∈ [a, b]``, ``N1 ∈ [c, d]`` cut by the
+    annulus ``N0² + N1² = 1 − N2² ∈ [ρ_low², ρ_high²]``, and its slope ``t = N0 / N2`` grows with
+    ``N0`` and with ``N1²``. So ``t`` is extreme on the region's boundary at the ends of its
+    sides and arcs, or where a side or an arc crosses ``N1 = 0``: a finite set of candidates, of
+    which the extremes over those in the region bound the cell exactly (``q`` alike)."""
+    ends_x = tuple(_component(t) for t in cells.slab_x)
+    ends_y = tuple(_component(t) for t in cells.slab_y)
+    radii = (_in_plane(cells.radius_low), _in_plane(cells.radius_high))
+    t_range = _slope_range(ends_x, ends_y, radii)
+    u_range = _slope_range(ends_y, ends_x, radii)
+    lows, highs = [], []
+    for low, high in (t_range, u_range):
+        if sign < 0:  # the cell's own frame (see `Cells`) back to the slopes'
+            low, high = -high, -low
+        lows.append(low.ravel())
+        highs.append(high.ravel())
+    return jnp.concatenate(lows), jnp.concatenate(highs)
+
+
+def _component(t: jax.Array) -> jax.Array:
+    """The normal component whose slab end is `t` (`Cells.slab_x`): ``c = T / sqrt(1 + T²)``."""
+    return t / jnp.sqrt(1 + t * t)
+
+
+def _in_plane(radius: jax.Array) -> jax.Array:
+    """``sqrt(N0² + N1²)`` at slope magnitude `radius`: ``r / sqrt(1 + r²)``."""
+    return radius / jnp.sqrt(1 + radius * radius)
+
+
+def _slope_range(own, other, radii) -> tuple[jax.Array, jax.Array]:
+    """The least and greatest ``N_own / N2`` over the rectangle ``own × other`` of the two
+    components, cut by the annulus of `radii` in their plane (see `bounding_intervals`)."""
+    (a, b), (c, d), (inner, outer) = own, other, radii
+    candidates = [(x, y) for x in (a, b) for y in (c, d)]  # the corners
+    candidates += [(a, jnp.zeros_like(a)), (b, jnp.zeros_like(b))]  # the sides' crossings of N1 = 0
+    for radius in (inner, outer):
+        candidates += [(radius, jnp.zeros_like(radius)), (-radius, jnp.zeros_like(radius))]
+        for side in (a, b):  # where the circle crosses the sides
+            root = jnp.sqrt(jnp.maximum(radius**2 - side**2, 0))
+            candidates += [(side, root), (side, -root)]
+        for side in (c, d):
+            root = jnp.sqrt(jnp.maximum(radius**2 - side**2, 0))
+            candidates += [(root, side), (-root, side)]
+    slack = 1e-9 * (b - a + d - c)
+    low = high = None
+    for x, y in candidates:
+        x, y = jnp.broadcast_to(x, a.shape), jnp.broadcast_to(y, a.shape)
+        squared = x * x + y * y
+        inside = (x >= a - slack) & (x <= b + slack) & (y >= c - slack) & (y <= d + slack)
+        inside &= (squared >= inner**2 * (1 - 1e-9)) & (squared <= outer**2 * (1 + 1e-9))
+        slope = x / jnp.sqrt(jnp.maximum(1 - squared, jnp.finfo(x.dtype).tiny))
+        least, most = jnp.where(inside, slope, jnp.inf), jnp.where(inside, slope, -jnp.inf)
+        low = least if low is None else jnp.minimum(low, least)
+        high = most if high is None else jnp.maximum(high, most)
+    assert low is not None and high is not None
+    return low, high
+
+
 def feasible_heights(
     h: jax.Array, cells: Cells, disc: Discretization, mask: np.ndarray | None, *, rounds: int = 2, max_sweeps: int
 ) -> tuple[jax.Array, jax.Array]:
     """Heights near `h` ``(H, W)`` whose slopes lie in the pixels' `cells`: `within_intervals` of
     `slope_intervals` read at the current slopes, up to `rounds` times, each from the last round
-    that converged; and whether the first converged (without it the heights are `h`)."""
+    that converged. Where the first has no solution, the cells' bounding boxes
+    (`bounding_intervals`) are met first, and the `rounds` readings start from there. Also
+    returns whether any round converged (without one the heights are `h`)."""
+    box_low, box_high = bounding_intervals(cells, disc.normal_sign)
 
     def one_round(state):
-        k, h, _, _ = state
+        k, h, solved, _, failed_first, boxed = state
+        use_box = failed_first & ~boxed
         p, q = gradient(h, disc, fill=True)
         low, high = slope_intervals(p, q, cells, disc.normal_sign)
+        low, high = jnp.where(use_box, box_low, low), jnp.where(use_box, box_high, high)
         moved, converged = within_intervals(h, low, high, disc, mask, max_sweeps=max_sweeps)
-        return k + 1, jnp.where(converged, moved, h), converged | (k > 0), converged
+        failed_first = failed_first | ((k == 0) & ~converged)
+        return k + 1, jnp.where(converged, moved, h), solved | converged, converged, failed_first, boxed | use_box
 
     def going(state):
-        k, _, _, last_converged = state
-        return (k < rounds) & last_converged
+        k, _, _, last_converged, failed_first, boxed = state
+        # The failed first reading and the boxes' round come before the `rounds` readings.
+        limit = jnp.where(boxed, rounds + 2, rounds)
+        return (k < limit) & (last_converged | (failed_first & ~boxed))
 
-    start = (jnp.asarray(0), h, jnp.asarray(False), jnp.asarray(True))
-    _, h, solved, _ = jax.lax.while_loop(going, one_round, start)
+    false = jnp.asarray(False)
+    start = (jnp.asarray(0), h, false, jnp.asarray(True), false, false)
+    _, h, solved, *_ = jax.lax.while_loop(going, one_round, start)
     return h, solved

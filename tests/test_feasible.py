@@ -1,7 +1,8 @@
 """Heights whose slopes lie in given intervals (`heightrecon._feasible`): the difference pairs
 against the seed's ghost-cell differences (`conftest.ghost_gradient`, no code shared), the
-relaxation against intervals a known height meets, a negative cycle reported, and `Consistent`'s
-last pass re-encoding every pixel of rounded 8-bit maps that its ADMM loop leaves short, in
+relaxation against intervals a known height meets, a negative cycle reported, the cells' bounding
+boxes against the cells the encoder draws, slopes read far from their cells moved into the boxes
+first, and `Consistent`'s last pass re-encoding every pixel of rounded 8-bit maps that its ADMM loop leaves short, in
 float32, with the same heights from an eager call (the pass a second compiled call) as under
 `jax.jit` (one program)."""
 
@@ -12,7 +13,15 @@ import pytest
 from conftest import ghost_gradient
 
 import heightrecon as hr
-from heightrecon._feasible import difference_constraints, within_intervals
+from heightrecon._cells import code_cells, reencodes
+from heightrecon._feasible import (
+    bounding_intervals,
+    difference_constraints,
+    feasible_heights,
+    slope_intervals,
+    within_intervals,
+)
+from heightrecon._gradient import gradient
 
 RULES = [
     (scheme, boundary, y_axis)
@@ -82,6 +91,60 @@ def test_intervals_no_height_meets_are_a_negative_cycle_and_reported():
     high = jnp.concatenate([jnp.full(size, 0.2), jnp.full(size, 1.0)])
     _, converged = within_intervals(jnp.zeros(shape), low, high, disc, None, max_sweeps=200)
     assert not bool(converged)
+
+
+def _eq1_normals(p, q, sign):
+    """Eq 1 written out: ``(s p, s q, 1) / sqrt(1 + p² + q²)``."""
+    length = np.sqrt(1 + p * p + q * q)
+    return np.stack([sign * p / length, sign * q / length, 1 / length], axis=-1)
+
+
+@pytest.mark.parametrize("left_handed", [False, True])
+@pytest.mark.parametrize(("bits", "rounding"), [(8, "truncate"), (8, "round"), (16, "round")])
+def test_a_cells_bounding_box_holds_the_slopes_the_encoder_gives_its_code(bits, rounding, left_handed):
+    sign = -1.0 if left_handed else 1.0
+    rng = np.random.default_rng(3)
+    # Steep and near-level slopes; around each, a dense grid of slopes, a few cells wide.
+    centres = np.concatenate([rng.uniform(-2, 2, (12, 2)), rng.uniform(-0.01, 0.01, (4, 2))])
+    step = 4 / 2**bits * (1 + np.abs(centres).max(axis=1) ** 2)
+    offsets = np.linspace(-1, 1, 121)
+    p = centres[:, 0, None, None] + step[:, None, None] * offsets[None, :, None]
+    q = centres[:, 1, None, None] + step[:, None, None] * offsets[None, None, :]
+    p, q = np.broadcast_arrays(p, q)
+    with jax.enable_x64(True):
+        codes = np.asarray(hr.encode(_eq1_normals(p, q, sign), bits=bits, rounding=rounding))
+        cells = code_cells(jnp.asarray(codes), bits, rounding, jnp.float64, 0.0)
+        low, high = (np.asarray(x).reshape(2, *p.shape) for x in bounding_intervals(cells, sign))
+    slack = 1e-12 * (1 + np.abs(np.stack([p, q])))
+    assert np.all(low - slack <= np.stack([p, q])) and np.all(np.stack([p, q]) <= high + slack)
+    # Exact: the sampled slopes of each centre's code span its box to within a few of the grid's
+    # steps (a steep cell is a thin curved sliver, whose tips fall between the samples).
+    for k in range(len(centres)):
+        same = np.all(codes[k] == codes[k, 60, 60], axis=-1)
+        for axis, values in enumerate((p[k], q[k])):
+            width = high[axis][k, 60, 60] - low[axis][k, 60, 60]
+            assert np.ptp(values[same]) <= width <= np.ptp(values[same]) + 5 * step[k] / 60
+
+
+def test_slopes_read_far_from_their_cells_are_moved_into_the_cells_boxes_first():
+    # A periodic map's codes, and a start whose rows are offset from the truth's: its x slopes are
+    # the truth's, its y slopes far off, so the slabs bent at them leave the x slopes no solution.
+    disc = hr.Discretization("one-sided", "wrap", 4.0)
+    y, x = np.mgrid[:6, :8]
+    truth = 0.05 * np.sin(2 * np.pi * x / 8) + 0.03 * np.cos(2 * np.pi * y / 6)
+    start = truth + 0.2 * np.array([0, 1, 0, -1, 0, 1])[:, None]
+    with jax.enable_x64(True):
+        codes = hr.encode(hr.normals_from_height(jnp.asarray(truth), disc), rounding="round")
+        cells = code_cells(codes, 8, "round", jnp.float64, 0.01, zero_ends=True)
+        p, q = gradient(jnp.asarray(start), disc, fill=True)
+        low, high = slope_intervals(p, q, cells, disc.normal_sign)
+        _, read_there = within_intervals(jnp.asarray(start), low, high, disc, None, max_sweeps=100)
+        moved, solved = feasible_heights(jnp.asarray(start), cells, disc, None, max_sweeps=100)
+        again = np.asarray(hr.encode(hr.normals_from_height(moved, disc), rounding="round"))
+        assert not bool(jnp.any(reencodes(jnp.asarray(start), codes, disc, 8, "round")))
+    assert not bool(read_there)
+    assert bool(solved)
+    np.testing.assert_array_equal(again, np.asarray(codes))
 
 
 def _unit_range(h):

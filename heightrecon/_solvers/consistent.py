@@ -85,7 +85,9 @@ class Consistent(AbstractMethod):
     each slope is a multiple of a difference of two heights, so the cells, read at the current
     slopes, are difference constraints, and the heights nearest the loop's that meet them are
     shortest paths (`heightrecon._feasible`, Bellman–Ford, run twice, the second time from the new
-    slopes), then its near-level equations are made level as in the loop. Its heights replace the
+    slopes; where the slopes it reads first leave the constraints no solution, the heights are
+    first moved into the cells' bounding boxes, which every consistent height meets), then its
+    near-level equations are made level as in the loop. Its heights replace the
     loop's where the relaxation converged (no negative cycle within `feasibility_sweeps` sweeps)
     and they re-encode more pixels. Called eagerly, the pass is a second compiled call, made only
     for maps that the loop leaves short (halving the first call's compile time on the others);
