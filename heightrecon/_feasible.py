@@ -316,14 +316,16 @@ def feasible_heights(
     that converged. Where the first has no solution, the cells' bounding boxes
     (`bounding_intervals`) are met first, and the `rounds` readings start from there. Also
     returns whether any round converged (without one the heights are `h`)."""
-    box_low, box_high = bounding_intervals(cells, disc.normal_sign)
 
     def one_round(state):
         k, h, solved, _, failed_first, boxed = state
         use_box = failed_first & ~boxed
-        p, q = gradient(h, disc, fill=True)
-        low, high = slope_intervals(p, q, cells, disc.normal_sign)
-        low, high = jnp.where(use_box, box_low, low), jnp.where(use_box, box_high, high)
+        # The boxes cost about 25 times a reading (at 512²): they are found only for their round.
+        low, high = jax.lax.cond(
+            use_box,
+            lambda: bounding_intervals(cells, disc.normal_sign),
+            lambda: slope_intervals(*gradient(h, disc, fill=True), cells, disc.normal_sign),
+        )
         moved, converged = within_intervals(h, low, high, disc, mask, max_sweeps=max_sweeps)
         failed_first = failed_first | ((k == 0) & ~converged)
         return k + 1, jnp.where(converged, moved, h), solved | converged, converged, failed_first, boxed | use_box
