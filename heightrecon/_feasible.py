@@ -29,7 +29,7 @@ has, and the constraints then have no solution. Each cell's bounding box (`bound
 holds all of its slopes, so every such height meets the boxes: where the first reading fails, the
 boxes are met first and the readings start again from there (on the vase's rounded 8-bit map,
 centred differences under wrap-around at 512², this took the share that re-encodes from 97.65 %
-to 99.996 %).
+to over 99.99 %).
 """
 
 from __future__ import annotations
@@ -283,29 +283,33 @@ def _slope_range(own, other, radii) -> tuple[jax.Array, jax.Array]:
     """The least and greatest ``N_own / N2`` over the rectangle ``own × other`` of the two
     components, cut by the annulus of `radii` in their plane (see `bounding_intervals`)."""
     (a, b), (c, d), (inner, outer) = own, other, radii
-    candidates = [(x, y) for x in (a, b) for y in (c, d)]  # the corners
-    candidates += [(a, jnp.zeros_like(a)), (b, jnp.zeros_like(b))]  # the sides' crossings of N1 = 0
+    zero = jnp.zeros_like(a)
+
+    def crossings(radius, side):  # where a circle crosses a side of the rectangle
+        root = jnp.sqrt(jnp.maximum(radius**2 - side**2, 0))
+        return root, -root
+
+    xs, ys = [a, a, b, b, a, b], [c, d, c, d, zero, zero]  # the corners, the crossings of N1 = 0
     for radius in (inner, outer):
-        candidates += [(radius, jnp.zeros_like(radius)), (-radius, jnp.zeros_like(radius))]
-        for side in (a, b):  # where the circle crosses the sides
-            root = jnp.sqrt(jnp.maximum(radius**2 - side**2, 0))
-            candidates += [(side, root), (side, -root)]
+        xs += [radius, -radius]
+        ys += [zero, zero]
+        for side in (a, b):
+            xs += [side, side]
+            ys += list(crossings(radius, side))
         for side in (c, d):
-            root = jnp.sqrt(jnp.maximum(radius**2 - side**2, 0))
-            candidates += [(root, side), (-root, side)]
-    slack = 1e-9 * (b - a + d - c)
-    low = high = None
-    for x, y in candidates:
-        x, y = jnp.broadcast_to(x, a.shape), jnp.broadcast_to(y, a.shape)
-        squared = x * x + y * y
-        inside = (x >= a - slack) & (x <= b + slack) & (y >= c - slack) & (y <= d + slack)
-        inside &= (squared >= inner**2 * (1 - 1e-9)) & (squared <= outer**2 * (1 + 1e-9))
-        slope = x / jnp.sqrt(jnp.maximum(1 - squared, jnp.finfo(x.dtype).tiny))
-        least, most = jnp.where(inside, slope, jnp.inf), jnp.where(inside, slope, -jnp.inf)
-        low = least if low is None else jnp.minimum(low, least)
-        high = most if high is None else jnp.maximum(high, most)
-    assert low is not None and high is not None
-    return low, high
+            xs += list(crossings(radius, side))
+            ys += [side, side]
+    # One stack of candidates, reduced at once: a single expression, not one per candidate.
+    x, y = jnp.stack(jnp.broadcast_arrays(*xs)), jnp.stack(jnp.broadcast_arrays(*ys))
+    # A candidate on a circle is computed a few roundings off it: the tests allow for that (a
+    # candidate let in by them moves a box's end by as little), so that none is lost.
+    tolerance = 16 * jnp.finfo(x.dtype).eps
+    slack = tolerance * (jnp.abs(a) + jnp.abs(b) + jnp.abs(c) + jnp.abs(d) + 1)
+    squared = x * x + y * y
+    inside = (x >= a - slack) & (x <= b + slack) & (y >= c - slack) & (y <= d + slack)
+    inside &= (squared >= inner**2 * (1 - tolerance) - tolerance) & (squared <= outer**2 * (1 + tolerance) + tolerance)
+    slope = x / jnp.sqrt(jnp.maximum(1 - squared, jnp.finfo(x.dtype).tiny))
+    return jnp.min(jnp.where(inside, slope, jnp.inf), axis=0), jnp.max(jnp.where(inside, slope, -jnp.inf), axis=0)
 
 
 def feasible_heights(
