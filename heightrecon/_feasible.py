@@ -251,10 +251,12 @@ def bounding_intervals(cells: Cells, sign: float) -> tuple[jax.Array, jax.Array]
     ``(low, high)`` over the flat ``(p, q)`` pair.
 
     In the normal's components a cell is the rectangle ``N0 ∈ [a, b]``, ``N1 ∈ [c, d]`` cut by the
-    annulus ``N0² + N1² = 1 − N2² ∈ [ρ_low², ρ_high²]``, and its slope ``t = N0 / N2`` grows with
-    ``N0`` and with ``N1²``. So ``t`` is extreme on the region's boundary at the ends of its
-    sides and arcs, or where a side or an arc crosses ``N1 = 0``: a finite set of candidates, of
-    which the extremes over those in the region bound the cell exactly (``q`` alike)."""
+    annulus ``N0² + N1² = 1 − N2² ∈ [ρ_low², ρ_high²]``. Its slope ``t = N0 / N2`` grows with
+    ``N0`` everywhere, so it is extreme on the region's boundary; along a side ``N0 = const`` its
+    magnitude grows with ``N1²``, and along a side ``N1 = const`` or an arc it grows with ``N0``.
+    So it is extreme at the ends of the sides and arcs (corners, crossings of sides with circles)
+    or where a side or an arc crosses ``N1 = 0``: a finite set of candidates, whose extremes over
+    those in the region bound the cell exactly (``q`` alike)."""
     ends_x = tuple(_component(t) for t in cells.slab_x)
     ends_y = tuple(_component(t) for t in cells.slab_y)
     radii = (_in_plane(cells.radius_low), _in_plane(cells.radius_high))
@@ -324,7 +326,7 @@ def feasible_heights(
     def one_round(state):
         k, h, solved, _, failed_first, boxed = state
         use_box = failed_first & ~boxed
-        # The boxes cost about 25 times a reading (at 512²): they are found only for their round.
+        # The boxes cost about 60 readings (190 ms at 512²): they are found only for their round.
         low, high = jax.lax.cond(
             use_box,
             lambda: bounding_intervals(cells, disc.normal_sign),
