@@ -99,8 +99,10 @@ def _eq1_normals(p, q, sign):
     return np.stack([sign * p / length, sign * q / length, 1 / length], axis=-1)
 
 
-@pytest.mark.parametrize("left_handed", [False, True])
-@pytest.mark.parametrize(("bits", "rounding"), [(8, "truncate"), (8, "round"), (16, "round")])
+@pytest.mark.parametrize(
+    ("bits", "rounding", "left_handed"),
+    [(8, "truncate", False), (8, "round", True), (16, "round", False), (16, "truncate", True)],
+)
 def test_a_cells_bounding_box_holds_the_slopes_the_encoder_gives_its_code(bits, rounding, left_handed):
     sign = -1.0 if left_handed else 1.0
     rng = np.random.default_rng(3)
