@@ -377,7 +377,7 @@ class Consistent(AbstractMethod):
         shape = h.shape[-2:]
         codes = self._codes(problem)
         wanted = (share < self.fraction) & ~search.fell_back
-        cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN, zero_ends=True)
+        cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN[np.dtype(h.dtype)], zero_ends=True)
         flat_cells = jax.tree.map(lambda x: x.reshape((-1, *shape)), cells)
         one = lambda heights, cell: feasible_heights(  # noqa: E731
             heights, cell, problem.disc, mask, max_sweeps=self.feasibility_sweeps
@@ -419,7 +419,11 @@ class Consistent(AbstractMethod):
 #: 1e-3), which the relaxation must find other heights for; too thin a margin leaves a height on a
 #: cell's end to the working precision. The relaxed heights of such a map at 256² re-encoded in
 #: float32 at 99.976 % (1e-2), 99.988 % (1e-3) and 99.980 % (1e-5), from the loop's 99.600 %.
-FEASIBLE_MARGIN = 1e-3
+#: Float64 resolves a millionth of a code step with room to spare (3e-11 in a normal's component
+#: at 16 bits, 1e5 of its rounding units), and there the margin's exclusions decided: on the
+#: 16-bit sphere cap (one-sided, extrapolating, 512²) the truth's slopes lay within 1e-3 of 826
+#: box ends, and the constraints had no solution; at 1e-6 they do, and 99.948 % re-encodes.
+FEASIBLE_MARGIN = {np.dtype(np.float32): 1e-3, np.dtype(np.float64): 1e-6}
 
 #: The ADMM steps between two level snaps (each joins components on the host).
 SNAP_EVERY = 5
