@@ -419,11 +419,13 @@ class Consistent(AbstractMethod):
 #: 1e-3), which the relaxation must find other heights for; too thin a margin leaves a height on a
 #: cell's end to the working precision. The relaxed heights of such a map at 256² re-encoded in
 #: float32 at 99.976 % (1e-2), 99.988 % (1e-3) and 99.980 % (1e-5), from the loop's 99.600 %.
-#: Float64 resolves a millionth of a code step with room to spare (3e-11 in a normal's component
-#: at 16 bits, 1e5 of its rounding units), and there the margin's exclusions decided: on the
-#: 16-bit sphere cap (one-sided, extrapolating, 512²) the truth's slopes lay within 1e-3 of 826
-#: box ends, and the constraints had no solution; at 1e-6 they do, and 99.948 % re-encodes.
-FEASIBLE_MARGIN = {np.dtype(np.float32): 1e-3, np.dtype(np.float64): 1e-6}
+#: Float64 resolves far thinner margins (a code step at 16 bits is 1e11 of its rounding units),
+#: and there the margin's exclusions decided: on the 16-bit sphere cap (one-sided, extrapolating,
+#: 512²) the truth's slopes lay within 1e-3 of 826 box ends and the constraints had no solution
+#: (99.80 % re-encoded); at 1e-4, 1e-5 and 1e-6 the pass converges: 99.983 %, 99.962 %, 99.948 %.
+#: Over the consistency suite's 16-bit maps, 1e-4 cost the others at most 0.006 points at 512² and
+#: 0.043 on the 96² sphere cap (1e-6: 0.035 and 0.043).
+FEASIBLE_MARGIN = {np.dtype(np.float32): 1e-3, np.dtype(np.float64): 1e-4}
 
 #: The ADMM steps between two level snaps (each joins components on the host).
 SNAP_EVERY = 5
