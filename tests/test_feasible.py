@@ -1,10 +1,11 @@
 """Heights whose slopes lie in given intervals (`heightrecon._feasible`): the difference pairs
 against the seed's ghost-cell differences (`conftest.ghost_gradient`, no code shared), the
 relaxation against intervals a known height meets, a negative cycle reported, the cells' bounding
-boxes against the cells the encoder draws, slopes read far from their cells moved into the boxes
-first, and `Consistent`'s last pass re-encoding every pixel of rounded 8-bit maps that its ADMM loop leaves short, in
-float32, with the same heights from an eager call (the pass a second compiled call) as under
-`jax.jit` (one program)."""
+boxes against the cells the encoder draws (float64, and float32 against those), slopes read far
+from their cells moved into the boxes first (float32 and float64), and `Consistent`'s last pass
+re-encoding every pixel of rounded 8-bit maps that its ADMM loop leaves short, in float32, with
+the same heights from an eager call (the pass a second compiled call) as under `jax.jit` (one
+program)."""
 
 import jax
 import jax.numpy as jnp
@@ -126,24 +127,34 @@ def test_a_cells_bounding_box_holds_the_slopes_the_encoder_gives_its_code(bits, 
         for axis, values in enumerate((p[k], q[k])):
             width = high[axis][k, 60, 60] - low[axis][k, 60, 60]
             assert np.ptp(values[same]) <= width <= np.ptp(values[same]) + 5 * step[k] / 60
+    if bits == 8:  # users' precision: the same boxes, to a hundredth of their width
+        cells32 = code_cells(jnp.asarray(codes), bits, rounding, jnp.float32, 0.0)
+        low32, high32 = (np.asarray(x).reshape(2, *p.shape) for x in bounding_intervals(cells32, sign))
+        assert low32.dtype == np.float32
+        assert np.all(np.isfinite(low32)) and np.all(np.isfinite(high32))
+        allowed = 0.01 * (high - low)
+        assert np.all(np.abs(low32 - low) <= allowed) and np.all(np.abs(high32 - high) <= allowed)
 
 
-def test_slopes_read_far_from_their_cells_are_moved_into_the_cells_boxes_first():
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_slopes_read_far_from_their_cells_are_moved_into_the_cells_boxes_first(dtype):
     # A periodic map's codes, and a start whose rows are offset from the truth's: its x slopes are
     # the truth's, its y slopes far off, so the slabs bent at them leave the x slopes no solution.
     disc = hr.Discretization("one-sided", "wrap", 4.0)
     y, x = np.mgrid[:6, :8]
     truth = 0.05 * np.sin(2 * np.pi * x / 8) + 0.03 * np.cos(2 * np.pi * y / 6)
-    start = truth + 0.2 * np.array([0, 1, 0, -1, 0, 1])[:, None]
     with jax.enable_x64(True):
         codes = hr.encode(hr.normals_from_height(jnp.asarray(truth), disc), rounding="round")
-        cells = code_cells(codes, 8, "round", jnp.float64, 0.01, zero_ends=True)
-        p, q = gradient(jnp.asarray(start), disc, fill=True)
+    with jax.enable_x64(dtype == np.float64):
+        start = jnp.asarray(truth + 0.2 * np.array([0, 1, 0, -1, 0, 1])[:, None], dtype)
+        cells = code_cells(codes, 8, "round", dtype, 0.01, zero_ends=True)
+        p, q = gradient(start, disc, fill=True)
         low, high = slope_intervals(p, q, cells, disc.normal_sign)
-        _, read_there = within_intervals(jnp.asarray(start), low, high, disc, None, max_sweeps=100)
-        moved, solved = feasible_heights(jnp.asarray(start), cells, disc, None, max_sweeps=100)
+        _, read_there = within_intervals(start, low, high, disc, None, max_sweeps=100)
+        moved, solved = feasible_heights(start, cells, disc, None, max_sweeps=100)
+        assert moved.dtype == dtype
         again = np.asarray(hr.encode(hr.normals_from_height(moved, disc), rounding="round"))
-        assert not bool(jnp.any(reencodes(jnp.asarray(start), codes, disc, 8, "round")))
+        assert not bool(jnp.any(reencodes(start, codes, disc, 8, "round")))
     assert not bool(read_there)
     assert bool(solved)
     np.testing.assert_array_equal(again, np.asarray(codes))
