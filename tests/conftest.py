@@ -203,13 +203,19 @@ def ghost_gradient(h, scheme, boundary, scale, y_axis, *, fill: bool):
     return p, q
 
 
+def eq1_normals(p, q, sign):
+    """Eq 1 written out: ``(s p, s q, 1) / sqrt(1 + p² + q²)``. For the scaled differences
+    ``p = σ dx``, ``q = σ dy``, ``s`` is -1 for right-handed maps and +1 for left-handed ones
+    (Eq 4 / Eq 6, Section 2.3); for the library's slopes it is `Discretization.normal_sign`."""
+    length = np.sqrt(1.0 + p**2 + q**2)
+    return np.stack([sign * p / length, sign * q / length, 1.0 / length], axis=-1)
+
+
 def reference_normals(h, scheme, boundary, scale, y_axis, left_handed):
     """Eq 4 / Eq 6 on the ghost-cell slopes: ``(∓σ dx, ∓σ dy, 1) / sqrt(1 + (σ dx)² + (σ dy)²)``,
     minus signs for right-handed maps, plus for left-handed ones (Section 2.3)."""
     p, q = ghost_gradient(h, scheme, boundary, scale, y_axis, fill=True)
-    sign = 1.0 if left_handed else -1.0
-    length = np.sqrt(1.0 + p**2 + q**2)
-    return np.stack([sign * p / length, sign * q / length, 1.0 / length], axis=-1)
+    return eq1_normals(p, q, 1.0 if left_handed else -1.0)
 
 
 def ghost_matrix(scheme, boundary, scale, y_axis, shape) -> np.ndarray:

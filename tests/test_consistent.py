@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize
+from conftest import eq1_normals
 
 import heightrecon as hr
 from heightrecon._cells import _SPARSE_PIXELS, at_pixels, code_cells, project
@@ -57,8 +58,7 @@ def test_the_solution_is_the_constrained_least_squares_of_a_dense_solver():
     def normals_of(h):
         d = matrix @ h
         p, q = d[:pixels], d[pixels:]
-        r = np.sqrt(1 + p * p + q * q)
-        return np.stack([disc.normal_sign * p / r, disc.normal_sign * q / r, 1 / r], axis=-1)
+        return eq1_normals(p, q, disc.normal_sign)
 
     reference = scipy.optimize.minimize(
         lambda h: np.sum((matrix @ h - g) ** 2),

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import ghost_gradient
+from conftest import eq1_normals, ghost_gradient
 
 import heightrecon as hr
 from heightrecon._cells import code_cells, reencodes
@@ -94,12 +94,6 @@ def test_intervals_no_height_meets_are_a_negative_cycle_and_reported():
     assert not bool(converged)
 
 
-def _eq1_normals(p, q, sign):
-    """Eq 1 written out: ``(s p, s q, 1) / sqrt(1 + p² + q²)``."""
-    length = np.sqrt(1 + p * p + q * q)
-    return np.stack([sign * p / length, sign * q / length, 1 / length], axis=-1)
-
-
 @pytest.mark.parametrize(
     ("bits", "rounding", "left_handed"),
     [(8, "truncate", False), (8, "round", True), (16, "round", False), (16, "truncate", True)],
@@ -115,7 +109,7 @@ def test_a_cells_bounding_box_holds_the_slopes_the_encoder_gives_its_code(bits, 
     q = centres[:, 1, None, None] + step[:, None, None] * offsets[None, None, :]
     p, q = np.broadcast_arrays(p, q)
     with jax.enable_x64(True):
-        codes = np.asarray(hr.encode(_eq1_normals(p, q, sign), bits=bits, rounding=rounding))
+        codes = np.asarray(hr.encode(eq1_normals(p, q, sign), bits=bits, rounding=rounding))
         cells = code_cells(jnp.asarray(codes), bits, rounding, jnp.float64, 0.0)
         low, high = (np.asarray(x).reshape(2, *p.shape) for x in bounding_intervals(cells, sign))
     slack = 1e-12 * (1 + np.abs(np.stack([p, q])))

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import COMBINATIONS, apply_each, ghost_gradient, reference_normals
+from conftest import COMBINATIONS, apply_each, eq1_normals, ghost_gradient, reference_normals
 
 import heightrecon as hr
 
@@ -23,9 +23,7 @@ def _normals(h, disc):
 def seed_normals(p, q, left_handed):
     """Eq 4 / Eq 6 written out: (-σ dx, -σ dy, 1) / sqrt(1 + (σ dx)² + (σ dy)²); +σ if
     left-handed (Section 2.3). `p`, `q` are the scaled differences σ dx, σ dy."""
-    sign = 1.0 if left_handed else -1.0
-    length = np.sqrt(1.0 + p**2 + q**2)
-    return np.stack([sign * p / length, sign * q / length, 1.0 / length], axis=-1)
+    return eq1_normals(p, q, 1.0 if left_handed else -1.0)
 
 
 def test_normals_match_eq4_eq6():
