@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import ClassVar, cast
 
 import equinox as eqx
@@ -25,6 +26,7 @@ from .._discretization import GRAPH_SCHEMES, Rounding
 from .._encoding import encode_codes
 from .._feasible import feasible_heights
 from .._gradient import gradient, valid_mask
+from .._polish import polish
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
 from ._common import finish, refuse_prior
@@ -89,9 +91,13 @@ class Consistent(AbstractMethod):
     first moved into the cells' bounding boxes, which every consistent height meets), then its
     near-level equations are made level as in the loop. Its heights replace the
     loop's where the relaxation converged (no negative cycle within `feasibility_sweeps` sweeps)
-    and they re-encode more pixels. Called eagerly, the pass is a second compiled call, made only
-    for maps that the loop leaves short (halving the first call's compile time on the others);
-    under `jax.jit` it is a conditional inside the one program.
+    and they re-encode more pixels. Where a map is still short of `fraction`, its heights are then
+    moved one at a time, each where that gives back more of the codes that read it
+    (`heightrecon._polish`): exact by construction (a move is taken only where re-encoding counts
+    more codes), and local, so it also moves the heights whose own pixels have a solution where
+    the constraints of all the pixels together have none. Called eagerly, the pass is a second
+    compiled call, made only for maps that the loop leaves short (halving the first call's
+    compile time on the others); under `jax.jit` it is a conditional inside the one program.
 
     **Noisy maps.** The method is for maps whose only error is their quantization. The codes of a
     noisy map are no height's, the loop stops at `max_steps` short of `fraction`, and its last
@@ -124,6 +130,8 @@ class Consistent(AbstractMethod):
       the result re-encodes in the working precision.
     - `feasibility_sweeps`: the most Bellman–Ford sweeps of each relaxation of the last pass; 0
       leaves the pass out.
+    - `polish_sweeps`: the most sweeps of single-height moves after the last pass (each visits
+      every height once); 0 leaves them out.
 
     Needs the map's codes (integer input, or decoded normals with `bits` and `rounding`), no
     `boundary_heights`, and float64 for 16-bit maps (float32 cannot resolve their cells near
@@ -142,6 +150,7 @@ class Consistent(AbstractMethod):
     level_snap: float = 0.1
     rtol: float | None = None
     feasibility_sweeps: int = eqx.field(default=100, static=True)
+    polish_sweeps: int = eqx.field(default=10, static=True)
     name: ClassVar[str] = "consistent"
     reads_codes: ClassVar[bool] = True
     staged: ClassVar[bool] = True
@@ -159,6 +168,8 @@ class Consistent(AbstractMethod):
             raise ValueError(f"rtol must be a positive number or None; got {self.rtol!r}.")
         if not (isinstance(self.feasibility_sweeps, int) and self.feasibility_sweeps >= 0):
             raise ValueError(f"feasibility_sweeps must be a non-negative integer; got {self.feasibility_sweeps!r}.")
+        if not (isinstance(self.polish_sweeps, int) and self.polish_sweeps >= 0):
+            raise ValueError(f"polish_sweeps must be a non-negative integer; got {self.polish_sweeps!r}.")
         if not 0 <= self.margin < 0.5:
             raise ValueError(f"margin must lie in [0, 0.5); got {self.margin!r}.")
         if isinstance(self.least_squares, Consistent):
@@ -243,15 +254,8 @@ class Consistent(AbstractMethod):
         cells = code_cells(codes, bits, rounding, dtype, self.margin)
         level = level_pixels(codes, bits, rounding)
         joins = disc.scheme in GRAPH_SCHEMES
-        counted = counted_pixels(disc, problem.shape, mask)
         quantization_step = 2 / (2**bits - 1)
-
-        def share_reencoded(settled_h):
-            """The share of counted pixels whose codes heights `settled_h` (groups equalized) give back."""
-            exact = reencodes(settled_h, codes, disc, bits, rounding)
-            if counted is None:
-                return jnp.mean(exact, axis=(-2, -1), dtype=dtype)
-            return jnp.sum(exact & counted, axis=(-2, -1), dtype=dtype) / int(counted.sum())
+        share_reencoded = functools.partial(self._share, problem, codes)
 
         allowed_x, allowed_y = level_allowed(cells)
         near = self.level_snap * quantization_step
@@ -387,12 +391,43 @@ class Consistent(AbstractMethod):
         moved, solved = moved.reshape(h.shape), solved.reshape(share.shape)
         moved, moved_share = self._settling(problem, codes, search.groups)(moved)
         better = wanted & solved & (moved_share > share)
-        return dataclasses.replace(
-            search,
-            height=jnp.where(_over_maps(better, h), moved, h),
-            reencoded=jnp.where(better, moved_share, share),
-            wants_pass=jnp.asarray(False),
-        )
+        h, share = jnp.where(_over_maps(better, h), moved, h), jnp.where(better, moved_share, share)
+        if self.polish_sweeps:
+            h, share = self._polished(problem, codes, cells, h, share, wanted & (share < self.fraction))
+        return dataclasses.replace(search, height=h, reencoded=share, wants_pass=jnp.asarray(False))
+
+    def _polished(self, problem: Problem, codes: jax.Array, cells, h: jax.Array, share: jax.Array, wanted):
+        """Heights `h` of the `wanted` maps moved one at a time where that re-encodes more pixels
+        (`heightrecon._polish`), and the share that then does."""
+        assert problem.storage is not None
+        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
+        mask = None if problem.mask is None else problem.mask.array
+        shape = h.shape[-2:]
+        flat = lambda x, inner: x.reshape((-1, *shape, *inner))  # noqa: E731
+
+        def one(args):
+            heights, map_codes, cell, go = args
+            move = lambda x: polish(  # noqa: E731
+                x, map_codes, cell, problem.disc, mask, bits, rounding, max_sweeps=self.polish_sweeps
+            )
+            return jax.lax.cond(go, move, lambda x: x, heights)
+
+        flat_cells = jax.tree.map(lambda x: flat(x, ()), cells)
+        map_codes = jnp.broadcast_to(codes, (*h.shape, 3))
+        polished = jax.lax.map(one, (flat(h, ()), flat(map_codes, (3,)), flat_cells, wanted.reshape(-1)))
+        polished = polished.reshape(h.shape)
+        return polished, jnp.where(wanted, self._share(problem, codes, polished), share)
+
+    def _share(self, problem: Problem, codes: jax.Array, h: jax.Array) -> jax.Array:
+        """The share of the counted pixels (`counted_pixels`) whose codes heights `h` give back."""
+        assert problem.storage is not None
+        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
+        mask = None if problem.mask is None else problem.mask.array
+        counted = counted_pixels(problem.disc, problem.shape, mask)
+        exact = reencodes(h, codes, problem.disc, bits, rounding)
+        if counted is None:
+            return jnp.mean(exact, axis=(-2, -1), dtype=h.dtype)
+        return jnp.sum(exact & counted, axis=(-2, -1), dtype=h.dtype) / int(counted.sum())
 
     def _reconstruction(self, problem: Problem, search: _Search) -> Reconstruction:
         h, h_ls = search.height, search.least_squares
