@@ -40,16 +40,15 @@ class HeightClasses:
     - `readers` ``(H·W, most)``: the pixels whose codes read a height, ``H·W`` where a row has fewer.
     - `member` ``(H·W, classes)``: the height of each class that a pixel's codes read, ``H·W``
       where they read none.
-    - `touched_pixel`, `touching_height`: the pairs of a pixel and a height it reads, once each.
     - `colour`: each height's class; no pixel reads two heights of a class.
+
+    Indices are int32: the tables of a 4096² map hold about 25 entries a pixel.
     """
 
     equations: np.ndarray
     coefficients: np.ndarray
     readers: np.ndarray
     member: np.ndarray
-    touched_pixel: np.ndarray
-    touching_height: np.ndarray
     colour: np.ndarray
 
     @property
@@ -57,7 +56,7 @@ class HeightClasses:
         return self.member.shape[1]
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=8)
 def height_classes(disc: Discretization, shape: tuple[int, int]) -> HeightClasses:
     """The incidence of heights, equations and pixels of `disc` on `shape` (without a mask: under
     one, its pixels are a subset, and the classes still hold), and classes of heights that share
@@ -70,19 +69,17 @@ def height_classes(disc: Discretization, shape: tuple[int, int]) -> HeightClasse
     coefficient = np.concatenate([c, -c])[order]
     pairs = np.sort((equation % size).astype(np.int64) * size + height)
     pairs = pairs[np.concatenate([[True], pairs[1:] != pairs[:-1]])]  # unique, without hashing
-    touched_pixel, touching_height = np.divmod(pairs, size)
-    by_height = np.argsort(touching_height, kind="stable")
-    readers = _table(touching_height[by_height], touched_pixel[by_height], size, size)
-    colour = _colouring(_table(touched_pixel, touching_height, size, -1), readers, shape)
-    member = np.full((size, int(colour.max()) + 1), size, np.int64)
-    member[touched_pixel, colour[touching_height]] = touching_height
+    pixel, reader_of = np.divmod(pairs, size)
+    by_height = np.argsort(reader_of, kind="stable")
+    readers = _table(reader_of[by_height], pixel[by_height], size, size)
+    colour = _colouring(_table(pixel, reader_of, size, -1), readers, shape).astype(np.int32)
+    member = np.full((size, int(colour.max()) + 1), size, np.int32)
+    member[pixel, colour[reader_of]] = reader_of
     classes = HeightClasses(
         equations=_table(height, equation, size, 0),
         coefficients=_table(height, coefficient, size, 0.0),
         readers=readers,
         member=member,
-        touched_pixel=touched_pixel,
-        touching_height=touching_height,
         colour=colour,
     )
     for array in dataclasses.astuple(classes):
@@ -93,7 +90,8 @@ def height_classes(disc: Discretization, shape: tuple[int, int]) -> HeightClasse
 def _table(rows: np.ndarray, values: np.ndarray, size: int, fill) -> np.ndarray:
     """`values` laid out by their `rows` (sorted) as a table ``(size, most)``, padded with `fill`."""
     start = np.searchsorted(rows, np.arange(size + 1))
-    table = np.full((size, max(int(np.diff(start).max()), 1)), fill, np.asarray(values).dtype)
+    dtype = np.int32 if np.asarray(values).dtype.kind in "iu" else np.asarray(values).dtype
+    table = np.full((size, max(int(np.diff(start).max()), 1)), fill, dtype)
     table[rows, np.arange(rows.size) - start[rows]] = values
     return table
 

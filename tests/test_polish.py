@@ -12,6 +12,7 @@ from conftest import disk_mask, ghost_gradient
 import heightrecon as hr
 from heightrecon._cells import code_cells, counted_pixels
 from heightrecon._polish import height_classes, polish
+from heightrecon._solvers import consistent as consistent_module
 
 
 def _moved_by_each_height(scheme, boundary, y_axis, shape):
@@ -45,9 +46,6 @@ def test_the_tables_are_the_forward_models_and_no_pixel_reads_two_heights_of_a_c
     # The pixels whose codes read each height: those whose p or q it moves.
     readers = [set(np.flatnonzero((changes[v, :size] != 0) | (changes[v, size:] != 0)).tolist()) for v in range(size)]
     assert [set(row[row < size].tolist()) for row in classes.readers] == readers
-    assert {(int(p), int(v)) for p, v in zip(classes.touched_pixel, classes.touching_height, strict=True)} == {
-        (p, v) for v, pixels in enumerate(readers) for p in pixels
-    }
     for k in range(classes.classes):
         read = [p for v in np.flatnonzero(classes.colour == k) for p in readers[v]]
         assert len(read) == len(set(read))
@@ -110,7 +108,7 @@ def test_moves_never_give_back_fewer_codes_and_keep_heights_outside_a_mask(dtype
     np.testing.assert_array_equal(moved[~mask], 0.0)
 
 
-def test_consistent_gives_back_every_byte_where_its_last_pass_stops_short():
+def test_consistent_gives_back_every_byte_where_its_last_pass_stops_short(monkeypatch):
     truth = np.asarray(hr.surfaces.sphere_cap((40, 40)), np.float64)
     truth = (truth - truth.min()) / (truth.max() - truth.min())
     disc = hr.Discretization("centred", "free", 4.0, left_handed=True, y_axis="up")
@@ -132,3 +130,8 @@ def test_consistent_gives_back_every_byte_where_its_last_pass_stops_short():
     assert without < 0.99
     assert found == 1.0
     assert error <= 1.01 * error_without
+    # Above the size limit the pass has no moves: the map is left where the pass left it.
+    monkeypatch.setattr(consistent_module, "POLISH_PIXELS", 40 * 40 - 1)
+    jax.clear_caches()  # the limit is read where the solve is traced
+    assert run(hr.Consistent(fraction=1.0, max_steps=10))[0] == without
+    jax.clear_caches()

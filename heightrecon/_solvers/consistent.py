@@ -131,7 +131,8 @@ class Consistent(AbstractMethod):
     - `feasibility_sweeps`: the most Bellman–Ford sweeps of each relaxation of the last pass; 0
       leaves the pass out.
     - `polish_sweeps`: the most sweeps of single-height moves after the last pass (each visits
-      every height once); 0 leaves them out.
+      every height once); 0 leaves them out, and maps of more than `POLISH_PIXELS` (1024²) pixels
+      have none (their tables would cost seconds and gigabytes on the host).
 
     Needs the map's codes (integer input, or decoded normals with `bits` and `rounding`), no
     `boundary_heights`, and float64 for 16-bit maps (float32 cannot resolve their cells near
@@ -392,7 +393,7 @@ class Consistent(AbstractMethod):
         moved, moved_share = self._settling(problem, codes, search.groups)(moved)
         better = wanted & solved & (moved_share > share)
         h, share = jnp.where(_over_maps(better, h), moved, h), jnp.where(better, moved_share, share)
-        if self.polish_sweeps:
+        if self.polish_sweeps and shape[0] * shape[1] <= POLISH_PIXELS:
             h, share = self._polished(problem, codes, cells, h, share, wanted & (share < self.fraction))
         return dataclasses.replace(search, height=h, reencoded=share, wants_pass=jnp.asarray(False))
 
@@ -461,6 +462,12 @@ class Consistent(AbstractMethod):
 #: Over the consistency suite's 16-bit maps, 1e-4 cost the others at most 0.006 points at 512² and
 #: 0.043 on the 96² sphere cap (1e-6: 0.035 and 0.043).
 FEASIBLE_MARGIN = {np.dtype(np.float32): 1e-3, np.dtype(np.float64): 1e-4}
+
+#: The largest map (pixels) whose last pass ends with single-height moves. Their tables are
+#: built on the host once per rule and shape: for one-sided differences with linear extrapolation,
+#: 1.9 s and 112 MiB at 1024² (417 MiB at the peak), 9.9 s and 448 MiB at 2048² (1.7 GiB at the
+#: peak), 47 s and 1.8 GiB at 4096² (9 GiB at the peak).
+POLISH_PIXELS = 1 << 20
 
 #: The ADMM steps between two level snaps (each joins components on the host).
 SNAP_EVERY = 5
