@@ -216,8 +216,8 @@ def reconstruct(
             if stored is None:  # freed by the two passes
                 stored = read_in_place(normals)
             result, _ = _solve(solver, stored, outline, codes_bits, rounding, residual, False)
-    if stage is not None and bool(stage.wants_pass):
-        result = _solve_last_stage(solver, stored, outline, codes_bits, rounding, residual, stage)
+    while stage is not None and bool(stage.wants_pass):
+        result, stage = _solve_next_stage(solver, stored, outline, codes_bits, rounding, residual, stage)
     converged = result.converged
     if getattr(solver, "throw", False) and is_concrete(converged) and not np.asarray(converged).all():
         raise NotConvergedError(
@@ -698,19 +698,20 @@ def _solve(
 
 @eqx.filter_jit
 def _solve_first_stage(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding, residual: bool):
-    """`_solve` of a staged method (`AbstractMethod.staged`), without its last stage: the result,
-    the state the last stage starts from, and whether the input needs the host's checks."""
+    """`_solve` of a staged method (`AbstractMethod.staged`), without its later stages: the result,
+    the state the next stage starts from, and whether the input needs the host's checks."""
     problem, suspect = _read_problem(solver, normals, outline, codes_bits, rounding, by_spread=False)
     result, stage = solver.first_stage(problem)
     return _measured(result, problem, residual), stage, suspect
 
 
 @eqx.filter_jit
-def _solve_last_stage(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding, residual: bool, stage):
-    """The result of a staged method from its first stage's state `stage`: compiled, and run, only
-    for maps whose first stage asks for it."""
+def _solve_next_stage(solver: AbstractMethod, normals, outline: Problem, codes_bits, rounding, residual: bool, stage):
+    """The result of a staged method after the stage that follows `stage`, and the state after it:
+    compiled, and run, only for maps whose last state asks for it."""
     problem, _ = _read_problem(solver, normals, outline, codes_bits, rounding, by_spread=False)
-    return _measured(solver.last_stage(problem, stage), problem, residual)
+    result, stage = solver.next_stage(problem, stage)
+    return _measured(result, problem, residual), stage
 
 
 def _read_problem(

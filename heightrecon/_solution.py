@@ -90,9 +90,9 @@ class AbstractMethod(eqx.Module):
     #: non-finite slope makes every height non-finite: `reconstruct` then checks its input by
     #: reading one height and the map's edge.
     spreads_every_slope: ClassVar[bool] = False
-    #: `solve` ends with a stage that few maps need (`Consistent`'s last pass). An eager call then
-    #: runs `first_stage`, and `last_stage` only where the first one's state asks for it, so that
-    #: the other maps neither compile nor run it.
+    #: `solve` ends with stages that few maps need (`Consistent`'s last pass and its single-height
+    #: moves). An eager call then runs `first_stage`, and `next_stage` only while the last state
+    #: asks for it, so that the other maps neither compile nor run them.
     staged: ClassVar[bool] = False
 
     @property
@@ -109,12 +109,13 @@ class AbstractMethod(eqx.Module):
         """Raise `ValueError` if this method cannot solve `problem` (wrong rule, mask, weights)."""
 
     def first_stage(self, problem: Problem) -> tuple[Reconstruction, Any]:
-        """A `staged` method's solve without its last stage: the result, and the state that
-        `last_stage` starts from, with a flag ``wants_pass`` that says whether it has work."""
+        """A `staged` method's solve without its later stages: the result, and the state that
+        `next_stage` starts from, with a flag ``wants_pass`` that says whether one has work."""
         raise NotImplementedError(f"{type(self).__name__} is not staged")
 
-    def last_stage(self, problem: Problem, stage: Any) -> Reconstruction:
-        """The result of `solve`, from `first_stage`'s state."""
+    def next_stage(self, problem: Problem, stage: Any) -> tuple[Reconstruction, Any]:
+        """The result after the stage that follows the state `stage`, and the state after it
+        (``wants_pass`` False after the last); each stage is its own compiled program."""
         raise NotImplementedError(f"{type(self).__name__} is not staged")
 
 

@@ -177,7 +177,7 @@ def test_a_rounded_8_bit_map_re_encodes_at_every_pixel_in_float32(surface, schem
         assert float(result.reencoded) == pytest.approx(found)
         return found, float(hr.rmse_modulo_null_space(height, truth, disc))
 
-    loop_only, loop_error = share(hr.Consistent(feasibility_sweeps=0))
+    loop_only, loop_error = share(hr.Consistent(feasibility_sweeps=0, polish_sweeps=0))
     relaxed, relaxed_error = share(hr.Consistent())
     assert loop_only < 0.999  # the ADMM loop stops short after its 50 steps
     assert relaxed == 1.0

@@ -130,8 +130,14 @@ def test_consistent_gives_back_every_byte_where_its_last_pass_stops_short(monkey
     assert without < 0.99
     assert found == 1.0
     assert error <= 1.01 * error_without
+    # Eagerly the loop, the pass and the moves are three compiled calls, each made because the one
+    # before left the map short; under jax.jit one program holds them, behind conditionals.
+    method = hr.Consistent(fraction=1.0, max_steps=10)
+    eager = hr.reconstruct(codes, disc, method)
+    traced = jax.jit(lambda c: hr.reconstruct(c, disc, method))(codes)
+    assert float(traced.reencoded) == float(eager.reencoded) == 1.0
+    np.testing.assert_allclose(np.asarray(traced.height), np.asarray(eager.height), rtol=0, atol=1e-6)
     # Above the size limit the pass has no moves: the map is left where the pass left it.
+    # (The limit is read where the solve is traced: another `polish_sweeps` is another program.)
     monkeypatch.setattr(consistent_module, "POLISH_PIXELS", 40 * 40 - 1)
-    jax.clear_caches()  # the limit is read where the solve is traced
-    assert run(hr.Consistent(fraction=1.0, max_steps=10))[0] == without
-    jax.clear_caches()
+    assert run(hr.Consistent(fraction=1.0, max_steps=10, polish_sweeps=9))[0] == without

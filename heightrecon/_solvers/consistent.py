@@ -43,8 +43,9 @@ class _Search(eqx.Module):
     fell_back: jax.Array  # per map: the loop's last iterate re-encoded fewer pixels than least squares
     steps: jax.Array
     residual: jax.Array
-    wants_pass: jax.Array  # a map is left short of `fraction` that the last pass may move
+    wants_pass: jax.Array  # a map is left short of `fraction` that the next stage may move
     groups: jax.Array | None  # the level groups (`_level_groups`), found once on the host
+    stage: int = eqx.field(static=True, default=0)  # 0 after the loop, 1 after the pass, 2 after the moves
 
 
 class Consistent(AbstractMethod):
@@ -95,9 +96,10 @@ class Consistent(AbstractMethod):
     moved one at a time, each where that gives back more of the codes that read it
     (`heightrecon._polish`): exact by construction (a move is taken only where re-encoding counts
     more codes), and local, so it also moves the heights whose own pixels have a solution where
-    the constraints of all the pixels together have none. Called eagerly, the pass is a second
-    compiled call, made only for maps that the loop leaves short (halving the first call's
-    compile time on the others); under `jax.jit` it is a conditional inside the one program.
+    the constraints of all the pixels together have none. Called eagerly, the pass and the moves
+    are each a further compiled call, made only for maps that the stage before leaves short
+    (halving the first call's compile time on the others); under `jax.jit` they are conditionals
+    inside the one program.
 
     **Noisy maps.** The method is for maps whose only error is their quantization. The codes of a
     noisy map are no height's, the loop stops at `max_steps` short of `fraction`, and its last
@@ -197,23 +199,45 @@ class Consistent(AbstractMethod):
 
     def solve(self, problem: Problem) -> Reconstruction:
         search = self._search(problem)
-        if self._passes(problem):
-            search = jax.lax.cond(search.wants_pass, lambda s: self._last_pass(problem, s), lambda s: s, search)
+        while self._passes(problem) and search.stage < LAST_STAGE:
+            search = jax.lax.cond(
+                search.wants_pass,
+                lambda s: self._next(problem, s),
+                lambda s: dataclasses.replace(s, stage=s.stage + 1),
+                search,
+            )
         return self._reconstruction(problem, search)
 
     def first_stage(self, problem: Problem) -> tuple[Reconstruction, _Search]:
-        """The loop's result, and its state, whose `wants_pass` says whether `last_stage` has maps
+        """The loop's result, and its state, whose `wants_pass` says whether `next_stage` has maps
         to move (`AbstractMethod.staged`)."""
         search = self._search(problem)
         return self._reconstruction(problem, search), search
 
-    def last_stage(self, problem: Problem, stage: _Search) -> Reconstruction:
-        """The result of `solve` from the loop's state `stage`: its last pass run."""
-        return self._reconstruction(problem, self._last_pass(problem, stage))
+    def next_stage(self, problem: Problem, stage: _Search) -> tuple[Reconstruction, _Search]:
+        """The result after the stage that follows `stage` (the last pass after the loop, the
+        single-height moves after the pass), and the state after it."""
+        search = self._next(problem, stage)
+        return self._reconstruction(problem, search), search
+
+    def _next(self, problem: Problem, search: _Search) -> _Search:
+        if search.stage == 0:
+            moved = self._last_pass(problem, search) if self.feasibility_sweeps > 0 else search
+            wants = self._polishes(problem) & jnp.any((moved.reencoded < self.fraction) & ~moved.fell_back)
+        else:
+            moved = self._polished(problem, search) if self._polishes(problem) else search
+            wants = jnp.asarray(False)
+        return dataclasses.replace(moved, wants_pass=wants, stage=search.stage + 1)
 
     def _passes(self, problem: Problem) -> bool:
-        """Whether the last pass exists for `problem`: differences of two heights, and sweeps."""
-        return problem.disc.scheme in GRAPH_SCHEMES and self.feasibility_sweeps > 0
+        """Whether a later stage exists for `problem`: differences of two heights, and sweeps of
+        the pass or of the moves."""
+        return problem.disc.scheme in GRAPH_SCHEMES and (self.feasibility_sweeps > 0 or self._polishes(problem))
+
+    def _polishes(self, problem: Problem) -> bool:
+        """Whether the single-height moves run for `problem` (`POLISH_PIXELS`)."""
+        height, width = problem.shape
+        return problem.disc.scheme in GRAPH_SCHEMES and self.polish_sweeps > 0 and height * width <= POLISH_PIXELS
 
     def inner(self, problem: Problem) -> AbstractMethod:
         """The least-squares method of each step."""
@@ -393,17 +417,20 @@ class Consistent(AbstractMethod):
         moved, moved_share = self._settling(problem, codes, search.groups)(moved)
         better = wanted & solved & (moved_share > share)
         h, share = jnp.where(_over_maps(better, h), moved, h), jnp.where(better, moved_share, share)
-        if self.polish_sweeps and shape[0] * shape[1] <= POLISH_PIXELS:
-            h, share = self._polished(problem, codes, cells, h, share, wanted & (share < self.fraction))
-        return dataclasses.replace(search, height=h, reencoded=share, wants_pass=jnp.asarray(False))
+        return dataclasses.replace(search, height=h, reencoded=share)
 
-    def _polished(self, problem: Problem, codes: jax.Array, cells, h: jax.Array, share: jax.Array, wanted):
-        """Heights `h` of the `wanted` maps moved one at a time where that re-encodes more pixels
+    def _polished(self, problem: Problem, search: _Search) -> _Search:
+        """`search` with the heights of the maps still short of `fraction` (not those given back to
+        least squares) moved one at a time where that re-encodes more pixels
         (`heightrecon._polish`), and the share that then does."""
         assert problem.storage is not None
         bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
         mask = None if problem.mask is None else problem.mask.array
+        h, share = search.height, search.reencoded
         shape = h.shape[-2:]
+        codes = self._codes(problem)
+        cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN[np.dtype(h.dtype)], zero_ends=True)
+        wanted = (share < self.fraction) & ~search.fell_back
         flat = lambda x, inner: x.reshape((-1, *shape, *inner))  # noqa: E731
 
         def one(args):
@@ -417,7 +444,8 @@ class Consistent(AbstractMethod):
         map_codes = jnp.broadcast_to(codes, (*h.shape, 3))
         polished = jax.lax.map(one, (flat(h, ()), flat(map_codes, (3,)), flat_cells, wanted.reshape(-1)))
         polished = polished.reshape(h.shape)
-        return polished, jnp.where(wanted, self._share(problem, codes, polished), share)
+        share = jnp.where(wanted, self._share(problem, codes, polished), share)
+        return dataclasses.replace(search, height=polished, reencoded=share)
 
     def _share(self, problem: Problem, codes: jax.Array, h: jax.Array) -> jax.Array:
         """The share of the counted pixels (`counted_pixels`) whose codes heights `h` give back."""
@@ -468,6 +496,9 @@ FEASIBLE_MARGIN = {np.dtype(np.float32): 1e-3, np.dtype(np.float64): 1e-4}
 #: 1.9 s and 112 MiB at 1024² (417 MiB at the peak), 9.9 s and 448 MiB at 2048² (1.7 GiB at the
 #: peak), 47 s and 1.8 GiB at 4096² (9 GiB at the peak).
 POLISH_PIXELS = 1 << 20
+
+#: The stages after the loop: the last pass, then the single-height moves (`_Search.stage`).
+LAST_STAGE = 2
 
 #: The ADMM steps between two level snaps (each joins components on the host).
 SNAP_EVERY = 5
