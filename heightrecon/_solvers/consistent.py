@@ -392,6 +392,18 @@ class Consistent(AbstractMethod):
         wants = jnp.any((share < self.fraction) & ~fell_back) if self._passes(problem) else jnp.asarray(False)
         return _Search(h, h_ls, share, fell_back, steps, residual, wants, groups)
 
+    def _stage_inputs(self, problem: Problem, search: _Search):
+        """What the last pass and the moves read: the map's storage rule, its mask, its codes,
+        their cells with the pass's margin (`FEASIBLE_MARGIN`; none at a level end), and the maps
+        still short of `fraction` (not those given back to least squares)."""
+        assert problem.storage is not None
+        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
+        mask = None if problem.mask is None else problem.mask.array
+        codes, dtype = self._codes(problem), search.height.dtype
+        cells = code_cells(codes, bits, rounding, dtype, FEASIBLE_MARGIN[np.dtype(dtype)], zero_ends=True)
+        wanted = (search.reencoded < self.fraction) & ~search.fell_back
+        return bits, rounding, mask, codes, cells, wanted
+
     def _last_pass(self, problem: Problem, search: _Search) -> _Search:
         """`search` with its heights moved into their cells as difference constraints
         (`heightrecon._feasible`), for the maps the loop left short of `fraction` (not those it gave
@@ -399,14 +411,9 @@ class Consistent(AbstractMethod):
         relaxation converges and that re-encodes more pixels. The cells keep their ends at a level
         component without a margin (a slope of exactly 0 meets them in any precision, and the snap
         makes them exactly 0)."""
-        assert problem.storage is not None
-        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
-        mask = None if problem.mask is None else problem.mask.array
+        _, _, mask, codes, cells, wanted = self._stage_inputs(problem, search)
         h, share = search.height, search.reencoded
         shape = h.shape[-2:]
-        codes = self._codes(problem)
-        wanted = (share < self.fraction) & ~search.fell_back
-        cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN[np.dtype(h.dtype)], zero_ends=True)
         flat_cells = jax.tree.map(lambda x: x.reshape((-1, *shape)), cells)
         one = lambda heights, cell: feasible_heights(  # noqa: E731
             heights, cell, problem.disc, mask, max_sweeps=self.feasibility_sweeps
@@ -423,14 +430,9 @@ class Consistent(AbstractMethod):
         """`search` with the heights of the maps still short of `fraction` (not those given back to
         least squares) moved one at a time where that re-encodes more pixels
         (`heightrecon._polish`), and the share that then does."""
-        assert problem.storage is not None
-        bits, rounding = problem.storage[0], cast(Rounding, problem.storage[1])
-        mask = None if problem.mask is None else problem.mask.array
+        bits, rounding, mask, codes, cells, wanted = self._stage_inputs(problem, search)
         h, share = search.height, search.reencoded
         shape = h.shape[-2:]
-        codes = self._codes(problem)
-        cells = code_cells(codes, bits, rounding, h.dtype, FEASIBLE_MARGIN[np.dtype(h.dtype)], zero_ends=True)
-        wanted = (share < self.fraction) & ~search.fell_back
         flat = lambda x, inner: x.reshape((-1, *shape, *inner))  # noqa: E731
 
         def one(args):
