@@ -93,7 +93,7 @@ def smooth_1d(sm: Smoothing1D, x: jax.Array, axis: int, *, fill: bool = False) -
     if sm.valid.all():
         return out
     if fill:
-        return jnp.take(out, jnp.asarray(sm.fill), axis=axis)
+        return jnp.take(out, jnp.asarray(sm.fill, jnp.int32), axis=axis)
     shape = [1] * x.ndim
     shape[axis] = n
     return jnp.where(sm.valid.reshape(shape), out, 0)
