@@ -1,7 +1,8 @@
 """Heights moved one at a time to where they give back more of a map's codes.
 
-Under one-sided and centred differences each slope is a multiple of a difference of two heights
-(`heightrecon._feasible`), so a height moves the codes of a few pixels only: those whose slope
+Under every operator but the spectral derivative a slope reads a few heights: two under one-sided
+and centred differences (`heightrecon._feasible`), six under the smoothed operators (Sobel's,
+Scharr's, Prewitt's). So a height moves the codes of a few pixels only: those whose slope
 equations read it. Heights that share no such pixel can be moved at once, each for its own pixels
 alone, and the heights are split into classes of such heights (`height_classes`).
 
@@ -12,7 +13,8 @@ all its equations together. A move is taken where it gives back more of the heig
 codes than it loses, counted by re-encoding them, so a sweep never re-encodes fewer pixels: the
 reading of the cells only proposes, and the codes decide. Where the difference constraints of
 every pixel together have no solution at the slopes they are read at, this still moves the heights
-whose own pixels have one.
+whose own pixels have one; and it moves the heights of the smoothed operators, whose slopes are no
+differences of two heights and have no such constraints.
 """
 
 from __future__ import annotations
@@ -25,9 +27,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._cells import Cells, counted_pixels, reencodes
-from ._discretization import Discretization, Rounding
+from ._discretization import GRAPH_SCHEMES, SMOOTHING, Discretization, Rounding
 from ._feasible import difference_constraints, slope_intervals
-from ._gradient import gradient
+from ._gradient import gradient, image_stencils, smoothings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,13 +62,18 @@ class HeightClasses:
 def height_classes(disc: Discretization, shape: tuple[int, int]) -> HeightClasses:
     """The incidence of heights, equations and pixels of `disc` on `shape` (without a mask: under
     one, its pixels are a subset, and the classes still hold), and classes of heights that share
-    no pixel (`_colouring`)."""
-    equation, a, b, c = difference_constraints(disc, shape, None)
+    no pixel (`_colouring`). Every scheme but the spectral derivative, whose slopes read whole
+    lines."""
+    if disc.scheme in GRAPH_SCHEMES:
+        equation, a, b, c = difference_constraints(disc, shape, None)
+        equation, height, coefficient = np.tile(equation, 2), np.concatenate([a, b]), np.concatenate([c, -c])
+    elif disc.scheme in SMOOTHING:
+        equation, height, coefficient = _smoothed_dependence(disc, shape)
+    else:
+        raise ValueError(f"single-height moves need a local operator, not {disc.scheme!r}.")
     size = shape[0] * shape[1]
-    height = np.concatenate([a, b])
     order = np.argsort(height, kind="stable")
-    height, equation = height[order], np.concatenate([equation, equation])[order]
-    coefficient = np.concatenate([c, -c])[order]
+    height, equation, coefficient = height[order], equation[order], coefficient[order]
     pairs = np.sort((equation % size).astype(np.int64) * size + height)
     pairs = pairs[np.concatenate([[True], pairs[1:] != pairs[:-1]])]  # unique, without hashing
     pixel, reader_of = np.divmod(pairs, size)
@@ -85,6 +92,77 @@ def height_classes(disc: Discretization, shape: tuple[int, int]) -> HeightClasse
     for array in dataclasses.astuple(classes):
         array.setflags(write=False)
     return classes
+
+
+def _smoothed_dependence(disc: Discretization, shape: tuple[int, int]):
+    """``(equation, height, coefficient)`` of a smoothed operator (`SMOOTHING`): ``p = σx S_y h
+    D_xᵀ`` and ``q = σy D_y h S_xᵀ``, its one-axis difference and smoothing matrices taken from
+    the forward model's tables with its boundary rule and fill, each entry once (repeated pairs
+    summed, zeros dropped)."""
+    height_, width = shape
+    st_x, st_y = image_stencils(disc, shape)
+    sm_x, sm_y = smoothings(disc, shape)
+    sx, sy = disc.scale
+    parts = []
+    for scale, smoothing, difference, along_rows in ((sx, sm_y, st_x, True), (sy, sm_x, st_y, False)):
+        s_rows, s_cols, s_vals = _smoothing_entries(smoothing)
+        d_rows, d_cols, d_vals = _difference_entries(difference)
+        if along_rows:  # p[i, j] = Σ S_y[i, i'] D_x[j, j'] h[i', j']
+            pixel = s_rows[:, None] * width + d_rows[None, :]
+            height = s_cols[:, None] * width + d_cols[None, :]
+            offset = 0
+        else:  # q[i, j] = Σ D_y[i, i'] S_x[j, j'] h[i', j']
+            pixel = d_rows[:, None] * width + s_rows[None, :]
+            height = d_cols[:, None] * width + s_cols[None, :]
+            offset = height_ * width
+        value = scale * (s_vals[:, None] * d_vals[None, :] if along_rows else d_vals[:, None] * s_vals[None, :])
+        parts.append(((pixel + offset).ravel(), height.ravel(), value.ravel()))
+    equation, height, value = (np.concatenate(x) for x in zip(*parts, strict=True))
+    key = equation.astype(np.int64) * (height_ * width) + height
+    order = np.argsort(key, kind="stable")
+    key, value = key[order], value[order]
+    first = np.concatenate([[True], key[1:] != key[:-1]])
+    summed = np.add.reduceat(value, np.flatnonzero(first))
+    key = key[first]
+    keep = summed != 0
+    equation, height = np.divmod(key[keep], height_ * width)
+    return equation, height, summed[keep]
+
+
+def _difference_entries(st) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nonzero entries ``(row, column, value)`` of a one-axis difference table with its fill
+    (`apply_1d` with ``fill=True``)."""
+    rows, cols, vals = [], [], []
+    for e in range(st.n):
+        source = e if st.valid[e] else int(st.fill[e])
+        if st.valid[source]:
+            rows += [e, e]
+            cols += [int(st.plus[source]), int(st.minus[source])]
+            vals += [float(st.coef[source]), -float(st.coef[source])]
+    return np.asarray(rows), np.asarray(cols), np.asarray(vals)
+
+
+def _smoothing_entries(sm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nonzero entries ``(row, column, value)`` of a one-axis smoothing with its ghosts and
+    fill (`smooth_1d` with ``fill=True``)."""
+    b, a, _ = sm.taps
+    own: list[list[tuple[int, float]]] = []
+    for e in range(sm.n):
+        row = []
+        for offset, tap in ((-1, b), (0, a), (1, b)):
+            k = e + offset
+            if 0 <= k < sm.n:
+                row.append((k, tap))
+            else:
+                row += [(sample, tap * coefficient) for sample, coefficient in (sm.low if k < 0 else sm.high)]
+        own.append(row)
+    rows, cols, vals = [], [], []
+    for e in range(sm.n):
+        for k, value in own[int(sm.fill[e])]:
+            rows.append(e)
+            cols.append(k)
+            vals.append(value)
+    return np.asarray(rows), np.asarray(cols), np.asarray(vals)
 
 
 def _table(rows: np.ndarray, values: np.ndarray, size: int, fill) -> np.ndarray:
@@ -111,26 +189,42 @@ def _clashing(pixel_heights: np.ndarray, colour: np.ndarray) -> np.ndarray:
 
 def _colouring(pixel_heights: np.ndarray, height_pixels: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Classes of heights no pixel reads two of: of the colourings ``(α row + column) mod m``
-    (the interior of every rule has one without clashes), the one that needs the fewest classes
-    once its few clashes (at the wrap-around seams and boundary rules) are each given the first
-    class they do not clash in."""
+    without a clash inside the map, the one that needs the fewest classes once its clashes near
+    the edges (the wrap-around seams and boundary rules) are each given the first class they do
+    not clash in. Inside the map every pixel reads its heights alike and a colouring repeats
+    every ``m`` samples, so a window of ``m + 4`` samples a side there tells a clash anywhere
+    inside; only the edges' pixels are then read."""
     size = shape[0] * shape[1]
     rows, columns = np.divmod(np.arange(size), shape[1])
+    edge = np.minimum(np.minimum(rows, shape[0] - 1 - rows), np.minimum(columns, shape[1] - 1 - columns)) < EDGE_REACH
     best = None
-    for classes in range(2, 9):
+    for classes in range(2, MOST_CLASSES + 1):
         if best is not None and classes >= int(best.max()) + 1:
             break
-        tried = [(alpha * rows + columns) % classes for alpha in range(classes)]
-        clashes = [_clashing(pixel_heights, colour) for colour in tried]
-        fewest = int(np.argmin([clash.sum() for clash in clashes]))
-        if clashes[fewest].sum() > 4 * (shape[0] + shape[1]):
-            continue
-        colour = _repaired(tried[fewest], np.flatnonzero(clashes[fewest]), pixel_heights, height_pixels)
-        if best is None or colour.max() < best.max():
-            best = colour
-    if best is None:  # no colouring of few clashes: every height from scratch
+        end = EDGE_REACH + classes + 4
+        window = ~edge & (rows < end) & (columns < end)
+        if (rows[~edge].max(initial=-1) < end - 1) or (columns[~edge].max(initial=-1) < end - 1):
+            window = ~edge  # a small map: all of its inside
+        for alpha in range(classes):
+            colour = (alpha * rows + columns) % classes
+            if _clashing(pixel_heights[window], colour).any():
+                continue
+            clash = np.flatnonzero(_clashing(pixel_heights[edge], colour))
+            colour = _repaired(colour, clash, pixel_heights, height_pixels)
+            if best is None or colour.max() < best.max():
+                best = colour
+    if best is None:  # no colouring without clashes inside: every height from scratch
         best = _repaired(np.zeros(size, np.int64), np.arange(size), pixel_heights, height_pixels)
     return best
+
+
+#: Pixels nearer an edge than this read their heights by the boundary rule (its ghosts and
+#: copies reach two samples in, and a free boundary's copy one more).
+EDGE_REACH = 4
+
+#: The most classes a colouring ``(α row + column) mod m`` is tried with: 9 separate the heights a
+#: 3×3 smoothed operator's pixels read.
+MOST_CLASSES = 12
 
 
 def _repaired(colour, clashing, pixel_heights, height_pixels) -> np.ndarray:

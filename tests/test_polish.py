@@ -1,7 +1,8 @@
 """Single-height moves (`heightrecon._polish`): the tables and classes against the slopes a height
 moves in the seed's ghost-cell differences (`conftest.ghost_gradient`, no code shared), the
 moves against re-encoding through the forward model (float32 and float64, with a mask), and
-`Consistent` giving back every byte of a map whose last pass stops short."""
+`Consistent` giving back every byte of a map whose last pass stops short, and of a Sobel map,
+whose operator has no pass."""
 
 import jax
 import jax.numpy as jnp
@@ -16,21 +17,30 @@ from heightrecon._solvers import consistent as consistent_module
 
 
 def _moved_by_each_height(scheme, boundary, y_axis, shape):
-    """Each height's change of the flat ``(p, q)`` slopes per unit of it, in the ghost-cell
-    differences (exact: they are linear)."""
+    """Each height's change of the flat ``(p, q)`` slopes per unit of it (exact: they are linear),
+    in the ghost-cell differences, or for a smoothed operator in the forward model (tested against
+    `scipy.ndimage` in `test_operators_other_tools`), in float64."""
+    disc = hr.Discretization(scheme, boundary, (3.0, 2.0), y_axis=y_axis)
+
+    def slopes(h):
+        if scheme in ("one-sided", "centred"):
+            return ghost_gradient(h, scheme, boundary, (3.0, 2.0), y_axis, fill=True)
+        with jax.enable_x64(True):
+            return tuple(np.asarray(x) for x in hr.height_gradient(jnp.asarray(h), disc))
+
     base = np.random.default_rng(0).standard_normal(shape)
-    p0, q0 = ghost_gradient(base, scheme, boundary, (3.0, 2.0), y_axis, fill=True)
+    p0, q0 = slopes(base)
     changes = []
     for v in range(base.size):
         h = base.copy()
         h.flat[v] += 1.0
-        p, q = ghost_gradient(h, scheme, boundary, (3.0, 2.0), y_axis, fill=True)
+        p, q = slopes(h)
         change = np.concatenate([(p - p0).ravel(), (q - q0).ravel()])
         changes.append(np.where(np.abs(change) > 1e-9, change, 0.0))
     return np.array(changes)
 
 
-@pytest.mark.parametrize("scheme", ["one-sided", "centred"])
+@pytest.mark.parametrize("scheme", ["one-sided", "centred", "sobel", "scharr", "prewitt"])
 @pytest.mark.parametrize("boundary", ["wrap", "free", "duplicate", "extrapolate"])
 @pytest.mark.parametrize(("shape", "y_axis"), [((7, 6), "down"), ((5, 9), "up"), ((8, 8), "down")])
 def test_the_tables_are_the_forward_models_and_no_pixel_reads_two_heights_of_a_class(scheme, boundary, shape, y_axis):
@@ -43,6 +53,7 @@ def test_the_tables_are_the_forward_models_and_no_pixel_reads_two_heights_of_a_c
     for v in range(size):
         np.add.at(table[v], classes.equations[v], classes.coefficients[v])
     np.testing.assert_allclose(table, changes, rtol=0, atol=1e-12)
+    assert (classes.coefficients != 0).sum() == (changes != 0).sum()  # each slope once in a row
     # The pixels whose codes read each height: those whose p or q it moves.
     readers = [set(np.flatnonzero((changes[v, :size] != 0) | (changes[v, size:] != 0)).tolist()) for v in range(size)]
     assert [set(row[row < size].tolist()) for row in classes.readers] == readers
@@ -55,7 +66,9 @@ def test_the_tables_are_the_forward_models_and_no_pixel_reads_two_heights_of_a_c
         members = classes.member[p][classes.member[p] < size]
         assert set(members.tolist()) == read_by_p
         assert all(classes.colour[v] == k for k, v in enumerate(classes.member[p]) if v < size)
-    assert classes.classes <= (8 if scheme == "centred" else 5)
+    # A smoothed operator's heights clash within two samples: 25 classes at most, on tiny wrapped
+    # grids where the seams join every height to most others (9–14 on the larger maps measured).
+    assert classes.classes <= {"one-sided": 5, "centred": 8}.get(scheme, 25)
 
 
 def _map(dtype, shape=(12, 10)):
@@ -141,3 +154,26 @@ def test_consistent_gives_back_every_byte_where_its_last_pass_stops_short(monkey
     # (The limit is read where the solve is traced: another `polish_sweeps` is another program.)
     monkeypatch.setattr(consistent_module, "POLISH_PIXELS", 40 * 40 - 1)
     assert run(hr.Consistent(fraction=1.0, max_steps=10, polish_sweeps=9))[0] == without
+
+
+def test_consistent_moves_the_heights_of_a_smoothed_operators_map_to_every_byte():
+    # Sobel's operator has no last pass (its slopes read six heights): the moves follow the loop.
+    truth = np.asarray(hr.surfaces.sphere_cap((40, 40)), np.float64)
+    truth = (truth - truth.min()) / (truth.max() - truth.min())
+    disc = hr.Discretization("sobel", "wrap", 4.0, left_handed=True, y_axis="up")
+    with jax.enable_x64(True):
+        codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), rounding="round"))
+
+    def run(method):
+        result = hr.reconstruct(codes, disc, method, rounding="round")
+        height = np.asarray(result.height)
+        again = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(height), disc), rounding="round"))
+        found = float(np.mean(np.all(again == codes, axis=-1)))
+        assert float(result.reencoded) == pytest.approx(found)
+        return found, float(hr.rmse_modulo_null_space(height, truth, disc))
+
+    without, error_without = run(hr.Consistent(max_steps=10, polish_sweeps=0))
+    found, error = run(hr.Consistent(max_steps=10))
+    assert without < 0.99
+    assert found == 1.0
+    assert error <= 1.01 * error_without

@@ -22,7 +22,7 @@ from .._cells import (
     project,
     reencodes,
 )
-from .._discretization import GRAPH_SCHEMES, Rounding
+from .._discretization import GRAPH_SCHEMES, SMOOTHING, Rounding
 from .._encoding import encode_codes
 from .._feasible import feasible_heights
 from .._gradient import gradient, valid_mask
@@ -96,7 +96,9 @@ class Consistent(AbstractMethod):
     moved one at a time, each where that gives back more of the codes that read it
     (`heightrecon._polish`): exact by construction (a move is taken only where re-encoding counts
     more codes), and local, so it also moves the heights whose own pixels have a solution where
-    the constraints of all the pixels together have none. Called eagerly, the pass and the moves
+    the constraints of all the pixels together have none. The moves follow the loop under the
+    smoothed operators too (Sobel's, Scharr's, Prewitt's), which have no pass; not under the
+    spectral derivative, whose slopes read whole lines. Called eagerly, the pass and the moves
     are each a further compiled call, made only for maps that the stage before leaves short
     (halving the first call's compile time on the others); under `jax.jit` they are conditionals
     inside the one program.
@@ -222,7 +224,7 @@ class Consistent(AbstractMethod):
 
     def _next(self, problem: Problem, search: _Search) -> _Search:
         if search.stage == 0:
-            moved = self._last_pass(problem, search) if self.feasibility_sweeps > 0 else search
+            moved = self._last_pass(problem, search) if self._relaxes(problem) else search
             wants = self._polishes(problem) & jnp.any((moved.reencoded < self.fraction) & ~moved.fell_back)
         else:
             moved = self._polished(problem, search) if self._polishes(problem) else search
@@ -230,14 +232,19 @@ class Consistent(AbstractMethod):
         return dataclasses.replace(moved, wants_pass=wants, stage=search.stage + 1)
 
     def _passes(self, problem: Problem) -> bool:
-        """Whether a later stage exists for `problem`: differences of two heights, and sweeps of
-        the pass or of the moves."""
-        return problem.disc.scheme in GRAPH_SCHEMES and (self.feasibility_sweeps > 0 or self._polishes(problem))
+        """Whether a later stage exists for `problem`: the pass or the moves."""
+        return self._relaxes(problem) or self._polishes(problem)
+
+    def _relaxes(self, problem: Problem) -> bool:
+        """Whether the last pass runs for `problem`: differences of two heights, and sweeps."""
+        return problem.disc.scheme in GRAPH_SCHEMES and self.feasibility_sweeps > 0
 
     def _polishes(self, problem: Problem) -> bool:
-        """Whether the single-height moves run for `problem` (`POLISH_PIXELS`)."""
+        """Whether the single-height moves run for `problem`: a local operator (not the spectral
+        derivative), sweeps, and at most `POLISH_PIXELS` pixels."""
         height, width = problem.shape
-        return problem.disc.scheme in GRAPH_SCHEMES and self.polish_sweeps > 0 and height * width <= POLISH_PIXELS
+        local = problem.disc.scheme in GRAPH_SCHEMES or problem.disc.scheme in SMOOTHING
+        return local and self.polish_sweeps > 0 and height * width <= POLISH_PIXELS
 
     def inner(self, problem: Problem) -> AbstractMethod:
         """The least-squares method of each step."""
