@@ -13,6 +13,7 @@ from conftest import disk_mask, ghost_gradient
 import heightrecon as hr
 from heightrecon._cells import code_cells, counted_pixels
 from heightrecon._polish import height_classes, polish
+from heightrecon._problem import Problem
 from heightrecon._solvers import consistent as consistent_module
 
 
@@ -121,7 +122,7 @@ def test_moves_never_give_back_fewer_codes_and_keep_heights_outside_a_mask(dtype
     np.testing.assert_array_equal(moved[~mask], 0.0)
 
 
-def test_consistent_gives_back_every_byte_where_its_last_pass_stops_short(monkeypatch):
+def test_consistent_gives_back_every_byte_where_its_last_pass_stops_short():
     truth = np.asarray(hr.surfaces.sphere_cap((40, 40)), np.float64)
     truth = (truth - truth.min()) / (truth.max() - truth.min())
     disc = hr.Discretization("centred", "free", 4.0, left_handed=True, y_axis="up")
@@ -150,10 +151,6 @@ def test_consistent_gives_back_every_byte_where_its_last_pass_stops_short(monkey
     traced = jax.jit(lambda c: hr.reconstruct(c, disc, method))(codes)
     assert float(traced.reencoded) == float(eager.reencoded) == 1.0
     np.testing.assert_allclose(np.asarray(traced.height), np.asarray(eager.height), rtol=0, atol=1e-6)
-    # Above the size limit the pass has no moves: the map is left where the pass left it.
-    # (The limit is read where the solve is traced: another `polish_sweeps` is another program.)
-    monkeypatch.setattr(consistent_module, "POLISH_PIXELS", 40 * 40 - 1)
-    assert run(hr.Consistent(fraction=1.0, max_steps=10, polish_sweeps=9))[0] == without
 
 
 def test_consistent_moves_the_heights_of_a_smoothed_operators_map_to_every_byte():
@@ -177,3 +174,20 @@ def test_consistent_moves_the_heights_of_a_smoothed_operators_map_to_every_byte(
     assert without < 0.99
     assert found == 1.0
     assert error <= 1.01 * error_without
+
+
+@pytest.mark.parametrize(
+    ("scheme", "size", "limit", "moves"),
+    [
+        ("centred", 40, 40 * 40, True),
+        ("centred", 40, 40 * 40 - 1, False),
+        ("sobel", 40, 40 * 40, True),
+        ("spectral", 40, 10**9, False),
+    ],
+)
+def test_the_moves_run_on_local_operators_up_to_the_size_limit(monkeypatch, scheme, size, limit, moves):
+    disc = hr.Discretization(scheme, "wrap", 4.0)
+    outline = Problem.outline((size, size), jnp.float32, disc, storage=(8, "round"))
+    monkeypatch.setattr(consistent_module, "POLISH_PIXELS", limit)
+    assert hr.Consistent()._polishes(outline) is moves
+    assert hr.Consistent(polish_sweeps=0)._polishes(outline) is False
