@@ -44,7 +44,8 @@ class HeightClasses:
       where they read none.
     - `colour`: each height's class; no pixel reads two heights of a class.
 
-    Indices are int32: the tables of a 4096² map hold about 25 entries a pixel.
+    Indices are int32; the tables hold 16–26 entries a height under one-sided and centred
+    differences, 48–73 under the smoothed operators (the most at a free boundary).
     """
 
     equations: np.ndarray
