@@ -106,8 +106,8 @@ def _smoothed_dependence(disc: Discretization, shape: tuple[int, int]):
     sx, sy = disc.scale
     parts = []
     for scale, smoothing, difference, along_rows in ((sx, sm_y, st_x, True), (sy, sm_x, st_y, False)):
-        s_rows, s_cols, s_vals = _smoothing_entries(smoothing)
-        d_rows, d_cols, d_vals = _difference_entries(difference)
+        s_rows, s_cols, s_vals = smoothing.entries(filled=True)
+        d_rows, d_cols, d_vals = difference.entries(filled=True)
         if along_rows:  # p[i, j] = Σ S_y[i, i'] D_x[j, j'] h[i', j']
             pixel = s_rows[:, None] * width + d_rows[None, :]
             height = s_cols[:, None] * width + d_cols[None, :]
@@ -128,42 +128,6 @@ def _smoothed_dependence(disc: Discretization, shape: tuple[int, int]):
     keep = summed != 0
     equation, height = np.divmod(key[keep], height_ * width)
     return equation, height, summed[keep]
-
-
-def _difference_entries(st) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The nonzero entries ``(row, column, value)`` of a one-axis difference table with its fill
-    (`apply_1d` with ``fill=True``)."""
-    rows, cols, vals = [], [], []
-    for e in range(st.n):
-        source = e if st.valid[e] else int(st.fill[e])
-        if st.valid[source]:
-            rows += [e, e]
-            cols += [int(st.plus[source]), int(st.minus[source])]
-            vals += [float(st.coef[source]), -float(st.coef[source])]
-    return np.asarray(rows), np.asarray(cols), np.asarray(vals)
-
-
-def _smoothing_entries(sm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The nonzero entries ``(row, column, value)`` of a one-axis smoothing with its ghosts and
-    fill (`smooth_1d` with ``fill=True``)."""
-    b, a, _ = sm.taps
-    own: list[list[tuple[int, float]]] = []
-    for e in range(sm.n):
-        row = []
-        for offset, tap in ((-1, b), (0, a), (1, b)):
-            k = e + offset
-            if 0 <= k < sm.n:
-                row.append((k, tap))
-            else:
-                row += [(sample, tap * coefficient) for sample, coefficient in (sm.low if k < 0 else sm.high)]
-        own.append(row)
-    rows, cols, vals = [], [], []
-    for e in range(sm.n):
-        for k, value in own[int(sm.fill[e])]:
-            rows.append(e)
-            cols.append(k)
-            vals.append(value)
-    return np.asarray(rows), np.asarray(cols), np.asarray(vals)
 
 
 def _table(rows: np.ndarray, values: np.ndarray, size: int, fill) -> np.ndarray:

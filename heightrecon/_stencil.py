@@ -34,10 +34,21 @@ class Stencil1D:
     def matrix(self) -> np.ndarray:
         """The dense ``n × n`` difference matrix (rows where `valid` is False are zero)."""
         m = np.zeros((self.n, self.n))
-        rows = np.nonzero(self.valid)[0]
-        m[rows, self.plus[rows]] += self.coef[rows]
-        m[rows, self.minus[rows]] -= self.coef[rows]
+        rows, cols, values = self.entries()
+        np.add.at(m, (rows, cols), values)
         return m
+
+    def entries(self, *, filled: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The matrix's entries ``(row, column, value)``, a row's repeated; with `filled`, the rows
+        where `valid` is False are their `fill` row's, as the forward model copies them."""
+        source = np.where(self.valid, np.arange(self.n), self.fill) if filled else np.arange(self.n)
+        rows = np.flatnonzero(self.valid[source])
+        source = source[rows]
+        return (
+            np.concatenate([rows, rows]),
+            np.concatenate([self.plus[source], self.minus[source]]),
+            np.concatenate([self.coef[source], -self.coef[source]]).astype(float),
+        )
 
     def interior(self) -> tuple[int, int, int, int]:
         """The longest run ``lo <= e < hi`` of rows ``h[e + plus] - h[e + minus]`` with unit
@@ -218,18 +229,30 @@ class Smoothing1D:
 
     def matrix(self) -> np.ndarray:
         """The dense ``n × n`` smoothing matrix (rows where `valid` is False are zero)."""
-        b, a, _ = self.taps
         m = np.zeros((self.n, self.n))
+        rows, cols, values = self.entries()
+        np.add.at(m, (rows, cols), values)
+        m[~self.valid] = 0.0
+        return m
+
+    def entries(self, *, filled: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The matrix's entries ``(row, column, value)``, a row's repeated, the ghosts written out
+        as their samples; with `filled`, the rows where `valid` is False are their `fill` row's."""
+        b, a, _ = self.taps
+        own: list[list[tuple[int, float]]] = []
         for e in range(self.n):
+            row = []
             for offset, tap in ((-1, b), (0, a), (1, b)):
                 k = e + offset
                 if 0 <= k < self.n:
-                    m[e, k] += tap
+                    row.append((k, tap))
                 else:
-                    for sample, coefficient in self.low if k < 0 else self.high:
-                        m[e, sample] += tap * coefficient
-        m[~self.valid] = 0.0
-        return m
+                    row += [(sample, tap * coefficient) for sample, coefficient in (self.low if k < 0 else self.high)]
+            own.append(row)
+        source = np.where(self.valid, np.arange(self.n), self.fill) if filled else np.arange(self.n)
+        pairs = [(e, k, value) for e in range(self.n) for k, value in own[int(source[e])]]
+        rows, cols, values = zip(*pairs, strict=True)
+        return np.asarray(rows), np.asarray(cols), np.asarray(values, float)
 
     def reads(self) -> np.ndarray:
         """The samples each row reads with a nonzero coefficient, ``(n, 3)``, a row's own sample

@@ -275,6 +275,7 @@ def test_normals_decoded_by_another_rule_are_refused_with_the_rule_to_pass():
         (lambda n, d: hr.Consistent(relaxation=2.0), "relaxation must lie in"),
         (lambda n, d: hr.Consistent(rtol=0.0), "rtol must be a positive number"),
         (lambda n, d: hr.Consistent(feasibility_sweeps=-1), "feasibility_sweeps must be a non-negative integer"),
+        (lambda n, d: hr.Consistent(polish_sweeps=-1), "polish_sweeps must be a non-negative integer"),
         (lambda n, d: hr.Consistent(least_squares=hr.Consistent()), "least-squares method"),
         (
             lambda n, d: hr.reconstruct(
