@@ -220,8 +220,8 @@ def test_gradients_are_those_of_least_squares():
     def loss(method):
         return lambda n: jnp.sum(weights * hr.reconstruct(n, disc, method, bits=8).height)
 
-    consistent_gradient = jax.grad(loss("consistent"))(decoded)
-    least_squares_gradient = jax.grad(loss("fft"))(decoded)
+    consistent_gradient = jax.jit(jax.grad(loss("consistent")))(decoded)
+    least_squares_gradient = jax.jit(jax.grad(loss("fft")))(decoded)
     np.testing.assert_allclose(np.asarray(consistent_gradient), np.asarray(least_squares_gradient), atol=1e-12)
     assert np.any(np.asarray(consistent_gradient) != 0)
 

@@ -7,6 +7,8 @@ re-encoding every pixel of rounded 8-bit maps that its ADMM loop leaves short, i
 the same heights from an eager call (the pass a second compiled call) as under `jax.jit` (one
 program)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -108,10 +110,14 @@ def test_a_cells_bounding_box_holds_the_slopes_the_encoder_gives_its_code(bits, 
     p = centres[:, 0, None, None] + step[:, None, None] * offsets[None, :, None]
     q = centres[:, 1, None, None] + step[:, None, None] * offsets[None, None, :]
     p, q = np.broadcast_arrays(p, q)
+
+    @functools.partial(jax.jit, static_argnums=1)  # one program, not one per operation
+    def boxes(codes, dtype):
+        return bounding_intervals(code_cells(codes, bits, rounding, dtype, 0.0), sign)
+
     with jax.enable_x64(True):
         codes = np.asarray(hr.encode(eq1_normals(p, q, sign), bits=bits, rounding=rounding))
-        cells = code_cells(jnp.asarray(codes), bits, rounding, jnp.float64, 0.0)
-        low, high = (np.asarray(x).reshape(2, *p.shape) for x in bounding_intervals(cells, sign))
+        low, high = (np.asarray(x).reshape(2, *p.shape) for x in boxes(jnp.asarray(codes), jnp.float64))
     slack = 1e-12 * (1 + np.abs(np.stack([p, q])))
     assert np.all(low - slack <= np.stack([p, q])) and np.all(np.stack([p, q]) <= high + slack)
     # Exact: the sampled slopes of each centre's code span its box to within a few of the grid's
@@ -122,8 +128,7 @@ def test_a_cells_bounding_box_holds_the_slopes_the_encoder_gives_its_code(bits, 
             width = high[axis][k, 60, 60] - low[axis][k, 60, 60]
             assert np.ptp(values[same]) <= width <= np.ptp(values[same]) + 5 * step[k] / 60
     if bits == 8:  # users' precision: the same boxes, to a hundredth of their width
-        cells32 = code_cells(jnp.asarray(codes), bits, rounding, jnp.float32, 0.0)
-        low32, high32 = (np.asarray(x).reshape(2, *p.shape) for x in bounding_intervals(cells32, sign))
+        low32, high32 = (np.asarray(x).reshape(2, *p.shape) for x in boxes(jnp.asarray(codes), jnp.float32))
         assert low32.dtype == np.float32
         assert np.all(np.isfinite(low32)) and np.all(np.isfinite(high32))
         allowed = 0.01 * (high - low)
@@ -139,16 +144,22 @@ def test_slopes_read_far_from_their_cells_are_moved_into_the_cells_boxes_first(d
     truth = 0.05 * np.sin(2 * np.pi * x / 8) + 0.03 * np.cos(2 * np.pi * y / 6)
     with jax.enable_x64(True):
         codes = hr.encode(hr.normals_from_height(jnp.asarray(truth), disc), rounding="round")
-    with jax.enable_x64(dtype == np.float64):
-        start = jnp.asarray(truth + 0.2 * np.array([0, 1, 0, -1, 0, 1])[:, None], dtype)
+
+    @jax.jit  # one program, not one per operation
+    def relax(start, codes):
         cells = code_cells(codes, 8, "round", dtype, 0.01, zero_ends=True)
         p, q = gradient(start, disc, fill=True)
         low, high = slope_intervals(p, q, cells, disc.normal_sign)
         _, read_there = within_intervals(start, low, high, disc, None, max_sweeps=100)
         moved, solved = feasible_heights(start, cells, disc, None, max_sweeps=100)
+        return read_there, moved, solved, jnp.any(reencodes(start, codes, disc, 8, "round"))
+
+    with jax.enable_x64(dtype == np.float64):
+        start = jnp.asarray(truth + 0.2 * np.array([0, 1, 0, -1, 0, 1])[:, None], dtype)
+        read_there, moved, solved, start_reencodes = relax(start, codes)
         assert moved.dtype == dtype
         again = np.asarray(hr.encode(hr.normals_from_height(moved, disc), rounding="round"))
-        assert not bool(jnp.any(reencodes(start, codes, disc, 8, "round")))
+        assert not bool(start_reencodes)
     assert not bool(read_there)
     assert bool(solved)
     np.testing.assert_array_equal(again, np.asarray(codes))

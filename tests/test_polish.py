@@ -2,7 +2,7 @@
 moves in the seed's ghost-cell differences (`conftest.ghost_gradient`, no code shared), the
 moves against re-encoding through the forward model (float32 and float64, with a mask), and
 `Consistent` giving back every byte of a map whose last pass stops short, and of a Sobel map,
-whose operator has no pass."""
+whose operator has no pass (float32 and float64)."""
 
 import jax
 import jax.numpy as jnp
@@ -82,8 +82,24 @@ def _map(dtype, shape=(12, 10)):
 
 
 def _given_back(h, codes, disc):
-    again = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(h), disc), rounding="round"))
+    """Where heights `h` re-encode to `codes`, through the forward model in `h`'s precision."""
+    with jax.enable_x64(h.dtype == np.float64):
+        again = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(h), disc), rounding="round"))
     return np.all(again == codes, axis=-1)
+
+
+def _moved(start, codes, disc, mask, max_sweeps):
+    """`polish` of `start` in its precision, with its cells, in one compiled program."""
+
+    @jax.jit
+    def run(start, codes):
+        cells = code_cells(codes, 8, "round", start.dtype, 1e-3, zero_ends=True)
+        return polish(start, codes, cells, disc, mask, 8, "round", max_sweeps=max_sweeps)
+
+    with jax.enable_x64(start.dtype == np.float64):
+        moved = np.asarray(run(jnp.asarray(start), jnp.asarray(codes)))
+    assert moved.dtype == start.dtype
+    return moved
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
@@ -92,14 +108,12 @@ def test_isolated_heights_moved_off_are_moved_back_into_their_codes(dtype):
     start = truth.copy()
     start[2, 3] += 0.01  # several code steps of the slopes of its three pixels
     start[7, 6] -= 0.008
-    with jax.enable_x64(dtype == np.float64):
-        cells = code_cells(jnp.asarray(codes), 8, "round", dtype, 1e-3, zero_ends=True)
-        moved = polish(jnp.asarray(start, dtype), jnp.asarray(codes), cells, disc, None, 8, "round", max_sweeps=5)
-        assert moved.dtype == dtype
+    start = start.astype(dtype)
+    moved = _moved(start, codes, disc, None, max_sweeps=5)
     assert _given_back(start, codes, disc).sum() <= codes.shape[0] * codes.shape[1] - 6
-    assert _given_back(np.asarray(moved, np.float64), codes, disc).all()
+    assert _given_back(moved, codes, disc).all()
     # Only the two heights moved off are moved.
-    changed = np.argwhere(np.asarray(moved, np.float64) != start.astype(dtype).astype(np.float64))
+    changed = np.argwhere(moved != start)
     assert {tuple(c) for c in changed.tolist()} <= {(2, 3), (7, 6)}
 
 
@@ -112,11 +126,9 @@ def test_moves_never_give_back_fewer_codes_and_keep_heights_outside_a_mask(dtype
     start[~mask] = 0.0
     counted = counted_pixels(disc, truth.shape, mask)
     assert counted is not None
-    with jax.enable_x64(dtype == np.float64):
-        cells = code_cells(jnp.asarray(codes), 8, "round", dtype, 1e-3, zero_ends=True)
-        moved = polish(jnp.asarray(start, dtype), jnp.asarray(codes), cells, disc, mask, 8, "round", max_sweeps=10)
-    moved = np.asarray(moved, np.float64)
-    before = _given_back(start.astype(dtype).astype(np.float64), codes, disc)
+    start = start.astype(dtype)
+    moved = _moved(start, codes, disc, mask, max_sweeps=10)
+    before = _given_back(start, codes, disc)
     after = _given_back(moved, codes, disc)
     assert (after & counted).sum() > (before & counted).sum()
     np.testing.assert_array_equal(moved[~mask], 0.0)
@@ -153,8 +165,10 @@ def test_consistent_gives_back_every_byte_where_its_last_pass_stops_short():
     np.testing.assert_allclose(np.asarray(traced.height), np.asarray(eager.height), rtol=0, atol=1e-6)
 
 
-def test_consistent_moves_the_heights_of_a_smoothed_operators_map_to_every_byte():
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_consistent_moves_the_heights_of_a_smoothed_operators_map_to_every_byte(dtype):
     # Sobel's operator has no last pass (its slopes read six heights): the moves follow the loop.
+    # In float64 too the loop leaves this map short, so the moves run in both precisions.
     truth = np.asarray(hr.surfaces.sphere_cap((40, 40)), np.float64)
     truth = (truth - truth.min()) / (truth.max() - truth.min())
     disc = hr.Discretization("sobel", "wrap", 4.0, left_handed=True, y_axis="up")
@@ -162,9 +176,11 @@ def test_consistent_moves_the_heights_of_a_smoothed_operators_map_to_every_byte(
         codes = np.asarray(hr.encode(hr.normals_from_height(truth, disc), rounding="round"))
 
     def run(method):
-        result = hr.reconstruct(codes, disc, method, rounding="round")
-        height = np.asarray(result.height)
-        again = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(height), disc), rounding="round"))
+        with jax.enable_x64(dtype == np.float64):  # re-encoded in the precision the user runs
+            result = hr.reconstruct(codes, disc, method, rounding="round")
+            height = np.asarray(result.height)
+            again = np.asarray(hr.encode(hr.normals_from_height(jnp.asarray(height), disc), rounding="round"))
+        assert height.dtype == dtype
         found = float(np.mean(np.all(again == codes, axis=-1)))
         assert float(result.reencoded) == pytest.approx(found)
         return found, float(hr.rmse_modulo_null_space(height, truth, disc))
