@@ -30,10 +30,12 @@ _ROUNDINGS = get_args(Rounding)
 _STORAGE = {8: jnp.uint8, 16: jnp.uint16}
 
 
-def storage_bits(dtype, default: int | None = None) -> int | None:
-    """The bit depth of colour codes stored as `dtype`: 8 for `uint8`, 16 for `uint16`, else
-    `default`."""
-    return {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}.get(np.dtype(dtype), default)
+def storage_bits(dtype, bits: int | None = None) -> int | None:
+    """The bit depth of colour codes stored as `dtype`: the caller's `bits` where given (checked,
+    `check_bits`), else 8 for `uint8` and 16 for `uint16`, else `None` (as `decode` reads them)."""
+    if bits is not None:
+        return check_bits(bits)
+    return {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}.get(np.dtype(dtype))
 
 
 def _check_rounding(rounding: str) -> None:
@@ -44,10 +46,11 @@ def _check_rounding(rounding: str) -> None:
         )
 
 
-def _check_bits(bits) -> int:
-    if bits not in _STORAGE:
+def check_bits(bits) -> int:
+    """`bits` if it is a storage bit depth (the integer 8 or 16), else a `ValueError`."""
+    if isinstance(bits, (bool, np.bool_)) or not isinstance(bits, (int, np.integer)) or int(bits) not in _STORAGE:
         raise ValueError(f"bits must be 8 or 16; got {bits!r}.")
-    return bits
+    return int(bits)
 
 
 def compress(normals: FloatNormalsLike) -> Colour:
@@ -67,7 +70,7 @@ def encode(normals: FloatNormalsLike, *, bits: int = 8, rounding: Rounding = "tr
     ``(2^b - 1)/2 · (n + 1)`` and truncates, exactly as the seed's listing does in 8 bits.
     """
     _check_rounding(rounding)
-    _check_bits(bits)
+    check_bits(bits)
     n = as_float_array(normals, "normals")
     check_finite(n, "normals")
     return _encoded(n, bits, rounding)
@@ -101,9 +104,7 @@ def decode(
     codes = as_array(codes, "codes")
     kind = np.dtype(codes.dtype).kind
     if kind in "iu":
-        if bits is not None:
-            _check_bits(bits)
-        depth = storage_bits(codes.dtype) if bits is None else bits
+        depth = storage_bits(codes.dtype, bits)
         n = _decoded(jnp.asarray(codes), check_codes(codes, depth, rounding), rounding)
     else:
         n = decompress(codes)

@@ -529,8 +529,9 @@ def identify(
 ) -> Identification:
     """How was this map made? The convention, scheme, boundary rule and rounding that explain it.
 
-    `normals` ``(H, W, 3)`` are in stored channel order: integer colour codes (their bit depth from
-    the dtype or `bits`; the rounding is identified from them) or decoded float normals. `scale`
+    `normals` ``(H, W, 3)`` are in stored channel order: integer colour codes (their bit depth
+    `bits` where given, else the dtype's; the rounding is identified from them) or decoded float
+    normals (no `bits`). `scale`
     ``(σx, σy)`` is used as given (default 1): it cannot be told from the normals. `x_sign` is the
     prior for the sign pair no data can tell (see `heightrecon.conventions.detect_convention`);
     `valid` marks the usable pixels (others read as flat).
@@ -557,14 +558,19 @@ def identify(
     roundings: tuple[tuple[Rounding, float], ...] = ()
     depth: int | None = None
     if raw.dtype.kind in "iu":
-        depth = storage_bits(raw.dtype) if bits is None else bits
-        if depth not in (8, 16):
+        depth = storage_bits(raw.dtype, bits)
+        if depth is None:
             raise ValueError(f"integer codes of dtype {raw.dtype}: pass bits=8 or bits=16.")
         stride = max(1, int(np.sqrt(height * width / 2**18)))
         sample = raw[::stride, ::stride]
         rounding, confidence["rounding"], roundings = identify_rounding(sample, depth, usable[::stride, ::stride])
     elif raw.dtype.kind != "f":
         raise ValueError(f"normals must be integer codes or floats; got dtype {raw.dtype}.")
+    elif bits is not None:
+        raise ValueError(
+            "bits is the bit depth of integer codes, and these normals are floats, decoded already: "
+            "leave bits out, or pass the codes themselves (their rounding is identified from them)."
+        )
     stored = _StoredMap(raw, depth, rounding, usable)
     sigma = (1.0, 1.0) if scale is None else (float(np.broadcast_to(scale, 2)[0]), float(np.broadcast_to(scale, 2)[1]))
     window_rows, window_cols = _window(height), _window(width)

@@ -13,7 +13,7 @@ import numpy as np
 
 from ._arrays import ConstantsLike, HeightLike, MaskLike, NormalsLike, Slope, WeightsLike
 from ._discretization import GRAPH_SCHEMES, SMOOTHING, Discretization, Rounding
-from ._encoding import check_decoded, decode_codes, quantization_step, storage_bits
+from ._encoding import check_bits, check_decoded, decode_codes, quantization_step, storage_bits
 from ._forward import PoisonedDecode, channel, slopes_of_normals
 from ._gradient import image_stencils, pixels_read, valid_mask
 from ._null_space import null_space
@@ -127,8 +127,9 @@ def reconstruct(
       are read, and checked, only at the pixels whose slopes such a difference uses (with
       centred differences a pixel just outside the mask is one of them); the others may hold
       anything, NaN included. Pixels outside the mask get NaN heights.
-    - `bits`: the bit depth the map was stored at, if `normals` were decoded already (sets the
-      quantization step that least-squares regularizers use); taken from the dtype of codes.
+    - `bits`: the bit depth the map was stored at, 8 or 16: for normals decoded already, it sets
+      the quantization step that least-squares regularizers use; codes are read at it where given,
+      else at their dtype's (`uint8` 8, `uint16` 16), as `decode` reads them.
     - `rounding`: the encoder's rule when `normals` are codes: `"truncate"` or `"round"`.
     - `boundary_heights`: heights given on the first and last rows and columns (a Dirichlet
       boundary): a number (``0``) or an ``(H, W)`` array, of which only those rows and columns are
@@ -153,6 +154,8 @@ def reconstruct(
             "Discretization('centred', 'wrap', scale=4.0)."
         )
     codes_bits = None
+    if bits is not None:
+        bits = check_bits(bits)
     normals = native(normals)
     if isinstance(normals, (np.ndarray, jax.Array)) and np.dtype(normals.dtype).kind in "iu":
         codes_bits = storage_bits(normals.dtype, bits)
@@ -166,6 +169,11 @@ def reconstruct(
         bits = codes_bits
         dtype = jnp.result_type(float)
     else:
+        if isinstance(normals, (np.ndarray, jax.Array)) and normals.dtype == bool:
+            raise ValueError(
+                "normals must be floats or integer colour codes; got a boolean array. A mask of "
+                "the pixels to use goes in mask=."
+            )
         if not (isinstance(normals, np.ndarray) and normals.dtype in (np.float32, np.float64)):
             normals = as_float_array(normals, "normals")
         check_normals_shape(normals)

@@ -375,6 +375,52 @@ def test_unsupported_bit_depth(call):
         call()
 
 
+def _seed_map():
+    disc = hr.Discretization("centred", "wrap", 4.0)
+    height = np.random.default_rng(0).random((8, 9))
+    return disc, np.asarray(hr.encode(hr.normals_from_height(height, disc)))
+
+
+@pytest.mark.parametrize("bits", [0, -1, 7, 10, 8.5, "8", True])
+@pytest.mark.parametrize("stored", ["codes", "decoded"])
+def test_reconstruct_refuses_a_bit_depth_no_map_is_stored_at(bits, stored):
+    # Decoded normals took the depth for their quantization step unchecked: 0 divided by zero,
+    # -1 gave a negative step and other heights, a string a TypeError from inside.
+    disc, codes = _seed_map()
+    normals = codes if stored == "codes" else np.asarray(hr.decode(codes))
+    with pytest.raises(ValueError, match=r"bits must be 8 or 16; got "):
+        hr.reconstruct(normals, disc, bits=bits)
+
+
+def test_codes_are_read_at_the_given_bit_depth_as_decode_reads_them():
+    # 8-bit codes held in a uint16 array (a wider reader's output) are read at bits=8 where given,
+    # as `decode` reads them: the heights of the same codes in uint8, not of 16-bit codes.
+    disc, codes = _seed_map()
+    wide = codes.astype(np.uint16)
+    expected = np.asarray(hr.reconstruct(codes, disc).height)
+    np.testing.assert_array_equal(np.asarray(hr.reconstruct(wide, disc, bits=8).height), expected)
+    decoded = np.asarray(hr.decode(wide, bits=8))
+    np.testing.assert_array_equal(decoded, np.asarray(hr.decode(codes)))
+    with pytest.raises(ValueError, match=r"Codes must lie in \[0, 255\] for 8-bit colour"):
+        hr.reconstruct(wide * 2, disc, bits=8)
+    found = hr.identify(wide, bits=8)
+    assert found.describe() == hr.identify(codes).describe()
+
+
+def test_a_boolean_array_is_refused_as_a_map():
+    disc, codes = _seed_map()
+    with pytest.raises(ValueError, match=r"got a boolean array\. A mask of the pixels to use goes in mask="):
+        hr.reconstruct(codes > 127, disc)
+
+
+def test_identify_refuses_a_bit_depth_for_decoded_normals():
+    _, codes = _seed_map()
+    with pytest.raises(ValueError, match=r"bits is the bit depth of integer codes.*pass the codes themselves"):
+        hr.identify(np.asarray(hr.decode(codes)), bits=8)
+    with pytest.raises(ValueError, match=r"bits must be 8 or 16; got 12"):
+        hr.identify(codes, bits=12)
+
+
 @pytest.mark.parametrize(
     "call",
     [lambda: hr.encode(np.zeros(3), rounding="nearest"), lambda: hr.decode(np.zeros(3, np.uint8), rounding="nearest")],
