@@ -18,6 +18,7 @@ once.
 from __future__ import annotations
 
 import argparse
+import collections
 import concurrent.futures
 import contextlib
 import os
@@ -632,8 +633,8 @@ def _batch(args) -> int:
     import jax  # after the compilation cache is set up (`main`)
 
     devices = _batch_devices(args.devices)
+    targets = _batch_targets(maps, out, "." + args.format)
     _output_folder(out, "-o")
-    suffix = "." + args.format
     failed = []
     written = 0
     maker = _same_maker(maps, args) if args.same_maker else None
@@ -664,7 +665,7 @@ def _batch(args) -> int:
             name = f"{device.platform}:{device.id}"
             captured.lines = []
             lines = []
-            target = out / f"{path.stem}_height{suffix}"
+            target = targets[path]
             try:
                 with jax.default_device(device):
                     summary = _reconstruct_file(path, target, args, inputs=maps, echo=lines.append, maker=maker)
@@ -703,6 +704,35 @@ def _batch(args) -> int:
         + (f"; {len(failed)} failed: {', '.join(name for name, _ in failed)}" if failed else "")
     )
     return EXIT_SOME_FAILED if failed else 0
+
+
+def _batch_targets(maps: list[Path], out: Path, suffix: str) -> dict[Path, Path]:
+    """Each map's height file in `out`: ``<name>_height<suffix>``, or ``<name>_<type>_height<suffix>``
+    for maps that share a name (``bricks.png`` and ``bricks.exr``), which would otherwise write one
+    file, the second refused or, with --overwrite, replacing the first. Names that differ only in
+    case count as one, as they are on case-insensitive file systems."""
+
+    def key(path: Path) -> str:
+        return path.name.lower()
+
+    names = {path: f"{path.stem}_height{suffix}" for path in maps}
+    shared = collections.Counter(key(Path(name)) for name in names.values())
+    for path, name in names.items():
+        if shared[key(Path(name))] > 1:
+            names[path] = f"{path.stem}_{path.suffix.lstrip('.').lower()}_height{suffix}"
+    clashes = collections.defaultdict(list)
+    for path, name in names.items():
+        clashes[key(Path(name))].append(path.name)
+    clash = next((inputs for inputs in clashes.values() if len(inputs) > 1), None)
+    if clash is not None:
+        raise ValueError(f"{', '.join(clash)}: these maps would write one height file; rename one of them.")
+    renamed = [path for path in maps if names[path] != f"{path.stem}_height{suffix}"]
+    if renamed:
+        _echo(
+            "batch: maps that share a name are written with their file type in the name: "
+            + ", ".join(f"{path.name} -> {names[path]}" for path in renamed)
+        )
+    return {path: out / name for path, name in names.items()}
 
 
 class _BatchReport(NamedTuple):
@@ -1035,7 +1065,8 @@ def build_parser() -> argparse.ArgumentParser:
         _batch,
         "every normal map in a folder -> height images",
         "Reconstruct every normal map in IN_DIR into OUT_DIR/<name>_height.<format> "
-        "(OUT_DIR is created if missing). A bad file is reported and skipped; the exit status is 1 "
+        "(<name>_<type>_height.<format> for maps that share a name, such as a.png and a.exr; "
+        "OUT_DIR is created if missing). A bad file is reported and skipped; the exit status is 1 "
         "if any failed.",
         ("in_dir", "folder of normal maps"),
         "folder for the heights",

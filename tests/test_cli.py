@@ -309,6 +309,33 @@ def test_batch_skips_a_bad_file_and_reports_it(tmp_path, capsys):
     assert "batch: 2 of 3" in capsys.readouterr().out
 
 
+def test_batch_writes_maps_that_share_a_name_to_files_of_their_own(tmp_path, capsys):
+    # a.png and a.tif once both wrote a_height.png: the second was refused as existing, and with
+    # --overwrite it would have replaced the first.
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    _raw_map(maps / "a.png", "opengl")
+    _raw_map(maps / "a.tif", "directx", bits=16)
+    _raw_map(maps / "b.png", "directx")
+    out = tmp_path / "out"
+    assert main(["batch", str(maps), "-o", str(out), "--scale", "4", "--format", "npy"]) == 0
+    captured = capsys.readouterr()
+    assert sorted(p.name for p in out.iterdir()) == ["a_png_height.npy", "a_tif_height.npy", "b_height.npy"]
+    assert "a.png -> a_png_height.npy, a.tif -> a_tif_height.npy" in captured.out
+    assert "batch: 3 of 3 map(s) written" in captured.out
+    for name, output in (("a.png", "a_png_height.npy"), ("a.tif", "a_tif_height.npy")):  # each its own map's
+        alone = tmp_path / f"alone_{output}"
+        assert main(["height", str(maps / name), "-o", str(alone), "--scale", "4"]) == 0
+        np.testing.assert_array_equal(np.load(out / output), np.load(alone))
+    # Names that still meet (one file type in two cases) stop the batch before it writes.
+    (maps / "b.PNG").write_bytes((maps / "b.png").read_bytes())
+    assert main(["batch", str(maps), "-o", str(tmp_path / "again")]) == 2
+    assert _one_error_line(capsys.readouterr().err).endswith(
+        "b.PNG, b.png: these maps would write one height file; rename one of them."
+    )
+    assert not (tmp_path / "again").exists()
+
+
 def test_batch_on_a_folder_without_maps(tmp_path, capsys):
     assert main(["batch", str(tmp_path), "-o", str(tmp_path / "out")]) == 2
     assert "no normal maps" in _one_error_line(capsys.readouterr().err)
