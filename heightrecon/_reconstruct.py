@@ -121,7 +121,10 @@ def reconstruct(
     - `method`: `"auto"`, a method name (`"telescoping"`), or a method object for full control.
     - `free_constants`: heights at the root pixels of `null_space(disc, (H, W))`, one per free
       constant; with them a noise-free reconstruction is exact, not only up to the null space.
-    - `weights`: per-pixel weights ``(H, W)`` on both slope equations, for least-squares methods.
+    - `weights`: per-pixel weights ``(H, W)`` on both slope equations, for least-squares methods;
+      relative: divided by their mean over the pixels `mask` keeps, so that only their ratios
+      count against each other and the regularizer and a prior keep their strength (uniform
+      weights of any value are no weights).
     - `mask`: boolean ``(H, W)``; only differences whose samples are all inside count (for a
       smoothed operator, the six pixels it reads; the spectral derivative takes no mask). Normals
       are read, and checked, only at the pixels whose slopes such a difference uses (with
@@ -184,7 +187,7 @@ def reconstruct(
     static_mask = _static_mask(mask, shape)
     given = normals
 
-    weights_array = None if weights is None else _checked_weights(weights, shape, dtype)
+    weights_array = None if weights is None else _checked_weights(weights, shape, dtype, static_mask)
     constants = None if free_constants is None else _checked_constants(free_constants, disc, shape, dtype)
     known = _checked_boundary_heights(boundary_heights, disc, normals.shape[:-1], dtype, static_mask, constants)
     outline = Problem.outline(
@@ -328,7 +331,7 @@ def reconstruct_slopes(
     check_finite(q, "gy")
     dtype = jnp.result_type(p.dtype, q.dtype)
     p, q = p.astype(dtype), q.astype(dtype)
-    weights_array = None if weights is None else _checked_weights(weights, shape, dtype)
+    weights_array = None if weights is None else _checked_weights(weights, shape, dtype, static_mask)
     constants = None if free_constants is None else _checked_constants(free_constants, disc, shape, dtype)
     known = _checked_boundary_heights(boundary_heights, disc, p.shape, dtype, static_mask, constants)
     outline = Problem.outline(
@@ -452,14 +455,25 @@ def _warn_of_checkerboard(result: Reconstruction) -> None:
         )
 
 
-def _checked_weights(weights, shape: tuple[int, ...], dtype) -> jax.Array:
+def _checked_weights(weights, shape: tuple[int, ...], dtype, mask: StaticMask | None) -> jax.Array:
+    """The user's weights, checked, divided by their mean over the pixels `mask` keeps: weights
+    are relative, so that only their ratios weigh the equations against each other, while the
+    regularizer, the gauge and a prior keep the strength they have against unit weights. Uniform
+    weights are then no weights at all, whatever their value (1e-4 once smoothed a map flat and
+    1e12 overflowed float32), and weights that sum to 1 weigh as inverse variances do."""
     weights_array = as_float_array(weights, "weights")
     if tuple(weights_array.shape) != shape:
         raise ValueError(f"weights must have shape {shape} like the map; got {tuple(weights_array.shape)}.")
     check_finite(weights_array, "weights")
-    if is_concrete(weights_array) and np.any(np.asarray(weights_array) < 0):
+    if not is_concrete(weights_array):
+        inside = weights_array if mask is None else weights_array[mask.array]
+        mean = jnp.mean(inside)
+        return (weights_array / jnp.where(mean > 0, mean, 1)).astype(dtype)
+    values = np.asarray(weights_array, np.float64)
+    if np.any(values < 0):
         raise ValueError("weights must be non-negative; clip them with numpy.clip(w, 0, None).")
-    return weights_array.astype(dtype)
+    mean = float(np.mean(values if mask is None else values[mask.array]))
+    return jax.device_put((values / mean if mean > 0 else values).astype(dtype))  # converted on the host
 
 
 def _checked_constants(free_constants, disc: Discretization, shape: tuple[int, ...], dtype) -> jax.Array:

@@ -40,7 +40,9 @@ def _dense_operator(operator, shape):
 
 def _dense_solution(disc, p, q, wp, wq, mask, prior):
     """lstsq of ``[√W D; diag(√w)] h = [√W g; √w d]`` over the pixels inside `mask`: the rows of
-    ``D`` whose samples are all inside, weighted; the prior's rows (none without a prior)."""
+    ``D`` whose samples are all inside, weighted (relative weights, as `reconstruct` takes them:
+    divided by their mean over the pixels inside); the prior's rows (none without a prior)."""
+    wp, wq = wp / np.mean(wp[mask]), wq / np.mean(wq[mask])
     matrix = np.asarray(hr.gradient_matrix(disc, SHAPE))
     valid_x, valid_y = valid_mask(disc, SHAPE, mask)
     rows = np.concatenate([valid_x.ravel(), valid_y.ravel()])

@@ -72,13 +72,15 @@ def reference_slopes(normals, disc):
 
 def dense_solution(disc, shape, normals, lam, mask=None, weights=None):
     """Minimum-norm minimizer of ``Σ w |D h − g|² + λ R(h)`` over the pixels inside `mask`
-    (zero outside)."""
+    (zero outside), the weights relative as `reconstruct` takes them: divided by their mean over
+    the pixels inside."""
     size = shape[0] * shape[1]
     inside = np.ones(shape, bool) if mask is None else np.asarray(mask, bool)
     d = ghost_matrix(disc.scheme, disc.boundary, disc.scale, disc.y_axis, shape)
     p, q = reference_slopes(normals, disc)
     g = np.concatenate([p.ravel(), q.ravel()])
     w = np.ones(size) if weights is None else np.asarray(weights, np.float64).ravel()
+    w = w / np.mean(w[inside.ravel()])
     w = np.concatenate([w, w]) * rows_inside(d, inside)
     blocks, rhs = [np.sqrt(w)[:, None] * d], [np.sqrt(w) * g]
     if lam:
@@ -331,6 +333,27 @@ def test_cg_ignores_weights_outside_the_mask():
         w = np.where(mask, weights, outside)
         result = hr.reconstruct(normals, disc, method, mask=mask, weights=w)
         np.testing.assert_allclose(np.asarray(result.height)[mask], expected[mask], rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1e6])
+def test_weights_are_relative(scale):
+    """Weights weigh the equations against each other only, while the regularizer keeps its
+    strength: scaled by any number they give the dense solution of the weights as they are, and
+    uniform weights of any value are no weights. (A uniform 1e-4 once smoothed a map nearly flat
+    and 1e12 overflowed float32.)"""
+    case = next(c for c in CG_CASES if cg_case_id(c) == "centred-free-full-w-lam0.3")
+    disc, shape, _, weights, lam, method = cg_case(*case)
+    normals = noisy_normals(disc, shape, seed=7)
+    expected = dense_solution(disc, shape, normals, lam, None, weights)
+    scaled = hr.reconstruct(normals, disc, method, weights=scale * weights)
+    np.testing.assert_allclose(np.asarray(scaled.height), expected, rtol=0, atol=TOL)
+    uniform = hr.reconstruct(normals, disc, method, weights=np.full(shape, scale))
+    np.testing.assert_allclose(np.asarray(uniform.height), dense_solution(disc, shape, normals, lam), rtol=0, atol=TOL)
+    with jax.enable_x64(False):  # as users run it: the extremes neither underflow nor overflow
+        for extreme in (1e-30, 1e30):
+            height = hr.reconstruct(normals.astype(np.float32), disc, method, weights=np.full(shape, extreme)).height
+            assert height.dtype == np.float32
+            np.testing.assert_allclose(np.asarray(height), dense_solution(disc, shape, normals, lam), atol=1e-4)
 
 
 def test_fft_tends_to_minimum_norm_solution_as_lambda_vanishes():
