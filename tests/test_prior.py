@@ -72,6 +72,30 @@ def test_prior_solution_is_the_dense_least_squares(scheme, boundary, weights, me
     assert "depth prior" in result.gauge
 
 
+@pytest.mark.parametrize(
+    ("scheme", "boundary", "method"),
+    [
+        ("one-sided", "free", "dct"),
+        ("one-sided", "wrap", "fft"),
+        ("centred", "wrap", "fft"),
+        ("centred", "free", "cg"),
+    ],
+)
+@pytest.mark.parametrize("weight", [1e-30, 1e-6, 1e12])
+def test_a_weak_or_strong_prior_gives_the_height_in_float32(scheme, boundary, method, weight):
+    """Slopes and depth of one height: the optimum is that height at every prior weight. In
+    float32 a weak prior once moved the transforms' heights by a tenth of their range (1e-6) or
+    by 1e22 (1e-30, DCT), and left CG's offset unrecovered; a strong one stopped CG (1e12)."""
+    disc = hr.Discretization(scheme, boundary, 3.0)
+    y, x = np.mgrid[: SHAPE[0], : SHAPE[1]]
+    truth = 3.0 + 0.4 * np.sin(2 * np.pi * x / SHAPE[1]) * np.cos(2 * np.pi * y / SHAPE[0])
+    with jax.enable_x64(False):
+        normals = np.asarray(hr.normals_from_height(truth.astype(np.float32), disc))
+        result = hr.reconstruct(normals, disc, method, prior=(truth, weight))
+        assert result.height.dtype == np.float32 and result.method == method
+        np.testing.assert_allclose(np.asarray(result.height), truth, rtol=0, atol=2e-4)
+
+
 def test_a_masked_map_with_a_prior_is_the_dense_least_squares_inside():
     disc = hr.Discretization("centred", "extrapolate", 2.0)
     p, q, depth, rng = noisy_problem(disc, seed=1)

@@ -14,7 +14,7 @@ from .._null_space import ProductNullSpace, null_space, objective_components
 from .._objective import default_weight
 from .._problem import Problem
 from .._solution import Reconstruction, checkerboard_offsets
-from .._spectral import ProductSumInverse, SeparableInverse, fourier_symbols, product_terms
+from .._spectral import NULL_THRESHOLD, ProductSumInverse, SeparableInverse, fourier_symbols, product_terms
 
 
 def check_weight(weight) -> None:
@@ -93,10 +93,21 @@ def inverse_symbol(problem: Problem, weight: float) -> SeparableInverse | Produc
     return separable_inverse_symbol(problem, weight)
 
 
-def prior_inverse_symbol(x_part: np.ndarray, y_part: np.ndarray, prior_weight: float) -> SeparableInverse:
-    """``1 / (x + y + w)``: a separable symbol shifted by a uniform prior weight ``w > 0``, which
-    leaves no null frequency (the prior fixes the constant and the checkerboards alike)."""
-    return SeparableInverse(np.asarray(x_part, np.float64) + prior_weight, np.asarray(y_part, np.float64))
+def prior_inverse_symbols(
+    x_part: np.ndarray, y_part: np.ndarray, data_parts: tuple[np.ndarray, np.ndarray], prior_weight: float
+) -> tuple[SeparableInverse, SeparableInverse]:
+    """``1 / (x + y + w)``, a separable symbol shifted by a uniform prior weight ``w > 0`` (no null
+    frequency: the prior fixes the constant and the checkerboards alike), for the two parts of
+    the right-hand side ``Dᵀg + w d``: for ``Dᵀg`` it is 0 at the null frequencies of the gradient
+    (`data_parts`, the parts of ``DᵀD`` alone), where ``Dᵀg`` is 0 in exact arithmetic and its
+    rounding would be divided by ``w`` alone (a weak prior, ``w = 1e-6`` in float32, once moved the
+    heights by a tenth of their range, and ``1e-30`` by 1e22); for ``w d`` it is the plain inverse,
+    whose scale ``w / w`` keeps the depth's relative precision however small ``w`` is."""
+    x_part, y_part = np.asarray(x_part, np.float64) + prior_weight, np.asarray(y_part, np.float64)
+    x_data, y_data = (np.asarray(part, np.float64) for part in data_parts)
+    threshold = NULL_THRESHOLD * (x_data.max() + y_data.max())
+    slopes = SeparableInverse(x_part, y_part, x_null=x_data <= threshold, y_null=y_data <= threshold)
+    return slopes, SeparableInverse(x_part, y_part)
 
 
 #: The gauge text of a solve with a depth prior.

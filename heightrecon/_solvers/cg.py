@@ -319,6 +319,8 @@ class CG(AbstractMethod):
         if start is not None:  # where the iteration begins, not a value the answer depends on
             start = jax.lax.stop_gradient(restrict(start))
         y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs, start, rtol)
+        if prior is not None:
+            y = _prior_levels(y, problem, restrict, labels, count)
         h = y if mask is None else jnp.where(mask, y, jnp.asarray(self.outside, dtype))
         status = {"converged": converged, "iterations": steps, "solver_residual": residual}
         return finish(h, problem, method=self.name, gauge=self.graph_gauge(problem), **status)
@@ -514,14 +516,16 @@ class CG(AbstractMethod):
         M's largest eigenvalue so that M is definite."""
         disc, shape = problem.disc, problem.shape
         dtype = problem.p.dtype
+        shift = problem.prior_uniform or 0.0  # a uniform prior weight, which the transforms keep diagonal
         if disc.boundary == "wrap":
             # Without a mask the gauge lifts the gradient's null modes, as the FFT method's
             # inverse leaves them; with one, the regularizer fixes them and its symbol is kept.
-            inverse = (
-                separable_inverse_symbol(problem, weight)
-                if problem.mask is None
-                else SeparableInverse.pseudo_inverse(*fourier_symbols(disc, shape, weight))
-            )
+            if shift:
+                inverse = _shifted_inverse(*fourier_symbols(disc, shape, weight), shift)
+            elif problem.mask is None:
+                inverse = separable_inverse_symbol(problem, weight)
+            else:
+                inverse = SeparableInverse.pseudo_inverse(*fourier_symbols(disc, shape, weight))
             solve = functools.partial(fourier_solve, shape=shape)
         else:
             # The DCT-II diagonalizes each axis' operator on the half-sample-symmetric extension:
@@ -537,7 +541,10 @@ class CG(AbstractMethod):
                 slope = e * (4 - e) if disc.scheme == "centred" else e
                 return s**2 * slope + weight * e**2
 
-            inverse = SeparableInverse.pseudo_inverse(axis_symbol(ex, sx), axis_symbol(ey, sy))
+            x_part, y_part = axis_symbol(ex, sx), axis_symbol(ey, sy)
+            inverse = (
+                _shifted_inverse(x_part, y_part, shift) if shift else SeparableInverse.pseudo_inverse(x_part, y_part)
+            )
             solve = cosine_solve
         inverse = inverse.definite()
 
@@ -737,6 +744,31 @@ def multigrid_cycle(problem: Problem, operator, *, gauge) -> VCycle:
 
 # Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
 # on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
+def _shifted_inverse(x_part, y_part, shift: float) -> SeparableInverse:
+    """``1 / (x + y + s)``, the preconditioner of a uniform prior weight `shift`: exact for the
+    transform's problem where the weight is at least the smallest positive eigenvalue of the rest,
+    and shifted by that eigenvalue where the weight is below it, so that the modes only the prior
+    fixes are preconditioned as `definite` does without a prior (a weight of 1e-30 would give
+    them 1e30); `_prior_levels` sets those modes exactly."""
+    x_part, y_part = np.asarray(x_part, np.float64), np.asarray(y_part, np.float64)
+    largest_inverse = SeparableInverse.pseudo_inverse(x_part, y_part).definite().null_value
+    return SeparableInverse(x_part + max(shift, 1.0 / largest_inverse), y_part)
+
+
+def _prior_levels(y: jax.Array, problem: Problem, restrict, labels: np.ndarray, count: int) -> jax.Array:
+    """`y` with each component of the objective that the prior reaches shifted to the level its
+    optimum has: ``Σ w (d − h) = 0`` over the component, the normal equations along its indicator
+    (which ``DᵀD`` and the regularizer do not see). That mode's eigenvalue is the prior's weight
+    alone, which a weak prior leaves below what CG resolves in float32 (``w = 1e-6`` once left the
+    offset of the depth unrecovered); the shift is exact there and, at a converged solve, zero."""
+    assert problem.prior_weight is not None and problem.prior_depth is not None
+    weight = restrict(jnp.broadcast_to(problem.prior_weight, y.shape).astype(y.dtype))
+    pulled = jnp.where(weight > 0, weight * (problem.prior_depth - y), 0)
+    totals = component_sums(weight, labels, count)
+    shifts = jnp.where(totals > 0, component_sums(pulled, labels, count) / jnp.where(totals > 0, totals, 1), 0)
+    return y + restrict(spread_components(shifts, labels, count))
+
+
 def _mask_functions(mask: np.ndarray | None):
     """``restrict`` (zero outside the mask) and ``keep_outside(inner, x)`` (`inner` inside, `x`
     outside: the normal operator and its preconditioner are the identity there)."""

@@ -10,7 +10,7 @@ from .._spectral import SeparableInverse, cosine_solve, dct_eigenvalues
 from ._common import (
     PRIOR_GAUGE,
     finish,
-    prior_inverse_symbol,
+    prior_inverse_symbols,
     refuse_boundary_heights,
     require_plain,
     require_uniform_prior,
@@ -49,8 +49,9 @@ class DCT(AbstractMethod):
         ex, ey = dct_eigenvalues(problem.disc, problem.shape)
         dtype = problem.p.dtype
         if problem.prior_uniform is not None:  # screened Poisson: DᵀD + w, no null eigenvalue
-            rhs = problem.slope_divergence() + problem.prior_right_hand_side()
-            h = cosine_solve(rhs, prior_inverse_symbol(ex, ey, problem.prior_uniform)).astype(dtype)
+            slopes, depth = prior_inverse_symbols(ex, ey, (ex, ey), problem.prior_uniform)
+            h = cosine_solve(problem.slope_divergence(), slopes) + cosine_solve(problem.prior_right_hand_side(), depth)
+            h = h.astype(dtype)
             return finish(h, problem, method=self.name, gauge=PRIOR_GAUGE)
         # The constant's eigenvalue is zero up to rounding: the only one the inverse sets to 0.
         inverse = SeparableInverse.pseudo_inverse(ex, ey)

@@ -26,7 +26,7 @@ from ._common import (
     default_rtol,
     finish,
     inverse_symbol,
-    prior_inverse_symbol,
+    prior_inverse_symbols,
     refuse_boundary_heights,
     regularization_weight,
     require_plain,
@@ -104,9 +104,11 @@ class FFT(AbstractMethod):
         weight = self.weight(problem)
         if problem.prior_uniform is not None:
             # Screened Poisson: (DᵀD + λRᵀR + w) h = Dᵀg + w d, diagonal with no null frequency.
-            inverse = prior_inverse_symbol(*fourier_symbols(problem.disc, problem.shape, weight), problem.prior_uniform)
-            rhs = problem.slope_divergence() + problem.prior_right_hand_side()
-            h = fourier_solve(rhs, inverse, problem.shape).astype(problem.p.dtype)
+            parts = fourier_symbols(problem.disc, problem.shape, weight)
+            data = fourier_symbols(problem.disc, problem.shape, 0.0)
+            slopes, depth = prior_inverse_symbols(*parts, data, problem.prior_uniform)
+            h = fourier_solve(problem.slope_divergence(), slopes, problem.shape)
+            h = (h + fourier_solve(problem.prior_right_hand_side(), depth, problem.shape)).astype(problem.p.dtype)
             return finish(h, problem, method=self.name, gauge=PRIOR_GAUGE)
         inverse = inverse_symbol(problem, weight)
         if self.split_rows and isinstance(inverse, SeparableInverse):
