@@ -7,24 +7,24 @@ The public names, listed in ``__init__.pyi``, are imported on first use (PEP 562
 ``import heightrecon`` and the command line start without loading JAX until a name needs it.
 """
 
-import ast
-from importlib import import_module
-from importlib.metadata import PackageNotFoundError, version
-from pathlib import Path
+import ast as _ast
+from importlib import import_module as _import_module
+from importlib.metadata import PackageNotFoundError as _PackageNotFoundError, version as _version
+from pathlib import Path as _Path
 
 try:
-    __version__ = version("heightrecon")
-except PackageNotFoundError:  # running from a source tree that was never installed
+    __version__ = _version("heightrecon")
+except _PackageNotFoundError:  # running from a source tree that was never installed
     __version__ = "0.0.0"
 
 
 def _public_sources() -> dict[str, str]:
     """Each public name and the submodule that defines it (a submodule maps to itself), read
     from the imports of ``__init__.pyi``: one list serves type checkers and this lazy loader."""
-    stub = ast.parse((Path(__file__).parent / "__init__.pyi").read_text(encoding="utf-8"))
+    stub = _ast.parse((_Path(__file__).parent / "__init__.pyi").read_text(encoding="utf-8"))
     sources = {}
     for statement in stub.body:
-        if isinstance(statement, ast.ImportFrom):
+        if isinstance(statement, _ast.ImportFrom):
             for alias in statement.names:
                 sources[alias.asname or alias.name] = statement.module or alias.name
     return sources
@@ -40,11 +40,12 @@ def __getattr__(name: str):
     source = _SOURCES.get(name)
     if source is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    module = import_module(f"{__name__}.{source}")
+    module = _import_module(f"{__name__}.{source}")
     value = module if source == name else getattr(module, name)
     globals()[name] = value
     return value
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+    """The public names and the module's own dunders, not the helpers this file imports."""
+    return sorted({*__all__, *(name for name in globals() if name.startswith("__"))})

@@ -568,7 +568,7 @@ def test_public_names_load_on_first_use():
         "SteepNormalsWarning",
     }
     assert set(heightrecon.__all__) == names
-    assert names <= set(dir(heightrecon))
+    assert {name for name in dir(heightrecon) if not name.startswith("__")} == names  # no imported helpers
     from heightrecon import CG, io as io_module, reconstruct
     from heightrecon._reconstruct import reconstruct as defined
     from heightrecon._solvers import CG as cg_class
