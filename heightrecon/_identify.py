@@ -52,7 +52,7 @@ from ._interior import (
     window,
 )
 from ._stencil import smoothing_1d, spectral_derivative, spectral_symbol, stencil_1d
-from .conventions import Convention, candidate_readings
+from .conventions import Convention, candidate_readings, stored_z
 
 if TYPE_CHECKING:  # jaxtyping imports JAX, which reading a file's header must not start
     from ._arrays import MaskLike, NormalsLike
@@ -501,8 +501,10 @@ def _noise_floor(n: np.ndarray, ok: np.ndarray, bits: int | None, dtype) -> floa
     if not ok.any():
         return 0.0
     step = _step(bits) or 4 * float(np.finfo(dtype).eps)
-    z = np.maximum(np.abs(n[..., 2][ok]), 1e-3)
-    gain = (1 + (n[..., 0][ok] ** 2 + n[..., 1][ok] ** 2) / z**2) / z**2
+    z_channel, _ = stored_z(n, ok)  # in stored order: z may be any channel (a BGR map's first)
+    x_channel, y_channel = (c for c in range(3) if c != z_channel)
+    z = np.maximum(np.abs(n[..., z_channel][ok]), 1e-3)
+    gain = (1 + (n[..., x_channel][ok] ** 2 + n[..., y_channel][ok] ** 2) / z**2) / z**2
     return 2 * step**2 / 12 * float(np.mean(gain))
 
 

@@ -907,8 +907,12 @@ def _unit_error(n: np.ndarray) -> float:
 
 
 def _plausible(n: np.ndarray) -> bool:
-    """Whether decoded vectors look like a normal map: near unit length, z mostly positive."""
-    return _unit_error(n) < 0.2 and float(np.median(n[..., 2])) > 0
+    """Whether decoded vectors look like a normal map: near unit length, z mostly positive, in
+    whichever channel holds it (a BGR map's first)."""
+    from .conventions import stored_z
+
+    z_channel, _ = stored_z(n)
+    return _unit_error(n) < 0.2 and float(np.median(n[..., z_channel])) > 0
 
 
 def _plausible_xy(xy: np.ndarray) -> bool:

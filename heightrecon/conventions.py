@@ -273,13 +273,21 @@ class Detection:
         )
 
 
+def stored_z(normals: np.ndarray, valid: np.ndarray | None = None) -> tuple[int, int]:
+    """The stored channel that holds z in `normals` ``(..., 3)``, the one of largest mean
+    magnitude over the `valid` pixels (all where `None`), and the sign of its mean."""
+    if valid is not None and not valid.any():
+        return 2, 1
+    means = [float(np.mean(normals[..., c] if valid is None else normals[..., c][valid])) for c in range(3)]
+    channel = int(np.argmax(np.abs(means)))
+    return channel, 1 if means[channel] >= 0 else -1
+
+
 def candidate_readings(normals: np.ndarray, valid: np.ndarray, x_sign: int = 1) -> list[Convention]:
     """The readings of stored `normals` ``(H, W, 3)`` that the data can tell apart: z in the
     channel of largest mean magnitude over the `valid` pixels (its sign kept), the other two in
     both orders with both relative signs, x's sign set by the prior `x_sign`."""
-    means = [float(np.mean(normals[..., c][valid])) if valid.any() else 0.0 for c in range(3)]
-    z_channel = int(np.argmax(np.abs(means)))
-    z_sign = 1 if means[z_channel] >= 0 else -1
+    z_channel, z_sign = stored_z(normals, valid)
     others = [c for c in range(3) if c != z_channel]
     readings = []
     for (cx, cy), relative in itertools.product(itertools.permutations(others), (1, -1)):

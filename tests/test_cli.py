@@ -110,7 +110,9 @@ def test_normals_then_height_round_trip_uses_the_recorded_settings(tmp_path, cap
     assert np.sqrt(np.mean(error**2)) < 1e-3
 
 
-@pytest.mark.parametrize("convention, sign", [("opengl", 1), ("directx", 1), ("seed", -1), ("y-x+z+", 1)])
+@pytest.mark.parametrize(
+    "convention, sign", [("opengl", 1), ("directx", 1), ("seed", -1), ("y-x+z+", 1), ("z+y-x+", 1)]
+)  # the last DirectX stored BGR, z first: once identified with confidence 0 and read as the default
 def test_height_detects_the_convention(tmp_path, capsys, convention, sign):
     _raw_map(tmp_path / "n.png", convention)
     assert main(["height", str(tmp_path / "n.png"), "-o", str(tmp_path / "h.png"), "--scale", "4"]) == 0

@@ -64,6 +64,19 @@ def test_identifies_every_maker_of_a_textured_map(texture, scheme, boundary, con
     assert found.discretization(4.0) == conv.discretization(scheme, _reading_rule(scheme, boundary), 4.0)
 
 
+@pytest.mark.parametrize("stored", ["z+y-x+", "y-z+x+"])
+def test_a_map_with_z_in_another_channel_is_told_as_surely(texture, stored):
+    # A map stored BGR (as OpenCV holds images) once had every confidence 0: the noise floor read
+    # the third channel as z. Its channels in another order are the same evidence.
+    conv = as_convention(stored)
+    rgb = hr.identify(_codes(texture, "directx", "sobel", "free", rounding="round"))
+    found = hr.identify(_codes(texture, stored, "sobel", "free", rounding="round"))
+    assert (found.convention, found.scheme, found.boundary, found.rounding) == (conv, "sobel", "free", "round")
+    for setting, confidence in rgb.confidence.items():
+        assert found.confidence[setting] == pytest.approx(confidence, abs=1e-9), setting
+    assert min(found.confidence.values()) >= 0.5, found.describe()
+
+
 @pytest.mark.parametrize("bits", [8, 16])
 def test_a_smooth_map_is_never_told_confidently_wrong(bits):
     """Smooth maps differ between operators by less than a code: the answer may be wrong, but
