@@ -283,6 +283,11 @@ def test_normals_decoded_by_another_rule_are_refused_with_the_rule_to_pass():
             ),
             "needs a wrap-around",
         ),
+        (  # once refused as "method 'cg' solves one map at a time", a method the caller never named
+            lambda n, d: hr.reconstruct(np.stack([n, n]), d, "consistent", bits=8, mask=np.ones(n.shape[:2], bool)),
+            r"method 'consistent' solves one map at a time here: with a mask its steps are CG solves; got a stack "
+            r"of shape \(2, 8, 8\)\. Use jax.vmap",
+        ),
     ],
 )
 def test_bad_settings_are_refused(call, message):

@@ -197,7 +197,20 @@ class Consistent(AbstractMethod):
             )
         if problem.p.ndim < 2:
             raise ValueError("method 'consistent' needs a map of shape (..., H, W, 3).")
-        self.inner(problem).check(_inner_outline(problem))
+        inner = self.inner(problem)
+        if problem.p.ndim > 2 and isinstance(inner, CG):
+            reason = (
+                "a mask"
+                if problem.mask is not None
+                else "weights"
+                if problem.weights_p is not None
+                else f"the {problem.disc.scheme}/{problem.disc.boundary} rule"
+            )
+            raise ValueError(
+                f"method 'consistent' solves one map at a time here: with {reason} its steps are CG "
+                f"solves; got a stack of shape {problem.p.shape}. Use jax.vmap over the batch."
+            )
+        inner.check(_inner_outline(problem))
 
     def solve(self, problem: Problem) -> Reconstruction:
         search = self._search(problem)
