@@ -147,6 +147,9 @@ def test_a_batch_under_vmap_is_solved_map_by_map():
         single = np.asarray(robust(gx[i], gy[i]).height)
         scale = float(np.max(np.abs(single)))
         assert float(np.max(np.abs(np.asarray(batched.height[i]) - single))) <= 1e-2 * scale
+    # The stack without vmap is refused in the method's own name (once as "method 'cg'").
+    with pytest.raises(ValueError, match=r"method 'robust' solves one map at a time .* Use jax.vmap"):
+        robust(gx, gy)
 
 
 def test_a_float32_call_after_a_float64_one_of_the_same_size():

@@ -207,6 +207,11 @@ class Reweighted(AbstractMethod):
                 f"method {self.name!r} takes no free_constants: a jump it finds separates what they would "
                 "join. Shift the result afterwards."
             )
+        if problem.p.ndim > 2:
+            raise ValueError(
+                f"method {self.name!r} solves one map at a time (its steps are weighted CG solves); got a "
+                f"stack of shape {problem.p.shape}. Use jax.vmap over the batch."
+            )
         self.least_squares.check(problem)
 
     def solve(self, problem: Problem) -> Reconstruction:
