@@ -335,6 +335,26 @@ def test_cg_ignores_weights_outside_the_mask():
         np.testing.assert_allclose(np.asarray(result.height)[mask], expected[mask], rtol=0, atol=TOL)
 
 
+def test_a_fragmented_mask_is_solved_without_the_transform_preconditioner():
+    """Under a mask of scattered pixels (60 % kept at random, 61 regions on 40²) the unmasked
+    problem is no near neighbour: CG leaves the transform preconditioner out (256²: it had not
+    converged in 2,000 steps, against 292 without), and the solve is still the dense minimum-norm
+    least squares, each region at mean 0. A compact mask keeps the transform."""
+    from heightrecon._solvers.cg import _fragmented
+
+    disc = hr.Discretization("one-sided", "free", SCALE)
+    shape = (40, 40)
+    mask = np.random.default_rng(1).random(shape) < 0.6
+    y, x = np.mgrid[: shape[0], : shape[1]]
+    disk = (y - 19.5) ** 2 + (x - 19.5) ** 2 < 18**2
+    assert _fragmented(mask) and not _fragmented(disk) and not _fragmented(None)
+    normals = noisy_normals(disc, shape, seed=7)
+    result = hr.reconstruct(normals, disc, "cg", mask=mask)
+    assert bool(result.converged)
+    expected = dense_solution(disc, shape, normals, 0.0, mask)
+    np.testing.assert_allclose(np.asarray(result.height)[mask], expected[mask], rtol=0, atol=TOL)
+
+
 @pytest.mark.parametrize("scale", [1e-6, 1e6])
 def test_weights_are_relative(scale):
     """Weights weigh the equations against each other only, while the regularizer keeps its

@@ -86,7 +86,9 @@ class CG(AbstractMethod):
       with the grid beyond 2048².
     - `max_steps`: iteration limit (always set).
     - `regularization`: ``λ``; `None` takes `default_weight` from the quantization step.
-    - `precondition`: precondition the solve (else a scaling by ``1/σ²``).
+    - `precondition`: precondition the solve (else a scaling by ``1/σ²``, which is also what a
+      mask with half or more of its pixels on its edge gets from the transform preconditioner,
+      `FRAGMENTED_EDGE_SHARE`: for such a mask the unmasked problem is no near neighbour).
     - `preconditioner`: ``"transform"``, the FFT/DCT solve above; ``"multigrid"``, one V-cycle
       of black-box multigrid built from the weighted operator itself (`heightrecon._multigrid`),
       for weights that vary by orders of magnitude (the reweighted methods' cuts), where it
@@ -307,7 +309,7 @@ class CG(AbstractMethod):
                 strengths = strengths * (component_sums(free, labels, count) > 0)
             indicators = spread_components(jnp.eye(count, dtype=dtype), labels, count)
             precondition = multigrid_cycle(problem, weighted_operator, gauge=(indicators, strengths))
-        elif self.precondition:
+        elif self.precondition and not _fragmented(mask):
             precondition = self._preconditioner(problem, weight, restrict, keep_outside)
         else:
 
@@ -744,6 +746,27 @@ def multigrid_cycle(problem: Problem, operator, *, gauge) -> VCycle:
 
 # Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
 # on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
+#: The share of a mask's pixels on its edge (a neighbour outside) from which the transform
+#: preconditioner is left out. Measured on 256² maps under random masks (one-sided and centred,
+#: free and wrap, float32): keeping 60 % of the pixels (87 % of them on the edge, 1,706 regions)
+#: the transform's steps did not converge in 2,000 where the plain scaling took 280–600; keeping
+#: 70 % (76 % on the edge), 986 steps against 227; 80 % (59 %), 178 against 172; 90 % (36 %), 37–103
+#: against 149–323, the transform ahead; a disk's edge holds 2/r of its pixels.
+FRAGMENTED_EDGE_SHARE = 0.5
+
+
+def _fragmented(mask: np.ndarray | None) -> bool:
+    """Whether `mask` is so broken up that the unmasked problem is no near neighbour of the masked
+    one (`FRAGMENTED_EDGE_SHARE`): there the transform preconditioner slows conjugate gradients
+    down, and the plain scaling by ``1/σ²`` serves better."""
+    if mask is None:
+        return False
+    padded = np.pad(mask, 1, constant_values=True)  # the map's own border is no edge of the mask
+    interior = padded[:-2, 1:-1] & padded[2:, 1:-1] & padded[1:-1, :-2] & padded[1:-1, 2:]
+    inside = int(mask.sum())
+    return inside > 0 and int((mask & ~interior).sum()) >= FRAGMENTED_EDGE_SHARE * inside
+
+
 def _shifted_inverse(x_part, y_part, shift: float) -> SeparableInverse:
     """``1 / (x + y + s)``, the preconditioner of a uniform prior weight `shift`: exact for the
     transform's problem where the weight is at least the smallest positive eigenvalue of the rest,
