@@ -341,9 +341,9 @@ def decide_convention(reading: MapReading, request: Request = Request()) -> Sett
     detected under the given or recorded rule (`detect_convention`). A convention told with a
     confidence below `CONFIDENT` warns. Raises `ValueError` if the map does not decode to normals."""
     nm, path, settings = reading.normal_map, reading.path, reading.settings
-    if not nm.plausible:
-        raise _not_a_normal_map(path, nm, request)
     convention = _given_or_recorded_convention(nm, path, request)
+    if not (nm.plausible or (convention is not None and _plausible_as(nm, convention.value))):
+        raise _not_a_normal_map(path, nm, request)
     open_rule = settings.scheme.source == "default" or settings.boundary.source == "default"
     pooled = request.maker is not None  # the maker's maps told it together: reported once, by the caller
     if open_rule or (pooled and convention is None):
@@ -383,6 +383,17 @@ def decide_convention(reading: MapReading, request: Request = Request()) -> Sett
     _warn_unsure(path, detected.confidence if np.isfinite(detected.curl) else 0.0)
     convention = Setting(detected.convention, "detected", detected.confidence)
     return dataclasses.replace(settings, convention=convention, detection=detected)
+
+
+def _plausible_as(nm: NormalMap, convention: Convention) -> bool:
+    """Whether `nm` looks like a normal map stored by `convention` (given by the caller), whose
+    z may be stored negated (``x+y+z-``): read on a subsample of its valid pixels."""
+    z_sign = _stored_z_sign(convention)
+    if z_sign > 0:
+        return False  # the reading's own check held for z stored as it is
+    stride = max(1, int(np.sqrt(nm.valid.size / _FEWEST_SAMPLED)))
+    sample = nm.normals[::stride, ::stride][nm.valid[::stride, ::stride]]
+    return sample.size > 0 and _plausible(sample, z_sign)
 
 
 def identify_map(nm: NormalMap, scale, x_sign: int = 1) -> Identification:
@@ -906,13 +917,24 @@ def _unit_error(n: np.ndarray) -> float:
     return float(np.median(np.abs(_length(n) - 1)))
 
 
-def _plausible(n: np.ndarray) -> bool:
-    """Whether decoded vectors look like a normal map: near unit length, z mostly positive, in
-    whichever channel holds it (a BGR map's first)."""
+def _plausible(n: np.ndarray, z_sign: int = 1) -> bool:
+    """Whether decoded vectors look like a normal map: near unit length, z mostly positive (times
+    `z_sign`, -1 for a convention such as ``x+y+z-`` that stores it negated), in whichever channel
+    holds it (a BGR map's first)."""
     from .conventions import stored_z
 
     z_channel, _ = stored_z(n)
-    return _unit_error(n) < 0.2 and float(np.median(n[..., z_channel])) > 0
+    return _unit_error(n) < 0.2 and z_sign * float(np.median(n[..., z_channel])) > 0
+
+
+def _stored_z_sign(convention) -> int:
+    """The sign with which `convention` stores z (-1 for ``x+y+z-``); +1 where it cannot be read
+    (a damaged record is reported where the convention is decided)."""
+    try:
+        conv = as_convention(convention)
+    except ValueError:
+        return 1
+    return conv.signs[conv.axes.index(2)]
 
 
 def _plausible_xy(xy: np.ndarray) -> bool:
@@ -1037,12 +1059,13 @@ def _detect_range(sample: np.ndarray, decoded, notes: list) -> str:
     return "unit"
 
 
-def _detect_layout(sample: np.ndarray, decoded) -> Layout:
-    """Layout of pixels `sample` ``(N, C)`` whose channel count leaves a choice."""
+def _detect_layout(sample: np.ndarray, decoded, z_sign: int = 1) -> Layout:
+    """Layout of pixels `sample` ``(N, C)`` whose channel count leaves a choice; `z_sign` is the
+    sign with which the recorded convention stores z."""
     channels = sample.shape[1]
     if channels == 2:
         return "rg"
-    if _plausible(decoded((0, 1, 2))):
+    if _plausible(decoded((0, 1, 2)), z_sign):
         return "rgb"
     if channels == 4 and np.ptp(sample[:, 3]) > 0 and np.ptp(sample[:, 0]) == 0 and _plausible_xy(decoded((3, 1))):
         return "ag"
@@ -1109,6 +1132,7 @@ def normal_map_from_pixels(
     _choice(value_range, _RANGES, "value_range")
     _choice(alpha, _ALPHA, "alpha")
     metadata = io.recorded(info)
+    z_sign = _stored_z_sign(metadata.get(io.CONVENTION_KEY, "opengl"))  # x+y+z- stores z negated
     notes = []
     channels = pixels.shape[2]
     if channels == 1:
@@ -1142,7 +1166,7 @@ def normal_map_from_pixels(
         stored_range = _detect_range(sample, decoded, notes)
     detected = layout == "auto"
     if detected:
-        layout = _detect_layout(sample, decoded)
+        layout = _detect_layout(sample, decoded, z_sign)
     if layout != "rgb":
         what = "x in alpha, y in green, as DXT5nm" if layout == "ag" else "x, y as in BC5"
         notes.append(f"layout {layout!r} ({what}{', detected' if detected else ''}): z rebuilt")
@@ -1161,7 +1185,7 @@ def normal_map_from_pixels(
         else:
             normals = _decode_channels(stored[..., :3], stored_range, rounding)
             sampled_normals = normals[sampled]
-        plausible = _plausible(sampled_normals)
+        plausible = _plausible(sampled_normals, z_sign)
         if not plausible:
             notes.append(_not_unit_note(sampled_normals, channels, bits))
     else:

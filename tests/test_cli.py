@@ -110,6 +110,20 @@ def test_normals_then_height_round_trip_uses_the_recorded_settings(tmp_path, cap
     assert np.sqrt(np.mean(error**2)) < 1e-3
 
 
+@pytest.mark.parametrize("suffix", ["png", "exr"])
+def test_a_map_that_stores_z_negated_reads_back_by_its_recorded_convention(tmp_path, capsys, suffix):
+    # `normals --convention x+y+z-` wrote maps that `height` refused as "not unit normals with
+    # z > 0" (the 8-bit one, its z codes all 0 on a smooth surface, read as a two-channel map).
+    io.write_height(tmp_path / "h.png", _truth())
+    made = tmp_path / f"n.{suffix}"
+    assert main(["normals", str(tmp_path / "h.png"), "-o", str(made), "--scale", "4", "--convention", "x+y+z-"]) == 0
+    capsys.readouterr()
+    assert main(["height", str(made), "-o", str(tmp_path / "back.npy")]) == 0
+    out = capsys.readouterr().out
+    assert "convention x+y+z- (recorded in the file)" in out and "layout rgb" in out
+    assert _rmse(np.load(tmp_path / "back.npy"), _truth(), hr.Discretization("centred", "wrap", 4.0)) < 0.01
+
+
 @pytest.mark.parametrize(
     "convention, sign", [("opengl", 1), ("directx", 1), ("seed", -1), ("y-x+z+", 1), ("z+y-x+", 1)]
 )  # the last DirectX stored BGR, z first: once identified with confidence 0 and read as the default
