@@ -42,7 +42,7 @@ from ._discretization import (
     fits_axis,
 )
 from ._identify import Identification, identify, identify_rounding
-from .conventions import Convention, Detection, as_convention, detect_convention
+from .conventions import Convention, Detection, as_convention, detect_convention, stored_z
 
 if TYPE_CHECKING:
     from ._solution import AbstractMethod, Reconstruction
@@ -921,8 +921,6 @@ def _plausible(n: np.ndarray, z_sign: int = 1) -> bool:
     """Whether decoded vectors look like a normal map: near unit length, z mostly positive (times
     `z_sign`, -1 for a convention such as ``x+y+z-`` that stores it negated), in whichever channel
     holds it (a BGR map's first)."""
-    from .conventions import stored_z
-
     z_channel, _ = stored_z(n)
     return _unit_error(n) < 0.2 and z_sign * float(np.median(n[..., z_channel])) > 0
 

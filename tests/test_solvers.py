@@ -353,6 +353,11 @@ def test_a_fragmented_mask_is_solved_without_the_transform_preconditioner():
     assert bool(result.converged)
     expected = dense_solution(disc, shape, normals, 0.0, mask)
     np.testing.assert_allclose(np.asarray(result.height)[mask], expected[mask], rtol=0, atol=TOL)
+    with jax.enable_x64(False):  # as users run it
+        result = hr.reconstruct(normals.astype(np.float32), disc, "cg", mask=mask)
+        assert result.height.dtype == np.float32 and bool(result.converged)
+        error = np.max(np.abs(np.asarray(result.height)[mask] - expected[mask]))
+        assert error <= 1e-4 * np.ptp(expected[mask])  # measured 4e-5 of the range (CG's float32 rtol 1e-6)
 
 
 @pytest.mark.parametrize("scale", [1e-6, 1e6])

@@ -110,6 +110,16 @@ def prior_inverse_symbols(
     return slopes, SeparableInverse(x_part, y_part)
 
 
+def refuse_stack(problem: Problem, name: str, why: str = "") -> None:
+    """`ValueError` for a stack of maps given to method `name`, which solves one at a time (`why`
+    says how its steps make it so): the fix is `jax.vmap` over the batch."""
+    if problem.p.ndim > 2:
+        raise ValueError(
+            f"method {name!r} solves one map at a time{why}; got a stack of shape {problem.p.shape}. "
+            "Use jax.vmap over the batch."
+        )
+
+
 #: The gauge text of a solve with a depth prior.
 PRIOR_GAUGE = "fixed by the depth prior"
 

@@ -54,6 +54,7 @@ from ._common import (
     default_rtol,
     finish,
     floating_components,
+    refuse_stack,
     regularization_weight,
     separable_inverse_symbol,
 )
@@ -135,11 +136,7 @@ class CG(AbstractMethod):
                     "gradient's null space under a mask has modes on the mask's edge that only the "
                     "regularizer fixes. Leave regularization=None (the default) or pass a positive weight."
                 )
-        if problem.p.ndim != 2:
-            raise ValueError(
-                f"method 'cg' solves one map at a time; got slopes of shape {problem.p.shape}. "
-                "Use jax.vmap over the batch."
-            )
+        refuse_stack(problem, self.name)
         weights = problem.weights_p
         if weights is not None and is_concrete(weights):
             inside = np.ones(problem.shape, bool) if problem.mask is None else problem.mask.array

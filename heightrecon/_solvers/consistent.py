@@ -29,7 +29,7 @@ from .._gradient import gradient, valid_mask
 from .._polish import polish
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
-from ._common import finish, refuse_prior
+from ._common import finish, refuse_prior, refuse_stack
 from .cg import CG
 from .fft import FFT
 
@@ -206,10 +206,7 @@ class Consistent(AbstractMethod):
                 if problem.weights_p is not None
                 else f"the {problem.disc.scheme}/{problem.disc.boundary} rule"
             )
-            raise ValueError(
-                f"method 'consistent' solves one map at a time here: with {reason} its steps are CG "
-                f"solves; got a stack of shape {problem.p.shape}. Use jax.vmap over the batch."
-            )
+            refuse_stack(problem, self.name, f" here: with {reason} its steps are CG solves")
         inner.check(_inner_outline(problem))
 
     def solve(self, problem: Problem) -> Reconstruction:

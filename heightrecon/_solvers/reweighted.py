@@ -21,7 +21,7 @@ from .._gradient import gradient, image_stencils, valid_mask
 from .._problem import Problem
 from .._solution import AbstractMethod, Reconstruction
 from .._stencil import Stencil1D
-from ._common import finish
+from ._common import finish, refuse_stack
 from .cg import CG
 
 
@@ -207,11 +207,7 @@ class Reweighted(AbstractMethod):
                 f"method {self.name!r} takes no free_constants: a jump it finds separates what they would "
                 "join. Shift the result afterwards."
             )
-        if problem.p.ndim > 2:
-            raise ValueError(
-                f"method {self.name!r} solves one map at a time (its steps are weighted CG solves); got a "
-                f"stack of shape {problem.p.shape}. Use jax.vmap over the batch."
-            )
+        refuse_stack(problem, self.name, " (its steps are weighted CG solves)")
         self.least_squares.check(problem)
 
     def solve(self, problem: Problem) -> Reconstruction:
