@@ -1130,7 +1130,8 @@ def normal_map_from_pixels(
     _choice(value_range, _RANGES, "value_range")
     _choice(alpha, _ALPHA, "alpha")
     metadata = io.recorded(info)
-    z_sign = _stored_z_sign(metadata.get(io.CONVENTION_KEY, "opengl"))  # x+y+z- stores z negated
+    recorded_convention = metadata.get(io.CONVENTION_KEY)
+    z_sign = _stored_z_sign(recorded_convention or "opengl")  # x+y+z- stores z negated
     notes = []
     channels = pixels.shape[2]
     if channels == 1:
@@ -1184,7 +1185,12 @@ def normal_map_from_pixels(
             normals = _decode_channels(stored[..., :3], stored_range, rounding)
             sampled_normals = normals[sampled]
         plausible = _plausible(sampled_normals, z_sign)
-        if not plausible:
+        if not plausible and recorded_convention is None and _plausible(sampled_normals, -z_sign):
+            # Unit vectors whose z is mostly negative: a convention such as x+y+z- made them,
+            # and the convention's detection keeps the sign the data show.
+            plausible = True
+            notes.append("z is stored negated (below 0 on most pixels, as x+y+z- stores it): read so")
+        elif not plausible:
             notes.append(_not_unit_note(sampled_normals, channels, bits))
     else:
         xy = _decode_channels(stored[..., [0, 1] if layout == "rg" else [3, 1]], stored_range, rounding)
@@ -1262,7 +1268,8 @@ def read_normal_map(
     Layout, value range, plausibility and sRGB are judged on the pixels that count only: finite,
     inside `mask` and opaque if alpha is the mask, so a white or black background does not make
     a map implausible. Pixels with a non-finite channel decode to NaN and are not `valid`.
-    A map whose neutral value looks sRGB-encoded (≈ 188 instead of 128) raises a
+    Unit vectors whose z is mostly negative are a map of a convention that stores z negated
+    (``x+y+z-``): read so where the file records no convention, with a note. A map whose neutral value looks sRGB-encoded (≈ 188 instead of 128) raises a
     `NormalMapWarning`. Bad files raise `ValueError` naming the file.
     """
     pixels, info = io.read_pixels(path)

@@ -304,9 +304,12 @@ def grey_gradient(tmp):
 
 @case
 def negative_z(tmp):
+    # Unit vectors whose z is below 0 everywhere, with no record: the map of a convention that
+    # stores z negated (x+y+z-), read so, and the height is the map's (it was refused before).
     codes = CODES.copy()
     codes[..., 2] = 255 - codes[..., 2]
-    return Error(_height(_png(tmp / "z.png", codes), tmp / "h.png"), "z.png", ("unit normals with z > 0",))
+    found = _result(tmp, _png(tmp / "z.png", codes))
+    return dataclasses.replace(found, says=("z is stored negated", "convention x+y+z- (detected"))
 
 
 @case
