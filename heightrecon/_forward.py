@@ -56,7 +56,16 @@ def unit_normals(p: jax.Array, q: jax.Array, disc: Discretization) -> jax.Array:
     s = disc.normal_sign
     one = jnp.ones_like(p)
     inv_length = 1 / jnp.sqrt(p * p + q * q + one)
-    return jnp.stack([s * p * inv_length, s * q * inv_length, inv_length], axis=-1)
+    plain = jnp.stack([s * p * inv_length, s * q * inv_length, inv_length], axis=-1)
+    # Where p² + q² would overflow (slopes above ~1e19 in float32), the vector is divided by its
+    # largest component first; elsewhere the plain formula keeps every stored byte as it was.
+    largest = jnp.maximum(jnp.abs(p), jnp.abs(q))
+    huge = largest > jnp.sqrt(jnp.finfo(p.dtype).max) / 2
+    m = jnp.where(huge, largest, one)
+    a, b, c = p / m, q / m, one / m
+    inv_scaled = 1 / jnp.sqrt(a * a + b * b + c * c)
+    scaled = jnp.stack([s * a * inv_scaled, s * b * inv_scaled, c * inv_scaled], axis=-1)
+    return jnp.where(huge[..., None], scaled, plain)
 
 
 def slopes_of_normals(n: jax.Array, disc: Discretization, *, poison: bool = False) -> tuple[jax.Array, jax.Array]:

@@ -95,6 +95,28 @@ def test_dtype_is_kept():
     assert p.dtype == q.dtype == jnp.float32
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_huge_slopes_give_unit_normals(dtype):
+    """Eq 1 where ``p² + q²`` overflows the dtype (slopes above ~1e19 in float32, ~1e154 in
+    float64): the normals came out of length 0 (float32 heights of 1e20); beside them, ordinary
+    slopes keep the plain formula's values."""
+    top = float(np.sqrt(np.finfo(dtype).max))
+    p = np.array([[3 * top, -top / 2, 5.0, 0.0, 2 * top]], dtype)
+    q = np.array([[top, 4 * top, 1e3, 0.0, -2 * top]], dtype)
+    n = np.asarray(hr.normals_from_slopes(p, q, hr.Discretization("centred", "wrap")))
+    assert n.dtype == dtype
+    # The truth in exact rational steps: scaled by the largest component in float64 or wider.
+    wide = np.longdouble
+    pw, qw = p.astype(wide), q.astype(wide)
+    m = np.maximum(np.maximum(np.abs(pw), np.abs(qw)), 1)
+    length = np.sqrt((pw / m) ** 2 + (qw / m) ** 2 + (1 / m) ** 2)
+    truth = np.stack([-pw / m / length, -qw / m / length, 1 / m / length], axis=-1)
+    np.testing.assert_allclose(n, truth.astype(np.float64), rtol=4 * np.finfo(dtype).eps, atol=0)
+    np.testing.assert_allclose(np.linalg.norm(n.astype(np.float64), axis=-1), 1.0, rtol=4 * np.finfo(dtype).eps)
+    plain = eq1_normals(p[:, 2:4].astype(np.float64), q[:, 2:4].astype(np.float64), -1.0)
+    np.testing.assert_allclose(n[:, 2:4], plain, rtol=np.finfo(dtype).eps)
+
+
 def test_jit_with_static_discretization():
     disc = hr.Discretization("centred", "wrap", 4.0, left_handed=True, y_axis="up")
     h = np.random.default_rng(15).uniform(0, 1, (6, 6))
