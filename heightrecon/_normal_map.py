@@ -1269,8 +1269,9 @@ def read_normal_map(
     inside `mask` and opaque if alpha is the mask, so a white or black background does not make
     a map implausible. Pixels with a non-finite channel decode to NaN and are not `valid`.
     Unit vectors whose z is mostly negative are a map of a convention that stores z negated
-    (``x+y+z-``): read so where the file records no convention, with a note. A map whose neutral value looks sRGB-encoded (≈ 188 instead of 128) raises a
-    `NormalMapWarning`. Bad files raise `ValueError` naming the file.
+    (``x+y+z-``): read so where the file records no convention, with a note. A map whose neutral
+    value looks sRGB-encoded (≈ 188 instead of 128) raises a `NormalMapWarning`. Bad files raise
+    `ValueError` naming the file.
     """
     pixels, info = io.read_pixels(path)
     return normal_map_from_pixels(
