@@ -21,7 +21,9 @@ the mean: that remains a gauge.
     λ = δ² / 12 · max(σx, σy)²
 
 — the slope noise variance expressed per unit of height curvature at the map's scale. A float map
-(``δ = 0``) gets ``λ = 0``, the minimum-norm least-squares solution, exact on noise-free data.
+(``δ = 0``) gets ``λ = 0``: the least-squares solution, exact on noise-free data, and of those
+the least curved (the limit ``λ → 0``, `least_curvature_completion` in CG), which under
+wrap-around without a mask is the minimum-norm one.
 
 **The normal operator.** A difference table (`_stencil`) is a run of rows that read the same
 offsets, ``(K h)[e] = Σ_l a_l h[e + o_l]`` for ``lo <= e < hi``, and a few boundary rows outside it;

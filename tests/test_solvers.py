@@ -5,7 +5,9 @@ errors on bad input.
 The dense reference solves ``min Σ w |D h − g|² + λ R(h)`` with ``D`` the seed's gradient written
 from the ghost samples of Eq 7–11 (`conftest.ghost_matrix`) and ``R`` the squared second
 differences written here from their definition. Its minimum-norm solution is the library's gauge
-(mean 0 on each connected component of the objective's null space). Which equations a mask keeps
+(mean 0 on each connected component of the objective's null space); without the regularizer,
+centred differences leave checkerboards in that null space, of which the library returns the
+least curved (`least_curvature`), unless they are Fourier modes (wrap-around, no mask). Which equations a mask keeps
 is decided here from the matrices alone: a row counts iff all its non-zero columns lie inside the
 mask.
 """
@@ -92,7 +94,36 @@ def dense_solution(disc, shape, normals, lam, mask=None, weights=None):
     keep = inside.ravel()
     h = np.zeros(size)
     h[keep] = np.linalg.lstsq(a[:, keep], b, rcond=None)[0]
+    if not lam and disc.scheme == "centred" and (mask is not None or disc.boundary != "wrap"):
+        r = curvature_reference(disc, shape)
+        h[keep] = least_curvature(a[:, keep], r[rows_inside(r, inside)][:, keep], h[keep])
     return h.reshape(shape)
+
+
+def _null_basis(matrix: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the null space of `matrix`, by its SVD, as columns."""
+    _, singular, vt = np.linalg.svd(matrix)
+    rank = int(np.sum(singular > 1e-9 * singular[0]))
+    return vt[rank:].T
+
+
+def _pinv_solve(matrix: np.ndarray, rhs: np.ndarray, scale: float) -> np.ndarray:
+    """The minimum-norm least-squares solution, singular values below ``1e-9 · scale`` dropped
+    (`matrix` may be a product whose every singular value is rounding)."""
+    u, singular, vt = np.linalg.svd(matrix, full_matrices=False)
+    keep = singular > 1e-9 * scale
+    return vt[keep].T @ ((u[:, keep].T @ rhs) / singular[keep])
+
+
+def least_curvature(a: np.ndarray, r: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """The least-squares solution of ``a`` with the least curvature ``‖r h‖`` among all of them,
+    and of those the one of least norm: `h`, any least-squares solution, moved in the null space
+    of ``a`` (the λ → 0 limit of the regularized problem, which `reconstruct` returns for float
+    maps whose centred checkerboards are not Fourier modes)."""
+    null = _null_basis(a)
+    h = h + null @ _pinv_solve(r @ null, -(r @ h), np.linalg.norm(r, 2))
+    free = _null_basis(np.vstack([a, r]))
+    return h - free @ (free.T @ h)
 
 
 #: The forward model as one compiled program per (discretization, shape): much cheaper than

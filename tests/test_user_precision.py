@@ -142,6 +142,32 @@ def test_a_masked_float_map_in_float32_is_solved_to_its_rounding(boundary):
     assert user_visible_error(np.asarray(result.height), truth, mask) <= rounding
 
 
+@pytest.mark.parametrize("masked", [False, True], ids=["full", "masked"])
+@pytest.mark.parametrize("boundary", ["free", "duplicate", "extrapolate", "wrap"])
+def test_a_float_centred_map_of_a_plane_in_float32_is_the_plane(boundary, masked):
+    """Centred differences on a float map (no codes, so no regularizer): the gradient's null space
+    holds the four parity classes wherever the rule does not wrap around or a mask cuts the grid,
+    and the slopes leave their offsets free. Of the least-squares heights the least curved one is
+    returned, which for a plane is the plane; the minimum-norm gauge, which gave every class mean
+    0, returned a checkerboard of half a pixel's rise (1e-2 of the range under the mask, 3e-4 on
+    the free and duplicated edges; float64 alike). A wrapped map without a mask, which has no
+    plane, takes a sinusoid, whose classes' offsets are 0."""
+    shape = MASKED_SHAPES["centred"][0]
+    rows, columns = np.indices(shape)
+    periodic = boundary == "wrap" and not masked
+    truth = np.asarray(sinusoid(shape), np.float64) if periodic else 0.3 * columns - 0.2 * rows
+    disc = hr.Discretization("centred", boundary, 1.0)
+    normals = np.asarray(hr.normals_from_height(truth, disc), np.float32)
+    mask = _disk(shape) if masked else None
+    result = hr.reconstruct(normals, disc, mask=mask)
+    assert result.height.dtype == np.float32
+    inside = np.ones(shape, bool) if mask is None else mask
+    # Measured 2e-8 to 3e-6 of the range (the solves' float32 tolerance on exact data).
+    assert user_visible_error(np.asarray(result.height), truth, mask) <= 1e-5 * np.ptp(truth[inside])
+    if masked or (boundary in ("free", "duplicate")):
+        assert "least curvature" in result.gauge
+
+
 @pytest.mark.parametrize("boundary", ["free", "duplicate", "extrapolate"])
 def test_a_float_sobel_map_in_float32_converges_to_the_surface(boundary):
     """Sobel's operator on a float map without wrap-around, the default call in float32, against

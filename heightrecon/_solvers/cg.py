@@ -77,7 +77,9 @@ class CG(AbstractMethod):
 
     With a mask, only differences whose samples all lie inside count; pixels outside get height
     `outside` (default NaN). Each connected component of the objective's graph gets mean height 0
-    (the gauge), unless free constants are given (unmasked maps only).
+    (the gauge), unless free constants are given (unmasked maps only). Unregularized centred
+    differences (float maps) leave the offsets of the parity classes free: of those heights the
+    least curved is returned (`least_curvature_completion`), so a plane is not a checkerboard.
 
     - `rtol`: relative tolerance on the preconditioned residual, ``‖r‖_M ≤ rtol ‖b‖_M``; `None` is
       1e-12 in float64; in float32, for colour codes 1e-5, or 1e-4 for centred differences
@@ -320,6 +322,8 @@ class CG(AbstractMethod):
         y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs, start, rtol)
         if prior is not None:
             y = _prior_levels(y, problem, restrict, labels, count)
+        elif _completes_by_curvature(disc, shape, mask, weight):
+            y = least_curvature_completion(y, disc, shape, mask)
         h = y if mask is None else jnp.where(mask, y, jnp.asarray(self.outside, dtype))
         status = {"converged": converged, "iterations": steps, "solver_residual": residual}
         return finish(h, problem, method=self.name, gauge=self.graph_gauge(problem), **status)
@@ -333,6 +337,9 @@ class CG(AbstractMethod):
         _, count = objective_components(disc, problem.shape, mask, weight)
         if problem.prior_weight is not None:
             return PRIOR_GAUGE + " (a region it does not reach: mean height 0)"
+        if _completes_by_curvature(disc, problem.shape, mask, weight):
+            text = "mean height 0" + (" on each connected region" if mask is not None else "")
+            return text + "; checkerboard modes of least curvature (the slopes do not see them)"
         if mask is not None:
             text = "mean height 0 on each connected region"
         elif count > 1:
@@ -649,6 +656,35 @@ def _with_coarse_correction(precondition, disc: Discretization, shape, mask: np.
         return precondition(r) + spread_components(inverse @ component_sums(r, labels, count), labels, count)
 
     return corrected
+
+
+def _completes_by_curvature(disc: Discretization, shape, mask: np.ndarray | None, weight: float) -> bool:
+    """Whether an unregularized solve leaves null-space modes that the curvature can choose:
+    centred differences on a rule or mask under which their checkerboards are not Fourier modes
+    (there the minimum-norm heights are already the least curved), at most `MAX_COARSE_MODES`."""
+    if weight > 0 or disc.scheme != "centred" or (mask is None and disc.periodic):
+        return False
+    _, count = objective_components(disc, shape, mask, 0.0)
+    _, regions = objective_components(disc, shape, mask, 1.0)
+    return regions < count <= MAX_COARSE_MODES
+
+
+def least_curvature_completion(h: jax.Array, disc: Discretization, shape, mask: np.ndarray | None) -> jax.Array:
+    """Heights `h` of an unregularized least-squares solve, shifted within the gradient's null space
+    (the centred parity classes, Section 3.2) to the least curvature ``‖U R h‖²``, and to mean 0
+    on each region the second differences join: the limit ``λ → 0`` of the regularized solution.
+
+    The minimum-norm gauge gives every parity class mean 0, and a map whose surface is not
+    periodic (a plane, under a free or duplicate rule or a mask) came back as a checkerboard of
+    half a pixel's rise. The slopes do not change; the shift ``c = −(Uᵀ RᵀUR U)⁺ Uᵀ RᵀUR h`` is
+    read off one application of the regularizer, with the pseudo-inverse of `coarse_inverse`."""
+    labels, count = objective_components(disc, shape, mask, 0.0)
+    regions, region_count = objective_components(disc, shape, mask, 1.0)
+    inverse = jnp.asarray(coarse_inverse(disc, shape, mask, 1.0), h.dtype)
+    curvature = objective_operator(disc, shape, mask=mask, weight=1.0, split=True)(h)[1]
+    shift = -(component_sums(curvature, labels, count) @ inverse)  # the inverse is symmetric
+    h = h + spread_components(shift, labels, count)
+    return h - component_means(h, regions, region_count)
 
 
 def coarse_inverse(disc: Discretization, shape, mask: np.ndarray | None, weight: float) -> np.ndarray:
