@@ -391,6 +391,36 @@ def test_a_fragmented_mask_is_solved_without_the_transform_preconditioner():
         assert error <= 1e-4 * np.ptp(expected[mask])  # measured 4e-5 of the range (CG's float32 rtol 1e-6)
 
 
+def test_a_float_centred_map_under_a_mask_of_many_regions_keeps_the_minimum_norm_and_says_so():
+    """Under a mask of 144 blocks of 3 x 3 the centred null space has 576 components, more than the
+    least-curvature choice takes (`MAX_COARSE_MODES`): the heights stay the dense minimum-norm
+    least squares, and the gauge says so (it said 'mean height 0 on each connected region')."""
+    from heightrecon._solvers.cg import MAX_COARSE_MODES
+
+    disc = hr.Discretization("centred", "free", SCALE)
+    shape = (60, 60)
+    rows, columns = np.indices(shape)
+    mask = (rows % 5 < 3) & (columns % 5 < 3)
+    normals = noisy_normals(disc, shape, seed=3)
+    result = hr.reconstruct(normals, disc, "cg", mask=mask)
+    assert MAX_COARSE_MODES < 4 * 144
+    assert result.gauge == "minimum norm: mean 0 on each null-space component (576 of them)"
+    np.testing.assert_allclose(
+        np.asarray(result.height)[mask], _minimum_norm(disc, shape, normals, mask)[mask], rtol=0, atol=TOL
+    )
+
+
+def _minimum_norm(disc, shape, normals, mask):
+    """The dense minimum-norm least squares over the pixels inside `mask`, NaN outside."""
+    d = ghost_matrix(disc.scheme, disc.boundary, disc.scale, disc.y_axis, shape)
+    p, q = reference_slopes(normals, disc)
+    rows = rows_inside(d, mask)
+    h = np.full(shape[0] * shape[1], np.nan)
+    keep = mask.ravel()
+    h[keep] = np.linalg.lstsq(d[rows][:, keep], np.concatenate([p.ravel(), q.ravel()])[rows], rcond=None)[0]
+    return h.reshape(shape)
+
+
 @pytest.mark.parametrize("scale", [1e-6, 1e6])
 def test_weights_are_relative(scale):
     """Weights weigh the equations against each other only, while the regularizer keeps its

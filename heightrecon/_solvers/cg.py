@@ -340,10 +340,13 @@ class CG(AbstractMethod):
         if _completes_by_curvature(disc, problem.shape, mask, weight):
             text = "mean height 0" + (" on each connected region" if mask is not None else "")
             return text + "; checkerboard modes of least curvature (the slopes do not see them)"
-        if mask is not None:
+        checkerboards = weight == 0 and count > objective_components(disc, problem.shape, mask, 1.0)[1]
+        if mask is not None and not checkerboards:
             text = "mean height 0 on each connected region"
         elif count > 1:
             text = "minimum norm: mean 0 on each null-space component"
+            if mask is not None:  # more of them than the least-curvature choice takes
+                text += f" ({count} of them)"
         else:
             text = "mean height 0"
         if disc.scheme == "centred" and weight > 0:
