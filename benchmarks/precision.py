@@ -3,7 +3,7 @@ user sees it.
 
 The accuracy suite runs in float64 and measures errors modulo the null space. This one runs each
 rule's default method (and a masked solve) the way users call it — `reconstruct` on 8- and 16-bit
-codes, float32 — and records, per case:
+codes and on float normals (as an EXR holds them), float32 — and records, per case:
 
 - ``rmse_user``: RMSE of ``h − truth`` after removing only the mean over the pixels solved for,
   in units of the height range: what a user sees;
@@ -69,8 +69,14 @@ def disk(shape) -> np.ndarray:
     return (rows - shape[0] / 2) ** 2 + (cols - shape[1] / 2) ** 2 < (0.45 * min(shape)) ** 2
 
 
+#: How the maps are stored: 8- and 16-bit codes, and float32 normals (no quantization step, so no
+#: regularizer: the centred checkerboards are the least curved ones the slopes allow).
+STORAGES = (8, 16, "float")
+
+
 def measure(truth, disc, bits, masked) -> dict:
-    codes = hr.encode(hr.normals_from_height(truth, disc), bits=bits)
+    normals = hr.normals_from_height(truth, disc)
+    codes = np.asarray(normals, np.float32) if bits == "float" else hr.encode(normals, bits=bits)
     mask = disk(truth.shape) if masked else None
     call = lambda: hr.reconstruct(codes, disc, mask=mask)  # noqa: E731
     with warnings.catch_warnings(record=True) as caught:
@@ -98,10 +104,14 @@ def measure(truth, disc, bits, masked) -> dict:
     }
 
 
+def storage_name(bits) -> str:
+    return "float32" if bits == "float" else f"{bits}-bit"
+
+
 def main(mode: str, out: Path) -> None:
     size, surfaces = PLANS[mode]
     rows = []
-    for name, (scheme, boundary), bits, masked in itertools.product(surfaces, RULES, (8, 16), (False, True)):
+    for name, (scheme, boundary), bits, masked in itertools.product(surfaces, RULES, STORAGES, (False, True)):
         truth = surface(name, size)
         disc = hr.Discretization(scheme, boundary, scale=4.0, left_handed=True, y_axis="up")
         row = {
@@ -114,7 +124,7 @@ def main(mode: str, out: Path) -> None:
         }
         rows.append(row)
         print(
-            f"  {name:14s} {row['disc']:21s} {bits:2d}-bit {'masked' if masked else '      '} "
+            f"  {name:14s} {row['disc']:21s} {storage_name(bits):7s} {'masked' if masked else '      '} "
             f"{row['method']:4s} user {row['rmse_user']:.2e}  null {row['rmse_null']:.2e}  "
             f"checkerboard {row['checkerboard']:.1e}",
             flush=True,

@@ -531,7 +531,7 @@ def precision_table(rows: list[dict]) -> str:
     """The default call in float32: error as the user sees it beside the error modulo the null
     space, and the checkerboard energy, per rule, storage and mask."""
     note = (
-        "The default call of each rule in float32 on 8- and 16-bit codes (`precision.py`): "
+        "The default call of each rule in float32 on 8- and 16-bit codes and float32 normals (`precision.py`): "
         "`user` is the RMSE after removing only the mean (height range 1), `null` the RMSE "
         "modulo the null space (unmasked only), `checker` the RMS offset of the parity classes "
         "and `limit` the most the slopes justify; `warned`: a `CheckerboardWarning`.\n\n"
@@ -553,7 +553,7 @@ def precision_table(rows: list[dict]) -> str:
         [
             r["surface"],
             r["disc"],
-            f"{r['bits']}-bit",
+            "float32" if r["bits"] == "float" else f"{r['bits']}-bit",
             "disk" if r["masked"] == "True" else "—",
             r["method"],
             _sci(_number(r["rmse_user"])),
