@@ -142,8 +142,12 @@ def test_a_masked_float_map_in_float32_is_solved_to_its_rounding(boundary):
     assert user_visible_error(np.asarray(result.height), truth, mask) <= rounding
 
 
-@pytest.mark.parametrize("masked", [False, True], ids=["full", "masked"])
-@pytest.mark.parametrize("boundary", ["free", "duplicate", "extrapolate", "wrap"])
+@pytest.mark.parametrize(
+    "boundary, masked",
+    # A disc inside the grid reads no difference at its edges: one rule stands for all masked.
+    [("free", False), ("duplicate", False), ("extrapolate", False), ("wrap", False), ("free", True)],
+    ids=["free", "duplicate", "extrapolate", "wrap", "masked"],
+)
 def test_a_float_centred_map_of_a_plane_in_float32_is_the_plane(boundary, masked):
     """Centred differences on a float map (no codes, so no regularizer): the gradient's null space
     holds the four parity classes wherever the rule does not wrap around or a mask cuts the grid,
