@@ -10,7 +10,8 @@ codes and on float normals (as an EXR holds them), float32 — and records, per 
 - ``rmse_null``: the same modulo the null space of the discretization (unmasked maps only), the
   error the accuracy suite reports; the two differ by the checkerboard modes;
 - ``checkerboard``, ``checkerboard_limit``: `Reconstruction.checkerboard` (RMS offset of the
-  gradient's null-space components from their region's mean) and the most the slopes justify;
+  gradient's null-space components from their region's mean, or from the least-curvature offsets
+  where the curvature chooses them) and the most the slopes justify;
 - ``warned``: whether `reconstruct` raised a `CheckerboardWarning`;
 - ``seconds``: one call after a first call of the same kind.
 """

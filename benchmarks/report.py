@@ -534,6 +534,7 @@ def precision_table(rows: list[dict]) -> str:
         "The default call of each rule in float32 on 8- and 16-bit codes and float32 normals (`precision.py`): "
         "`user` is the RMSE after removing only the mean (height range 1), `null` the RMSE "
         "modulo the null space (unmasked only), `checker` the RMS offset of the parity classes "
+        "(from the least-curvature offsets under a mask or a rule that does not wrap around) "
         "and `limit` the most the slopes justify; `warned`: a `CheckerboardWarning`.\n\n"
     )
     header = [

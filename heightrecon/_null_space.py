@@ -245,6 +245,17 @@ def spread_components(values: jax.Array, labels: np.ndarray, count: int) -> jax.
     return padded[..., np.where(labels >= 0, labels, count)]
 
 
+def component_regions(null_labels: np.ndarray, null_count: int, region_labels: np.ndarray, region_count: int):
+    """The size of each null-space component of a masked grid, the region it lies in and each
+    region's size."""
+    counted = null_labels >= 0
+    sizes = np.bincount(null_labels[counted], minlength=null_count)
+    # Each null-space component lies in one region: any of its pixels names it.
+    region_of = np.zeros(null_count, int)
+    region_of[null_labels[counted]] = region_labels[counted]
+    return sizes, region_of, np.bincount(region_of, weights=sizes, minlength=region_count)
+
+
 def component_means(h: jax.Array, labels: np.ndarray, count: int) -> jax.Array:
     """Each pixel's mean of `h` over its component: `labels` ``(H, W)`` names components
     ``0 … count-1``, or -1 for a pixel in none, which gets 0. `h` may have leading batch axes."""

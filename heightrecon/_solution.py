@@ -15,7 +15,14 @@ from ._arrays import ColumnResiduals, Constants, Count, Flag, Height, RowResidua
 from ._discretization import GRAPH_SCHEMES
 from ._forward import slopes_of_normals
 from ._gradient import apply_1d, gradient, image_stencils, valid_mask
-from ._null_space import component_sums, graph_null_space, objective_components, product_null_space
+from ._least_curvature import completes_by_curvature, least_curvature_shift
+from ._null_space import (
+    component_regions,
+    component_sums,
+    graph_null_space,
+    objective_components,
+    product_null_space,
+)
 from ._problem import Problem
 
 
@@ -43,6 +50,8 @@ class Reconstruction(eqx.Module):
     - `checkerboard`: the root-mean-square offset of the gradient's null-space components from
       their region's mean — for centred differences, the parity classes (Section 3.2's
       checkerboards), which the slopes cannot see; 0 where the null space is the mean alone.
+      Under a mask or a rule that does not wrap around, where the classes' means differ on a
+      true surface, the offset from the least-curvature choice (`checkerboard_offsets`).
     - `checkerboard_limit`: the largest such offset the map's slopes can justify,
       ``mean |p| / σx + mean |q| / σy``: neighbouring parity classes of a height field differ
       by at most a one-pixel step on average, about half the centred difference. A larger
@@ -138,12 +147,27 @@ def checkerboard_offsets(
     ``n_k`` pixels and mean ``m_k`` in region ``r`` contributes ``n_k (m_k − M_r)²``. An unmasked
     wrap-around solve by FFT passes the sums of `h` over its parity classes (`phase_sums`, read off
     its spectrum), and the grid is not read.
+
+    Where the curvature chooses the centred offsets (`completes_by_curvature`: a mask, or a rule
+    that does not wrap around), component ``k`` contributes ``n_k c_k²`` instead, ``c`` the shift
+    to the least-curvature offsets (`least_curvature_shift`). Under wrap-around without a mask the
+    two are the same; elsewhere the classes' means differ on a true surface (by half a pixel's
+    rise on a plane, and by whole blocks' on a mask whose gaps split the classes), which the
+    slopes and the surface's smoothness account for, and a regularized solve's offsets are its
+    least curved ones, up to what the solve left unresolved: that is what this measures.
     """
     disc, shape = problem.disc, problem.shape
     mask = None if problem.mask is None else problem.mask.array
     if disc.scheme not in GRAPH_SCHEMES and mask is None:
         return _product_offsets(h, problem)
     zero = jnp.zeros(h.shape[:-2], h.dtype)
+    if completes_by_curvature(disc, shape, mask):
+        labels, count = objective_components(disc, shape, mask, 0.0)
+        regions, region_count = objective_components(disc, shape, mask, 1.0)
+        sizes = component_regions(labels, count, regions, region_count)[0]
+        shift = least_curvature_shift(h, disc, shape, mask)
+        energy = jnp.sum(jnp.asarray(sizes, h.dtype) * shift**2, axis=-1) / int(sizes.sum())
+        return jnp.sqrt(energy), mean_slope_steps(problem, mask).astype(h.dtype)
     if mask is not None and disc.scheme not in GRAPH_SCHEMES:
         # A mask leaves no closed form of a smoothed operator's null space, but its four parity
         # classes in each region are in it, as for centred differences.
@@ -151,7 +175,7 @@ def checkerboard_offsets(
         rows, cols = np.indices(shape)
         null_labels = np.where(mask, 4 * region_labels + 2 * (rows % 2) + cols % 2, -1)
         present, null_labels[mask] = np.unique(null_labels[mask], return_inverse=True)
-        sizes, region_of, region_sizes = _component_regions(null_labels, present.size, region_labels, region_count)
+        sizes, region_of, region_sizes = component_regions(null_labels, present.size, region_labels, region_count)
         sums = component_sums(h, null_labels, present.size)
     elif mask is None:  # one region, whatever the gauge of an unmasked wrap-around rule takes
         ns = graph_null_space(disc, shape)  # sums from its two factors: no image of labels
@@ -164,23 +188,12 @@ def checkerboard_offsets(
         region_labels, region_count = objective_components(disc, shape, mask, 1.0)
         if null_count == region_count:
             return zero, zero
-        sizes, region_of, region_sizes = _component_regions(null_labels, null_count, region_labels, region_count)
+        sizes, region_of, region_sizes = component_regions(null_labels, null_count, region_labels, region_count)
         sums = component_sums(h, null_labels, null_count)
     region_sums = jnp.zeros((*h.shape[:-2], region_count), h.dtype).at[..., region_of].add(sums)
     offsets = sums / sizes - (region_sums / region_sizes)[..., region_of]
     energy = jnp.sum(jnp.asarray(sizes, h.dtype) * offsets**2, axis=-1) / int(sizes.sum())
     return jnp.sqrt(energy), mean_slope_steps(problem, mask).astype(h.dtype)
-
-
-def _component_regions(null_labels: np.ndarray, null_count: int, region_labels: np.ndarray, region_count: int):
-    """The size of each null-space component of a masked grid, the region it lies in and each
-    region's size."""
-    counted = null_labels >= 0
-    sizes = np.bincount(null_labels[counted], minlength=null_count)
-    # Each null-space component lies in one region: any of its pixels names it.
-    region_of = np.zeros(null_count, int)
-    region_of[null_labels[counted]] = region_labels[counted]
-    return sizes, region_of, np.bincount(region_of, weights=sizes, minlength=region_count)
 
 
 #: Equations the checkerboard limit averages over on larger plain maps. A mean of ``|slope|``

@@ -395,7 +395,7 @@ def test_a_float_centred_map_under_a_mask_of_many_regions_keeps_the_minimum_norm
     """Under a mask of 144 blocks of 3 x 3 the centred null space has 576 components, more than the
     least-curvature choice takes (`MAX_COARSE_MODES`): the heights stay the dense minimum-norm
     least squares, and the gauge says so (it said 'mean height 0 on each connected region')."""
-    from heightrecon._solvers.cg import MAX_COARSE_MODES
+    from heightrecon._least_curvature import MAX_COARSE_MODES
 
     disc = hr.Discretization("centred", "free", SCALE)
     shape = (60, 60)

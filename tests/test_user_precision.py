@@ -203,6 +203,25 @@ def test_16_bit_bricks_in_float32_are_not_a_checkerboard(method):
     assert float(result.checkerboard) < 1e-4
 
 
+@pytest.mark.parametrize("bits", [16, None], ids=["16-bit", "float"])
+def test_a_mask_whose_gaps_split_the_parity_classes_is_not_warned_of(bits):
+    """Blocks of 4 x 4 pixels one pixel apart: centred differences bridge the gaps, and the parity
+    classes become 81 components spread over the blocks, whose means differ by whole blocks'
+    rise on a plane. `checkerboard` measured them from the region's mean (4.08 against a limit of
+    1: a `CheckerboardWarning` on a right answer); it measures them from the least-curvature
+    offsets now, and the plane comes back as the plane."""
+    shape = (40, 40)
+    rows, columns = np.indices(shape)
+    mask = (rows % 5 < 4) & (columns % 5 < 4)
+    truth = 0.3 * columns - 0.2 * rows
+    disc = hr.Discretization("centred", "free")
+    normals = hr.normals_from_height(truth, disc)
+    data = np.asarray(normals, np.float32) if bits is None else hr.encode(normals, bits=bits)
+    result = hr.reconstruct(data, disc, mask=mask)  # every warning is an error here
+    assert float(result.checkerboard) <= 1e-3 * float(result.checkerboard_limit)
+    assert user_visible_error(np.asarray(result.height), truth, mask) <= 1e-4 * np.ptp(truth[mask])
+
+
 def test_a_checkerboard_is_reported_and_warned_of():
     """A weight CG cannot resolve in float32 on a 16-bit map: the result's checkerboard exceeds
     what the slopes justify, and `reconstruct` says so, twice (precision, then the result)."""

@@ -14,15 +14,14 @@ import numpy as np
 from .._discretization import GRAPH_SCHEMES, SMOOTHING, Discretization
 from .._encoding import quantization_step
 from .._gradient import check_takes_mask, divergence, gradient, padded_divergence, valid_mask
+from .._least_curvature import MAX_COARSE_MODES, coarse_inverse, completes_by_curvature, least_curvature_completion
 from .._multigrid import VCycle
 from .._null_space import (
     component_means,
     component_sums,
     objective_components,
-    packed_mask,
     product_null_space,
     spread_components,
-    unpacked_mask,
 )
 from .._objective import (
     SECOND_DIFFERENCE,
@@ -322,7 +321,7 @@ class CG(AbstractMethod):
         y, converged, steps, residual = self._run(problem, weight, normal_matvec, precondition, rhs, start, rtol)
         if prior is not None:
             y = _prior_levels(y, problem, restrict, labels, count)
-        elif _completes_by_curvature(disc, shape, mask, weight):
+        elif weight == 0 and completes_by_curvature(disc, shape, mask):
             y = least_curvature_completion(y, disc, shape, mask)
         h = y if mask is None else jnp.where(mask, y, jnp.asarray(self.outside, dtype))
         status = {"converged": converged, "iterations": steps, "solver_residual": residual}
@@ -337,7 +336,7 @@ class CG(AbstractMethod):
         _, count = objective_components(disc, problem.shape, mask, weight)
         if problem.prior_weight is not None:
             return PRIOR_GAUGE + " (a region it does not reach: mean height 0)"
-        if _completes_by_curvature(disc, problem.shape, mask, weight):
+        if weight == 0 and completes_by_curvature(disc, problem.shape, mask):
             text = "mean height 0" + (" on each connected region" if mask is not None else "")
             return text + "; checkerboard modes of least curvature (the slopes do not see them)"
         checkerboards = weight == 0 and count > objective_components(disc, problem.shape, mask, 1.0)[1]
@@ -628,8 +627,6 @@ def _sine_preconditioner(disc: Discretization, shape: tuple[int, int], weight: f
     return precondition
 
 
-#: The most gradient null modes the coarse correction solves for densely.
-MAX_COARSE_MODES = 256
 #: The most regions (components of the objective's graph) whose gauge the multigrid cycle carries.
 MAX_MULTIGRID_COMPONENTS = 8
 #: From this many pixels ``preconditioner="auto"`` takes multigrid for a weighted solve: on the
@@ -659,64 +656,6 @@ def _with_coarse_correction(precondition, disc: Discretization, shape, mask: np.
         return precondition(r) + spread_components(inverse @ component_sums(r, labels, count), labels, count)
 
     return corrected
-
-
-def _completes_by_curvature(disc: Discretization, shape, mask: np.ndarray | None, weight: float) -> bool:
-    """Whether an unregularized solve leaves null-space modes that the curvature can choose:
-    centred differences on a rule or mask under which their checkerboards are not Fourier modes
-    (there the minimum-norm heights are already the least curved), at most `MAX_COARSE_MODES`."""
-    if weight > 0 or disc.scheme != "centred" or (mask is None and disc.periodic):
-        return False
-    _, count = objective_components(disc, shape, mask, 0.0)
-    _, regions = objective_components(disc, shape, mask, 1.0)
-    return regions < count <= MAX_COARSE_MODES
-
-
-def least_curvature_completion(h: jax.Array, disc: Discretization, shape, mask: np.ndarray | None) -> jax.Array:
-    """Heights `h` of an unregularized least-squares solve, shifted within the gradient's null space
-    (the centred parity classes, Section 3.2) to the least curvature ``‖U R h‖²``, and to mean 0
-    on each region the second differences join: the limit ``λ → 0`` of the regularized solution.
-
-    The minimum-norm gauge gives every parity class mean 0, and a map whose surface is not
-    periodic (a plane, under a free or duplicate rule or a mask) came back as a checkerboard of
-    half a pixel's rise. The slopes do not change; the shift ``c = −(Uᵀ RᵀUR U)⁺ Uᵀ RᵀUR h`` is
-    read off one application of the regularizer, with the pseudo-inverse of `coarse_inverse`."""
-    labels, count = objective_components(disc, shape, mask, 0.0)
-    regions, region_count = objective_components(disc, shape, mask, 1.0)
-    inverse = jnp.asarray(coarse_inverse(disc, shape, mask, 1.0), h.dtype)
-    curvature = objective_operator(disc, shape, mask=mask, weight=1.0, split=True)(h)[1]
-    shift = -(component_sums(curvature, labels, count) @ inverse)  # the inverse is symmetric
-    h = h + spread_components(shift, labels, count)
-    return h - component_means(h, regions, region_count)
-
-
-def coarse_inverse(disc: Discretization, shape, mask: np.ndarray | None, weight: float) -> np.ndarray:
-    """``(Uᵀ λR U)⁺`` of `_with_coarse_correction`, formed in the default float dtype (float64
-    when it is enabled)."""
-    dtype = np.dtype(jnp.result_type(float)).name
-    return _coarse_inverse(disc, tuple(shape), packed_mask(mask), weight, dtype)
-
-
-@functools.lru_cache(maxsize=32)
-def _coarse_inverse(disc: Discretization, shape, packed: bytes | None, weight: float, dtype: str) -> np.ndarray:
-    # Compiled and run as it stands, also while a solve is traced, whose constant it is (under
-    # `jax.ensure_compile_time_eval` each of its operations would compile alone).
-    program = _regularizer_gram.lower(disc, shape, packed, weight, dtype).compile()
-    coarse = np.asarray(program(), np.float64)
-    rcond = 10 * coarse.shape[0] * np.finfo(dtype).eps
-    inverse = np.linalg.pinv((coarse + coarse.T) / 2, rcond=rcond, hermitian=True)
-    inverse.setflags(write=False)
-    return inverse
-
-
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
-def _regularizer_gram(disc: Discretization, shape, packed: bytes | None, weight: float, dtype: str) -> jax.Array:
-    """``Uᵀ λR U``, row ``k`` the sums of ``λR u_k`` over the components."""
-    mask = unpacked_mask(packed, shape)
-    labels, count = objective_components(disc, shape, mask, 0.0)
-    split = objective_operator(disc, shape, mask=mask, weight=weight, split=True)
-    basis = spread_components(jnp.eye(count, dtype=dtype), labels, count)  # u_k, (count, H, W)
-    return component_sums(split(basis)[1], labels, count)
 
 
 def _curvature_matrix(n: int, periodic: bool) -> np.ndarray:
