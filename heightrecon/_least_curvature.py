@@ -31,10 +31,11 @@ from ._null_space import (
     component_sums,
     objective_components,
     packed_mask,
+    separable_labels,
     spread_components,
     unpacked_mask,
 )
-from ._objective import objective_operator
+from ._objective import SECOND_DIFFERENCE, objective_operator
 
 #: The most gradient null modes solved for densely (``count × count``).
 MAX_COARSE_MODES = 256
@@ -59,12 +60,57 @@ def least_curvature_shift(h: jax.Array, disc: Discretization, shape, mask: np.nd
     labels, count = objective_components(disc, shape, mask, 0.0)
     regions, region_count = objective_components(disc, shape, mask, 1.0)
     inverse = jnp.asarray(coarse_inverse(disc, shape, mask, 1.0), h.dtype)
-    curvature = objective_operator(disc, shape, mask=mask, weight=1.0, split=True)(h)[1]
-    shift = -(component_sums(curvature, labels, count) @ inverse)  # the inverse is symmetric
+    shift = -(_curvature_sums(h, disc, shape, mask, labels, count) @ inverse)  # the inverse is symmetric
     sizes, region_of, region_sizes = component_regions(labels, count, regions, region_count)
     weights = jnp.asarray(sizes / region_sizes[region_of], h.dtype)
     region_means = jnp.zeros((*shift.shape[:-1], region_count), h.dtype).at[..., region_of].add(weights * shift)
     return shift - region_means[..., region_of]
+
+
+def _curvature_sums(h: jax.Array, disc: Discretization, shape, mask, labels: np.ndarray, count: int) -> jax.Array:
+    """``Uᵀ RᵀUR h``, the sums over the components of the regularizer applied to `h`.
+
+    On an unmasked grid the components are products of the axes' (`separable_labels`) and the
+    regularizer a sum over the axes, so the sums are ``U_yᵀ h (K_xᵀK_x U_x) + (K_yᵀK_y U_y)ᵀ h U_x``
+    with ``K`` an axis' second difference: two products of the grid with thin constants. The
+    regularizer's pass followed by the sums in one program ran 14 ms at 1024², XLA fusing the
+    reduction into the stencil's boundary updates, against 1.5 ms for the two apart."""
+    separable = separable_labels(labels) if mask is None else None
+    if separable is None:
+        curvature = objective_operator(disc, shape, mask=mask, weight=1.0, split=True)(h)[1]
+        return component_sums(curvature, labels, count)
+    rows, columns = separable
+    one_hot_rows = (rows[:, None] == np.arange(int(rows.max()) + 1)).astype(np.float64)
+    one_hot_columns = (columns[:, None] == np.arange(int(columns.max()) + 1)).astype(np.float64)
+    along_x = jnp.asarray(_curvature_of_columns(one_hot_columns, disc.periodic), h.dtype)
+    along_y = jnp.asarray(_curvature_of_columns(one_hot_rows, disc.periodic), h.dtype)
+    sums = jnp.asarray(one_hot_rows.T, h.dtype) @ (h @ along_x) + (along_y.T @ h) @ jnp.asarray(
+        one_hot_columns, h.dtype
+    )
+    return sums.reshape((*h.shape[:-2], count))
+
+
+def _curvature_of_columns(v: np.ndarray, periodic: bool) -> np.ndarray:
+    """``KᵀK v`` for the columns of `v` ``(n, m)``, ``K`` as in `curvature_matrix`, by slices."""
+    if periodic:
+        kv = np.roll(v, 1, axis=0) - 2 * v + np.roll(v, -1, axis=0)
+        return np.roll(kv, 1, axis=0) - 2 * kv + np.roll(kv, -1, axis=0)  # K is symmetric
+    kv = v[:-2] - 2 * v[1:-1] + v[2:]  # rows 1 … n-2
+    out = np.zeros_like(v)
+    out[:-2] += kv
+    out[1:-1] -= 2 * kv
+    out[2:] += kv
+    return out
+
+
+def curvature_matrix(n: int, periodic: bool) -> np.ndarray:
+    """``KᵀK`` of the second difference ``K`` on `n` samples (every row when `periodic`, else the
+    rows whose samples lie on the grid), float64."""
+    k = np.zeros((n, n))
+    for e in range(n) if periodic else range(1, n - 1):
+        for offset, coefficient in SECOND_DIFFERENCE:
+            k[e, (e + offset) % n] += coefficient
+    return k.T @ k
 
 
 def least_curvature_completion(h: jax.Array, disc: Discretization, shape, mask: np.ndarray | None) -> jax.Array:

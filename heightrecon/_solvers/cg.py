@@ -14,7 +14,13 @@ import numpy as np
 from .._discretization import GRAPH_SCHEMES, SMOOTHING, Discretization
 from .._encoding import quantization_step
 from .._gradient import check_takes_mask, divergence, gradient, padded_divergence, valid_mask
-from .._least_curvature import MAX_COARSE_MODES, coarse_inverse, completes_by_curvature, least_curvature_completion
+from .._least_curvature import (
+    MAX_COARSE_MODES,
+    coarse_inverse,
+    completes_by_curvature,
+    curvature_matrix,
+    least_curvature_completion,
+)
 from .._multigrid import VCycle
 from .._null_space import (
     component_means,
@@ -24,7 +30,6 @@ from .._null_space import (
     spread_components,
 )
 from .._objective import (
-    SECOND_DIFFERENCE,
     curvature_counts,
     neighbour_conductances,
     normal_operator,
@@ -658,16 +663,6 @@ def _with_coarse_correction(precondition, disc: Discretization, shape, mask: np.
     return corrected
 
 
-def _curvature_matrix(n: int, periodic: bool) -> np.ndarray:
-    """``RᵀR`` of the second difference on `n` samples (every row when `periodic`, else the rows
-    whose samples lie on the grid), float64."""
-    r = np.zeros((n, n))
-    for e in range(n) if periodic else range(1, n - 1):
-        for offset, coefficient in SECOND_DIFFERENCE:
-            r[e, (e + offset) % n] += coefficient
-    return r.T @ r
-
-
 def _with_product_coarse_correction(precondition, ns, disc, weight: float, gauge_strength: float, dtype):
     """`_with_coarse_correction` for the null space of an operator other tools use
     (`ProductNullSpace`): ``M r + Q C⁻¹ Qᵀ r`` with ``C = Qᵀ (λ RᵀR + μ P) Q``, the operator on
@@ -680,7 +675,7 @@ def _with_product_coarse_correction(precondition, ns, disc, weight: float, gauge
         return precondition
     height, width = ns.shape
     if weight:
-        kx, ky = _curvature_matrix(width, disc.periodic), _curvature_matrix(height, disc.periodic)
+        kx, ky = curvature_matrix(width, disc.periodic), curvature_matrix(height, disc.periodic)
         coarse = weight * ns.separable_gram(kx, ky)
         with jax.ensure_compile_time_eval():  # host constants, also under jit
             ones = np.asarray(ns.coefficients(jnp.ones(ns.shape)), np.float64)
