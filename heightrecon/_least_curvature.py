@@ -128,29 +128,46 @@ def least_curvature_completion(h: jax.Array, disc: Discretization, shape, mask: 
 
 
 def coarse_inverse(disc: Discretization, shape, mask: np.ndarray | None, weight: float) -> np.ndarray:
-    """``(Uᵀ λR U)⁺`` of CG's coarse correction, formed in the default float dtype (float64
-    when it is enabled)."""
+    """``(Uᵀ λR U)⁺``, formed in the default float dtype (float64 when it is enabled): that of
+    ``λ = 1`` divided by ``λ``, so that CG's coarse correction and the least-curvature choice
+    share one."""
     dtype = np.dtype(jnp.result_type(float)).name
-    return _coarse_inverse(disc, tuple(shape), packed_mask(mask), weight, dtype)
+    return _unit_coarse_inverse(disc, tuple(shape), packed_mask(mask), dtype) / weight
 
 
 @functools.lru_cache(maxsize=32)
-def _coarse_inverse(disc: Discretization, shape, packed: bytes | None, weight: float, dtype: str) -> np.ndarray:
-    # Compiled and run as it stands, also while a solve is traced, whose constant it is (under
-    # `jax.ensure_compile_time_eval` each of its operations would compile alone).
-    program = _regularizer_gram.lower(disc, shape, packed, weight, dtype).compile()
-    coarse = np.asarray(program(), np.float64)
+def _unit_coarse_inverse(disc: Discretization, shape, packed: bytes | None, dtype: str) -> np.ndarray:
+    mask = unpacked_mask(packed, shape)
+    labels, _ = objective_components(disc, shape, mask, 0.0)
+    separable = separable_labels(labels) if mask is None else None
+    if separable is not None:
+        coarse = _separable_gram(*separable, disc.periodic)
+    else:
+        # Compiled and run as it stands, also while a solve is traced, whose constant it is
+        # (under `jax.ensure_compile_time_eval` each of its operations would compile alone).
+        coarse = np.asarray(_regularizer_gram.lower(disc, shape, packed, dtype).compile()(), np.float64)
     rcond = 10 * coarse.shape[0] * np.finfo(dtype).eps
     inverse = np.linalg.pinv((coarse + coarse.T) / 2, rcond=rcond, hermitian=True)
     inverse.setflags(write=False)
     return inverse
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
-def _regularizer_gram(disc: Discretization, shape, packed: bytes | None, weight: float, dtype: str) -> jax.Array:
-    """``Uᵀ λR U``, row ``k`` the sums of ``λR u_k`` over the components."""
+def _separable_gram(rows: np.ndarray, columns: np.ndarray, periodic: bool) -> np.ndarray:
+    """``Uᵀ RᵀR U`` of components ``rows[:, None] · n + columns`` on an unmasked grid, from the
+    axes' factors: ``U_yᵀU_y ⊗ U_xᵀ K_xᵀK_x U_x + U_yᵀ K_yᵀK_y U_y ⊗ U_xᵀU_x``, no basis on the
+    grid (which held ``count`` grids)."""
+    one_hot_rows = (rows[:, None] == np.arange(int(rows.max()) + 1)).astype(np.float64)
+    one_hot_columns = (columns[:, None] == np.arange(int(columns.max()) + 1)).astype(np.float64)
+    along_x = one_hot_columns.T @ _curvature_of_columns(one_hot_columns, periodic)
+    along_y = one_hot_rows.T @ _curvature_of_columns(one_hot_rows, periodic)
+    return np.kron(one_hot_rows.T @ one_hot_rows, along_x) + np.kron(along_y, one_hot_columns.T @ one_hot_columns)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _regularizer_gram(disc: Discretization, shape, packed: bytes | None, dtype: str) -> jax.Array:
+    """``Uᵀ RᵀUR U``, row ``k`` the sums of ``RᵀUR u_k`` over the components."""
     mask = unpacked_mask(packed, shape)
     labels, count = objective_components(disc, shape, mask, 0.0)
-    split = objective_operator(disc, shape, mask=mask, weight=weight, split=True)
+    split = objective_operator(disc, shape, mask=mask, weight=1.0, split=True)
     basis = spread_components(jnp.eye(count, dtype=dtype), labels, count)  # u_k, (count, H, W)
     return component_sums(split(basis)[1], labels, count)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import heightrecon as hr
-from heightrecon._least_curvature import _curvature_sums, completes_by_curvature
-from heightrecon._null_space import objective_components
+from heightrecon._least_curvature import _curvature_sums, _regularizer_gram, _separable_gram, completes_by_curvature
+from heightrecon._null_space import objective_components, packed_mask, separable_labels
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -49,3 +49,35 @@ def test_curvature_sums_are_the_dense_ones(shape, boundary, masked):
     expected = u.T @ (r.T @ (r @ h.ravel()))
     sums = np.asarray(_curvature_sums(np.asarray(h), disc, shape, mask, labels, count))
     np.testing.assert_allclose(sums, expected, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("boundary", ["free", "duplicate", "wrap"])
+@pytest.mark.parametrize("shape", [(6, 8), (7, 9)], ids=str)
+def test_the_unmasked_gram_from_the_axes_is_the_dense_one(shape, boundary):
+    """``Uᵀ RᵀR U`` of an unmasked grid from the axes' factors, against the dense matrices and
+    against the program that forms it on a basis of the grid (the masked case's)."""
+    disc = hr.Discretization("centred", boundary)
+    labels, count = objective_components(disc, shape, None, 0.0)
+    separable = separable_labels(labels)
+    assert separable is not None
+    r = _second_differences(shape, np.ones(shape, bool)) if boundary != "wrap" else _wrapped(shape)
+    u = (labels.ravel()[:, None] == np.arange(count)[None, :]).astype(np.float64)
+    gram = _separable_gram(*separable, disc.periodic)
+    np.testing.assert_allclose(gram, u.T @ r.T @ r @ u, rtol=0, atol=1e-12)
+    program = np.asarray(_regularizer_gram(disc, shape, packed_mask(None), "float64"))
+    np.testing.assert_allclose(gram, program, rtol=0, atol=1e-12)
+
+
+def _wrapped(shape) -> np.ndarray:
+    """Every second difference along rows and columns, taken around the grid."""
+    height, width = shape
+    index = np.arange(height * width).reshape(shape)
+    rows = []
+    for i in range(height):
+        for j in range(width):
+            for di, dj in ((0, 1), (1, 0)):
+                row = np.zeros(height * width)
+                for step, c in ((-1, 1.0), (0, -2.0), (1, 1.0)):
+                    row[index[(i + step * di) % height, (j + step * dj) % width]] += c
+                rows.append(row)
+    return np.array(rows)
