@@ -79,15 +79,22 @@ def _curvature_sums(h: jax.Array, disc: Discretization, shape, mask, labels: np.
     if separable is None:
         curvature = objective_operator(disc, shape, mask=mask, weight=1.0, split=True)(h)[1]
         return component_sums(curvature, labels, count)
-    rows, columns = separable
-    one_hot_rows = (rows[:, None] == np.arange(int(rows.max()) + 1)).astype(np.float64)
-    one_hot_columns = (columns[:, None] == np.arange(int(columns.max()) + 1)).astype(np.float64)
+    one_hot_rows, one_hot_columns = _one_hot_axes(*separable)
     along_x = jnp.asarray(_curvature_of_columns(one_hot_columns, disc.periodic), h.dtype)
     along_y = jnp.asarray(_curvature_of_columns(one_hot_rows, disc.periodic), h.dtype)
     sums = jnp.asarray(one_hot_rows.T, h.dtype) @ (h @ along_x) + (along_y.T @ h) @ jnp.asarray(
         one_hot_columns, h.dtype
     )
     return sums.reshape((*h.shape[:-2], count))
+
+
+def _one_hot_axes(rows: np.ndarray, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The one-hot matrices ``U_y`` ``(H, a)`` and ``U_x`` ``(W, b)`` of the axes' labels, float64."""
+
+    def one_hot(axis: np.ndarray) -> np.ndarray:
+        return (axis[:, None] == np.arange(int(axis.max()) + 1)).astype(np.float64)
+
+    return one_hot(rows), one_hot(columns)
 
 
 def _curvature_of_columns(v: np.ndarray, periodic: bool) -> np.ndarray:
@@ -156,8 +163,7 @@ def _separable_gram(rows: np.ndarray, columns: np.ndarray, periodic: bool) -> np
     """``Uᵀ RᵀR U`` of components ``rows[:, None] · n + columns`` on an unmasked grid, from the
     axes' factors: ``U_yᵀU_y ⊗ U_xᵀ K_xᵀK_x U_x + U_yᵀ K_yᵀK_y U_y ⊗ U_xᵀU_x``, no basis on the
     grid (which held ``count`` grids)."""
-    one_hot_rows = (rows[:, None] == np.arange(int(rows.max()) + 1)).astype(np.float64)
-    one_hot_columns = (columns[:, None] == np.arange(int(columns.max()) + 1)).astype(np.float64)
+    one_hot_rows, one_hot_columns = _one_hot_axes(rows, columns)
     along_x = one_hot_columns.T @ _curvature_of_columns(one_hot_columns, periodic)
     along_y = one_hot_rows.T @ _curvature_of_columns(one_hot_rows, periodic)
     return np.kron(one_hot_rows.T @ one_hot_rows, along_x) + np.kron(along_y, one_hot_columns.T @ one_hot_columns)
