@@ -5,6 +5,8 @@ definition and ``U`` the indicators of the gradient's null-space components."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -15,21 +17,23 @@ from heightrecon._null_space import objective_components, packed_mask, separable
 pytestmark = pytest.mark.usefixtures("x64")
 
 
-def _second_differences(shape, inside) -> np.ndarray:
-    """The second differences along rows and columns whose three samples lie on the grid and
-    inside the mask, as the rows of a dense matrix on ``h.ravel()``."""
+def _second_differences(shape, inside=None, periodic: bool = False) -> np.ndarray:
+    """The second differences along rows and columns whose three samples lie inside the mask and,
+    unless `periodic` (taken around the grid), on the grid: the rows of a dense matrix on
+    ``h.ravel()``."""
     height, width = shape
+    inside = np.ones(shape, bool) if inside is None else inside
     index = np.arange(height * width).reshape(shape)
     rows = []
-    for i in range(height):
-        for j in range(width):
-            for di, dj in ((0, 1), (1, 0)):
-                taps = [(i - di, j - dj, 1.0), (i, j, -2.0), (i + di, j + dj, 1.0)]
-                if all(0 <= a < height and 0 <= b < width and inside[a, b] for a, b, _ in taps):
-                    row = np.zeros(height * width)
-                    for a, b, c in taps:
-                        row[index[a, b]] = c
-                    rows.append(row)
+    for i, j, (di, dj) in itertools.product(range(height), range(width), ((0, 1), (1, 0))):
+        taps = [(i + step * di, j + step * dj, c) for step, c in ((-1, 1.0), (0, -2.0), (1, 1.0))]
+        if periodic:
+            taps = [(a % height, b % width, c) for a, b, c in taps]
+        if all(0 <= a < height and 0 <= b < width and inside[a, b] for a, b, _ in taps):
+            row = np.zeros(height * width)
+            for a, b, c in taps:
+                row[index[a, b]] += c
+            rows.append(row)
     return np.array(rows)
 
 
@@ -60,24 +64,9 @@ def test_the_unmasked_gram_from_the_axes_is_the_dense_one(shape, boundary):
     labels, count = objective_components(disc, shape, None, 0.0)
     separable = separable_labels(labels)
     assert separable is not None
-    r = _second_differences(shape, np.ones(shape, bool)) if boundary != "wrap" else _wrapped(shape)
+    r = _second_differences(shape, periodic=disc.periodic)
     u = (labels.ravel()[:, None] == np.arange(count)[None, :]).astype(np.float64)
     gram = _separable_gram(*separable, disc.periodic)
     np.testing.assert_allclose(gram, u.T @ r.T @ r @ u, rtol=0, atol=1e-12)
     program = np.asarray(_regularizer_gram(disc, shape, packed_mask(None), "float64"))
     np.testing.assert_allclose(gram, program, rtol=0, atol=1e-12)
-
-
-def _wrapped(shape) -> np.ndarray:
-    """Every second difference along rows and columns, taken around the grid."""
-    height, width = shape
-    index = np.arange(height * width).reshape(shape)
-    rows = []
-    for i in range(height):
-        for j in range(width):
-            for di, dj in ((0, 1), (1, 0)):
-                row = np.zeros(height * width)
-                for step, c in ((-1, 1.0), (0, -2.0), (1, 1.0)):
-                    row[index[(i + step * di) % height, (j + step * dj) % width]] += c
-                rows.append(row)
-    return np.array(rows)
