@@ -714,8 +714,6 @@ def multigrid_cycle(problem: Problem, operator, *, gauge) -> VCycle:
     return VCycle.of_laplacian(*conductances, ground, gauge=gauge)
 
 
-# Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
-# on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
 #: The share of a mask's pixels on its edge (a neighbour outside) from which the transform
 #: preconditioner is left out. Measured on 256² maps under random masks (one-sided and centred,
 #: free and wrap, float32): keeping 60 % of the pixels (87 % of them on the edge, 1,706 regions)
@@ -762,6 +760,8 @@ def _prior_levels(y: jax.Array, problem: Problem, restrict, labels: np.ndarray, 
     return y + restrict(spread_components(shifts, labels, count))
 
 
+# Constant factors are built on the host and left out where they are all ones: XLA folds arithmetic
+# on constants at compile time, slowly, and multiplying by ones costs a pass over the grid.
 def _mask_functions(mask: np.ndarray | None):
     """``restrict`` (zero outside the mask) and ``keep_outside(inner, x)`` (`inner` inside, `x`
     outside: the normal operator and its preconditioner are the identity there)."""
