@@ -35,7 +35,7 @@ from ._null_space import (
     spread_components,
     unpacked_mask,
 )
-from ._objective import SECOND_DIFFERENCE, objective_operator
+from ._objective import objective_operator
 
 #: The most gradient null modes solved for densely (``count × count``).
 MAX_COARSE_MODES = 256
@@ -80,8 +80,8 @@ def _curvature_sums(h: jax.Array, disc: Discretization, shape, mask, labels: np.
         curvature = objective_operator(disc, shape, mask=mask, weight=1.0, split=True)(h)[1]
         return component_sums(curvature, labels, count)
     one_hot_rows, one_hot_columns = _one_hot_axes(*separable)
-    along_x = jnp.asarray(_curvature_of_columns(one_hot_columns, disc.periodic), h.dtype)
-    along_y = jnp.asarray(_curvature_of_columns(one_hot_rows, disc.periodic), h.dtype)
+    along_x = jnp.asarray(curvature_of_columns(one_hot_columns, disc.periodic), h.dtype)
+    along_y = jnp.asarray(curvature_of_columns(one_hot_rows, disc.periodic), h.dtype)
     sums = jnp.asarray(one_hot_rows.T, h.dtype) @ (h @ along_x) + (along_y.T @ h) @ jnp.asarray(
         one_hot_columns, h.dtype
     )
@@ -97,8 +97,9 @@ def _one_hot_axes(rows: np.ndarray, columns: np.ndarray) -> tuple[np.ndarray, np
     return one_hot(rows), one_hot(columns)
 
 
-def _curvature_of_columns(v: np.ndarray, periodic: bool) -> np.ndarray:
-    """``KᵀK v`` for the columns of `v` ``(n, m)``, ``K`` as in `curvature_matrix`, by slices."""
+def curvature_of_columns(v: np.ndarray, periodic: bool) -> np.ndarray:
+    """``KᵀK v`` for the columns of `v` ``(n, m)`` by slices, ``K`` the second difference on ``n``
+    samples: every row when `periodic`, else the rows whose samples lie on the grid."""
     if periodic:
         kv = np.roll(v, 1, axis=0) - 2 * v + np.roll(v, -1, axis=0)
         return np.roll(kv, 1, axis=0) - 2 * kv + np.roll(kv, -1, axis=0)  # K is symmetric
@@ -108,16 +109,6 @@ def _curvature_of_columns(v: np.ndarray, periodic: bool) -> np.ndarray:
     out[1:-1] -= 2 * kv
     out[2:] += kv
     return out
-
-
-def curvature_matrix(n: int, periodic: bool) -> np.ndarray:
-    """``KᵀK`` of the second difference ``K`` on `n` samples (every row when `periodic`, else the
-    rows whose samples lie on the grid), float64."""
-    k = np.zeros((n, n))
-    for e in range(n) if periodic else range(1, n - 1):
-        for offset, coefficient in SECOND_DIFFERENCE:
-            k[e, (e + offset) % n] += coefficient
-    return k.T @ k
 
 
 def least_curvature_completion(h: jax.Array, disc: Discretization, shape, mask: np.ndarray | None) -> jax.Array:
@@ -164,8 +155,8 @@ def _separable_gram(rows: np.ndarray, columns: np.ndarray, periodic: bool) -> np
     axes' factors: ``U_yᵀU_y ⊗ U_xᵀ K_xᵀK_x U_x + U_yᵀ K_yᵀK_y U_y ⊗ U_xᵀU_x``, no basis on the
     grid (which held ``count`` grids)."""
     one_hot_rows, one_hot_columns = _one_hot_axes(rows, columns)
-    along_x = one_hot_columns.T @ _curvature_of_columns(one_hot_columns, periodic)
-    along_y = one_hot_rows.T @ _curvature_of_columns(one_hot_rows, periodic)
+    along_x = one_hot_columns.T @ curvature_of_columns(one_hot_columns, periodic)
+    along_y = one_hot_rows.T @ curvature_of_columns(one_hot_rows, periodic)
     return np.kron(one_hot_rows.T @ one_hot_rows, along_x) + np.kron(along_y, one_hot_columns.T @ one_hot_columns)
 
 

@@ -250,12 +250,11 @@ def _sampled_slope_steps(problem: Problem) -> jax.Array:
 def _product_offsets(h: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
     """`checkerboard_offsets` of the operators other tools use (no mask): the root-mean-square
     of the projection of `h` on the gradient's null space less its mean, from the coordinates of
-    that projection (``‖Qᵀ h‖² − N mean²``, the constant being one of the modes)."""
+    that projection (``‖P h‖² − N mean²``, the constant being one of the modes)."""
     ns = product_null_space(problem.disc, problem.shape)
     size = problem.shape[0] * problem.shape[1]
-    coefficients = ns.coefficients(h)
     mean = jnp.mean(h, axis=(-2, -1))
-    energy = jnp.maximum(jnp.sum(coefficients**2, axis=-1) - size * mean**2, 0) / size
+    energy = jnp.maximum(ns.projection_energy(h) - size * mean**2, 0) / size
     return jnp.sqrt(energy), mean_slope_steps(problem, None).astype(h.dtype)
 
 

@@ -18,7 +18,6 @@ from .._least_curvature import (
     MAX_COARSE_MODES,
     coarse_inverse,
     completes_by_curvature,
-    curvature_matrix,
     least_curvature_completion,
 )
 from .._multigrid import VCycle
@@ -37,6 +36,7 @@ from .._objective import (
     second_difference_term,
 )
 from .._problem import Problem
+from .._product_coarse import coarse_solver
 from .._solution import AbstractMethod, Reconstruction
 from .._spectral import (
     ProductSumInverse,
@@ -669,23 +669,14 @@ def _with_product_coarse_correction(precondition, ns, disc, weight: float, gauge
     the gradient's null space (``D Q = 0``), where the gauge ``μ P`` is the constant's (``λ > 0``)
     or the whole null space's. Without it, the modes there (Sobel's Nyquist lines, the smoothing's
     boundary modes of a free rule) converge last and are still wrong when the tolerance is met
-    (by 10× the map's own error at 16 bits). ``C`` comes from the blocks' 1-D factors, never
-    from a basis on the grid."""
+    (by 10× the map's own error at 16 bits). ``C⁻¹`` comes from the lines' 1-D factors
+    (`coarse_solver`), never from a basis on the grid or a matrix of the null space's size."""
     if ns.dimension == 0:
         return precondition
-    height, width = ns.shape
-    if weight:
-        kx, ky = curvature_matrix(width, disc.periodic), curvature_matrix(height, disc.periodic)
-        coarse = weight * ns.separable_gram(kx, ky)
-        with jax.ensure_compile_time_eval():  # host constants, also under jit
-            ones = np.asarray(ns.coefficients(jnp.ones(ns.shape)), np.float64)
-        coarse = coarse + gauge_strength * np.outer(ones, ones) / (height * width)
-    else:
-        coarse = gauge_strength * np.eye(ns.dimension)
-    inverse = jnp.asarray(np.linalg.pinv((coarse + coarse.T) / 2, rcond=1e-12, hermitian=True), dtype)
+    coarse = coarse_solver(ns, disc.periodic, weight, gauge_strength, dtype)
 
     def corrected(r):
-        return precondition(r) + ns.spread(ns.coefficients(r) @ inverse)
+        return precondition(r) + coarse(r)
 
     return corrected
 
