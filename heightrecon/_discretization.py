@@ -54,6 +54,19 @@ SMOOTHING = {
     "prewitt": (1 / 3, 1 / 3, 1 / 3),
 }
 
+
+def smoothing_vanishes_at_nyquist(scheme: str) -> bool:
+    """Whether the smoothing of `scheme` vanishes at the Nyquist frequency, ``a = 2b`` for taps
+    ``(b, a, b)``: its symbol ``a + 2b cos ω`` has a double zero at ``π``, where the centred
+    difference vanishes too, so the gradient's symbol near ``(π, π)`` is of third order and a map's
+    rounding there comes back amplified. Sobel's; Prewitt's smoothing vanishes at ``2π/3`` only to
+    first order, Scharr's nowhere."""
+    if scheme not in SMOOTHING:
+        return False
+    b, a, _ = SMOOTHING[scheme]
+    return abs(a - 2 * b) <= 1e-12
+
+
 #: Schemes whose raw x difference is the centred one (Eq 5), smoothed or not: ``σ = 1/(2Δ)``.
 #: The others (one-sided, spectral) take a derivative per sample: ``σ = 1/Δ``. The spectral
 #: derivative ``iω`` needs 3 samples like the centred one: on 2 its only frequencies, 0 and the

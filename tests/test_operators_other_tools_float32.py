@@ -41,3 +41,33 @@ def test_sobel_round_trip_float32(boundary, bits, limit, stripes):
     # No stripes at the Nyquist lines: the error's alternating part is small against its rms.
     alternating = np.abs(np.mean(error * (-1.0) ** np.arange(error.shape[1])[None, :], axis=1)).max()
     assert alternating < stripes * rms + 1e-6
+
+
+@pytest.mark.parametrize("method", ["fft", "cg"])
+def test_a_float_sobel_map_under_wrap_around_keeps_float32s_precision(method):
+    """A float map (float32 normals, regularization weight 0 from its quantization step) under
+    wrap-around: unregularized, the map's float32 rounding came back amplified near the Nyquist
+    lines, 7e-4 (FFT) and 6e-4 (CG) of the range at 96², worse than the 16-bit map; the
+    precision floor of the regularizer gives 4e-7 and 9e-7."""
+    truth = _surface(96)
+    disc = hr.Discretization("sobel", "wrap", 4.0)
+    result = hr.reconstruct(hr.normals_from_height(truth, disc), disc, method=method)
+    assert result.height.dtype == np.float32
+    error = np.asarray(result.height) - truth
+    error -= error.mean()
+    assert float(np.sqrt(np.mean(error**2))) < 1e-5 * np.ptp(truth)
+
+
+@pytest.mark.parametrize("scheme", ["prewitt", "scharr"])
+def test_prewitt_and_scharr_under_wrap_around_take_the_quantization_weight(scheme):
+    """Their symbols vanish to first order at most, so the precision floor that Sobel needs only
+    biased them: the author's bricks at 64², 16 bits, 8.2e-5 (Prewitt) and 4.8e-5 (Scharr) of the
+    range with it, 1.2e-5 with the quantization step's weight; as a float map, 8e-7 and 1.4e-6."""
+    truth = np.asarray(hr.surfaces.bricks((64, 64)), np.float64)
+    truth = ((truth - truth.min()) / np.ptp(truth)).astype(np.float32)
+    disc = hr.Discretization(scheme, "wrap", 4.0)
+    normals = hr.normals_from_height(truth, disc)
+    for maps, limit in ((hr.encode(normals, bits=16), 2.5e-5), (normals, 3e-6)):
+        result = hr.reconstruct(maps, disc)
+        error = np.asarray(result.height, np.float64) - truth
+        assert float(np.sqrt(np.mean((error - error.mean()) ** 2))) < limit

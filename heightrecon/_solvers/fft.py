@@ -8,7 +8,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .._discretization import GRAPH_SCHEMES, SMOOTHING
+from .._discretization import GRAPH_SCHEMES, smoothing_vanishes_at_nyquist
 from .._gradient import image_stencils
 from .._null_space import graph_null_space
 from .._problem import Problem
@@ -45,7 +45,8 @@ class FFT(AbstractMethod):
     (screened Poisson), ``ĥ = FFT(Dᵀ g + w d) / (|Ŝ|² + λ R̂ + w)``: no frequency is left free.
 
     - `regularization`: the weight ``λ``; `None` takes `default_weight` from the map's quantization
-      step (0 for one-sided schemes and float maps).
+      step (0 for one-sided schemes and float maps), raised for the smoothed operators, float
+      maps in float32 included, to what the working precision resolves (`weight`).
     - `split_rows`: split one map's FFT pair over every local device by rows
       (`fourier_solve_split`), for a map too large for one device; the stencil passes around it
       are partitioned by XLA after the input's placement (`shard_rows`). One map ``(H, W)``, ``H``
@@ -91,11 +92,20 @@ class FFT(AbstractMethod):
 
     def weight(self, problem: Problem) -> float:
         weight = regularization_weight(self.regularization, problem)
-        if self.regularization is None and weight > 0 and problem.disc.scheme in SMOOTHING:
-            # A smoothed operator's symbol vanishes to fourth order at its Nyquist lines (Sobel)
-            # or nearly so: the default weight alone leaves the rounding of the right-hand side
-            # there amplified (16-bit Sobel in float32: 1e-3 against 1.4e-5). Raised, as CG's is,
-            # to what the working precision resolves.
+        float32 = jnp.dtype(problem.p.dtype) == jnp.float32
+        if (
+            self.regularization is None
+            and (weight > 0 or float32)
+            and smoothing_vanishes_at_nyquist(problem.disc.scheme)
+        ):
+            # Sobel's symbol vanishes to third order near (π, π): the default weight alone leaves
+            # the rounding of the right-hand side there amplified (16-bit Sobel in float32: 1e-3
+            # against 1.4e-5), and a float map's weight of 0 leaves its float32 rounding amplified
+            # (Gaussian bumps at 256², 7.3e-2 from the surface, 130 times the 8-bit map's error;
+            # 6.9e-5 with this weight, of which 6.8e-5 is the surface's part in the null space).
+            # Raised, as CG's is, to what the working precision resolves. Not for Prewitt and
+            # Scharr, whose symbols vanish to first order at most: there the raised weight
+            # biased the author's bricks (256 × 224) 8–10 times over at 16 bits and as a float map.
             sx, sy = problem.disc.scale
             weight = max(weight, default_rtol(problem.p.dtype) * (sx**2 + sy**2))
         return weight
