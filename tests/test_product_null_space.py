@@ -5,6 +5,7 @@ solve on that space, each against dense matrices (`gradient_matrix`, the second 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -72,8 +73,9 @@ def test_projection_and_basis_are_the_svd_null_space(case):
     np.testing.assert_allclose(basis @ (basis.T @ truth), truth, atol=1e-10)
     h = np.random.default_rng(2).standard_normal((2, *shape))
     expected = (truth @ (truth.T @ h.reshape(2, -1).T)).T.reshape(h.shape)
-    np.testing.assert_allclose(ns.project(jnp.asarray(h)), expected, atol=1e-11)
-    np.testing.assert_allclose(ns.projection_energy(jnp.asarray(h)), np.sum(expected**2, axis=(1, 2)), rtol=1e-11)
+    np.testing.assert_allclose(jax.jit(ns.project)(jnp.asarray(h)), expected, atol=1e-11)
+    energy = jax.jit(ns.projection_energy)(jnp.asarray(h))
+    np.testing.assert_allclose(energy, np.sum(expected**2, axis=(1, 2)), rtol=1e-11)
 
 
 @pytest.mark.parametrize("case", CASES, ids=_ids)
@@ -90,7 +92,7 @@ def test_matched_heights_take_the_constants_and_keep_the_slopes(case):
     rng = np.random.default_rng(5)
     h = rng.standard_normal(shape)
     constants = rng.standard_normal(ns.dimension)
-    matched = np.asarray(ns.match(jnp.asarray(h), jnp.asarray(constants)))
+    matched = np.asarray(jax.jit(ns.match)(jnp.asarray(h), jnp.asarray(constants)))
     np.testing.assert_allclose(matched[rows, cols], constants, atol=1e-10)
     np.testing.assert_allclose(hr.gradient_matrix(disc, shape) @ (matched - h).ravel(), 0.0, atol=1e-10)
 
@@ -122,7 +124,7 @@ def test_coarse_solve_is_the_dense_galerkin_inverse(case, weight):
     r = np.random.default_rng(8).standard_normal((3, *shape))
     galerkin = q.T @ operator @ q
     expected = (q @ np.linalg.solve(galerkin, q.T @ r.reshape(3, -1).T)).T.reshape(r.shape)
-    solve = coarse_solver(product_null_space(disc, shape), disc.periodic, weight, mu, jnp.float64)
+    solve = jax.jit(coarse_solver(product_null_space(disc, shape), disc.periodic, weight, mu, jnp.float64))
     np.testing.assert_allclose(solve(jnp.asarray(r)), expected, atol=1e-9 * np.abs(expected).max())
 
 
