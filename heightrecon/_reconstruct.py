@@ -237,7 +237,7 @@ def reconstruct(
             f"or pass {type(solver).__name__}(throw=False) to get the unconverged result."
             + _unregularized_hint(solver, outline)
         )
-    _warn_of_checkerboard(result)
+    _warn_of_checkerboard(result, outline)
     return result
 
 
@@ -354,7 +354,7 @@ def reconstruct_slopes(
         _warn_of_misread_slopes(np.asarray(p), np.asarray(q), disc, None if static_mask is None else static_mask.array)
     _check_flag(residual, "residual")
     result = _solve_slopes(solver, p, q, outline, residual)
-    _warn_of_checkerboard(result)
+    _warn_of_checkerboard(result, outline)
     return result
 
 
@@ -437,19 +437,25 @@ def _warn_of_misread_slopes(p: np.ndarray, q: np.ndarray, disc: Discretization, 
         )
 
 
-def _warn_of_checkerboard(result: Reconstruction) -> None:
-    """Warn when the result's checkerboard offsets exceed what the slopes justify (eager calls)."""
-    if not is_concrete(result.checkerboard):
+def _warn_of_checkerboard(result: Reconstruction, outline: Problem) -> None:
+    """Warn when the result's checkerboard offsets exceed what the slopes justify (eager calls).
+    Not when the user gave the free constants: then the null-space component is theirs."""
+    if not is_concrete(result.checkerboard) or outline.free_constants is not None:
         return
     offsets, limits = np.asarray(result.checkerboard), np.asarray(result.checkerboard_limit)
     if np.any(offsets > limits):
         worst = int(np.argmax(offsets - limits))
+        where = (
+            "checkerboard offsets of {:.3g} between the centred parity classes"
+            if outline.disc.scheme in GRAPH_SCHEMES
+            else "{:.3g} (root mean square) in the null modes of its gradient"
+        ).format(offsets.flat[worst])
+        known = "use method='telescoping' with known" if outline.disc.scheme in GRAPH_SCHEMES else "pass known"
         warnings.warn(
-            f"the {result.method} reconstruction carries checkerboard offsets of "
-            f"{offsets.flat[worst]:.3g} between the centred parity classes, more than the "
+            f"the {result.method} reconstruction carries {where}, more than the "
             f"{limits.flat[worst]:.3g} the map's slopes justify: they are an artefact, not the map's "
             "height. Enable float64 (jax.config.update('jax_enable_x64', True)), raise the "
-            "regularization, or use method='telescoping' with known free_constants.",
+            f"regularization, or {known} free_constants.",
             CheckerboardWarning,
             stacklevel=3,
         )

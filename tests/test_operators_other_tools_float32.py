@@ -71,3 +71,25 @@ def test_prewitt_and_scharr_under_wrap_around_take_the_quantization_weight(schem
         result = hr.reconstruct(maps, disc)
         error = np.asarray(result.height, np.float64) - truth
         assert float(np.sqrt(np.mean((error - error.mean()) ** 2))) < limit
+
+
+@pytest.mark.parametrize("boundary", ["free", "wrap"])
+def test_sobel_free_constants_put_back_a_nyquist_line_in_float32(boundary):
+    """A surface with a Nyquist line ``0.3 (−1)^c · y`` in it, which no Sobel map can see: given
+    its heights at the H + W + 1 (free) or H + W (wrap) root pixels, float32 gives the surface
+    back, and the line it carries is the user's, not warned of as an artefact (every warning is
+    an error here; its 0.17 exceeds the 0.1 the slopes justify). Measured at 128², 4.1e-3 (free)
+    and 8e-6 (wrap) at most; 3.5e-2 and 3.6e-2 before the float map took the precision floor."""
+    n = 128
+    x = 2 * np.pi * np.arange(n) / n
+    line = 0.3 * (-1.0) ** np.arange(n)[None, :] * np.linspace(0, 1, n)[:, None]
+    truth = (0.75 * np.sin(x)[None, :] * np.cos(2 * x)[:, None] + 0.5 * np.cos(x)[:, None] + line).astype(np.float32)
+    disc = hr.Discretization("sobel", boundary, 4.0)
+    ns = hr.null_space(disc, (n, n))
+    assert ns.dimension == 2 * n + (boundary == "free")
+    rows, cols = np.asarray(ns.root_pixels).T
+    result = hr.reconstruct(hr.normals_from_height(truth, disc), disc, free_constants=truth[rows, cols])
+    assert result.height.dtype == np.float32
+    np.testing.assert_allclose(np.asarray(result.free_constants), truth[rows, cols], atol=1e-5)
+    limit = 1e-2 if boundary == "free" else 1e-4
+    assert float(np.abs(np.asarray(result.height) - truth).max()) < limit
