@@ -20,7 +20,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from tables import markdown  # noqa: E402
+from tables import write_results  # noqa: E402
 
 RESULTS = HERE / "results" / "first_call"
 REPEATS = 3
@@ -97,15 +97,11 @@ def main() -> None:
         ]
         for r in rows
     ]
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "first_call.json").write_text(json.dumps(rows, indent=1) + "\n")
     caption = (
         f"The first call of Consistent in a fresh process (best of {REPEATS}), compilation included, float32: "
         "eager against the same call under jax.jit (one program, the last pass compiled in)."
     )
-    table = markdown(headers, body)
-    (RESULTS / "first_call.md").write_text(caption + "\n\n" + table + "\n")
-    print(table)
+    print(write_results(RESULTS, "first_call", rows, caption, headers, body))
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from tables import markdown  # noqa: E402
+from tables import write_results  # noqa: E402
 
 RESULTS = HERE / "results" / "first_call_other_operators"
 SIZES = (512, 1024, 2048)
@@ -85,15 +85,11 @@ def main() -> None:
         ]
         for r in rows
     ]
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "first_call_other_operators.json").write_text(json.dumps(rows, indent=1) + "\n")
     caption = (
         "The first call of reconstruct on 8-bit codes of an operator other tools use, in a fresh process "
         "(host set-up of the null space, compilation, solve), against a later call in the same process, float32."
     )
-    table = markdown(headers, body)
-    (RESULTS / "first_call_other_operators.md").write_text(caption + "\n\n" + table + "\n")
-    print(table)
+    print(write_results(RESULTS, "first_call_other_operators", rows, caption, headers, body))
 
 
 if __name__ == "__main__":

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Sequence
+from pathlib import Path
 
 
 def markdown(headers: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
@@ -11,3 +13,13 @@ def markdown(headers: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def write_results(directory: Path, name: str, records: list, caption: str, headers: Sequence[str], rows) -> str:
+    """Write `records` to ``name.json`` and the table of `rows` under its `caption` to ``name.md``
+    in `directory` (made if missing); return the table."""
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / f"{name}.json").write_text(json.dumps(records, indent=1) + "\n")
+    table = markdown(headers, rows)
+    (directory / f"{name}.md").write_text(caption + "\n\n" + table + "\n")
+    return table
