@@ -37,6 +37,9 @@ from ._discretization import Discretization
 #: Singular values or symbol magnitudes at most this fraction of the largest are zeros.
 _NULL_RTOL = 1e-10
 
+#: The largest basis on the grid `ProductNullSpace.basis` forms.
+BASIS_BYTES = 2**30
+
 
 def _null_columns(matrix: np.ndarray, scale: float | None = None) -> np.ndarray:
     """An orthonormal basis of the null space of `matrix` (rows × n), as columns (n × k): the
@@ -297,9 +300,15 @@ class ProductNullSpace:
         return h - self.project(h)
 
     def basis(self, dtype=np.float64) -> np.ndarray:
-        """An orthonormal basis, shape ``(dimension, H, W)``, in float64 on the host (small grids:
-        it holds ``(H + W) H W`` numbers for Sobel)."""
+        """An orthonormal basis, shape ``(dimension, H, W)``, in float64 on the host, for small
+        grids: it holds ``(H + W) H W`` numbers for Sobel, and more than `BASIS_BYTES` is refused."""
         height, width = self.shape
+        size = self.dimension * height * width * np.dtype(dtype).itemsize
+        if size > BASIS_BYTES:
+            raise ValueError(
+                f"a basis of this null space holds {self.dimension} modes of {height}x{width} pixels "
+                f"({size / 2**30:.1f} GiB); use project, project_out or match, which work from its 1-D factors."
+            )
         zy, zx = self.lines_y, self.lines_x
         modes = [np.einsum("hi,wc->iwhc", zy, np.eye(width)).reshape(-1, height, width)]
         if zx.shape[1]:

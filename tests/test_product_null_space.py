@@ -138,3 +138,10 @@ def test_the_nyquist_lines_hold_h_plus_w_modes_and_the_roots_follow_them():
     assert ns.dimension == 24 + 20 + 1 == _dense_basis(disc, shape).shape[1]
     roots = set(ns.root_pixels)
     assert {(0, c) for c in range(20)} <= roots and {(r, 0) for r in range(24)} <= roots
+
+
+def test_a_basis_too_large_to_hold_is_refused_clearly():
+    """Sobel at 1024² has 2049 modes: a basis on the grid would hold 16 GiB."""
+    ns = product_null_space(hr.Discretization("sobel", "free"), (1024, 1024))
+    with pytest.raises(ValueError, match=r"2049 modes of 1024x1024 pixels \(16\.0 GiB\); use project"):
+        ns.basis()
