@@ -18,12 +18,13 @@ from heightrecon._stencil import smoothing_1d, stencil_1d
 
 pytestmark = pytest.mark.usefixtures("x64")
 
-#: (scheme, boundary, shape, y axis): Sobel's Nyquist lines on both axes, on one (an odd side),
+#: (scheme, boundary, shape, y axis): Sobel's Nyquist lines on both axes, on either one (an odd side),
 #: the smoothing's boundary modes of a free rule, and no lines at all.
 CASES = (
     ("sobel", "free", (12, 10), "down"),
     ("sobel", "wrap", (12, 10), "up"),
     ("sobel", "wrap", (12, 9), "down"),
+    ("sobel", "wrap", (9, 12), "up"),
     ("sobel", "duplicate", (11, 10), "up"),
     ("scharr", "free", (10, 12), "down"),
     ("prewitt", "wrap", (12, 9), "down"),
