@@ -17,6 +17,8 @@ that inverse is never formed. In the coordinates ``(a, β, c)`` of the null spac
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -44,6 +46,63 @@ def shifted_curvature_inverse(n: int, periodic: bool, shift: float) -> np.ndarra
     return scipy.linalg.solveh_banded(upper, np.eye(n))
 
 
+#: Entries of a line inverse at most this fraction of its largest are dropped from its band.
+BAND_RTOL = 1e-16
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LineInverse:
+    """A symmetric ``n × n`` inverse along one axis, applied to the last axis of an array, as its
+    band (``diagonals[k, i] = A[i, i + offsets[k]]``, offsets taken around the axis when
+    `periodic`; the entries beyond are below `BAND_RTOL` of the largest, as those of
+    ``(KᵀK + σ I)⁻¹`` decay geometrically: 24 offsets each way for Sobel's ``σ ≈ 16`` at any size)
+    less a low-rank part ``left · inner · leftᵀ`` (the projection off ``Zy`` on ``B``). No ``n × n``
+    constant: at 4096 samples a side a dense inverse was 64 MiB of the compiled program."""
+
+    offsets: tuple[int, ...]
+    diagonals: np.ndarray
+    periodic: bool
+    left: np.ndarray
+    inner: np.ndarray
+
+    @classmethod
+    def of(cls, dense: np.ndarray, periodic: bool, left=None, inner=None) -> LineInverse:
+        n = dense.shape[0]
+        largest = np.abs(dense).max()
+        distance = np.arange(n)
+        if periodic:  # by the distance around the axis, at most n / 2
+            reach = np.maximum(np.abs(dense[0]), np.abs(dense[0])[(-distance) % n])[: n // 2 + 1]
+        else:
+            reach = np.array([np.abs(np.diagonal(dense, d)).max() for d in range(n)])
+        tail = np.maximum.accumulate(reach[::-1])[::-1]  # the largest entry at offset d or beyond
+        small = tail <= BAND_RTOL * largest
+        band = int(np.argmax(small)) if small.any() else n
+        if periodic and 2 * band + 1 > n:
+            offsets = list(range(n))  # the whole circle, each offset once
+        else:
+            offsets = list(range(-min(band, n - 1), min(band, n - 1) + 1))
+        diagonals = np.zeros((len(offsets), n))
+        for k, d in enumerate(offsets):
+            rows = np.arange(n) if periodic else np.arange(max(0, -d), min(n, n - d))
+            diagonals[k, rows] = dense[rows, (rows + d) % n]
+        left = np.zeros((n, 0)) if left is None else left
+        inner = np.zeros((0, 0)) if inner is None else inner
+        return cls(tuple(offsets), diagonals, periodic, left, inner)
+
+    def __call__(self, x, xp=np):
+        # One gather of the band's samples and one weighted sum: as 2b + 1 shifted slices the band
+        # was as many small operations a step of CG (3x the whole solve's time at 1024²).
+        n = x.shape[-1]
+        offsets = np.asarray(self.offsets)
+        index = np.arange(n)[:, None] + offsets[None, :]
+        index = index % n if self.periodic else np.clip(index, 0, n - 1)  # clipped ones weigh 0
+        out = xp.sum(x[..., index] * xp.asarray(self.diagonals.T, x.dtype), axis=-1)
+        if self.inner.size:
+            left = xp.asarray(self.left, x.dtype)
+            out = out - ((x @ left) @ xp.asarray(self.inner.T, x.dtype)) @ left.T
+        return out
+
+
 def _eigh(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.eigh(matrix) if matrix.size else (np.zeros(0), np.zeros((0, 0)))
 
@@ -61,12 +120,14 @@ def coarse_solver(ns: ProductNullSpace, periodic: bool, weight: float, gauge_str
     curvature_y, curvature_x = curvature_of_columns(zy, periodic), curvature_of_columns(zx, periodic)
     shifts_y, rotate_y = _eigh(zy.T @ curvature_y)
     shifts_x, rotate_x = _eigh(zx.T @ curvature_x)
-    along_x = [shifted_curvature_inverse(width, periodic, float(s)) / weight for s in shifts_y]
+    along_x = [
+        LineInverse.of(shifted_curvature_inverse(width, periodic, float(s)) / weight, periodic) for s in shifts_y
+    ]
     along_y = []
-    for s in shifts_x:
+    for s in shifts_x:  # M − M Zy (Zyᵀ M Zy)⁻¹ Zyᵀ M, M = (λ (K_yᵀK_y + s I))⁻¹: vanishes on Zy
         inverse = shifted_curvature_inverse(height, periodic, float(s)) / weight
         inverse_z = inverse @ zy
-        along_y.append(inverse - inverse_z @ np.linalg.solve(zy.T @ inverse_z, inverse_z.T) if k_y else inverse)
+        along_y.append(LineInverse.of(inverse, periodic, inverse_z, np.linalg.inv(zy.T @ inverse_z) if k_y else None))
 
     def solve_lines(a, beta, xp=np):
         """``T⁻¹`` on the coordinates of the lines (the inverses on ``B`` vanish on ``Zy``)."""
@@ -76,10 +137,10 @@ def coarse_solver(ns: ProductNullSpace, periodic: bool, weight: float, gauge_str
 
         turned = constant(rotate_y.T) @ a
         if k_y:
-            turned = xp.stack([turned[..., i, :] @ constant(along_x[i]) for i in range(k_y)], axis=-2)
+            turned = xp.stack([along_x[i](turned[..., i, :], xp) for i in range(k_y)], axis=-2)
         across = beta @ constant(rotate_x)
         if k_x:
-            across = xp.stack([across[..., :, j] @ constant(along_y[j]) for j in range(k_x)], axis=-1)
+            across = xp.stack([along_y[j](across[..., :, j], xp) for j in range(k_x)], axis=-1)
         return constant(rotate_y) @ turned, across @ constant(rotate_x.T)
 
     # The low-rank couplings of the lines, as columns (a, β) of V, with S = `couple`:
@@ -105,8 +166,8 @@ def coarse_solver(ns: ProductNullSpace, periodic: bool, weight: float, gauge_str
     small = np.zeros((count, count))
     for u, cc, v in factors:
         ku, kv = curvature_of_columns(u, periodic), curvature_of_columns(v, periodic)
-        coupling_a += np.einsum("hk,hi,tij,wj->tkw", zy, ku, cc, v) + np.einsum("hk,hi,tij,wj->tkw", zy, u, cc, kv)
-        inner = np.einsum("hi,tij,wj,wl->thl", ku, cc, v, zx) + np.einsum("hi,tij,wj,wl->thl", u, cc, kv, zx)
+        coupling_a += (zy.T @ ku) @ cc @ v.T + (zy.T @ u) @ cc @ kv.T
+        inner = ku @ cc @ (v.T @ zx) + u @ cc @ (kv.T @ zx)
         coupling_beta += ns.off_lines_y(inner)
         for u2, cc2, v2 in factors:
             small += np.einsum("tij,ip,spq,jq->ts", cc, u.T @ curvature_of_columns(u2, periodic), cc2, v.T @ v2)

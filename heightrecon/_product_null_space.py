@@ -47,7 +47,7 @@ def _null_columns(matrix: np.ndarray, scale: float | None = None) -> np.ndarray:
     the operator `matrix` restricts; by default its own largest singular value)."""
     if matrix.size == 0:
         return np.eye(matrix.shape[1])
-    _, singular, vt = np.linalg.svd(matrix)
+    _, singular, vt = np.linalg.svd(matrix, full_matrices=matrix.shape[0] < matrix.shape[1])  # no n × n U
     largest = (singular[0] if singular.size else 0.0) if scale is None else scale
     rank = int(np.sum(singular > _NULL_RTOL * max(largest, 1e-300)))
     return vt[rank:].T.copy()

@@ -146,3 +146,22 @@ def test_a_basis_too_large_to_hold_is_refused_clearly():
     ns = product_null_space(hr.Discretization("sobel", "free"), (1024, 1024))
     with pytest.raises(ValueError, match=r"2049 modes of 1024x1024 pixels \(16\.0 GiB\); use project"):
         ns.basis()
+
+
+@pytest.mark.parametrize("periodic", (False, True))
+def test_a_line_inverse_keeps_its_band_and_low_rank_part(periodic):
+    """At 80 samples the inverse of ``KᵀK + 16 I`` keeps 24 offsets each way (its entries beyond
+    are below 1e-16 of the largest), and applied with its low-rank part it is the dense matrix."""
+    from heightrecon._product_coarse import LineInverse
+
+    n = 80
+    k = second_difference_rows(n, periodic)
+    dense = np.linalg.inv(k.T @ k + 16 * np.eye(n))
+    rng = np.random.default_rng(3)
+    left = rng.standard_normal((n, 1))
+    inner = np.array([[0.3]])
+    line = LineInverse.of(dense, periodic, left, inner)
+    assert max(line.offsets) <= 30 < n // 2
+    x = rng.standard_normal((3, n))
+    np.testing.assert_allclose(line(x), x @ (dense - left @ inner @ left.T).T, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(line(jnp.asarray(x), jnp), line(x), rtol=0, atol=1e-14)
