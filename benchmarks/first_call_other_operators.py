@@ -24,7 +24,7 @@ sys.path.insert(0, str(HERE))
 from tables import write_results  # noqa: E402
 
 RESULTS = HERE / "results" / "first_call_other_operators"
-SIZES = (512, 1024, 2048)
+SIZES = (512, 1024, 2048, 4096)
 RULES = (("sobel", "free"), ("sobel", "wrap"), ("scharr", "free"), ("prewitt", "free"))
 
 _CALL = r"""
