@@ -18,6 +18,7 @@ that inverse is never formed. In the coordinates ``(a, β, c)`` of the null spac
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -107,12 +108,60 @@ def _eigh(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.eigh(matrix) if matrix.size else (np.zeros(0), np.zeros((0, 0)))
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class LineSolves:
+    """``T⁻¹`` on the coordinates ``(a, β)`` of the lines: rotated by the eigenvectors of
+    ``Zyᵀ K_y Zy`` (`rotate_y`) and ``Zxᵀ K_x Zx`` (`rotate_x`), one `LineInverse` per row of
+    ``a`` (`along_x`) and per column of ``β`` (`along_y`, vanishing on ``Zy``)."""
+
+    rotate_y: np.ndarray
+    rotate_x: np.ndarray
+    along_x: tuple[LineInverse, ...]
+    along_y: tuple[LineInverse, ...]
+
+    def __call__(self, a, beta, xp=np):
+        def constant(x):
+            return xp.asarray(x, a.dtype)
+
+        turned = constant(self.rotate_y.T) @ a
+        if self.along_x:
+            turned = xp.stack([inverse(turned[..., i, :], xp) for i, inverse in enumerate(self.along_x)], axis=-2)
+        across = beta @ constant(self.rotate_x)
+        if self.along_y:
+            across = xp.stack([inverse(across[..., :, j], xp) for j, inverse in enumerate(self.along_y)], axis=-1)
+        return constant(self.rotate_y) @ turned, across @ constant(self.rotate_x.T)
+
+
 def coarse_solver(ns: ProductNullSpace, periodic: bool, weight: float, gauge_strength: float, dtype):
     """The map ``r ↦ Q (Qᵀ K Q)⁻¹ Qᵀ r`` (module docstring) for ``λ`` = `weight` and ``μ`` =
     `gauge_strength`, on any leading batch axes, its constants in `dtype`. Without the regularizer
     the gauge is the whole null space (``K = μ I`` there): ``r ↦ P r / μ``."""
     if not weight:
         return lambda r: ns.project(r) / gauge_strength
+    solve_lines, x_a, x_beta, inverse, low_rank = _coarse_system(ns, periodic, weight, gauge_strength)
+
+    with jax.ensure_compile_time_eval():  # host constants, also under jit
+        x_a_j, x_beta_j = jnp.asarray(x_a, dtype), jnp.asarray(x_beta, dtype)
+        inverse_j = jnp.asarray(inverse, dtype)
+
+    def solve(r: jax.Array) -> jax.Array:
+        a, beta = ns.line_coordinates(r)
+        c = ns.small_coordinates(r)
+        start_a, start_beta = solve_lines(a, beta, jnp)
+        load = jnp.einsum("...kw,tkw->...t", a, x_a_j) + jnp.einsum("...hl,thl->...t", beta, x_beta_j)
+        load = load - jnp.concatenate([jnp.zeros((*c.shape[:-1], low_rank), c.dtype), c], axis=-1)
+        border = load @ inverse_j.T
+        a = start_a - jnp.einsum("...t,tkw->...kw", border, x_a_j)
+        beta = start_beta - jnp.einsum("...t,thl->...hl", border, x_beta_j)
+        return ns.from_lines(a, beta) + ns.from_small(border[..., low_rank:])
+
+    return solve
+
+
+@functools.lru_cache(maxsize=16)
+def _coarse_system(ns: ProductNullSpace, periodic: bool, weight: float, gauge_strength: float):
+    """The host side of `coarse_solver`, float64, once per null space and weights (not on every
+    trace): `LineSolves`, ``X = T⁻¹ Y`` on the lines and the inverse of the bordered matrix."""
     height, width = ns.shape
     size = height * width
     zy, zx = ns.lines_y, ns.lines_x
@@ -120,28 +169,16 @@ def coarse_solver(ns: ProductNullSpace, periodic: bool, weight: float, gauge_str
     curvature_y, curvature_x = curvature_of_columns(zy, periodic), curvature_of_columns(zx, periodic)
     shifts_y, rotate_y = _eigh(zy.T @ curvature_y)
     shifts_x, rotate_x = _eigh(zx.T @ curvature_x)
-    along_x = [
+    along_x = tuple(
         LineInverse.of(shifted_curvature_inverse(width, periodic, float(s)) / weight, periodic) for s in shifts_y
-    ]
+    )
     along_y = []
     for s in shifts_x:  # M − M Zy (Zyᵀ M Zy)⁻¹ Zyᵀ M, M = (λ (K_yᵀK_y + s I))⁻¹: vanishes on Zy
         inverse = shifted_curvature_inverse(height, periodic, float(s)) / weight
         inverse_z = inverse @ zy
         along_y.append(LineInverse.of(inverse, periodic, inverse_z, np.linalg.inv(zy.T @ inverse_z) if k_y else None))
 
-    def solve_lines(a, beta, xp=np):
-        """``T⁻¹`` on the coordinates of the lines (the inverses on ``B`` vanish on ``Zy``)."""
-
-        def constant(x):
-            return xp.asarray(x, a.dtype)
-
-        turned = constant(rotate_y.T) @ a
-        if k_y:
-            turned = xp.stack([along_x[i](turned[..., i, :], xp) for i in range(k_y)], axis=-2)
-        across = beta @ constant(rotate_x)
-        if k_x:
-            across = xp.stack([along_y[j](across[..., :, j], xp) for j in range(k_x)], axis=-1)
-        return constant(rotate_y) @ turned, across @ constant(rotate_x.T)
+    solve_lines = LineSolves(rotate_y, rotate_x, along_x, tuple(along_y))
 
     # The low-rank couplings of the lines, as columns (a, β) of V, with S = `couple`:
     # a ↦ (a Zx)[i, j] and β ↦ (Zyᵀ K_y β)[i, j], λ apart; then the mean, μ/N.
@@ -186,20 +223,6 @@ def coarse_solver(ns: ProductNullSpace, periodic: bool, weight: float, gauge_str
     bordered[low_rank:, low_rank:] = -small
     bordered += np.einsum("skw,tkw->st", y_a, x_a) + np.einsum("shl,thl->st", y_beta, x_beta)
     inverse = np.linalg.inv(bordered)
-
-    with jax.ensure_compile_time_eval():  # host constants, also under jit
-        x_a_j, x_beta_j = jnp.asarray(x_a, dtype), jnp.asarray(x_beta, dtype)
-        inverse_j = jnp.asarray(inverse, dtype)
-
-    def solve(r: jax.Array) -> jax.Array:
-        a, beta = ns.line_coordinates(r)
-        c = ns.small_coordinates(r)
-        start_a, start_beta = solve_lines(a, beta, jnp)
-        load = jnp.einsum("...kw,tkw->...t", a, x_a_j) + jnp.einsum("...hl,thl->...t", beta, x_beta_j)
-        load = load - jnp.concatenate([jnp.zeros((*c.shape[:-1], low_rank), c.dtype), c], axis=-1)
-        border = load @ inverse_j.T
-        a = start_a - jnp.einsum("...t,tkw->...kw", border, x_a_j)
-        beta = start_beta - jnp.einsum("...t,thl->...hl", border, x_beta_j)
-        return ns.from_lines(a, beta) + ns.from_small(border[..., low_rank:])
-
-    return solve
+    for array in (x_a, x_beta, inverse):
+        array.setflags(write=False)
+    return solve_lines, x_a, x_beta, inverse, low_rank

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._discretization import GRAPH_SCHEMES
+from .._discretization import GRAPH_SCHEMES, SMOOTHING, smoothing_vanishes_at_nyquist
 from .._null_space import ProductNullSpace, null_space, objective_components
 from .._objective import default_weight
 from .._problem import Problem
@@ -137,6 +137,29 @@ def regularization_weight(regularization: float | None, problem: Problem) -> flo
     if regularization is not None:
         return float(regularization)
     return default_weight(problem.disc, problem.quantization_step)
+
+
+def smoothing_needs_regularizer(problem: Problem) -> bool:
+    """Whether a smoothed operator's solve takes the regularizer on a float map, where the default
+    weight is 0: under a mask (CG's `masked_smoothing_weight`), and in float32 on a boundary that
+    does not wrap around, or on any for Sobel. Off wrap-around the transform preconditioner's
+    symbol vanishes where the operator does not (Sobel's, to fourth order at the Nyquist lines),
+    and unregularized CG failed. On a float map of a smooth surface (peaks, heights spanning
+    0.14 n), Sobel with a free or duplicated edge did not converge in 2000 steps from 128², and with
+    linear extrapolation it met its tolerance 0.08–0.67 away from the surface modulo the null
+    space (128²–512²). With the floor weight, every smoothed rule converged in 3–106 steps, 1e-6 to
+    1e-3 away (the most, 9e-4, for Sobel's free edge at 512²). Under wrap-around CG converges
+    without it, but for Sobel to the float32 rounding of the map amplified near (π, π)
+    (`smoothing_vanishes_at_nyquist`), as the FFT solve does (`FFT.weight`, which asks this too):
+    Gaussian bumps at 256², 1.2e-2 from the surface against 6.9e-5 with it. In float64, CG
+    resolves the unregularized problem, and the least-squares solution stays the minimum-norm
+    one; Sobel's free and duplicated edges are the exception, and there it still does not
+    converge."""
+    disc = problem.disc
+    if disc.scheme not in SMOOTHING:
+        return False
+    float32 = jnp.dtype(problem.p.dtype) == jnp.float32
+    return problem.mask is not None or (float32 and (not disc.periodic or smoothing_vanishes_at_nyquist(disc.scheme)))
 
 
 def default_rtol(dtype, size: int = 1, *, near_singular: bool = False, exact_data: bool = False) -> float:

@@ -31,6 +31,7 @@ from ._common import (
     regularization_weight,
     require_plain,
     require_uniform_prior,
+    smoothing_needs_regularizer,
 )
 
 
@@ -92,12 +93,8 @@ class FFT(AbstractMethod):
 
     def weight(self, problem: Problem) -> float:
         weight = regularization_weight(self.regularization, problem)
-        float32 = jnp.dtype(problem.p.dtype) == jnp.float32
-        if (
-            self.regularization is None
-            and (weight > 0 or float32)
-            and smoothing_vanishes_at_nyquist(problem.disc.scheme)
-        ):
+        sobel = smoothing_vanishes_at_nyquist(problem.disc.scheme)
+        if self.regularization is None and sobel and (weight > 0 or smoothing_needs_regularizer(problem)):
             # Sobel's symbol vanishes to third order near (π, π): the default weight alone leaves
             # the rounding of the right-hand side there amplified (16-bit Sobel in float32: 1e-3
             # against 1.4e-5), and a float map's weight of 0 leaves its float32 rounding amplified
